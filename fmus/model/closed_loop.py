@@ -1,0 +1,109 @@
+"""Direct closed-loop simulator (no FMI): the reference the co-simulation is checked against.
+
+Sampled-data semantics, exactly those of a Gauss-Seidel co-simulation at a
+fixed communication step h: at every t_k = t_start + k h (an integer step
+counter, so no drift) the reference and the plant state are sampled, the
+controller computes the torques from them, the torques are held over
+[t_k, t_k + h] while the plant integrates, and the controller then adapts over
+the same interval.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .control import TrackingController
+from .polar import wrap_angle
+from .robot import RobotPlant
+
+#: Recorded signals, in column order.  Units: m, rad, m/s, rad/s, N m; S in
+#: (m/s, rad/s); g_hat in (m/s^2, rad/s^2); V dimensionless mix (see docs).
+SIGNALS = ("x", "y", "theta", "v", "w",
+           "x_r", "y_r", "theta_r", "v_r", "w_r",
+           "rho_e", "phi_e", "theta_e", "position_error", "heading_error",
+           "S1", "S2", "A22", "tau_l", "tau_r", "tau_d_l", "tau_d_r",
+           "g_hat1", "g_hat2", "W_norm1", "W_norm2", "V", "guard_count")
+
+
+@dataclass
+class ClosedLoopResult:
+    """Time series of a run: ``result["S1"]`` is one signal, ``result.time`` the sample times [s]."""
+
+    time: np.ndarray
+    signals: dict[str, np.ndarray] = field(default_factory=dict)
+    completed: bool = True
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name == "time":
+            return self.time
+        try:
+            return self.signals[name]
+        except KeyError:
+            raise KeyError(f"no signal {name!r}; recorded: {', '.join(self.signals)}") from None
+
+
+class SimulationDiverged(RuntimeError):
+    """A signal became NaN or infinite; ``partial`` holds every finite sample before it."""
+
+    def __init__(self, time: float, step: int, signal: str, partial: ClosedLoopResult) -> None:
+        super().__init__(f"simulation diverged at t = {time:.6g} s (step {step}): "
+                         f"signal {signal!r} is not finite; {len(partial.time)} finite samples kept")
+        self.time, self.step, self.signal, self.partial = time, step, signal, partial
+
+
+def step_count(t_start: float, t_stop: float, step: float) -> int:
+    """Number of steps of length ``step`` [s] from t_start to t_stop; it must be a whole number."""
+    for name, value in (("t_start", t_start), ("t_stop", t_stop), ("step", step)):
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+    if step <= 0.0:
+        raise ValueError(f"step must be > 0, got {step!r}")
+    span = t_stop - t_start
+    if span <= 0.0:
+        raise ValueError(f"t_stop ({t_stop!r}) must be greater than t_start ({t_start!r})")
+    n = round(span / step)
+    if n < 1 or abs(n * step - span) > 1e-9 * max(1.0, abs(span)):
+        raise ValueError(f"the horizon {span!r} s is not a whole number of steps of {step!r} s")
+    return n
+
+
+def simulate(plant: RobotPlant, controller: TrackingController, reference,
+             t_stop: float, step: float, t_start: float = 0.0) -> ClosedLoopResult:
+    """Run the sampled closed loop from t_start to t_stop [s] with communication step ``step`` [s].
+
+    Plant and controller are reset first.  Returns every signal of
+    :data:`SIGNALS` at the n + 1 sample times.  Raises :class:`SimulationDiverged`
+    at the first non-finite sample, carrying the finite part of the run.
+    """
+    n = step_count(t_start, t_stop, step)
+    plant.reset()
+    controller.reset()
+    rows = np.empty((n + 1, len(SIGNALS)))
+    disturbance = plant.disturbance.evaluate
+    for k in range(n + 1):
+        t = t_start + k * step
+        ref = reference.evaluate(t)
+        x, y, theta, v, w = plant.state
+        out = controller.compute(x, y, theta, v, w, *ref)
+        st = out.surface
+        d_l, d_r = disturbance(t)
+        w1, w2 = controller.weight_norms()
+        row = (x, y, theta, v, w, ref.x, ref.y, ref.theta, ref.v, ref.w,
+               st.rho_e, st.phi_e, st.theta_e, math.hypot(x - ref.x, y - ref.y), wrap_angle(theta - ref.theta),
+               st.S1, st.S2, st.A22, out.tau_l, out.tau_r, d_l, d_r,
+               out.g_hat1, out.g_hat2, w1, w2, controller.lyapunov(out), controller.guard_count)
+        if not math.isfinite(sum(row)):
+            bad = next(name for name, value in zip(SIGNALS, row) if not math.isfinite(value))
+            raise SimulationDiverged(t, k, bad, _result(t_start, step, rows[:k], completed=False))
+        rows[k] = row
+        if k < n:
+            plant.step(t, step, out.tau_l, out.tau_r)
+            controller.advance(out, step)
+    return _result(t_start, step, rows, completed=True)
+
+
+def _result(t_start: float, step: float, rows: np.ndarray, completed: bool) -> ClosedLoopResult:
+    time = t_start + np.arange(len(rows)) * step
+    return ClosedLoopResult(time, {name: rows[:, i].copy() for i, name in enumerate(SIGNALS)}, completed)

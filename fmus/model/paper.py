@@ -1,0 +1,50 @@
+"""The paper's experiment (control specification section 9) as ready-made objects.
+
+Robot at (rho, phi, theta) = (7.3, 2.38, -0.38), at rest; reference from
+(1, pi/4, 1.46) with (v_r, w_r) = (5, -0.1); actual m = 12 kg, I = 2.5 kg m^2;
+nominal m0 = 8 kg, I0 = 5 kg m^2; 20 s at 1 ms.
+"""
+from __future__ import annotations
+
+import math
+
+from .control import ControllerParams, TrackingController
+from .polar import from_polar
+from .reference import ArcReference
+from .robot import Disturbance, PlantOptions, RobotParams, RobotPlant
+
+ROBOT_START_POLAR = (7.3, 2.38, -0.38)
+REFERENCE_START_POLAR = (1.0, math.pi / 4, 1.46)
+REFERENCE_VELOCITY = (5.0, -0.1)
+T_STOP = 20.0
+STEP = 1e-3
+
+DISTURBANCES = {"none": Disturbance, "constant": Disturbance.paper_constant,
+                "sinusoidal": Disturbance.paper_sinusoidal}
+#: Controller variants of the comparison: the SMC baseline, ASMC with the tuned
+#: learning rate (lambda = 1) and ASMC with the paper's lambda = 0.003.
+VARIANTS = {"smc": lambda **kw: ControllerParams(algorithm="smc", **kw),
+            "asmc": lambda **kw: ControllerParams(algorithm="asmc", **kw),
+            "asmc-literal": lambda **kw: ControllerParams.paper_literal(algorithm="asmc", **kw)}
+
+
+def paper_plant(disturbance: str = "constant", params: RobotParams | None = None,
+                options: PlantOptions | None = None) -> RobotPlant:
+    """The paper's robot (actual parameters unless given) under a named disturbance."""
+    if disturbance not in DISTURBANCES:
+        raise ValueError(f"unknown disturbance {disturbance!r}; choose one of {', '.join(DISTURBANCES)}")
+    x, y, theta = from_polar(*ROBOT_START_POLAR)
+    return RobotPlant(params=params or RobotParams(), disturbance=DISTURBANCES[disturbance](),
+                      options=options or PlantOptions(), initial_state=(x, y, theta, 0.0, 0.0))
+
+
+def paper_reference() -> ArcReference:
+    """The paper's reference arc."""
+    return ArcReference.from_polar(*REFERENCE_VELOCITY, *REFERENCE_START_POLAR)
+
+
+def paper_controller(variant: str = "asmc", **overrides) -> TrackingController:
+    """A controller of one of :data:`VARIANTS`, with optional parameter overrides."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
+    return TrackingController(VARIANTS[variant](**overrides))

@@ -1,0 +1,246 @@
+"""Wavelet neural networks estimating the lumped uncertainty, one per channel.
+
+Control specification section 8 (the paper gives neither the structure nor
+the adaptation laws).  For channel k = 1, 2::
+
+    x      = (S1/2, S2/2, v/5, w/1)                scaled inputs, n = 4
+    z_ij   = (x_i - m_ij) / d_ij                   j = 1..N nodes
+    psi(z) = (1 - z^2) exp(-z^2 / 2)               Mexican hat
+    Phi_j  = prod_i psi(z_ij),   g_hat_k = W_k . Phi_k
+
+All weights adapt, Euler-integrated at the control rate, with
+sigma-modification toward their initial values::
+
+    W_k' = lambda_k ( Phi_k e_k              - sigma (W_k - W_k0) )
+    m_k' = lambda_k ( (dPhi/dm) W_k e_k      - sigma (m_k - m_k0) )
+    d_k' = lambda_k ( (dPhi/dd) W_k e_k      - sigma (d_k - d_k0) ),   d >= d_min
+
+Both channels are stored in arrays of shape (2, n, N) so that one numpy
+operation serves every node of both networks.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from . import _checks
+
+N_INPUTS = 4
+
+
+@dataclass(frozen=True)
+class WnnParams:
+    """Size, initialisation and learning of the two wavelet networks.
+
+    Attributes:
+        nodes: wavelet nodes N per network, default 16.
+        seed: seed of the generator drawing the initial translations, default 0.
+        learning_rate: (lambda_1, lambda_2), default (1, 1).  The paper's value
+            0.003 is too slow for a 20 s run (docs/control.md); see
+            :data:`PAPER_LEARNING_RATE`.
+        sigma: sigma-modification gain [1/s... per unit lambda], default 0.1.
+        input_scale: divisors of (S1, S2, v, w), default (2, 2, 5, 1).
+        dilation_init: initial dilation d_ij, default 2.
+        dilation_min: lower bound of every dilation, default 0.2.
+        translation_range: initial translations uniform in [-range, range], default 1.
+    """
+
+    nodes: int = 16
+    seed: int = 0
+    learning_rate: tuple[float, float] = (1.0, 1.0)
+    sigma: float = 0.1
+    input_scale: tuple[float, float, float, float] = (2.0, 2.0, 5.0, 1.0)
+    dilation_init: float = 2.0
+    dilation_min: float = 0.2
+    translation_range: float = 1.0
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "nodes", _checks.positive_int("nodes", self.nodes))
+        seed = _checks.finite("seed", self.seed)
+        if seed != int(seed) or seed < 0:
+            raise ValueError(f"parameter 'seed' must be an integer >= 0, got {self.seed!r}")
+        set_(self, "seed", int(seed))
+        set_(self, "learning_rate", _checks.pair("learning_rate", self.learning_rate, _checks.nonnegative))
+        set_(self, "sigma", _checks.nonnegative("sigma", self.sigma))
+        scale = tuple(self.input_scale)
+        if len(scale) != N_INPUTS:
+            raise ValueError(f"parameter 'input_scale' must have {N_INPUTS} entries, got {len(scale)}")
+        set_(self, "input_scale", tuple(_checks.positive(f"input_scale[{i}]", s) for i, s in enumerate(scale)))
+        set_(self, "dilation_min", _checks.positive("dilation_min", self.dilation_min))
+        set_(self, "dilation_init", _checks.positive("dilation_init", self.dilation_init))
+        if self.dilation_init < self.dilation_min:
+            raise ValueError(f"parameter 'dilation_init' ({self.dilation_init}) must be >= "
+                             f"'dilation_min' ({self.dilation_min})")
+        set_(self, "translation_range", _checks.nonnegative("translation_range", self.translation_range))
+
+
+#: The learning rate printed in the paper (lambda_1 = lambda_2 = 0.003).
+PAPER_LEARNING_RATE = (0.003, 0.003)
+
+
+def mexican_hat(z: np.ndarray) -> np.ndarray:
+    """psi(z) = (1 - z^2) exp(-z^2/2)."""
+    z2 = z * z
+    return (1.0 - z2) * np.exp(-0.5 * z2)
+
+
+class WnnEvaluation(NamedTuple):
+    """One forward pass; kept so that adaptation reuses it (no second pass)."""
+
+    g_hat: tuple[float, float]
+    z: np.ndarray      # (2, n, N)
+    z2: np.ndarray     # z^2
+    gauss: np.ndarray  # exp(-z^2/2)
+    psi: np.ndarray    # (2, n, N)
+    phi: np.ndarray    # (2, N) node activations Phi
+
+
+class WaveletNetwork:
+    """Two multi-input single-output wavelet networks (channels 1 and 2).
+
+    All adapted quantities of channel k live in one vector ``theta[k]`` =
+    (W_k, m_k, d_k); ``weights``, ``translations`` and ``dilations`` are views
+    into it, so that the sigma-modification, the Euler step and the Lyapunov
+    term each take one numpy operation for everything.
+    """
+
+    def __init__(self, params: WnnParams | None = None) -> None:
+        self.params = p = params or WnnParams()
+        n_nodes, size = p.nodes, N_INPUTS * p.nodes
+        self._slices = (slice(0, n_nodes), slice(n_nodes, n_nodes + size), slice(n_nodes + size, n_nodes + 2 * size))
+        rng = np.random.default_rng(p.seed)
+        theta0 = np.zeros((2, n_nodes + 2 * size))
+        m0 = rng.uniform(-p.translation_range, p.translation_range, size=(2, N_INPUTS, n_nodes))
+        m0[:, :, 0] = 0.0  # node 0 at the origin
+        theta0[:, self._slices[1]] = m0.reshape(2, size)
+        theta0[:, self._slices[2]] = p.dilation_init
+        self.theta0 = theta0
+        self.theta = theta0.copy()
+        self._grad = np.empty_like(theta0)
+        self._inv_scale = 1.0 / np.asarray(p.input_scale)
+        self._lam = np.asarray(p.learning_rate).reshape(2, 1)
+        self._inv_2lam = tuple(1.0 / (2.0 * lam) if lam > 0.0 else 0.0 for lam in p.learning_rate)
+        self._prefix = np.ones((2, N_INPUTS, n_nodes))
+        self._suffix = np.ones((2, N_INPUTS, n_nodes))
+        self._step_cached = None
+        self._bind_views()
+
+    def _bind_views(self) -> None:
+        sw, sm, sd = self._slices
+        shape = (2, N_INPUTS, self.params.nodes)
+        self.weights = self.theta[:, sw]
+        self.translations = self.theta[:, sm].reshape(shape)
+        self.dilations = self.theta[:, sd].reshape(shape)
+        self._grad_w = self._grad[:, sw]
+        self._grad_m = self._grad[:, sm].reshape(shape)
+        self._grad_d = self._grad[:, sd].reshape(shape)
+
+    @property
+    def weight0(self) -> np.ndarray:
+        return self.theta0[:, self._slices[0]]
+
+    @property
+    def translation0(self) -> np.ndarray:
+        return self.theta0[:, self._slices[1]].reshape(2, N_INPUTS, self.params.nodes)
+
+    @property
+    def dilation0(self) -> np.ndarray:
+        return self.theta0[:, self._slices[2]].reshape(2, N_INPUTS, self.params.nodes)
+
+    def reset(self) -> None:
+        """Weights back to their initial values (drawn from the seed)."""
+        self.theta[:] = self.theta0
+
+    # --- forward pass and gradients -------------------------------------------------
+    def evaluate(self, inputs) -> WnnEvaluation:
+        """g_hat for raw inputs (S1, S2, v, w); returns the pass for :meth:`adapt`."""
+        x = np.asarray(inputs, dtype=float) * self._inv_scale
+        z = (x[:, None] - self.translations) / self.dilations
+        z2 = z * z
+        gauss = np.exp(-0.5 * z2)
+        psi = (1.0 - z2) * gauss
+        phi = psi.prod(axis=1)
+        g1, g2 = (self.weights * phi).sum(axis=1).tolist()
+        return WnnEvaluation((g1, g2), z, z2, gauss, psi, phi)
+
+    def _activation_slope(self, ev: WnnEvaluation) -> np.ndarray:
+        """dPhi_j/dz_ij / d_ij; then dPhi/dm = -slope and dPhi/dd = -slope z."""
+        # Product over the other inputs i' != i, without dividing by psi (which can be 0):
+        # exclusive prefix and suffix products; their borders stay 1.
+        before, after = self._prefix, self._suffix
+        np.cumprod(ev.psi[:, :-1], axis=1, out=before[:, 1:])
+        np.cumprod(ev.psi[:, :0:-1], axis=1, out=after[:, -2::-1])
+        slope = ev.z2 - 3.0
+        slope *= ev.z
+        slope *= ev.gauss   # psi'(z) = z (z^2 - 3) exp(-z^2/2)
+        slope *= before
+        slope *= after
+        slope /= self.dilations
+        return slope
+
+    def activation_gradients(self, ev: WnnEvaluation) -> tuple[np.ndarray, np.ndarray]:
+        """dPhi_j/dm_ij and dPhi_j/dd_ij, each (2, n, N), at the pass ``ev``."""
+        slope = self._activation_slope(ev)
+        return -slope, -slope * ev.z
+
+    # --- adaptation -----------------------------------------------------------------
+    def adapt(self, ev: WnnEvaluation, error: tuple[float, float], h: float) -> None:
+        """One explicit Euler step of length h [s] of the adaptation laws for error e = (e1, e2).
+
+        theta += h lambda (grad e - sigma (theta - theta0)), evaluated as
+        theta = (1 - h lambda sigma) theta + h lambda e grad + h lambda sigma theta0
+        with the gradient of g_hat_k taken before anything moves.
+        """
+        if h != self._step_cached:
+            self._cache_step(h)
+        slope = self._activation_slope(ev)
+        lam_e = self._h_lam * np.array(error, dtype=float).reshape(2, 1)
+        np.multiply(ev.phi, lam_e, out=self._grad_w)
+        np.multiply(slope, ((-lam_e) * self.weights)[:, None, :], out=self._grad_m)
+        np.multiply(self._grad_m, ev.z, out=self._grad_d)
+        self.theta *= self._decay
+        self.theta += self._grad
+        self.theta += self._pull
+        np.maximum(self.dilations, self.params.dilation_min, out=self.dilations)
+
+    def _cache_step(self, h: float) -> None:
+        self._step_cached = h
+        self._h_lam = h * self._lam
+        self._decay = 1.0 - self._h_lam * self.params.sigma
+        self._pull = (self._h_lam * self.params.sigma) * self.theta0
+
+    # --- diagnostics and state ------------------------------------------------------
+    def weight_norms(self) -> tuple[float, float]:
+        """Euclidean norms |W_1|, |W_2| of the output weights."""
+        w1, w2 = self.weights
+        return math.sqrt(np.dot(w1, w1)), math.sqrt(np.dot(w2, w2))
+
+    def lyapunov_weight_term(self) -> float:
+        """sum_k (|W_k - W_k0|^2 + |m_k - m_k0|^2 + |d_k - d_k0|^2) / (2 lambda_k).
+
+        The ideal weights W* are unknown, so the deviation is measured from the
+        initial values (the point sigma-modification pulls toward).  Channels
+        with lambda_k = 0 do not adapt and contribute nothing.
+        """
+        dev1, dev2 = self.theta - self.theta0
+        c1, c2 = self._inv_2lam
+        return float(np.dot(dev1, dev1) * c1 + np.dot(dev2, dev2) * c2)
+
+    def all_finite(self) -> bool:
+        """True when no weight is NaN or infinite."""
+        return bool(np.isfinite(self.theta).all())
+
+    def get_state(self) -> list:
+        """JSON-able copy of every adapted quantity (for FMU get/set state)."""
+        return self.theta.tolist()
+
+    def set_state(self, state: list) -> None:
+        """Restore a state produced by :meth:`get_state` of a network of the same size."""
+        value = np.array(state, dtype=float)
+        if value.shape != self.theta.shape:
+            raise ValueError(f"WNN state has shape {value.shape}, expected {self.theta.shape}")
+        self.theta[:] = value

@@ -1,0 +1,1 @@
+"""The co-simulation master: scenarios, algorithms, result sinks, analysis and the CLI."""
