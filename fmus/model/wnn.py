@@ -127,6 +127,8 @@ class WaveletNetwork:
         self._prefix = np.ones((2, N_INPUTS, n_nodes))
         self._suffix = np.ones((2, N_INPUTS, n_nodes))
         self._step_cached = None
+        shape = (2, N_INPUTS, n_nodes)
+        self._pass = (np.empty(shape), np.empty(shape), np.empty(shape), np.empty(shape), np.empty((2, n_nodes)))
         self._bind_views()
 
     def _bind_views(self) -> None:
@@ -157,15 +159,23 @@ class WaveletNetwork:
 
     # --- forward pass and gradients -------------------------------------------------
     def evaluate(self, inputs) -> WnnEvaluation:
-        """g_hat for raw inputs (S1, S2, v, w); returns the pass for :meth:`adapt`."""
-        x = np.asarray(inputs, dtype=float) * self._inv_scale
-        z = (x[:, None] - self.translations) / self.dilations
-        z2 = z * z
-        gauss = np.exp(-0.5 * z2)
-        psi = (1.0 - z2) * gauss
-        phi = psi.prod(axis=1)
-        g1, g2 = (self.weights * phi).sum(axis=1).tolist()
-        return WnnEvaluation((g1, g2), z, z2, gauss, psi, phi)
+        """g_hat for raw inputs (S1, S2, v, w); returns the pass for :meth:`adapt`.
+
+        The pass lives in buffers owned by the network (no allocation on the
+        hot path): it stays valid until the next call of ``evaluate``.
+        """
+        z, z2, gauss, psi, phi = self._pass
+        x = np.multiply(inputs, self._inv_scale)
+        np.subtract(x[:, None], self.translations, out=z)
+        z /= self.dilations
+        np.multiply(z, z, out=z2)
+        np.multiply(z2, -0.5, out=gauss)
+        np.exp(gauss, out=gauss)
+        np.subtract(1.0, z2, out=psi)
+        psi *= gauss
+        np.prod(psi, axis=1, out=phi)
+        w1, w2 = self.weights
+        return WnnEvaluation((float(np.dot(w1, phi[0])), float(np.dot(w2, phi[1]))), z, z2, gauss, psi, phi)
 
     def _activation_slope(self, ev: WnnEvaluation) -> np.ndarray:
         """dPhi_j/dz_ij / d_ij; then dPhi/dm = -slope and dPhi/dd = -slope z."""

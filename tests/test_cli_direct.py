@@ -1,0 +1,33 @@
+"""``asmc-cosim direct``: the paper's experiment from the command line."""
+import json
+import subprocess
+import sys
+
+from orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, main
+
+
+def test_direct_run_writes_metrics(tmp_path, capsys):
+    code = main(["direct", "--disturbance", "constant", "--variant", "smc", "--variant", "asmc",
+                 "--stop", "2", "--out", str(tmp_path)])
+    assert code == EXIT_OK
+    table = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(table["constant"]) == {"smc", "asmc"}
+    assert table["constant"]["smc"]["steady_window_end_s"] == 2.0
+    assert "rms_position_error_steady_m" in capsys.readouterr().out
+
+
+def test_bad_horizon_exits_2_with_a_message(capsys):
+    assert main(["direct", "--stop", "1", "--step", "0.3"]) == EXIT_BAD_INPUT
+    assert "whole number of steps" in capsys.readouterr().err
+
+
+def test_bad_option_exits_2(capsys):
+    assert main(["direct", "--step", "-1"]) == EXIT_BAD_INPUT
+    assert "must be > 0" in capsys.readouterr().err
+
+
+def test_console_script_runs_as_a_module():
+    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "direct", "--variant", "smc",
+                           "--disturbance", "sinusoidal", "--stop", "1"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "sinusoidal" in proc.stdout
