@@ -52,13 +52,14 @@ class ControllerParams:
     """
 
     algorithm: str = "asmc"
-    k0: float = 1.1
-    k1: float = 2.0
-    k2: float = 2.0
-    k3: float = 0.002
-    eps_e: float = 0.05
-    eps_t: float = 0.05
-    rho_min: float = 1e-3
+    # Defaults come from the parts, so that each default has one source.
+    k0: float = SurfaceParams.k0
+    k1: float = SurfaceParams.k1
+    k2: float = SurfaceParams.k2
+    k3: float = SurfaceParams.k3
+    eps_e: float = SurfaceParams.eps_e
+    eps_t: float = SurfaceParams.eps_t
+    rho_min: float = SurfaceParams.rho_min
     q1: float = 1.0
     q2: float = 1.0
     p1: float = 2.5
@@ -68,20 +69,20 @@ class ControllerParams:
     a22_min: float = 0.2
     m0: float = 8.0
     I0: float = 5.0
-    r0: float = 0.05
-    R0: float = 0.25
-    d0: float = 0.0
-    nodes: int = 16
-    seed: int = 0
-    lambda1: float = 1.0
-    lambda2: float = 1.0
-    sigma: float = 0.1
-    s_scale: float = 2.0
-    v_scale: float = 5.0
-    w_scale: float = 1.0
-    dilation_init: float = 2.0
-    dilation_min: float = 0.2
-    translation_range: float = 1.0
+    r0: float = RobotParams.r
+    R0: float = RobotParams.R
+    d0: float = RobotParams.d
+    nodes: int = WnnParams.nodes
+    seed: int = WnnParams.seed
+    lambda1: float = WnnParams.learning_rate[0]
+    lambda2: float = WnnParams.learning_rate[1]
+    sigma: float = WnnParams.sigma
+    s_scale: float = WnnParams.input_scale[0]
+    v_scale: float = WnnParams.input_scale[2]
+    w_scale: float = WnnParams.input_scale[3]
+    dilation_init: float = WnnParams.dilation_init
+    dilation_min: float = WnnParams.dilation_min
+    translation_range: float = WnnParams.translation_range
 
     def __post_init__(self) -> None:
         _checks.choice("algorithm", self.algorithm, ALGORITHMS)
