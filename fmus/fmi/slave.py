@@ -1,0 +1,345 @@
+"""The guarded FMI 2.0 co-simulation slave base shared by every FMU.
+
+pythonfmu enforces none of the FMI state machine, accepts NaN inputs and turns
+any Python exception into fmi2Fatal.  This base holds the state machine, the
+argument checks and the input guards, so that model adapters never touch the
+FMI API: an adapter declares its variables (``VARIABLES``) and implements four
+hooks (``build_model``, ``compute_outputs``, ``model_step`` and, when it has
+internal state, ``model_get_state`` / ``model_set_state``).
+
+Status policy.  From Python, pythonfmu can return only fmi2OK, fmi2Discard
+(``do_step`` returning False) and fmi2Fatal (an exception); it has no path to
+fmi2Error.  So:
+
+- doStep that cannot be taken (wrong state, bad h, discontinuous time, past
+  stopTime, invalid inputs, a non-finite result, an exception in the model)
+  returns fmi2Discard and changes nothing (state rolled back);
+- any other refused call (a call the state machine forbids, setting a fixed
+  parameter after initialisation, a constant, an output or an unknown value
+  reference, a NaN or out-of-range value) has no effect, logs a message with
+  status fmi2Error naming the call, the variable and the state, and -- except
+  for an invalid input value, which only blocks doStep until a valid value is
+  set -- puts the instance in the Error state, where every doStep returns
+  fmi2Discard until fmi2Reset;
+- fmi2Fatal only where returning would publish a wrong value: a getter that
+  cannot produce a finite output.
+
+The full table is in docs/fmi.md.
+"""
+from __future__ import annotations
+
+import math
+import traceback
+from typing import Any, ClassVar, Optional, Sequence
+
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
+from pythonfmu.variables import Boolean, Integer, Real, String
+
+from .variables import Variable
+
+INSTANTIATED = "Instantiated"
+INITIALIZATION_MODE = "InitializationMode"
+STEP_COMPLETE = "StepComplete"
+TERMINATED = "Terminated"
+ERROR = "Error"
+
+_PYTHONFMU_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+_CASTS = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
+TIME_TOLERANCE = 1e-12  # relative, for the continuity of communication points
+
+
+class GuardedSlave(Fmi2Slave):
+    """FMI 2.0 co-simulation slave with the state machine and guards; subclass per FMU."""
+
+    #: The FMU's variables, in value-reference order.
+    VARIABLES: ClassVar[Sequence[Variable]] = ()
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        variables = type(self).VARIABLES
+        self._spec = tuple(variables)
+        self.vr = {v.name: i for i, v in enumerate(variables)}
+        # Outputs hold a typed placeholder until the model can compute them.
+        self._values: list = [v.start if v.start is not None else _CASTS[v.type]() for v in variables]
+        self._types = tuple(v.type for v in variables)
+        self._output_vrs = tuple(i for i, v in enumerate(variables) if v.causality == "output")
+        self._invalid_inputs: dict[int, float] = {}
+        self._state = INSTANTIATED
+        self._setup_done = False
+        self._start_time = 0.0
+        self._stop_time: Optional[float] = None
+        self._time = 0.0
+        self._outputs_stale = True
+        self._model_built = False
+        for i, v in enumerate(variables):
+            self._register(i, v)
+
+    # --- registration ---------------------------------------------------------------
+    def _register(self, vr: int, v: Variable) -> None:
+        var_class = _PYTHONFMU_TYPES[v.type]
+        kwargs = dict(causality=Fmi2Causality[v.causality], variability=Fmi2Variability[v.variability],
+                      description=v.description or None,
+                      getter=lambda: self._values[vr], setter=lambda value: None)
+        if v.causality != "output":
+            kwargs["start"] = v.start
+        self.register_variable(var_class(v.name, **kwargs))
+
+    # --- hooks for the model adapters -------------------------------------------------
+    def build_model(self) -> None:
+        """Create the model objects from the parameter values (``self.value(name)``)."""
+
+    def compute_outputs(self) -> Sequence[Any]:
+        """Current outputs, in the order of the output variables of ``VARIABLES``."""
+        return ()
+
+    def model_step(self, t: float, h: float) -> Optional[str]:
+        """Advance the model from t to t + h [s]; return the name of a non-finite quantity, or None."""
+        return None
+
+    def model_get_state(self) -> Any:
+        """JSON-able internal state beyond the registered variables (None if there is none)."""
+        return None
+
+    def model_set_state(self, state: Any) -> None:
+        """Restore what :meth:`model_get_state` returned."""
+
+    def model_snapshot(self) -> Any:
+        """A cheap copy of the internal state for rolling back a failed doStep (default: the JSON state)."""
+        return self.model_get_state()
+
+    def model_restore(self, snapshot: Any) -> None:
+        """Restore a :meth:`model_snapshot`."""
+        self.model_set_state(snapshot)
+
+    def tunable_changed(self, name: str) -> None:
+        """A tunable parameter changed after initialisation; update the model."""
+
+    # --- helpers for adapters ---------------------------------------------------------
+    def value(self, name: str) -> Any:
+        """Current value of a variable by name."""
+        return self._values[self.vr[name]]
+
+    @property
+    def state_name(self) -> str:
+        return self._state
+
+    # --- logging ----------------------------------------------------------------------
+    def _error(self, message: str) -> None:
+        self.log(f"[{self.instance_name}] {message}", Fmi2Status.error)
+
+    def _refuse(self, call: str, message: str, latch: bool = True) -> None:
+        self._error(f"{call} refused in state {self._state}: {message}")
+        if latch:
+            self._state = ERROR
+
+    # --- FMI state machine ------------------------------------------------------------
+    def setup_experiment(self, start_time: float, stop_time: Optional[float] = None,
+                         tolerance: Optional[float] = None) -> None:
+        if self._state != INSTANTIATED or self._setup_done:
+            what = "it was already called" if self._setup_done else "it is allowed only after instantiation"
+            return self._refuse("fmi2SetupExperiment", what)
+        if not math.isfinite(start_time):
+            return self._refuse("fmi2SetupExperiment", f"startTime {start_time!r} is not finite")
+        if stop_time is not None and not (math.isfinite(stop_time) and stop_time >= start_time):
+            return self._refuse("fmi2SetupExperiment", f"stopTime {stop_time!r} is not a finite time >= startTime")
+        self._setup_done = True
+        self._start_time = float(start_time)
+        self._stop_time = None if stop_time is None else float(stop_time)
+        self._time = self._start_time
+
+    def enter_initialization_mode(self) -> None:
+        if self._state != INSTANTIATED:
+            return self._refuse("fmi2EnterInitializationMode", "it is allowed only after instantiation")
+        self._state = INITIALIZATION_MODE
+
+    def exit_initialization_mode(self) -> None:
+        if self._state != INITIALIZATION_MODE:
+            return self._refuse("fmi2ExitInitializationMode", "it is allowed only in InitializationMode")
+        try:
+            self.build_model()
+            self._model_built = True
+        except ValueError as err:  # a bad parameter value: the model names it
+            return self._refuse("fmi2ExitInitializationMode", f"invalid parameters: {err}")
+        except Exception:
+            return self._refuse("fmi2ExitInitializationMode", "exception in the model:\n" + traceback.format_exc())
+        self._time = self._start_time
+        self._outputs_stale = True
+        self._state = STEP_COMPLETE
+
+    def terminate(self) -> None:
+        if self._state != STEP_COMPLETE:
+            return self._refuse("fmi2Terminate", "it is allowed only in StepComplete")
+        self._state = TERMINATED
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        call = f"fmi2DoStep(currentCommunicationPoint={current_time!r}, communicationStepSize={step_size!r})"
+        if self._state != STEP_COMPLETE:
+            if self._state != ERROR:
+                self._refuse(call, "it is allowed only in StepComplete")
+            else:
+                self._error(f"{call} refused: the instance is in the Error state (fmi2Reset clears it)")
+            return False
+        if not (math.isfinite(step_size) and step_size > 0.0):
+            self._refuse(call, "communicationStepSize must be finite and > 0", latch=False)
+            return False
+        expected = self._time
+        if not (math.isfinite(current_time)
+                and abs(current_time - expected) <= TIME_TOLERANCE * max(1.0, abs(expected))):
+            self._refuse(call, f"currentCommunicationPoint must continue the previous step: expected "
+                               f"{expected!r}, got {current_time!r}", latch=False)
+            return False
+        end = current_time + step_size
+        stop = self._stop_time
+        if stop is not None and end > stop + TIME_TOLERANCE * max(1.0, abs(stop)):
+            self._refuse(call, f"the step would end at {end!r}, past stopTime {stop!r}", latch=False)
+            return False
+        if self._invalid_inputs:
+            bad = ", ".join(f"{self._spec[vr].name} = {value!r}" for vr, value in self._invalid_inputs.items())
+            self._refuse(call, f"invalid input values were refused and not replaced: {bad}", latch=False)
+            return False
+        saved = self.model_snapshot()
+        try:
+            bad_quantity = self.model_step(current_time, step_size)
+        except Exception:
+            self.model_restore(saved)
+            self._refuse(call, "exception in the model (state rolled back):\n" + traceback.format_exc())
+            return False
+        if bad_quantity is not None:
+            self.model_restore(saved)
+            self._refuse(call, f"the step produced a non-finite {bad_quantity} at t = {end!r}; "
+                               "state rolled back to the start of the step", latch=False)
+            return False
+        self._time = end
+        self._outputs_stale = True
+        return True
+
+    # --- outputs ----------------------------------------------------------------------
+    def _refresh_outputs(self) -> None:
+        if not self._model_built:
+            if self._state != INITIALIZATION_MODE:
+                return  # before initialisation the placeholders stand
+            try:  # initial="calculated" outputs from the parameters set so far
+                self.build_model()
+            except ValueError:
+                return
+            values = self.compute_outputs()
+            self._outputs_stale = True  # exitInitializationMode rebuilds with the final parameters
+        else:
+            values = self.compute_outputs()
+        for vr, value in zip(self._output_vrs, values):
+            if self._types[vr] == "Real" and not math.isfinite(value):
+                message = (f"output {self._spec[vr].name!r} is not finite ({value!r}) at t = {self._time!r}; "
+                           "it is never published")
+                self._error(message)
+                self._state = ERROR
+                raise ArithmeticError(message)  # -> fmi2Fatal: no honest value to return
+            self._values[vr] = value
+        if self._model_built:
+            self._outputs_stale = False
+
+    # --- get --------------------------------------------------------------------------
+    def _get(self, vrs: Sequence[int], type_name: str, call: str) -> list:
+        for vr in vrs:
+            if not (0 <= vr < len(self._spec)) or self._types[vr] != type_name:
+                message = f"{call}: value reference {vr} is not a {type_name} variable of this FMU"
+                self._error(message)
+                raise LookupError(message)  # -> fmi2Fatal: there is no value to return
+        if self._outputs_stale:
+            self._refresh_outputs()
+        values = self._values
+        return [values[vr] for vr in vrs]
+
+    def get_real(self, vrs: Sequence[int]) -> list:
+        return self._get(vrs, "Real", "fmi2GetReal")
+
+    def get_integer(self, vrs: Sequence[int]) -> list:
+        return self._get(vrs, "Integer", "fmi2GetInteger")
+
+    def get_boolean(self, vrs: Sequence[int]) -> list:
+        return self._get(vrs, "Boolean", "fmi2GetBoolean")
+
+    def get_string(self, vrs: Sequence[int]) -> list:
+        return self._get(vrs, "String", "fmi2GetString")
+
+    # --- set --------------------------------------------------------------------------
+    def _set(self, vrs: Sequence[int], values: Sequence[Any], type_name: str, call: str) -> None:
+        tunable_changes = []
+        for vr, value in zip(vrs, values):
+            if not (0 <= vr < len(self._spec)) or self._types[vr] != type_name:
+                self._refuse(call, f"value reference {vr} is not a {type_name} variable of this FMU")
+                continue
+            spec = self._spec[vr]
+            where = f"{spec.name!r} (value reference {vr})"
+            if spec.causality == "output":
+                self._refuse(call, f"{where} is an output and cannot be set")
+                continue
+            if self._state == ERROR or self._state == TERMINATED:
+                self._refuse(call, f"{where}: no variable can be set in this state")
+                continue
+            if self._state == STEP_COMPLETE and spec.causality == "parameter" and spec.variability != "tunable":
+                self._refuse(call, f"{where} is a fixed parameter; it can be set only before "
+                                   "fmi2ExitInitializationMode (value unchanged)")
+                continue
+            value = _CASTS[type_name](value)
+            problem = _range_problem(spec, value)
+            if problem:
+                if spec.causality == "input":
+                    self._invalid_inputs[vr] = value
+                    self._refuse(call, f"{where} = {value!r} {problem}; input unchanged, doStep is refused "
+                                       "until a valid value is set", latch=False)
+                else:
+                    self._refuse(call, f"{where} = {value!r} {problem} (value unchanged)")
+                continue
+            self._invalid_inputs.pop(vr, None)
+            self._values[vr] = value
+            self._outputs_stale = True
+            if self._state == STEP_COMPLETE and spec.causality == "parameter":
+                tunable_changes.append(spec.name)
+        for name in tunable_changes:
+            try:
+                self.tunable_changed(name)
+            except ValueError as err:
+                self._refuse(call, f"tunable parameter {name!r}: {err}")
+
+    def set_real(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        self._set(vrs, values, "Real", "fmi2SetReal")
+
+    def set_integer(self, vrs: Sequence[int], values: Sequence[int]) -> None:
+        self._set(vrs, values, "Integer", "fmi2SetInteger")
+
+    def set_boolean(self, vrs: Sequence[int], values: Sequence[bool]) -> None:
+        self._set(vrs, values, "Boolean", "fmi2SetBoolean")
+
+    def set_string(self, vrs: Sequence[int], values: Sequence[str]) -> None:
+        self._set(vrs, values, "String", "fmi2SetString")
+
+    # --- FMU state (rollback) ---------------------------------------------------------
+    def _get_fmu_state(self) -> dict:
+        return {"values": list(self._values), "model": self.model_get_state() if self._model_built else None,
+                "machine": [self._state, self._setup_done, self._start_time, self._stop_time, self._time,
+                            [[vr, v] for vr, v in self._invalid_inputs.items()]]}
+
+    def _set_fmu_state(self, state: dict) -> None:
+        self._values = list(state["values"])
+        (self._state, self._setup_done, self._start_time, self._stop_time, self._time,
+         invalid) = state["machine"]
+        self._invalid_inputs = {int(vr): v for vr, v in invalid}
+        self._model_built = state["model"] is not None
+        if self._model_built:
+            self.build_model()
+            self.model_set_state(state["model"])
+        self._outputs_stale = True
+
+
+def _range_problem(spec: Variable, value: Any) -> str:
+    """Why a value is not acceptable for a variable, or '' if it is."""
+    if spec.type != "Real":
+        return ""
+    if not math.isfinite(value):
+        return "is not finite"
+    if spec.min is not None and value < spec.min:
+        return f"is below the declared min {spec.min!r}"
+    if spec.max is not None and value > spec.max:
+        return f"is above the declared max {spec.max!r}"
+    return ""

@@ -1,0 +1,88 @@
+"""Declarative variable tables: one :class:`Variable` per FMU variable.
+
+An FMU adapter lists its variables once; the slave base registers them with
+pythonfmu (value references follow the table order) and the build step writes
+units, ranges and dependencies from the same table into the modelDescription.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Union
+
+Value = Union[float, int, bool, str]
+
+CAUSALITIES = ("parameter", "input", "output")
+VARIABILITIES = ("fixed", "tunable", "continuous", "discrete")
+TYPES = ("Real", "Integer", "Boolean", "String")
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One FMU variable.
+
+    Attributes:
+        name: FMI name.
+        causality: "parameter", "input" or "output".
+        variability: "fixed" or "tunable" (parameters), "continuous" or
+            "discrete" (inputs and outputs).
+        type: "Real", "Integer", "Boolean" or "String".
+        start: start value (parameters and inputs).
+        unit: unit name as declared in the modelDescription's UnitDefinitions.
+        min, max: declared range; inputs and parameters outside it are refused.
+        description: one line for tools and the README.
+        feedthrough: outputs only; True when the output depends directly on
+            the inputs (recomputed on every getReal after a setReal).
+    """
+
+    name: str
+    causality: str
+    variability: str
+    type: str = "Real"
+    start: Optional[Value] = None
+    unit: Optional[str] = None
+    min: Optional[float] = None
+    max: Optional[float] = None
+    description: str = ""
+    feedthrough: bool = False
+
+    def __post_init__(self) -> None:
+        if self.causality not in CAUSALITIES:
+            raise ValueError(f"variable {self.name!r}: causality {self.causality!r} not in {CAUSALITIES}")
+        if self.variability not in VARIABILITIES:
+            raise ValueError(f"variable {self.name!r}: variability {self.variability!r} not in {VARIABILITIES}")
+        if self.type not in TYPES:
+            raise ValueError(f"variable {self.name!r}: type {self.type!r} not in {TYPES}")
+        if self.causality != "output" and self.start is None:
+            raise ValueError(f"variable {self.name!r}: a {self.causality} needs a start value")
+
+
+def parameter(name: str, start: Value, unit: Optional[str] = None, description: str = "", *,
+              min: Optional[float] = None, max: Optional[float] = None, tunable: bool = False) -> Variable:
+    """A parameter; its type follows the start value (float, int, bool, str)."""
+    return Variable(name, "parameter", "tunable" if tunable else "fixed", _type_of(start), start, unit,
+                    min, max, description)
+
+
+def real_input(name: str, start: float, unit: Optional[str] = None, description: str = "", *,
+               min: Optional[float] = None, max: Optional[float] = None) -> Variable:
+    """A continuous Real input."""
+    return Variable(name, "input", "continuous", "Real", float(start), unit, min, max, description)
+
+
+def output(name: str, unit: Optional[str] = None, description: str = "", *, feedthrough: bool = False,
+           type: str = "Real") -> Variable:
+    """An output; ``feedthrough=True`` when it depends directly on the inputs."""
+    return Variable(name, "output", "continuous" if type == "Real" else "discrete", type, None, unit,
+                    None, None, description, feedthrough)
+
+
+def _type_of(value: Value) -> str:
+    if isinstance(value, bool):
+        return "Boolean"
+    if isinstance(value, int):
+        return "Integer"
+    if isinstance(value, float):
+        return "Real"
+    if isinstance(value, str):
+        return "String"
+    raise TypeError(f"unsupported start value {value!r}")
