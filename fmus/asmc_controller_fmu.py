@@ -20,7 +20,10 @@ TUNABLE = ("q1", "q2", "p1", "p2")
 
 _UNITS = {"k1": "1/s", "k2": "1/s", "k3": "1/s", "q1": "1/s", "q2": "1/s", "p1": "m/s2", "p2": "rad/s2",
           "eps_e": None, "eps_t": "rad/s", "rho_min": "m", "m0": "kg", "I0": "kg.m2", "r0": "m", "R0": "m",
-          "d0": "m", "s_scale": None, "v_scale": "m/s", "w_scale": "rad/s"}
+          "d0": "m", "v_scale": "m/s", "w_scale": "rad/s", "k0": "1", "a22_min": "1",
+          "dilation_init": "1", "dilation_min": "1", "translation_range": "1"}
+#: Parameters and outputs whose unit differs between the two channels (or is a mix): no unit declared.
+MIXED_UNITS = ("phi_b", "eps_e", "s_scale", "lambda1", "lambda2", "sigma", "V")
 _DESCRIPTIONS = {
     "algorithm": "'asmc' (adaptive, with the wavelet networks) or 'smc' (the baseline)",
     "k0": "coupling gain of |s_theta| in the surface (> 1)", "k1": "rho error gain", "k2": "phi error gain",
@@ -77,12 +80,12 @@ class AsmcControllerSlave(GuardedSlave):
         output("rho_e", "m", "polar error rho_c - rho_r", feedthrough=True),
         output("phi_e", "rad", "polar error phi_c - phi_r (wrapped)", feedthrough=True),
         output("theta_e", "rad", "heading error (wrapped)", feedthrough=True),
-        output("A22", None, "A22 entry of Sdot = A zdot + Phi0", feedthrough=True),
+        output("A22", "1", "A22 entry of Sdot = A zdot + Phi0", feedthrough=True),
         output("g_hat1", "m/s2", "WNN estimate of the uncertainty, channel 1", feedthrough=True),
         output("g_hat2", "rad/s2", "WNN estimate of the uncertainty, channel 2", feedthrough=True),
         output("V", None, "Lyapunov function value S.S/2 + weight term", feedthrough=True),
-        output("W_norm1", None, "norm of the output weights, channel 1"),
-        output("W_norm2", None, "norm of the output weights, channel 2"),
+        output("W_norm1", "m/s2", "norm of the output weights, channel 1"),
+        output("W_norm2", "rad/s2", "norm of the output weights, channel 2"),
         output("guard_count", None, "samples at which the |A22| guard acted", type="Integer"),
         *_parameters(),
     )
@@ -90,7 +93,9 @@ class AsmcControllerSlave(GuardedSlave):
     def build_model(self) -> None:
         names = [f.name for f in dataclasses.fields(ControllerParams)]
         self.controller = TrackingController(ControllerParams(**{n: self.value(n) for n in names}))
-        self._input_vrs = tuple(self.vr[n] for n in INPUTS)
+        first = self.vr[INPUTS[0]]
+        assert [self.vr[n] for n in INPUTS] == list(range(first, first + len(INPUTS)))  # read by one slice
+        self._inputs = slice(first, first + len(INPUTS))
         self._last = None
 
     def tunable_changed(self, name: str) -> None:
@@ -98,8 +103,7 @@ class AsmcControllerSlave(GuardedSlave):
         ctrl.params = dataclasses.replace(ctrl.params, **{name: self.value(name)})
 
     def _control(self):
-        values = self._values
-        out = self.controller.compute(*[values[vr] for vr in self._input_vrs])
+        out = self.controller.compute(*self._values[self._inputs])
         self._last = out
         return out
 
@@ -114,10 +118,8 @@ class AsmcControllerSlave(GuardedSlave):
     def model_step(self, t: float, h: float):
         # Outputs (and the WNN pass) must belong to the current inputs.
         out = self._last if not self._outputs_stale and self._last is not None else self._control()
-        ctrl = self.controller
-        ctrl.advance(out, h)
-        if ctrl.network is not None and not ctrl.network.all_finite():
-            return "WNN weight"
+        if not self.controller.advance(out, h):
+            return "WNN weight update"  # refused before anything changed
         return None
 
     def model_get_state(self):
@@ -135,12 +137,7 @@ class AsmcControllerSlave(GuardedSlave):
         self._last = None
 
     def model_snapshot(self):
-        ctrl = self.controller
-        return (ctrl.guard_count, ctrl.network.theta.copy() if ctrl.network is not None else None)
+        return None  # advance() changes nothing when it fails, so there is nothing to roll back
 
     def model_restore(self, snapshot) -> None:
-        ctrl = self.controller
-        ctrl.guard_count, theta = snapshot
-        if theta is not None:
-            ctrl.network.theta[:] = theta
         self._last = None

@@ -44,6 +44,14 @@ def _cmd_direct(args: argparse.Namespace) -> int:
     return status
 
 
+def _cmd_build(args: argparse.Namespace) -> int:
+    """Build the FMUs into a folder."""
+    from fmus.build import FMUS, build_all
+    for name, path in build_all(Path(args.out), args.names or FMUS).items():
+        print(f"{name}: {path}")
+    return EXIT_OK
+
+
 def _print_table(table: dict) -> None:
     header = f"{'disturbance':<12} {'variant':<13}" + "".join(f" {m:>24}" for m in TABLE_METRICS)
     print(header)
@@ -71,6 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     direct.add_argument("--step", type=_positive_float, default=STEP, help="sampling step [s] (default 0.001)")
     direct.add_argument("--out", help="folder for metrics.json")
     direct.set_defaults(func=_cmd_direct)
+    build = sub.add_parser("build", help="build the RobotPlant, AsmcController and ReferenceTrajectory FMUs")
+    build.add_argument("--out", required=True, help="folder for the .fmu files")
+    build.add_argument("names", nargs="*", help="FMUs to build (default: all three)")
+    build.set_defaults(func=_cmd_build)
     return parser
 
 

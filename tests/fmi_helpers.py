@@ -20,6 +20,7 @@ class LoggedSlave:
                  guid: str | None = None, logging_on: bool = True) -> None:
         import fmpy
         self.md = read_model_description(str(fmu_path))
+        self._owns_unzip_dir = unzip_dir is None
         self.unzip_dir = unzip_dir or extract(str(fmu_path))
         self.messages: list[tuple[int, str]] = []
 
@@ -56,7 +57,7 @@ class LoggedSlave:
             kind = self.variables[name].type
             setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
                       "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}[kind]
-            setter([self.vr[name]], [value.encode() if kind == "String" else value])
+            setter([self.vr[name]], [value])
 
     def get(self, *names) -> list:
         return self.fmu.getReal([self.vr[n] for n in names])
@@ -69,3 +70,6 @@ class LoggedSlave:
             self.fmu.freeInstance()
         except Exception:
             pass
+        if self._owns_unzip_dir:
+            import shutil
+            shutil.rmtree(self.unzip_dir, ignore_errors=True)

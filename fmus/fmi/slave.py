@@ -47,6 +47,8 @@ ERROR = "Error"
 _PYTHONFMU_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 _CASTS = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
 TIME_TOLERANCE = 1e-12  # relative, for the continuity of communication points
+_HIGHEST = 1.7976931348623157e308  # largest finite float
+_LOWEST = -_HIGHEST
 
 
 class GuardedSlave(Fmi2Slave):
@@ -64,6 +66,17 @@ class GuardedSlave(Fmi2Slave):
         self._values: list = [v.start if v.start is not None else _CASTS[v.type]() for v in variables]
         self._types = tuple(v.type for v in variables)
         self._output_vrs = tuple(i for i, v in enumerate(variables) if v.causality == "output")
+        outs = self._output_vrs
+        # Outputs are stored by one slice assignment when their value references are contiguous.
+        self._output_slice = (slice(outs[0], outs[-1] + 1) if outs and list(outs) == list(range(outs[0], outs[-1] + 1))
+                              else None)
+        self._numeric_outputs = all(variables[i].type != "String" for i in self._output_vrs)
+        self._vrs_of_type = {t: frozenset(i for i, v in enumerate(variables) if v.type == t) for t in _CASTS}
+        # Fast path of fmi2SetReal for inputs: (lowest, highest) accepted value; NaN and +-inf
+        # fail the chained comparison and fall back to the fully guarded path.
+        self._real_input_bounds = {
+            i: (_LOWEST if v.min is None else v.min, _HIGHEST if v.max is None else v.max)
+            for i, v in enumerate(variables) if v.causality == "input" and v.type == "Real"}
         self._invalid_inputs: dict[int, float] = {}
         self._state = INSTANTIATED
         self._setup_done = False
@@ -173,46 +186,46 @@ class GuardedSlave(Fmi2Slave):
         self._state = TERMINATED
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        call = f"fmi2DoStep(currentCommunicationPoint={current_time!r}, communicationStepSize={step_size!r})"
+        # Hot path: every check is a comparison; messages are formatted only on failure.
         if self._state != STEP_COMPLETE:
-            if self._state != ERROR:
-                self._refuse(call, "it is allowed only in StepComplete")
-            else:
-                self._error(f"{call} refused: the instance is in the Error state (fmi2Reset clears it)")
-            return False
-        if not (math.isfinite(step_size) and step_size > 0.0):
-            self._refuse(call, "communicationStepSize must be finite and > 0", latch=False)
-            return False
+            return self._step_refused(current_time, step_size, "it is allowed only in StepComplete",
+                                      latch=self._state != ERROR)
+        if not 0.0 < step_size < math.inf:
+            return self._step_refused(current_time, step_size, "communicationStepSize must be finite and > 0")
         expected = self._time
-        if not (math.isfinite(current_time)
-                and abs(current_time - expected) <= TIME_TOLERANCE * max(1.0, abs(expected))):
-            self._refuse(call, f"currentCommunicationPoint must continue the previous step: expected "
-                               f"{expected!r}, got {current_time!r}", latch=False)
-            return False
+        if not abs(current_time - expected) <= TIME_TOLERANCE * max(1.0, abs(expected)):  # NaN fails too
+            return self._step_refused(current_time, step_size, "currentCommunicationPoint must continue the "
+                                      f"previous step: expected {expected!r}, got {current_time!r}")
         end = current_time + step_size
         stop = self._stop_time
         if stop is not None and end > stop + TIME_TOLERANCE * max(1.0, abs(stop)):
-            self._refuse(call, f"the step would end at {end!r}, past stopTime {stop!r}", latch=False)
-            return False
+            return self._step_refused(current_time, step_size, f"the step would end at {end!r}, past stopTime {stop!r}")
         if self._invalid_inputs:
             bad = ", ".join(f"{self._spec[vr].name} = {value!r}" for vr, value in self._invalid_inputs.items())
-            self._refuse(call, f"invalid input values were refused and not replaced: {bad}", latch=False)
-            return False
+            return self._step_refused(current_time, step_size,
+                                      f"invalid input values were refused and not replaced: {bad}")
         saved = self.model_snapshot()
         try:
             bad_quantity = self.model_step(current_time, step_size)
         except Exception:
             self.model_restore(saved)
-            self._refuse(call, "exception in the model (state rolled back):\n" + traceback.format_exc())
-            return False
+            return self._step_refused(current_time, step_size, "exception in the model (state rolled back):\n"
+                                      + traceback.format_exc(), latch=True)
         if bad_quantity is not None:
             self.model_restore(saved)
-            self._refuse(call, f"the step produced a non-finite {bad_quantity} at t = {end!r}; "
-                               "state rolled back to the start of the step", latch=False)
-            return False
+            return self._step_refused(current_time, step_size, f"the step produced a non-finite {bad_quantity} at "
+                                      f"t = {end!r}; state rolled back to the start of the step")
         self._time = end
         self._outputs_stale = True
         return True
+
+    def _step_refused(self, current_time: float, step_size: float, why: str, latch: bool = False) -> bool:
+        call = f"fmi2DoStep(currentCommunicationPoint={current_time!r}, communicationStepSize={step_size!r})"
+        if self._state == ERROR:
+            self._error(f"{call} refused: the instance is in the Error state (fmi2Reset clears it)")
+        else:
+            self._refuse(call, why, latch=latch)
+        return False  # -> fmi2Discard
 
     # --- outputs ----------------------------------------------------------------------
     def _refresh_outputs(self) -> None:
@@ -227,24 +240,32 @@ class GuardedSlave(Fmi2Slave):
             self._outputs_stale = True  # exitInitializationMode rebuilds with the final parameters
         else:
             values = self.compute_outputs()
-        for vr, value in zip(self._output_vrs, values):
-            if self._types[vr] == "Real" and not math.isfinite(value):
-                message = (f"output {self._spec[vr].name!r} is not finite ({value!r}) at t = {self._time!r}; "
-                           "it is never published")
-                self._error(message)
-                self._state = ERROR
-                raise ArithmeticError(message)  # -> fmi2Fatal: no honest value to return
-            self._values[vr] = value
+        numeric = values if self._numeric_outputs else [
+            v for vr, v in zip(self._output_vrs, values) if self._types[vr] != "String"]
+        if not math.isfinite(sum(numeric)):
+            vr, value = next((vr, v) for vr, v in zip(self._output_vrs, values)
+                             if self._types[vr] == "Real" and not math.isfinite(v))
+            message = (f"output {self._spec[vr].name!r} is not finite ({value!r}) at t = {self._time!r}; "
+                       "it is never published")
+            self._error(message)
+            self._state = ERROR
+            raise ArithmeticError(message)  # -> fmi2Fatal: no honest value to return
+        store = self._values
+        if self._output_slice is not None:
+            store[self._output_slice] = values
+        else:
+            for vr, value in zip(self._output_vrs, values):
+                store[vr] = value
         if self._model_built:
             self._outputs_stale = False
 
     # --- get --------------------------------------------------------------------------
     def _get(self, vrs: Sequence[int], type_name: str, call: str) -> list:
-        for vr in vrs:
-            if not (0 <= vr < len(self._spec)) or self._types[vr] != type_name:
-                message = f"{call}: value reference {vr} is not a {type_name} variable of this FMU"
-                self._error(message)
-                raise LookupError(message)  # -> fmi2Fatal: there is no value to return
+        if not self._vrs_of_type[type_name].issuperset(vrs):
+            vr = next(vr for vr in vrs if vr not in self._vrs_of_type[type_name])
+            message = f"{call}: value reference {vr} is not a {type_name} variable of this FMU"
+            self._error(message)
+            raise LookupError(message)  # -> fmi2Fatal: there is no value to return
         if self._outputs_stale:
             self._refresh_outputs()
         values = self._values
@@ -303,6 +324,16 @@ class GuardedSlave(Fmi2Slave):
                 self._refuse(call, f"tunable parameter {name!r}: {err}")
 
     def set_real(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        if self._state == STEP_COMPLETE and not self._invalid_inputs:
+            bounds, store = self._real_input_bounds, self._values
+            for vr, value in zip(vrs, values):
+                b = bounds.get(vr)
+                if b is None or not b[0] <= value <= b[1]:
+                    break  # not a plain valid input: the guarded path decides (it re-sets all)
+                store[vr] = value
+            else:
+                self._outputs_stale = True
+                return
         self._set(vrs, values, "Real", "fmi2SetReal")
 
     def set_integer(self, vrs: Sequence[int], values: Sequence[int]) -> None:
@@ -318,14 +349,13 @@ class GuardedSlave(Fmi2Slave):
     def _get_fmu_state(self) -> dict:
         return {"values": list(self._values), "model": self.model_get_state() if self._model_built else None,
                 "machine": [self._state, self._setup_done, self._start_time, self._stop_time, self._time,
-                            [[vr, v] for vr, v in self._invalid_inputs.items()]]}
+                            [[vr, v] for vr, v in self._invalid_inputs.items()], self._model_built]}
 
     def _set_fmu_state(self, state: dict) -> None:
         self._values = list(state["values"])
         (self._state, self._setup_done, self._start_time, self._stop_time, self._time,
-         invalid) = state["machine"]
+         invalid, self._model_built) = state["machine"]
         self._invalid_inputs = {int(vr): v for vr, v in invalid}
-        self._model_built = state["model"] is not None
         if self._model_built:
             self.build_model()
             self.model_set_state(state["model"])

@@ -100,7 +100,8 @@ def simulate(plant: RobotPlant, controller: TrackingController, reference,
         rows[k] = row
         if k < n:
             plant.step(t, step, out.tau_l, out.tau_r)
-            controller.advance(out, step)
+            if not controller.advance(out, step):
+                raise SimulationDiverged(t, k, "WNN weight update", _result(t_start, step, rows[:k + 1], completed=False))
     return _result(t_start, step, rows, completed=True)
 
 

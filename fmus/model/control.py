@@ -186,12 +186,16 @@ class TrackingController:
             return (st.S1, st.A12 * st.S1 + st.A22 * st.S2)
         return (st.S1, st.S2)
 
-    def advance(self, out: ControlOutput, h: float) -> None:
-        """Commit the sample ``out`` over [t_k, t_k + h]: count the guard, adapt the weights."""
+    def advance(self, out: ControlOutput, h: float) -> bool:
+        """Commit the sample ``out`` over [t_k, t_k + h]: adapt the weights, count the guard.
+
+        Returns False, and changes nothing, when the weight update is not finite.
+        """
+        if out.wnn is not None and not self.network.adapt(out.wnn, self.wnn_error(out), h):
+            return False
         if out.guard_active:
             self.guard_count += 1
-        if out.wnn is not None:
-            self.network.adapt(out.wnn, self.wnn_error(out), h)
+        return True
 
     def lyapunov(self, out: ControlOutput) -> float:
         """V = S.S/2 + the weight term of :meth:`~.wnn.WaveletNetwork.lyapunov_weight_term`."""

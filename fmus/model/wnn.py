@@ -198,12 +198,13 @@ class WaveletNetwork:
         return -slope, -slope * ev.z
 
     # --- adaptation -----------------------------------------------------------------
-    def adapt(self, ev: WnnEvaluation, error: tuple[float, float], h: float) -> None:
+    def adapt(self, ev: WnnEvaluation, error: tuple[float, float], h: float) -> bool:
         """One explicit Euler step of length h [s] of the adaptation laws for error e = (e1, e2).
 
         theta += h lambda (grad e - sigma (theta - theta0)), evaluated as
         theta = (1 - h lambda sigma) theta + h lambda e grad + h lambda sigma theta0
-        with the gradient of g_hat_k taken before anything moves.
+        with the gradient of g_hat_k taken before anything moves.  Returns False,
+        and changes nothing, when the increment is not finite.
         """
         if h != self._step_cached:
             self._cache_step(h)
@@ -212,10 +213,13 @@ class WaveletNetwork:
         np.multiply(ev.phi, lam_e, out=self._grad_w)
         np.multiply(slope, ((-lam_e) * self.weights)[:, None, :], out=self._grad_m)
         np.multiply(self._grad_m, ev.z, out=self._grad_d)
+        if not math.isfinite(self._grad.sum()):
+            return False
         self.theta *= self._decay
         self.theta += self._grad
         self.theta += self._pull
         np.maximum(self.dilations, self.params.dilation_min, out=self.dilations)
+        return True
 
     def _cache_step(self, h: float) -> None:
         self._step_cached = h

@@ -1,0 +1,105 @@
+"""FMU build: fmpy validate, declared interface, reproducibility, bundling, cache, CLI."""
+import hashlib
+import os
+import zipfile
+
+import pytest
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
+
+from fmus.asmc_controller_fmu import MIXED_UNITS
+from fmus.build import FMUS, build_all, cached_fmu, package_name
+from orchestrator.cli import main
+
+INPUTS = {"RobotPlant": ["tau_l", "tau_r"], "ReferenceTrajectory": [],
+          "AsmcController": ["x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r", "v_r", "w_r", "vdot_r", "wdot_r"]}
+
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_fmpy_validate_finds_no_problem(fmu_paths, name):
+    assert validate_fmu(str(fmu_paths[name])) == []
+
+
+@pytest.mark.parametrize("name", list(FMUS))
+def test_interface_declares_causality_units_and_capabilities(fmu_paths, name):
+    md = read_model_description(str(fmu_paths[name]))
+    assert md.fmiVersion == "2.0" and md.coSimulation.modelIdentifier == name
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+    assert inputs == INPUTS[name]
+    for v in md.modelVariables:
+        if v.type == "Real" and not (name == "AsmcController" and v.name in MIXED_UNITS):
+            assert v.unit, f"{name}.{v.name} declares no unit"
+    units = {u.name for u in md.unitDefinitions}
+    assert {v.unit for v in md.modelVariables if v.unit} <= units
+    assert md.defaultExperiment.stepSize == "0.001" or float(md.defaultExperiment.stepSize) == 1e-3
+
+
+def test_plant_and_reference_outputs_do_not_depend_on_inputs(fmu_paths):
+    for name in ("RobotPlant", "ReferenceTrajectory"):
+        md = read_model_description(str(fmu_paths[name]))
+        assert md.outputs and all(u.dependencies == [] for u in md.outputs)
+
+
+def test_controller_torques_are_declared_direct_feedthrough(fmu_paths):
+    md = read_model_description(str(fmu_paths["AsmcController"]))
+    inputs = [v for v in md.modelVariables if v.causality == "input"]
+    deps = {u.variable.name: u.dependencies for u in md.outputs}
+    assert deps["tau_l"] == inputs and deps["tau_r"] == inputs
+    assert deps["W_norm1"] == [] and deps["guard_count"] == []  # state only
+
+
+def test_fixed_and_tunable_parameters_are_marked(fmu_paths):
+    plant = {v.name: v for v in read_model_description(str(fmu_paths["RobotPlant"])).modelVariables}
+    assert plant["m"].variability == "fixed" and plant["tau_d_amp_l"].variability == "tunable"
+    ctrl = {v.name: v for v in read_model_description(str(fmu_paths["AsmcController"])).modelVariables}
+    assert ctrl["q1"].variability == "tunable" and ctrl["lambda1"].variability == "fixed"
+    assert ctrl["algorithm"].type == "String" and ctrl["invert_A"].type == "Boolean" and ctrl["nodes"].type == "Integer"
+
+
+def _digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_two_builds_are_byte_identical(fmu_paths, tmp_path):
+    again = build_all(tmp_path)
+    for name, path in fmu_paths.items():
+        assert _digest(path) == _digest(again[name]), name
+
+
+def test_each_fmu_bundles_a_uniquely_named_package_and_requirements(fmu_paths):
+    packages = set()
+    for name, path in fmu_paths.items():
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+            package = package_name(FMUS[name])
+            assert f"resources/{package}/model/control.py" in names
+            assert f"resources/{package}/fmi/slave.py" in names
+            assert "resources/pythonfmu/fmi2slave.py" in names
+            assert z.read("resources/requirements.txt").decode().split() == ["numpy"]
+            assert z.read("resources/slavemodule.txt").decode().strip() == f"{package}_fmu"
+            assert not any(n.startswith("resources/fmus/") for n in names)
+        packages.add(package)
+    assert len(packages) == 3
+
+
+def test_cache_builds_on_first_use_only(tmp_path, monkeypatch):
+    monkeypatch.setenv("ASMC_COSIM_CACHE", str(tmp_path / "cache"))
+    first = cached_fmu("ReferenceTrajectory")
+    stamp = os.stat(first).st_mtime_ns
+    second = cached_fmu("ReferenceTrajectory")
+    assert first == second and os.stat(second).st_mtime_ns == stamp
+    assert validate_fmu(str(first)) == []
+    assert not [p for p in first.parent.iterdir() if p.name.startswith(".staging_")]
+
+
+def test_cli_build_writes_all_three(tmp_path, capsys):
+    assert main(["build", "--out", str(tmp_path)]) == 0
+    assert sorted(p.name for p in tmp_path.glob("*.fmu")) == ["AsmcController.fmu", "ReferenceTrajectory.fmu",
+                                                              "RobotPlant.fmu"]
+    assert "RobotPlant" in capsys.readouterr().out
+
+
+def test_cli_build_rejects_an_unknown_fmu(tmp_path, capsys):
+    assert main(["build", "--out", str(tmp_path), "Nope"]) == 2
+    assert "unknown FMU Nope" in capsys.readouterr().err

@@ -1,0 +1,252 @@
+"""FMU side of docs/reliability cases 1-11 through fmpy's FMU2Slave with a capturing logger.
+
+pythonfmu can return only OK, Discard and Fatal from Python (docs/fmi.md): a
+refused doStep returns Discard; any other refused call has no effect, logs an
+fmi2Error-status message naming the call, the variable and the state, and
+(except for an invalid input value) latches the Error state, where doStep
+returns Discard until fmi2Reset.
+"""
+import math
+import shutil
+
+import pytest
+from fmi_helpers import DISCARD, ERROR, FATAL, OK, LoggedSlave
+
+
+@pytest.fixture
+def open_slaves():
+    made = []
+    yield made
+    for slave in made:
+        slave.close()
+
+
+@pytest.fixture
+def plant(fmu_paths, open_slaves):
+    slave = LoggedSlave(fmu_paths["RobotPlant"])
+    open_slaves.append(slave)
+    return slave
+
+
+@pytest.fixture
+def controller(fmu_paths, open_slaves):
+    slave = LoggedSlave(fmu_paths["AsmcController"])
+    open_slaves.append(slave)
+    return slave
+
+
+def last_error(slave):
+    errors = slave.errors()
+    assert errors, "no error was logged"
+    return errors[-1]
+
+
+# --- case 1: the state machine ---------------------------------------------------------------
+def test_do_step_before_initialisation_is_refused_naming_the_state(plant):
+    assert plant.status("doStep", 0.0, 1e-3) == DISCARD
+    assert "fmi2DoStep" in last_error(plant) and "state Instantiated" in last_error(plant)
+    plant.fmu.setupExperiment(startTime=0.0)
+    plant.fmu.enterInitializationMode()
+    assert plant.status("doStep", 0.0, 1e-3) == DISCARD
+    assert "refused" in last_error(plant)
+
+
+def test_setup_experiment_twice_is_refused_and_latches_the_error_state(plant):
+    plant.fmu.setupExperiment(startTime=0.0)
+    assert plant.status("setupExperiment", startTime=1.0) == OK  # pythonfmu cannot return fmi2Error
+    assert "fmi2SetupExperiment refused" in last_error(plant) and "already called" in last_error(plant)
+    assert plant.status("enterInitializationMode") == OK
+    assert "fmi2EnterInitializationMode refused in state Error" in last_error(plant)
+    assert plant.status("doStep", 0.0, 1e-3) == DISCARD
+
+
+def test_exit_initialisation_without_enter_is_refused(plant):
+    plant.fmu.setupExperiment(startTime=0.0)
+    plant.fmu.exitInitializationMode()
+    assert "fmi2ExitInitializationMode refused in state Instantiated" in last_error(plant)
+
+
+def test_terminate_twice_and_do_step_after_terminate_are_refused(plant):
+    plant.initialize()
+    assert plant.status("doStep", 0.0, 1e-3) == OK
+    assert plant.status("terminate") == OK and not plant.errors()
+    assert plant.status("doStep", 1e-3, 1e-3) == DISCARD
+    assert "state Terminated" in last_error(plant)
+    plant.fmu.terminate()
+    assert "fmi2Terminate refused" in last_error(plant)
+
+
+# --- case 2: bad step sizes ----------------------------------------------------------------------
+@pytest.mark.parametrize("h", [0.0, -1e-3, math.nan, math.inf])
+def test_bad_step_size_is_refused(plant, h):
+    plant.initialize()
+    assert plant.status("doStep", 0.0, h) == DISCARD
+    assert "communicationStepSize must be finite and > 0" in last_error(plant)
+    assert plant.status("doStep", 0.0, 1e-3) == OK  # nothing was changed: the right call still works
+
+
+# --- case 3: discontinuous communication points ----------------------------------------------------
+def test_discontinuous_current_time_is_refused_with_expected_and_actual(plant):
+    plant.initialize(start_time=1.0)
+    assert plant.status("doStep", 1.0, 0.5) == OK
+    assert plant.status("doStep", 1.25, 0.5) == DISCARD
+    assert "expected 1.5, got 1.25" in last_error(plant)
+    assert plant.status("doStep", 1.5 * (1 + 1e-13), 0.5) == OK  # within the relative tolerance
+
+
+# --- case 4: past the stop time ----------------------------------------------------------------------
+def test_step_past_stop_time_is_refused(plant):
+    plant.initialize(stop_time=2e-3)
+    assert plant.status("doStep", 0.0, 1e-3) == OK and plant.status("doStep", 1e-3, 1e-3) == OK
+    assert plant.status("doStep", 2e-3, 1e-3) == DISCARD
+    assert "past stopTime 0.002" in last_error(plant)
+
+
+# --- case 5: fixed and tunable parameters -----------------------------------------------------------
+def test_fixed_parameter_after_initialisation_is_refused_and_unchanged(plant):
+    plant.initialize(m=10.0)
+    plant.set(m=5.0)
+    message = last_error(plant)
+    assert "'m'" in message and "fixed parameter" in message and "state StepComplete" in message
+    assert plant.get("m") == [10.0]
+    assert plant.status("doStep", 0.0, 1e-3) == DISCARD  # the Error state is latched
+
+
+def test_tunable_parameter_changes_the_running_model(plant):
+    plant.initialize()
+    assert plant.get("tau_d_l") == [0.0]
+    plant.set(tau_d_const_l=1.5)
+    assert not plant.errors()
+    assert plant.get("tau_d_l") == [1.5]
+    assert plant.status("doStep", 0.0, 1e-3) == OK
+    assert plant.get("v")[0] < 0.0  # the new disturbance acts
+
+
+# --- case 6: outputs, unknown references, wrong types (never Fatal) -----------------------------------
+def test_setting_an_output_is_refused_naming_it(plant):
+    plant.initialize()
+    assert plant.status("setReal", [plant.vr["x"]], [3.0]) == OK
+    assert "'x' (value reference 2) is an output" in last_error(plant)
+    assert plant.get("x") == [0.0]
+
+
+def test_setting_an_unknown_or_mistyped_reference_is_refused_not_fatal(controller):
+    controller.initialize()
+    assert controller.status("setReal", [999], [1.0]) == OK
+    assert "value reference 999 is not a Real variable" in last_error(controller)
+    assert controller.status("setReal", [controller.vr["algorithm"]], [1.0]) == OK
+    assert f"value reference {controller.vr['algorithm']} is not a Real variable" in last_error(controller)
+    assert not [s for s, _ in controller.messages if s == FATAL]
+
+
+# --- case 7: instantiation ---------------------------------------------------------------------------
+def test_missing_resources_crash_the_pythonfmu_binary_so_the_master_must_check(fmu_paths, tmp_path):
+    """Documented limitation (docs/fmi.md): with no resources folder, pythonfmu's C++ findClass
+    returns NULL without a Python error and the binary dereferences it (SIGSEGV) before any of
+    the FMU's Python runs.  Run in a child process; our master checks the folder first."""
+    import signal
+    import subprocess
+    import sys
+    from fmpy import extract
+    folder = extract(str(fmu_paths["RobotPlant"]), unzipdir=str(tmp_path / "unzipped"))
+    shutil.rmtree(tmp_path / "unzipped" / "resources")
+    code = ("import sys; sys.path.insert(0, sys.argv[3]); from fmi_helpers import LoggedSlave; "
+            "LoggedSlave(sys.argv[1], unzip_dir=sys.argv[2])")
+    proc = subprocess.run([sys.executable, "-c", code, str(fmu_paths["RobotPlant"]), folder,
+                           str(__import__("pathlib").Path(__file__).parent)], capture_output=True, text=True)
+    assert proc.returncode == -signal.SIGSEGV, (proc.returncode, proc.stderr[-500:])
+
+
+def test_wrong_guid_is_not_detectable_inside_a_pythonfmu_fmu(fmu_paths, open_slaves):
+    """Documented limitation (docs/fmi.md): pythonfmu's binary never passes the GUID to Python.
+    Our master checks it against the modelDescription instead."""
+    slave = LoggedSlave(fmu_paths["RobotPlant"], guid="{00000000-0000-0000-0000-000000000000}")
+    open_slaves.append(slave)
+    slave.initialize()
+    assert slave.status("doStep", 0.0, 1e-3) == OK
+
+
+# --- case 8: NaN and out-of-range inputs -------------------------------------------------------------
+@pytest.mark.parametrize("value, reason", [(math.nan, "is not finite"), (math.inf, "is not finite"),
+                                           (2e6, "above the declared max"), (-2e6, "below the declared min")])
+def test_invalid_input_is_refused_and_blocks_the_step_until_replaced(plant, value, reason):
+    plant.initialize()
+    plant.set(tau_l=5.0)
+    assert plant.status("doStep", 0.0, 1e-3) == OK
+    before = plant.get("x", "v")
+    plant.set(tau_l=value)
+    assert "'tau_l'" in last_error(plant) and reason in last_error(plant)
+    assert plant.get("tau_l") == [5.0]
+    assert plant.status("doStep", 1e-3, 1e-3) == DISCARD
+    assert "tau_l" in last_error(plant)
+    assert plant.get("x", "v") == before  # state unchanged
+    plant.set(tau_l=1.0)
+    assert plant.status("doStep", 1e-3, 1e-3) == OK
+
+
+def test_out_of_range_parameter_is_refused(plant):
+    plant.fmu.setupExperiment(startTime=0.0)
+    plant.fmu.enterInitializationMode()
+    plant.set(m=-3.0)
+    assert "'m'" in last_error(plant) and "below the declared min 0.0" in last_error(plant)
+
+
+def test_invalid_parameter_combination_is_reported_at_exit_initialisation(fmu_paths, open_slaves):
+    slave = LoggedSlave(fmu_paths["ReferenceTrajectory"])
+    open_slaves.append(slave)
+    slave.initialize(trajectory="spiral")
+    assert "fmi2ExitInitializationMode refused" in last_error(slave) and "'trajectory'" in last_error(slave)
+    assert slave.status("doStep", 0.0, 1e-3) == DISCARD
+
+
+# --- case 9: an exception inside the model ------------------------------------------------------------
+def test_exception_in_the_model_is_logged_with_its_text_and_only_reset_recovers(plant):
+    plant.initialize(I=1e-308)  # the turn rate overflows, theta becomes inf, cos(inf) raises
+    plant.set(tau_l=-1e6, tau_r=1e6)
+    assert plant.status("doStep", 0.0, 1e-3) == DISCARD
+    message = last_error(plant)
+    assert "exception in the model" in message and "ValueError" in message and "math domain error" in message
+    assert not [s for s, _ in plant.messages if s == FATAL]
+    assert plant.status("doStep", 0.0, 1e-3) == DISCARD
+    assert "Error state" in last_error(plant)
+    plant.set(tau_l=0.0)
+    assert "state Error" in last_error(plant)
+    assert plant.status("reset") == OK
+    plant.initialize()
+    assert plant.status("doStep", 0.0, 1e-3) == OK
+
+
+# --- case 10: no non-finite output is ever published with OK ------------------------------------------
+def test_a_non_finite_step_result_is_rolled_back_and_never_published(plant):
+    plant.initialize(m=1e-300)
+    plant.set(tau_l=1e6, tau_r=1e6)
+    assert plant.status("doStep", 0.0, 1e-3) == DISCARD
+    assert "non-finite plant state" in last_error(plant) and "rolled back" in last_error(plant)
+    values = plant.get("x", "y", "theta", "v", "w")
+    assert all(math.isfinite(v) for v in values) and values == [0.0] * 5
+
+
+# --- case 11: reset and rerun are bit-identical ----------------------------------------------------
+def _drive_controller(slave, steps=300):
+    from fmus.model.paper import paper_reference
+    ref = paper_reference()
+    inputs = ["x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r", "v_r", "w_r", "vdot_r", "wdot_r"]
+    outputs = [slave.vr[n] for n in ("tau_l", "tau_r", "S1", "S2", "g_hat1", "g_hat2", "W_norm1", "V")]
+    slave.initialize(seed=7)
+    trace = []
+    for k in range(steps):
+        t = k * 1e-3
+        r = ref.evaluate(t)
+        robot = (3.0 + math.sin(t), 4.0 - t, 0.3 * t, 1.0 + t, 0.1)
+        slave.fmu.setReal([slave.vr[n] for n in inputs], [*robot, *r])
+        trace.append(slave.fmu.getReal(outputs))
+        assert slave.status("doStep", t, 1e-3) == OK
+    return trace
+
+
+def test_reset_and_rerun_give_bit_identical_outputs(controller):
+    first = _drive_controller(controller)
+    assert controller.status("reset") == OK
+    second = _drive_controller(controller)
+    assert first == second
+    assert first[-1][4] != 0.0  # the network did adapt
