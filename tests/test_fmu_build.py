@@ -103,3 +103,13 @@ def test_cli_build_writes_all_three(tmp_path, capsys):
 def test_cli_build_rejects_an_unknown_fmu(tmp_path, capsys):
     assert main(["build", "--out", str(tmp_path), "Nope"]) == 2
     assert "unknown FMU Nope" in capsys.readouterr().err
+
+
+def test_readme_interface_tables_match_the_adapters():
+    from pathlib import Path
+
+    from fmus.interface_doc import all_tables
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    begin, end = "<!-- interface tables: begin -->\n", "\n<!-- interface tables: end -->"
+    assert readme[readme.index(begin) + len(begin):readme.index(end)] == all_tables(), \
+        "README interface tables are stale: paste the output of `python -m fmus.interface_doc`"
