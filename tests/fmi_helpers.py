@@ -12,6 +12,24 @@ from fmpy.logging import addLoggerProxy
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 
+# fmpy's logger proxy (it formats the variadic message) keeps the Python logger in ONE static C
+# pointer, so every instance must share one callback that lives as long as the process and
+# dispatches on componentEnvironment; a per-instance callback would be freed while still installed.
+_MESSAGES: dict[int, list] = {}
+_next_environment = [1]
+
+
+def _dispatch(env, instance, status, category, message):
+    target = _MESSAGES.get(env or 0)
+    text = message.decode("utf-8", "replace")
+    if target is None:
+        print(f"[{instance.decode(errors='replace')}] status {status}: {text}")
+    else:
+        target.append((status, text))
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
+
 
 class LoggedSlave:
     """One instance of an FMU with every log message kept in ``messages``."""
@@ -23,12 +41,13 @@ class LoggedSlave:
         self._owns_unzip_dir = unzip_dir is None
         self.unzip_dir = unzip_dir or extract(str(fmu_path))
         self.messages: list[tuple[int, str]] = []
-
-        def logger(env, instance, status, category, message):
-            self.messages.append((status, message.decode("utf-8", "replace")))
+        self._environment = _next_environment[0]
+        _next_environment[0] += 1
+        _MESSAGES[self._environment] = self.messages
 
         self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        self.callbacks.logger = _LOGGER
+        self.callbacks.componentEnvironment = self._environment
         self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
         self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
         addLoggerProxy(byref(self.callbacks))

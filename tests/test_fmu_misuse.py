@@ -250,3 +250,11 @@ def test_reset_and_rerun_give_bit_identical_outputs(controller):
     second = _drive_controller(controller)
     assert first == second
     assert first[-1][4] != 0.0  # the network did adapt
+
+
+def test_log_messages_reach_the_host_literally_even_with_printf_directives(fmu_paths, open_slaves):
+    """pythonfmu passes the message as the FMI logger's format string; '%' must be escaped."""
+    slave = LoggedSlave(fmu_paths["ReferenceTrajectory"])
+    open_slaves.append(slave)
+    slave.initialize(trajectory="100%s%n%d")
+    assert "'100%s%n%d'" in last_error(slave)

@@ -139,7 +139,8 @@ class GuardedSlave(Fmi2Slave):
 
     # --- logging ----------------------------------------------------------------------
     def _error(self, message: str) -> None:
-        self.log(f"[{self.instance_name}] {message}", Fmi2Status.error)
+        # pythonfmu hands the text to the FMI logger as its printf *format* string: escape '%'.
+        self.log(f"[{self.instance_name}] {message}".replace("%", "%%"), Fmi2Status.error)
 
     def _refuse(self, call: str, message: str, latch: bool = True) -> None:
         self._error(f"{call} refused in state {self._state}: {message}")
