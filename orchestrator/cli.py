@@ -1,6 +1,7 @@
 """``asmc-cosim``: one command-line entry point with subcommands.
 
-Exit codes: 0 success, 1 simulation failure, 2 bad input.
+Exit codes: 0 success, 1 simulation failure (or validation problems found),
+2 bad input (scenario, FMU file, arguments).
 """
 from __future__ import annotations
 
@@ -10,55 +11,133 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from fmus.model import SimulationDiverged, result_metrics, simulate
-from fmus.model.paper import DISTURBANCES, STEP, T_STOP, VARIANTS, paper_controller, paper_plant, paper_reference
-
 EXIT_OK, EXIT_SIMULATION_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
-#: Metrics shown in the comparison table (all are written to metrics.json).
+#: Metrics shown in tables (all are written to metrics.json).
 TABLE_METRICS = ("rms_position_error_steady_m", "final_position_error_m", "rms_heading_error_steady_rad",
                  "peak_torque_Nm", "torque_variation_rate_steady_Nm_per_s")
 
 
-def _cmd_direct(args: argparse.Namespace) -> int:
-    """The paper's experiment through the direct (non-FMI) simulator, all variants."""
-    disturbances = ["constant", "sinusoidal"] if args.disturbance == "both" else [args.disturbance]
-    table: dict[str, dict[str, dict[str, float]]] = {}
+class _Progress:
+    """A one-line progress bar on stderr (only on a terminal, and not with --quiet)."""
+
+    def __init__(self, label: str, quiet: bool) -> None:
+        self.label, self.enabled = label, (not quiet) and sys.stderr.isatty()
+
+    def __call__(self, k: int, n: int) -> None:
+        if not self.enabled:
+            return
+        done = int(30 * k / max(n, 1))
+        sys.stderr.write(f"\r{self.label:<14} [{'#' * done}{' ' * (30 - done)}] {100 * k / max(n, 1):5.1f}%")
+        if k == n:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _print_table(rows: dict[str, dict], first: str = "variant") -> None:
+    header = f"{first:<16}" + "".join(f" {m:>24}" for m in TABLE_METRICS)
+    print(header)
+    print("-" * len(header))
+    for label, metrics in rows.items():
+        if metrics is None:
+            print(f"{label:<16} (no [analysis.tracking] in the scenario)")
+            continue
+        cells = "".join(f" {metrics[m]:>24.4g}" if metrics[m] is not None else f" {'n/a':>24}" for m in TABLE_METRICS)
+        print(f"{label:<16}{cells}")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .api import run_scenario
+    result = run_scenario(args.scenario, variant=args.variant, overrides=args.set, out=args.out,
+                          parquet=args.parquet, plots=not args.no_plots, strict=args.strict,
+                          progress=_Progress(args.variant or "run", args.quiet))
+    if not args.quiet:
+        print(f"{result.metadata['message']} in {result.metadata['wall_time_s']:.2f} s "
+              f"({result.scenario.experiment.stop - result.scenario.experiment.start:g} s simulated)")
+        for warning in result.warnings:
+            print(f"warning: {warning}", file=sys.stderr)
+        if result.metrics is not None:
+            _print_table({args.variant or result.scenario.name: result.metrics})
+        if args.out:
+            print(f"results in {args.out}/")
+    return EXIT_OK
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from .api import compare_scenario
+    results = compare_scenario(args.scenario, out=args.out, variants=args.variant, overrides=args.set,
+                               plots=not args.no_plots, progress_factory=lambda name: _Progress(name, args.quiet))
+    if not args.quiet:
+        _print_table({name: r.metrics for name, r in results.items()})
+        if args.out:
+            print(f"results in {args.out}/ (comparison.png, metrics.json, one folder per variant)")
+    return EXIT_OK
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from fmpy.validation import validate_fmu
+
+    from .fmu import open_fmu
     status = EXIT_OK
-    for dist in disturbances:
-        for variant in args.variant or list(VARIANTS):
-            try:
-                result = simulate(paper_plant(dist), paper_controller(variant), paper_reference(),
-                                  args.stop, args.step)
-            except SimulationDiverged as err:
-                print(f"{dist}/{variant}: {err}", file=sys.stderr)
-                status = EXIT_SIMULATION_FAILED
-                continue
-            table.setdefault(dist, {})[variant] = result_metrics(result)
-    _print_table(table)
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "metrics.json").write_text(json.dumps(table, indent=2, allow_nan=True))
-        print(f"metrics written to {out / 'metrics.json'}")
+    for path in args.fmu:
+        open_fmu(path)  # FmuLoadError -> exit 2
+        problems = validate_fmu(str(path))
+        if problems:
+            status = EXIT_SIMULATION_FAILED
+            print(f"{path}: {len(problems)} problem(s)")
+            for problem in problems:
+                print(f"  {problem}")
+        else:
+            print(f"{path}: valid")
     return status
 
 
+def _cmd_info(args: argparse.Namespace) -> int:
+    from .fmu import open_fmu
+    archive = open_fmu(args.fmu)
+    md = archive.model_description
+    print(f"{md.modelName} (FMI {md.fmiVersion}, co-simulation, model identifier {archive.model_identifier})")
+    if md.description:
+        print(md.description)
+    print(f"generated by {md.generationTool}; GUID {md.guid}; sha256 {archive.sha256}")
+    print(f"{'name':<20} {'causality':<10} {'variability':<11} {'type':<8} {'unit':<10} {'start':>22}  description")
+    for v in md.modelVariables:
+        start = "" if v.start is None else str(v.start)
+        print(f"{v.name:<20} {v.causality:<10} {v.variability:<11} {v.type:<8} {v.unit or '':<10} {start:>22}  "
+              f"{v.description or ''}")
+    return EXIT_OK
+
+
 def _cmd_build(args: argparse.Namespace) -> int:
-    """Build the FMUs into a folder."""
     from fmus.build import FMUS, build_all
     for name, path in build_all(Path(args.out), args.names or FMUS).items():
         print(f"{name}: {path}")
     return EXIT_OK
 
 
-def _print_table(table: dict) -> None:
-    header = f"{'disturbance':<12} {'variant':<13}" + "".join(f" {m:>24}" for m in TABLE_METRICS)
-    print(header)
-    print("-" * len(header))
-    for dist, variants in table.items():
-        for variant, metrics in variants.items():
-            print(f"{dist:<12} {variant:<13}" + "".join(f" {metrics[m]:>24.4g}" for m in TABLE_METRICS))
+def _cmd_direct(args: argparse.Namespace) -> int:
+    """The paper's experiment through the direct (non-FMI) simulator, all variants."""
+    from fmus.model import SimulationDiverged, result_metrics, simulate
+    from fmus.model.paper import paper_controller, paper_plant, paper_reference
+    disturbances = ["constant", "sinusoidal"] if args.disturbance == "both" else [args.disturbance]
+    table, status = {}, EXIT_OK
+    for dist in disturbances:
+        for variant in args.variant or ["smc", "asmc", "asmc-literal"]:
+            try:
+                result = simulate(paper_plant(dist), paper_controller(variant), paper_reference(), args.stop, args.step)
+            except SimulationDiverged as err:
+                print(f"{dist}/{variant}: {err}", file=sys.stderr)
+                status = EXIT_SIMULATION_FAILED
+                continue
+            table.setdefault(dist, {})[variant] = result_metrics(result)
+    _print_table({f"{d}/{v}": m for d, vs in table.items() for v, m in vs.items()}, first="disturbance/variant")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        from .api import write_json
+        write_json(out / "metrics.json", table)
+        print(f"metrics written to {out / 'metrics.json'}")
+    return status
 
 
 def _positive_float(text: str) -> float:
@@ -69,24 +148,59 @@ def _positive_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="asmc-cosim", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="asmc-cosim", description="FMI co-simulation of wheeled-robot tracking "
+                                     "control (ASMC-WNN vs SMC). Exit codes: 0 ok, 1 simulation failure, 2 bad input.")
     sub = parser.add_subparsers(dest="command", required=True)
-    direct = sub.add_parser("direct", help="run the paper's experiment through the direct (non-FMI) simulator")
-    direct.add_argument("--disturbance", choices=[*DISTURBANCES, "both"], default="both")
-    direct.add_argument("--variant", action="append", choices=list(VARIANTS),
-                        help="controller variant (repeatable; default: all)")
-    direct.add_argument("--stop", type=_positive_float, default=T_STOP, help="stop time [s] (default 20)")
-    direct.add_argument("--step", type=_positive_float, default=STEP, help="sampling step [s] (default 0.001)")
-    direct.add_argument("--out", help="folder for metrics.json")
-    direct.set_defaults(func=_cmd_direct)
+
+    def scenario_args(p, variant_help):
+        p.add_argument("scenario", help="scenario file (TOML)")
+        p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE",
+                       help="override a parameter or start value (repeatable; the value is read as TOML)")
+        p.add_argument("--out", help="folder for the results")
+        p.add_argument("--no-plots", action="store_true", help="skip the figures")
+        p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+        p.add_argument("--variant", **variant_help)
+
+    run = sub.add_parser("run", help="co-simulate one variant of a scenario")
+    scenario_args(run, {"help": "variant to run (default: the base scenario)"})
+    run.add_argument("--parquet", action="store_true", help="results.parquet instead of results.csv (needs pyarrow)")
+    run.add_argument("--strict", action="store_true", help="treat an FMU Warning as a failure")
+    run.set_defaults(func=_cmd_run)
+
+    compare = sub.add_parser("compare", help="co-simulate every variant; one overlay figure and one metrics table")
+    scenario_args(compare, {"action": "append", "help": "variant to include (repeatable; default: all)"})
+    compare.set_defaults(func=_cmd_compare)
+
+    validate = sub.add_parser("validate", help="check FMUs (fmpy validate plus the master's own checks)")
+    validate.add_argument("fmu", nargs="+")
+    validate.set_defaults(func=_cmd_validate)
+
+    info = sub.add_parser("info", help="list an FMU's variables, units and causalities")
+    info.add_argument("fmu")
+    info.set_defaults(func=_cmd_info)
+
     build = sub.add_parser("build", help="build the RobotPlant, AsmcController and ReferenceTrajectory FMUs")
     build.add_argument("--out", required=True, help="folder for the .fmu files")
     build.add_argument("names", nargs="*", help="FMUs to build (default: all three)")
     build.set_defaults(func=_cmd_build)
+
+    direct = sub.add_parser("direct", help="the paper's experiment through the direct (non-FMI) simulator")
+    direct.add_argument("--disturbance", choices=["none", "constant", "sinusoidal", "both"], default="both")
+    direct.add_argument("--variant", action="append", choices=["smc", "asmc", "asmc-literal"],
+                        help="controller variant (repeatable; default: all)")
+    direct.add_argument("--stop", type=_positive_float, default=20.0, help="stop time [s] (default 20)")
+    direct.add_argument("--step", type=_positive_float, default=1e-3, help="sampling step [s] (default 0.001)")
+    direct.add_argument("--out", help="folder for metrics.json")
+    direct.set_defaults(func=_cmd_direct)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from fmus.model.closed_loop import SimulationDiverged  # noqa: F401  (import check)
+
+    from .execution import SimulationFailed
+    from .fmu import FmuLoadError
+    from .scenario import ScenarioError
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -94,7 +208,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     try:
         return args.func(args)
-    except ValueError as err:
+    except SimulationFailed as err:
+        meta = err.result.metadata
+        print(f"asmc-cosim: simulation failed: {err}", file=sys.stderr)
+        print(f"asmc-cosim: {meta.get('rows_recorded', 0)} completed steps kept"
+              + (f" in {args.out}/" if getattr(args, "out", None) else ""), file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
+    except (ScenarioError, FmuLoadError, ValueError) as err:
         print(f"asmc-cosim: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
 

@@ -1,4 +1,8 @@
 """Shared fixtures: the paper's experiment runs once per session and feeds many tests."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the c_fmus helper package
 import pytest
 
 from fmus.model import simulate
@@ -17,3 +21,21 @@ def fmu_paths(tmp_path_factory):
     """The three FMUs, freshly built from the working tree for this test session."""
     from fmus.build import build_all
     return build_all(tmp_path_factory.mktemp("fmus"))
+
+
+@pytest.fixture(scope="session")
+def c_fmus(tmp_path_factory):
+    """The C test FMUs (tests/c_fmus/test_fmu.c), compiled with gcc for this session."""
+    from c_fmus.build import MODELS, build_c_fmu
+    folder = tmp_path_factory.mktemp("c_fmus")
+    return {name: build_c_fmu(name, folder) for name in MODELS}
+
+
+@pytest.fixture
+def write_scenario(tmp_path):
+    """Write a scenario text to a file in tmp_path; returns its path."""
+    def write(text: str, name: str = "scenario.toml"):
+        path = tmp_path / name
+        path.write_text(text)
+        return path
+    return write

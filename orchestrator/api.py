@@ -1,0 +1,117 @@
+"""The Python API: run a scenario file (or a loaded Scenario) like the CLI does.
+
+    from orchestrator.api import run_scenario
+    result = run_scenario("scenarios/paper-constant.toml", variant="smc", out="out/smc")
+    result["plant.x"], result.metrics["rms_position_error_steady_m"]
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Callable, Mapping, Optional, Sequence
+
+from .analysis import comparison_figure, run_figures, tracking_metrics_of
+from .execution import RunResult, SimulationFailed, run
+from .observers import CsvObserver, Observer, ParquetObserver
+from .scenario import Scenario, ScenarioError, load_scenario, parse_override
+
+
+def _scenario(scenario: Scenario | str | Path) -> Scenario:
+    return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None  # JSON has no NaN: a metric that does not exist (e.g. never settled) is null
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def write_json(path: Path, data: Any) -> None:
+    path.write_text(json.dumps(_json_safe(data), indent=2, sort_keys=False) + "\n")
+
+
+def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
+                 overrides: Mapping[str, Any] | Sequence[str] | None = None, out: Path | str | None = None,
+                 parquet: bool = False, plots: bool = True, strict: bool = False,
+                 progress: Optional[Callable[[int, int], None]] = None,
+                 observers: Sequence[Observer] = ()) -> RunResult:
+    """Run one variant; with ``out``, write results.csv (or .parquet), metadata.json, metrics.json and figures.
+
+    ``overrides``: {"comp.var": value} or ["comp.var=value", ...] (the CLI's --set).
+    The metadata is written whatever happens; on failure the partial results
+    are on disk and :class:`SimulationFailed` is raised.
+    """
+    sc = _scenario(scenario)
+    pairs = _override_pairs(overrides)
+    base = sc.variant(variant)
+    if pairs:
+        base = base.with_overrides(pairs, origin="--set")
+    sinks = list(observers)
+    folder = Path(out) if out is not None else None
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+        sinks.append(ParquetObserver(folder / "results.parquet") if parquet else CsvObserver(folder / "results.csv"))
+    extra = {"overrides": {f"{c}.{v}": value for (c, v), value in pairs.items()}}
+    try:
+        result = run(base, variant=None, observers=sinks, strict=strict, progress=progress, metadata=extra)
+    except SimulationFailed as failure:
+        failure.result.variant = variant
+        failure.result.metadata["variant"] = variant
+        if folder is not None:
+            write_json(folder / "metadata.json", failure.result.metadata)
+        raise
+    result.variant = variant
+    result.metadata["variant"] = variant
+    result.metrics = tracking_metrics_of(result.time, result.signals, base.analysis.get("tracking"))
+    if folder is not None:
+        write_json(folder / "metadata.json", result.metadata)
+        if result.metrics is not None:
+            write_json(folder / "metrics.json", result.metrics)
+            if plots:
+                title = f"{sc.name}" + (f" ({variant})" if variant else "")
+                run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title)
+    return result
+
+
+def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = None,
+                     variants: Optional[Sequence[str]] = None, overrides=None, plots: bool = True,
+                     progress_factory: Optional[Callable[[str], Callable[[int, int], None]]] = None
+                     ) -> dict[str, RunResult]:
+    """Run every variant (or the named ones); with ``out``, one folder per variant plus the overlay figure
+    ``comparison.png/.svg`` and ``metrics.json`` keyed by variant."""
+    sc = _scenario(scenario)
+    names = list(variants or sc.variants)
+    if not names:
+        raise ScenarioError(f"{sc.path or '<scenario>'}: the scenario defines no [variants.*] to compare")
+    folder = Path(out) if out is not None else None
+    results = {}
+    for name in names:
+        progress = progress_factory(name) if progress_factory else None
+        results[name] = run_scenario(sc, variant=name, overrides=overrides,
+                                     out=folder / name if folder is not None else None, plots=plots, progress=progress)
+    tracking = sc.analysis.get("tracking")
+    if folder is not None:
+        write_json(folder / "metrics.json", {name: r.metrics for name, r in results.items()})
+        if plots and tracking:
+            comparison_figure({name: (r.time, r.signals) for name, r in results.items()}, tracking,
+                              folder / "comparison", title=sc.name)
+    return results
+
+
+def _override_pairs(overrides) -> dict:
+    if not overrides:
+        return {}
+    if isinstance(overrides, Mapping):
+        items = {}
+        for key, value in overrides.items():
+            if "." not in key:
+                raise ScenarioError(f"override {key!r}: expected component.variable")
+            comp, var = key.split(".", 1)
+            items[(comp, var)] = value
+        return items
+    return dict(parse_override(text) for text in overrides)

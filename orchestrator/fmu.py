@@ -1,0 +1,251 @@
+"""Loading FMUs and a thin, status-checked layer over fmpy's FMU2Slave.
+
+- :func:`open_fmu` checks an archive before anything is instantiated: the
+  file exists, is a zip, has a parseable modelDescription with co-simulation,
+  and (after extraction) a resources folder.  pythonfmu binaries crash the
+  process without one.
+- :class:`Slave` wraps one instance.  Every FMI call goes through
+  :meth:`Slave.call`, which checks the status and raises :class:`FmuError`
+  naming the FMU, the call and the simulation time.  Log messages go to one
+  process-wide logger: fmpy's logger proxy keeps a single static pointer, so
+  per-instance callbacks would dangle.  The step loop uses the raw ctypes
+  functions (:attr:`Slave.raw`) with preallocated arrays.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import itertools
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+from fmpy import calloc, free, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.logging import addLoggerProxy
+
+STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+OK, WARNING, DISCARD, ERROR, FATAL = range(5)
+
+
+class FmuLoadError(ValueError):
+    """An FMU archive that cannot be used (missing, not a zip, bad modelDescription, ...)."""
+
+
+class FmuError(RuntimeError):
+    """An FMI call returned Discard, Error or Fatal (or an Error-status message was logged)."""
+
+    def __init__(self, component: str, call: str, status: int, time: Optional[float], detail: str = "") -> None:
+        when = "" if time is None else f" at t = {time:.9g} s"
+        text = f"FMU {component!r}: {call} returned {STATUS_NAMES.get(status, status)}{when}"
+        super().__init__(text + (f": {detail}" if detail else ""))
+        self.component, self.call, self.status, self.time, self.detail = component, call, status, time, detail
+
+
+# --- one logger for the whole process -------------------------------------------------------
+_LOG_SINKS: dict[int, Callable[[int, str, str], None]] = {}
+_PENDING_ERRORS: set[int] = set()  # environments with an Error-status message not yet raised
+
+
+def errors_logged() -> bool:
+    """True when some instance logged an Error-status message that no call has raised yet (cheap)."""
+    return bool(_PENDING_ERRORS)
+_environments = itertools.count(1)
+
+
+def _dispatch(env, instance, status, category, message):
+    sink = _LOG_SINKS.get(env or 0)
+    text = message.decode("utf-8", "replace") if message else ""
+    if sink is not None:
+        sink(status, (category or b"").decode("utf-8", "replace"), text)
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_dispatch)  # lives as long as the process
+
+
+@dataclass
+class FmuArchive:
+    """A checked FMU archive: its path, modelDescription and SHA-256."""
+
+    path: Path
+    model_description: object
+    sha256: str
+
+    @property
+    def model_identifier(self) -> str:
+        return self.model_description.coSimulation.modelIdentifier
+
+    @property
+    def variables(self) -> dict:
+        return {v.name: v for v in self.model_description.modelVariables}
+
+
+def open_fmu(path: Path | str) -> FmuArchive:
+    """Check an FMU archive and read its modelDescription; raise FmuLoadError naming path and reason."""
+    path = Path(path)
+    if not path.exists():
+        raise FmuLoadError(f"FMU not found: {path}")
+    if not path.is_file():
+        raise FmuLoadError(f"FMU path is not a file: {path}")
+    if not zipfile.is_zipfile(path):
+        raise FmuLoadError(f"not an FMU (not a zip archive): {path}")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+            if bad is not None:
+                raise FmuLoadError(f"corrupt FMU archive {path}: entry {bad!r} fails its CRC check")
+            if "modelDescription.xml" not in archive.namelist():
+                raise FmuLoadError(f"not an FMU: {path} has no modelDescription.xml")
+    except zipfile.BadZipFile as err:
+        raise FmuLoadError(f"corrupt FMU archive {path}: {err}") from None
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as err:
+        raise FmuLoadError(f"cannot read the modelDescription of {path}: {err}") from None
+    if md.fmiVersion != "2.0":
+        raise FmuLoadError(f"{path}: FMI {md.fmiVersion} is not supported by this master (FMI 2.0 only)")
+    if md.coSimulation is None:
+        raise FmuLoadError(f"{path}: the FMU has no co-simulation interface")
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    return FmuArchive(path, md, digest)
+
+
+@dataclass
+class Message:
+    status: int
+    category: str
+    text: str
+
+
+class Slave:
+    """One FMU instance, extracted into its own temporary folder."""
+
+    def __init__(self, archive: FmuArchive, instance_name: str) -> None:
+        self.archive = archive
+        self.name = instance_name
+        self.messages: list[Message] = []
+        self.error_logged: Optional[Message] = None
+        self.time: Optional[float] = None  # for messages
+        self._instantiated = False
+        self._dead = False  # after Fatal: no further call
+        self.terminate_allowed = True  # False after Error (FMI: no fmi2Terminate then)
+        self._folder = tempfile.mkdtemp(prefix=f"asmc_{instance_name}_")
+        try:
+            with zipfile.ZipFile(archive.path) as z:
+                z.extractall(self._folder)
+            generator = archive.model_description.generationTool or ""
+            if generator.startswith("PythonFMU") and not (Path(self._folder) / "resources").is_dir():
+                # pythonfmu's binary dereferences NULL without it (docs/fmi.md): refuse before instantiating.
+                raise FmuLoadError(f"{archive.path}: a pythonfmu FMU needs its resources folder, which is missing")
+            md = archive.model_description
+            self._environment = next(_environments)
+            _LOG_SINKS[self._environment] = self._on_message
+            self._callbacks = fmi2CallbackFunctions()
+            self._callbacks.logger = _LOGGER
+            self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            self._callbacks.componentEnvironment = self._environment
+            addLoggerProxy(ctypes.byref(self._callbacks))
+            self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._folder,
+                                 modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+        except Exception:
+            self._remove_folder()
+            raise
+        self.variables = archive.variables
+        self.vr = {name: v.valueReference for name, v in self.variables.items()}
+
+    # --- messages ----------------------------------------------------------------------
+    def _on_message(self, status: int, category: str, text: str) -> None:
+        message = Message(status, category, text)
+        self.messages.append(message)
+        if status >= ERROR and self.error_logged is None:
+            self.error_logged = message
+            _PENDING_ERRORS.add(self._environment)
+
+    def take_logged_error(self) -> Optional[Message]:
+        """The first Error-status message not yet raised (and forget it)."""
+        message, self.error_logged = self.error_logged, None
+        _PENDING_ERRORS.discard(getattr(self, "_environment", -1))
+        return message
+
+    def _raise_logged_error(self, call: str) -> None:
+        message = self.take_logged_error()
+        raise FmuError(self.name, call, message.status, self.time, message.text)
+
+    # --- calls -------------------------------------------------------------------------
+    def call(self, method: str, *args, **kwargs):
+        """Call an FMU2Slave method; raise FmuError on Discard/Error/Fatal or an Error-status log line."""
+        if self._dead:
+            raise FmuError(self.name, method, FATAL, self.time, "the FMU returned Fatal before; it is not called again")
+        try:
+            result = getattr(self.fmu, method)(*args, **kwargs)
+        except FMICallException as exc:
+            if exc.status >= FATAL:
+                self._dead = True
+            logged = self.take_logged_error()
+            detail = logged.text if logged else ""
+            raise FmuError(self.name, f"fmi2{method[0].upper()}{method[1:]}", exc.status, self.time, detail) from None
+        if self.error_logged is not None:
+            self._raise_logged_error(f"fmi2{method[0].upper()}{method[1:]}")
+        return result
+
+    def instantiate(self, logging_on: bool = True) -> None:
+        try:
+            self.fmu.instantiate(loggingOn=logging_on, callbacks=self._callbacks)
+        except Exception:
+            detail = "; ".join(m.text for m in self.messages if m.status >= ERROR)
+            raise FmuError(self.name, "fmi2Instantiate", ERROR, None, detail or "the FMU returned NULL") from None
+        self._instantiated = True
+        self.raw = RawCalls(self.fmu)
+
+    def free(self, terminate: bool) -> None:
+        """Terminate (if asked and allowed) and free the instance; never raises; removes the folder."""
+        try:
+            if self._instantiated and not self._dead:
+                if terminate and self.terminate_allowed:
+                    try:
+                        self.fmu.terminate()
+                    except Exception:
+                        pass
+                self.fmu.fmi2FreeInstance(self.fmu.component)  # the library stays loaded (pythonfmu)
+        finally:
+            self._instantiated = False
+            _LOG_SINKS.pop(getattr(self, "_environment", -1), None)
+            _PENDING_ERRORS.discard(getattr(self, "_environment", -1))
+            self._remove_folder()
+
+    def _remove_folder(self) -> None:
+        shutil.rmtree(self._folder, ignore_errors=True)
+
+    @property
+    def dead(self) -> bool:
+        return self._dead
+
+    def mark_dead(self) -> None:
+        self._dead = True
+
+
+class RawCalls:
+    """The raw ctypes FMI functions of an instance, for the step loop (no per-call wrapper)."""
+
+    def __init__(self, fmu: FMU2Slave) -> None:
+        self.component = fmu.component
+        dll = fmu.dll
+        self.do_step = dll.fmi2DoStep
+        self.do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
+        self.do_step.restype = ctypes.c_int
+        self.get_real = dll.fmi2GetReal
+        self.set_real = dll.fmi2SetReal
+        self.get_integer = dll.fmi2GetInteger
+        self.set_integer = dll.fmi2SetInteger
+        self.get_boolean = dll.fmi2GetBoolean
+        self.set_boolean = dll.fmi2SetBoolean
+        for f in (self.get_real, self.set_real, self.get_integer, self.set_integer, self.get_boolean,
+                  self.set_boolean):
+            f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
+            f.restype = ctypes.c_int

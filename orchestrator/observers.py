@@ -1,0 +1,109 @@
+"""Result sinks (observers): they receive blocks of completed steps as the run goes.
+
+Every observer gets ``start(columns, metadata)``, then ``rows(block)`` with a
+2-D float array whose first column is time and whose other columns follow
+``columns``, and finally ``finish(metadata)``, even when the run fails (the
+rows received so far are every completed step).
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+
+class Observer:
+    def start(self, columns: Sequence[str], metadata: dict) -> None:
+        """Called once before the first row; ``columns`` excludes time."""
+
+    def rows(self, block: np.ndarray) -> None:
+        """A block of completed steps: column 0 is time [s]."""
+
+    def finish(self, metadata: dict) -> None:
+        """Called once at the end of the run, completed or not."""
+
+
+class MemoryObserver(Observer):
+    """Keeps everything in memory; :meth:`arrays` gives time and one array per column."""
+
+    def __init__(self) -> None:
+        self.columns: list[str] = []
+        self._blocks: list[np.ndarray] = []
+
+    def start(self, columns, metadata) -> None:
+        self.columns = list(columns)
+        self._blocks = []
+
+    def rows(self, block) -> None:
+        self._blocks.append(block.copy())
+
+    def arrays(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        data = np.vstack(self._blocks) if self._blocks else np.empty((0, len(self.columns) + 1))
+        return data[:, 0].copy(), {name: data[:, i + 1].copy() for i, name in enumerate(self.columns)}
+
+
+class CsvObserver(Observer):
+    """Streaming CSV in the FMI cross-check layout: ``"time"`` first, quoted variable names, 17 digits.
+
+    Each block is written and flushed as it arrives, so an aborted run leaves
+    every completed step on disk.
+    """
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self._file = None
+
+    def start(self, columns, metadata) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "w", newline="")
+        csv.writer(self._file, quoting=csv.QUOTE_ALL, lineterminator="\n").writerow(["time", *columns])
+        self._file.flush()
+
+    def rows(self, block) -> None:
+        np.savetxt(self._file, block, fmt="%.17g", delimiter=",")
+        self._file.flush()
+
+    def finish(self, metadata) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+class ParquetObserver(Observer):
+    """Parquet for long runs (needs pyarrow: ``pip install 'asmc-cosim[parquet]'``); one row group per block."""
+
+    def __init__(self, path: Path | str) -> None:
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise ValueError("Parquet output needs pyarrow: pip install 'asmc-cosim[parquet]'") from None
+        self.path = Path(path)
+        self._writer = None
+
+    def start(self, columns, metadata) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+        self._names = ["time", *columns]
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer = pq.ParquetWriter(self.path, pa.schema([(n, pa.float64()) for n in self._names]))
+
+    def rows(self, block) -> None:
+        import pyarrow as pa
+        self._writer.write_table(pa.table({n: block[:, i] for i, n in enumerate(self._names)}))
+
+    def finish(self, metadata) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+
+def read_csv(path: Path | str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Read a results CSV written by :class:`CsvObserver`: time and a dict of columns."""
+    with open(path, newline="") as f:
+        header = next(csv.reader(f))
+        data = np.loadtxt(f, delimiter=",", ndmin=2)
+    if data.size == 0:
+        data = np.empty((0, len(header)))
+    return data[:, 0], {name: data[:, i] for i, name in enumerate(header) if i > 0}

@@ -1,0 +1,102 @@
+"""Build the C test FMUs (test_fmu.c) with gcc and the FMI 2.0 headers that fmpy ships."""
+from __future__ import annotations
+
+import subprocess
+import uuid
+import zipfile
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import fmpy
+
+HERE = Path(__file__).resolve().parent
+HEADERS = Path(fmpy.__file__).parent / "c-code"
+
+FAULTS = [("fail_time", "parameter", -1.0, None, "time of the injected status (< 0: never)"),
+          ("nan_time", "parameter", -1.0, None, "outputs are NaN from this time on (< 0: never)")]
+#                 name, causality, start, unit, description
+MODELS = {
+    "CLag": ("MODEL_LAG", [("u", "input", 0.0, None, "input"), ("y", "output", None, None, "state"),
+                           ("T", "parameter", 0.5, "s", "time constant"),
+                           ("x0", "parameter", 1.0, None, "initial state")], {"y": []}),
+    "CIntegrator": ("MODEL_INTEGRATOR", [("u", "input", 0.0, None, "input"), ("y", "output", None, None, "integral"),
+                                         ("y0", "parameter", 0.0, None, "initial value")], {"y": []}),
+    "CGain": ("MODEL_GAIN", [("u", "input", 0.0, None, "input"), ("y", "output", None, None, "k u"),
+                             ("k", "parameter", 2.0, None, "gain")], {"y": ["u"]}),
+    "CUnicycle": ("MODEL_UNICYCLE", [
+        ("tau_l", "input", 0.0, "N.m", "left torque"), ("tau_r", "input", 0.0, "N.m", "right torque"),
+        ("x", "output", None, "m", ""), ("y", "output", None, "m", ""), ("theta", "output", None, "rad", ""),
+        ("v", "output", None, "m/s", ""), ("w", "output", None, "rad/s", ""),
+        ("tau_d_l", "output", None, "N.m", ""), ("tau_d_r", "output", None, "N.m", ""),
+        ("m", "parameter", 12.0, "kg", ""), ("I", "parameter", 2.5, "kg.m2", ""), ("r", "parameter", 0.05, "m", ""),
+        ("R", "parameter", 0.25, "m", ""), ("tau_d_const_l", "parameter", 0.0, "N.m", ""),
+        ("tau_d_const_r", "parameter", 0.0, "N.m", ""), ("max_internal_step", "parameter", 1e-3, "s", ""),
+        ("x0", "parameter", 0.0, "m", ""), ("y0", "parameter", 0.0, "m", ""), ("theta0", "parameter", 0.0, "rad", ""),
+        ("v0", "parameter", 0.0, "m/s", ""), ("w0", "parameter", 0.0, "rad/s", "")],
+        {n: [] for n in ("x", "y", "theta", "v", "w", "tau_d_l", "tau_d_r")}),
+}
+
+
+def _model_description(name: str) -> str:
+    _, reals, deps = MODELS[name]
+    variables = [(n, c, "Real", s, u, d) for n, c, s, u, d in reals + FAULTS]
+    variables += [("fail_status", "parameter", "Integer", 3, None, "1 Warning, 2 Discard, 3 Error, 4 Fatal"),
+                  ("n_in", "input", "Integer", 0, None, "integer input"),
+                  ("n_out", "output", "Integer", None, None, "2 n_in (CGain only)"),
+                  ("terminate_marker", "parameter", "String", "", None, "file written by fmi2Terminate")]
+    deps = {**deps, "n_out": ["n_in"] if name == "CGain" else []}
+    index = {v[0]: i + 1 for i, v in enumerate(variables)}
+    units = sorted({v[4] for v in variables if v[4]})
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             f'<fmiModelDescription fmiVersion="2.0" modelName="{name}" guid="{{{uuid.uuid5(uuid.NAMESPACE_URL, name)}}}" '
+             'generationTool="asmc-cosim tests" variableNamingConvention="flat">',
+             f'  <CoSimulation modelIdentifier="{name}" canHandleVariableCommunicationStepSize="true"/>']
+    if units:
+        lines.append("  <UnitDefinitions>" + "".join(f'<Unit name="{u}"/>' for u in units) + "</UnitDefinitions>")
+    lines.append('  <DefaultExperiment startTime="0" stopTime="1" stepSize="0.01"/>')
+    lines.append("  <ModelVariables>")
+    vr_of_type = {"Real": 0, "Integer": len([v for v in variables if v[2] == "Real"])}
+    for n, causality, kind, start, unit, desc in variables:
+        vr = vr_of_type.get(kind, 0)
+        if kind in vr_of_type:
+            vr_of_type[kind] += 1
+        else:
+            vr = len([v for v in variables if v[2] in ("Real", "Integer")])
+        variability = "fixed" if causality == "parameter" else ("continuous" if kind == "Real" else "discrete")
+        attrs = "" if start is None else f' start="{start}"'
+        attrs += f' unit="{unit}"' if unit else ""
+        initial = ' initial="exact"' if causality == "parameter" else ""
+        lines.append(f'    <ScalarVariable name="{n}" valueReference="{vr}" causality="{causality}" '
+                     f'variability="{variability}"{initial} description={quoteattr(desc)}><{kind}{attrs}/></ScalarVariable>')
+    lines.append("  </ModelVariables>")
+    lines.append("  <ModelStructure><Outputs>")
+    for n, causality, *_ in variables:
+        if causality == "output":
+            d = " ".join(str(index[x]) for x in deps.get(n, []))
+            kinds = " ".join("dependent" for _ in deps.get(n, []))
+            extra = f' dependenciesKind="{kinds}"' if kinds else ""
+            lines.append(f'    <Unknown index="{index[n]}" dependencies="{d}"{extra}/>')
+    lines.append("  </Outputs><InitialUnknowns>")
+    for n, causality, *_ in variables:
+        if causality == "output":
+            lines.append(f'    <Unknown index="{index[n]}"/>')
+    lines.append("  </InitialUnknowns></ModelStructure>")
+    lines.append("</fmiModelDescription>")
+    return "\n".join(lines) + "\n"
+
+
+def build_c_fmu(name: str, out_dir: Path) -> Path:
+    """Compile one C test FMU into ``out_dir``/<name>.fmu."""
+    macro = MODELS[name][0]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    library = out_dir / f"{name}.so"
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-std=c99", f"-D{macro}", f"-I{HEADERS}",
+                    str(HERE / "test_fmu.c"), "-o", str(library), "-lm"], check=True, capture_output=True, text=True)
+    fmu = out_dir / f"{name}.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("modelDescription.xml", _model_description(name))
+        z.write(library, f"binaries/linux64/{name}.so")
+        z.write(HERE / "test_fmu.c", "sources/test_fmu.c")
+    library.unlink()
+    return fmu

@@ -1,0 +1,220 @@
+"""Master-side reliability cases 14-17, 20-22, 24-26 through the CLI: exit code, message, results on disk."""
+import json
+import tempfile
+import zipfile
+
+import numpy as np
+import pytest
+
+from orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_SIMULATION_FAILED, main
+from orchestrator.observers import read_csv
+
+
+@pytest.fixture
+def private_tmp(tmp_path, monkeypatch):
+    """Extraction folders go here, so that the tests can see that none is left behind."""
+    folder = tmp_path / "tmp"
+    folder.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(folder))
+    return folder
+
+
+def cli(capsys, *args):
+    code = main([str(a) for a in args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def lag_scenario(c_fmus, extra_params="", stop=1.0, step=0.01, record='["lag.y", "integ.y"]'):
+    return f'''
+connections = ["integ.y -> lag.u"]
+record = {record}
+[experiment]
+stop = {stop}
+step = {step}
+[components.integ]
+fmu = "{c_fmus['CIntegrator']}"
+parameters = {{ u = 1.0 }}
+[components.lag]
+fmu = "{c_fmus['CLag']}"
+[components.lag.parameters]
+T = 0.5
+{extra_params}
+'''
+
+
+# --- case 14: unknown names, before anything is instantiated -----------------------------------
+@pytest.mark.parametrize("edit, message", [
+    (('"integ.y -> lag.u"', '"integ.y -> lagg.u"'), "unknown component 'lagg'"),
+    (('"integ.y -> lag.u"', '"integ.yy -> lag.u"'), "'integ' (CIntegrator.fmu) has no variable 'yy'"),
+    (("T = 0.5", "Tau = 0.5"), "parameter 'Tau': 'lag' (CLag.fmu) has no variable"),
+    (('record = ["lag.y", "integ.y"]', 'record = ["lag.z"]'), "recorded variable 'lag.z'"),
+])
+def test_unknown_name_fails_before_instantiation_naming_item_component_file_and_line(
+        c_fmus, write_scenario, private_tmp, capsys, edit, message):
+    path = write_scenario(lag_scenario(c_fmus).replace(*edit))
+    code, out, err = cli(capsys, "run", path)
+    assert code == EXIT_BAD_INPUT
+    assert message in err and f"{path}:" in err
+    line = int(err.split(f"{path}:")[1].split(":")[0])
+    assert edit[1].split()[0].strip('"[') in path.read_text().splitlines()[line - 1]
+    assert list(private_tmp.iterdir()) == []  # nothing was extracted or instantiated
+
+
+# --- case 15: incompatible connections ------------------------------------------------------------
+@pytest.mark.parametrize("connections, message", [
+    ('["integ.y -> lag.y"]', "the target lag.y is a output, not an input"),
+    ('["lag.u -> integ.u"]', "the source lag.u is a input, not an output"),
+    ('["integ.y -> lag.u", "integ.y -> lag.u"]', "input lag.u is fed twice: by integ.y -> lag.u and by integ.y -> lag.u"),
+    ('["integ.n_out -> lag.u"]', "type mismatch, integ.n_out is Integer and lag.u is Real"),
+])
+def test_incompatible_connection_is_rejected_with_both_endpoints(c_fmus, write_scenario, capsys, connections, message):
+    text = lag_scenario(c_fmus).replace('connections = ["integ.y -> lag.u"]', f"connections = {connections}")
+    code, out, err = cli(capsys, "run", write_scenario(text))
+    assert code == EXIT_BAD_INPUT and message in err
+
+
+def test_unit_mismatch_is_rejected(c_fmus, write_scenario, capsys):
+    text = f'''
+connections = ["robot.x -> lag.T"]
+[experiment]
+stop = 1.0
+step = 0.1
+[components.robot]
+fmu = "{c_fmus['CUnicycle']}"
+[components.lag]
+fmu = "{c_fmus['CLag']}"
+'''
+    code, out, err = cli(capsys, "run", write_scenario(text))
+    assert code == EXIT_BAD_INPUT and "lag.T is a parameter, not an input" in err
+    text = text.replace("robot.x -> lag.T", "robot.x -> other.tau_l").replace(
+        "[components.lag]", f'[components.other]\nfmu = "{c_fmus["CUnicycle"]}"\n[components.lag]')
+    code, out, err = cli(capsys, "run", write_scenario(text))
+    assert code == EXIT_BAD_INPUT and "unit mismatch, robot.x is in 'm' and other.tau_l in 'N.m'" in err
+
+
+def test_algebraic_loop_is_rejected_naming_the_connections(c_fmus, write_scenario, capsys):
+    text = f'''
+connections = ["a.y -> b.u", "b.y -> a.u"]
+[experiment]
+stop = 1.0
+step = 0.1
+[components.a]
+fmu = "{c_fmus['CGain']}"
+[components.b]
+fmu = "{c_fmus['CGain']}"
+'''
+    code, out, err = cli(capsys, "run", write_scenario(text))
+    assert code == EXIT_BAD_INPUT and "algebraic loop" in err and "a.y -> b.u" in err and "b.y -> a.u" in err
+
+
+# --- case 16: malformed scenarios and experiments ----------------------------------------------------
+@pytest.mark.parametrize("edit, message", [
+    (("stop = 1.0", "stop = [1.0"), "malformed TOML"),
+    (("step = 0.01", "step = 0.0"), "step must be > 0"),
+    (("step = 0.01", "step = -0.01"), "step must be > 0"),
+    (("stop = 1.0", "stop = 0.0"), "must be greater than t_start"),
+    (("step = 0.01", "step = 0.3"), "not a whole number of steps"),
+    (("step = 0.01", 'step = "fast"'), "step must be a finite number"),
+    (("[experiment]", "[experimentt]"), "unknown top-level key 'experimentt'"),
+    (('algorithm = "gauss-seidel"', 'algorithm = "newton"'), "algorithm must be one of"),
+])
+def test_malformed_scenario_or_experiment_is_rejected_precisely(c_fmus, write_scenario, capsys, edit, message):
+    text = lag_scenario(c_fmus).replace("[experiment]", '[experiment]\nalgorithm = "gauss-seidel"')
+    code, out, err = cli(capsys, "run", write_scenario(text.replace(*edit)))
+    assert code == EXIT_BAD_INPUT and message in err, err
+
+
+def test_missing_scenario_file(capsys, tmp_path):
+    code, out, err = cli(capsys, "run", tmp_path / "nope.toml")
+    assert code == EXIT_BAD_INPUT and "scenario file not found" in err
+
+
+# --- case 17: FMU files that are not FMUs -----------------------------------------------------------
+def _bad_fmus(tmp_path, c_fmus):
+    not_zip = tmp_path / "notzip.fmu"
+    not_zip.write_text("hello")
+    corrupt = tmp_path / "corrupt.fmu"
+    data = bytearray(c_fmus["CLag"].read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 64] = bytes(64)
+    corrupt.write_bytes(bytes(data))
+    empty_zip = tmp_path / "empty.fmu"
+    with zipfile.ZipFile(empty_zip, "w") as z:
+        z.writestr("readme.txt", "no model here")
+    return {"missing": (tmp_path / "missing.fmu", "FMU not found"), "not a zip": (not_zip, "not a zip archive"),
+            "corrupt": (corrupt, "corrupt FMU archive"), "no modelDescription": (empty_zip, "no modelDescription.xml")}
+
+
+@pytest.mark.parametrize("case", ["missing", "not a zip", "corrupt", "no modelDescription"])
+def test_bad_fmu_file_exits_2_with_path_and_reason(c_fmus, write_scenario, tmp_path, capsys, case):
+    path, reason = _bad_fmus(tmp_path, c_fmus)[case]
+    text = lag_scenario(c_fmus).replace(str(c_fmus["CLag"]), str(path))
+    code, out, err = cli(capsys, "run", write_scenario(text))
+    assert code == EXIT_BAD_INPUT and reason in err and str(path) in err and "component 'lag'" in err
+    code, out, err = cli(capsys, "validate", path)
+    assert code == EXIT_BAD_INPUT and reason in err
+
+
+# --- cases 20, 24, 25: an FMU fails mid-run ------------------------------------------------------------
+@pytest.mark.parametrize("status, name", [(2, "Discard"), (3, "Error"), (4, "Fatal")])
+def test_failing_fmu_stops_the_run_keeping_completed_steps(c_fmus, write_scenario, tmp_path, private_tmp, capsys,
+                                                            status, name):
+    marker = tmp_path / "terminated.txt"
+    text = lag_scenario(c_fmus, f'fail_time = 0.5\nfail_status = {status}\nterminate_marker = "{marker}"')
+    out_dir = tmp_path / "out"
+    code, out, err = cli(capsys, "run", write_scenario(text), "--out", out_dir, "--quiet")
+    assert code == EXIT_SIMULATION_FAILED
+    assert f"FMU 'lag': fmi2DoStep returned {name} at t = 0.5 s" in err
+    assert f"injected status {status}" in err
+    time, columns = read_csv(out_dir / "results.csv")
+    assert time[-1] == pytest.approx(0.5) and len(time) == 51  # every completed step, the last one complete
+    assert np.all(np.isfinite(columns["lag.y"]))
+    meta = json.loads((out_dir / "metadata.json").read_text())
+    assert meta["status"] == "failed" and meta["completed"] is False and "fmi2DoStep returned" in meta["message"]
+    assert meta["rows_recorded"] == 51 and meta["last_time"] == pytest.approx(0.5)
+    # FMI: terminate after Discard is allowed; after Error it is not; after Fatal nothing is called.
+    assert marker.exists() == (status == 2)
+    assert list(private_tmp.iterdir()) == []  # every instance freed, every extraction folder removed
+
+
+# --- case 21: warnings --------------------------------------------------------------------------------
+def test_warning_is_reported_with_fmu_and_time_and_strict_makes_it_fatal(c_fmus, write_scenario, tmp_path, capsys):
+    text = lag_scenario(c_fmus, "fail_time = 0.9\nfail_status = 1")
+    path = write_scenario(text)
+    code, out, err = cli(capsys, "run", path, "--out", tmp_path / "lenient")
+    assert code == EXIT_OK
+    assert "warning: FMU 'lag': fmi2DoStep returned Warning at t = 0.9 s" in err
+    meta = json.loads((tmp_path / "lenient" / "metadata.json").read_text())
+    assert meta["status"] == "completed" and meta["warnings"]
+    code, out, err = cli(capsys, "run", path, "--strict", "--out", tmp_path / "strict")
+    assert code == EXIT_SIMULATION_FAILED and "Warning" in err and "t = 0.9 s" in err
+    assert read_csv(tmp_path / "strict" / "results.csv")[0][-1] == pytest.approx(0.9)
+
+
+# --- case 22: non-finite values -----------------------------------------------------------------------
+def test_non_finite_output_stops_the_run_naming_fmu_variable_and_time(c_fmus, write_scenario, tmp_path, capsys):
+    text = lag_scenario(c_fmus, "nan_time = 0.3")
+    out_dir = tmp_path / "out"
+    code, out, err = cli(capsys, "run", write_scenario(text), "--out", out_dir)
+    assert code == EXIT_SIMULATION_FAILED
+    assert "'lag'" in err and "'y'" in err and "not finite" in err and "t = 0.3 s" in err
+    time, columns = read_csv(out_dir / "results.csv")
+    assert time[-1] == pytest.approx(0.29) and np.all(np.isfinite(columns["lag.y"]))
+
+
+# --- cases 24, 26: a finished run: metadata, exact time grid -------------------------------------------
+def test_finished_run_writes_results_metadata_and_an_exact_time_grid(c_fmus, write_scenario, tmp_path, capsys):
+    text = lag_scenario(c_fmus, stop=100.1, step=0.001).replace("[experiment]", "[experiment]\nstart = 0.1")
+    out_dir = tmp_path / "out"
+    code, out, err = cli(capsys, "run", write_scenario(text), "--out", out_dir, "--quiet")
+    assert code == EXIT_OK
+    time, columns = read_csv(out_dir / "results.csv")
+    assert len(time) == 100_001 and time[-1] == 100.1  # the stop time exactly
+    assert np.array_equal(time[:-1], 0.1 + np.arange(100_000) * 0.001)  # t_k = t0 + k h, no accumulated drift
+    header = (out_dir / "results.csv").read_text().splitlines()[0]
+    assert header == '"time","lag.y","integ.y"'
+    meta = json.loads((out_dir / "metadata.json").read_text())
+    assert meta["status"] == "completed" and meta["steps"] == 100_000
+    assert meta["parameters"]["lag"]["T"] == 0.5
+    assert len(meta["fmus"]["lag"]["sha256"]) == 64 and meta["versions"]["fmpy"] == "0.3.32"

@@ -1,0 +1,112 @@
+"""The orchestrator as a generic FMI 2.0 master: FMUs it did not make (C, built here) with analytic answers."""
+import math
+
+import numpy as np
+import pytest
+
+from orchestrator.execution import run
+from orchestrator.scenario import ScenarioError, load_scenario
+
+
+def chain(c_fmus, algorithm="gauss-seidel", step=0.01, stop=2.0):
+    """integrator (u = 2) -> gain (k = 3, direct feedthrough) -> first-order lag (T = 0.5, x0 = 1)."""
+    return f'''
+connections = ["integ.y -> gain.u", "gain.y -> lag.u"]
+record = ["integ.y", "gain.y", "lag.y"]
+[experiment]
+stop = {stop}
+step = {step}
+algorithm = "{algorithm}"
+[components.integ]
+fmu = "{c_fmus['CIntegrator']}"
+parameters = {{ u = 2.0 }}
+[components.gain]
+fmu = "{c_fmus['CGain']}"
+parameters = {{ k = 3.0 }}
+[components.lag]
+fmu = "{c_fmus['CLag']}"
+parameters = {{ T = 0.5, x0 = 1.0 }}
+'''
+
+
+def test_gauss_seidel_gives_the_analytic_sampled_solution(c_fmus, write_scenario):
+    res = run(load_scenario(write_scenario(chain(c_fmus))))
+    t, h, T = res.time, 0.01, 0.5
+    assert np.array_equal(t, np.arange(201) * h)  # t_k = t0 + k h exactly; the last time is the stop time
+    assert t[-1] == 2.0
+    assert np.abs(res["integ.y"] - 2 * t).max() < 1e-12
+    assert np.abs(res["gain.y"] - 6 * t).max() < 1e-12  # feedthrough seen at the same instant
+    x = [1.0]
+    for k in range(200):  # exact discretisation of the lag with its input held over the step
+        u = 6 * t[k]
+        x.append(u + (x[-1] - u) * math.exp(-h / T))
+    assert np.abs(res["lag.y"] - np.array(x)).max() < 1e-12
+
+
+def test_held_input_converges_to_the_continuous_ramp_response(c_fmus, write_scenario):
+    """Lag driven by the ramp 6 t: x(t) = 6 (t - T) + (x0 + 6 T) exp(-t/T); the hold error is first order."""
+    errors = []
+    for h in (0.04, 0.02, 0.01):
+        res = run(load_scenario(write_scenario(chain(c_fmus, step=h))))
+        exact = 6 * (res.time - 0.5) + (1.0 + 3.0) * np.exp(-res.time / 0.5)
+        errors.append(np.abs(res["lag.y"] - exact).max())
+    assert errors[0] / errors[1] == pytest.approx(2.0, rel=0.1) and errors[1] / errors[2] == pytest.approx(2.0, rel=0.1)
+
+
+def test_jacobi_delivers_a_feedthrough_output_one_step_late(c_fmus, write_scenario):
+    res = run(load_scenario(write_scenario(chain(c_fmus, algorithm="jacobi"))))
+    t = res.time
+    assert np.abs(res["integ.y"] - 2 * t).max() < 1e-12
+    assert res["gain.y"][0] == 0.0  # the gain's input still had its start value
+    assert np.abs(res["gain.y"][1:] - 6 * t[:-1]).max() < 1e-12
+
+
+def test_integer_connections_are_exchanged(c_fmus, write_scenario):
+    text = f'''
+connections = ["a.n_out -> b.n_in"]
+record = ["a.n_out", "b.n_out"]
+[experiment]
+stop = 0.05
+step = 0.01
+[components.a]
+fmu = "{c_fmus['CGain']}"
+parameters = {{ n_in = 5 }}
+[components.b]
+fmu = "{c_fmus['CGain']}"
+'''
+    res = run(load_scenario(write_scenario(text)))
+    assert np.all(res["a.n_out"] == 10) and np.all(res["b.n_out"] == 20)
+
+
+def test_an_algebraic_loop_of_feedthrough_outputs_is_rejected_naming_it(c_fmus, write_scenario):
+    text = f'''
+connections = ["a.y -> b.u", "b.y -> a.u"]
+[experiment]
+stop = 1.0
+step = 0.1
+[components.a]
+fmu = "{c_fmus['CGain']}"
+[components.b]
+fmu = "{c_fmus['CGain']}"
+'''
+    with pytest.raises(ScenarioError, match=r"algebraic loop.*a\.y -> b\.u.*b\.y -> a\.u|algebraic loop.*b\.y -> a\.u.*a\.y -> b\.u"):
+        load_scenario(write_scenario(text))
+
+
+def test_a_loop_through_a_non_feedthrough_component_is_fine(c_fmus, write_scenario):
+    text = f'''
+connections = ["lag.y -> gain.u", "gain.y -> lag.u"]
+record = ["lag.y", "gain.y"]
+[experiment]
+stop = 1.0
+step = 0.01
+[components.lag]
+fmu = "{c_fmus['CLag']}"
+parameters = {{ T = 0.5, x0 = 1.0 }}
+[components.gain]
+fmu = "{c_fmus['CGain']}"
+parameters = {{ k = -1.0 }}
+'''
+    res = run(load_scenario(write_scenario(text)))  # x' = (-x - x)/T: x decays like exp(-2t/T) when h -> 0
+    assert res["lag.y"][-1] == pytest.approx(math.exp(-2 * 1.0 / 0.5), rel=0.05)
+    assert np.allclose(res["gain.y"], -res["lag.y"], atol=1e-15)
