@@ -112,7 +112,13 @@ class Scenario:
             raise ScenarioError(f"unknown experiment setting {sorted(unknown)[0]!r}")
         exp = self.experiment
         table = {"start": exp.start, "stop": exp.stop, "step": exp.step, "algorithm": exp.algorithm, **changes}
-        return replace(self, experiment=_experiment(table, _Locator(self.source, self.path)))
+        new = _experiment(table, _Locator(self.source, self.path))
+        analysis = self.analysis
+        tracking = analysis.get("tracking")
+        if tracking and "steady_start" in tracking and not new.start <= tracking["steady_start"] < new.stop:
+            # The steady window no longer fits: fall back to the second half of the new horizon.
+            analysis = {**analysis, "tracking": {k: v for k, v in tracking.items() if k != "steady_start"}}
+        return replace(self, experiment=new, analysis=analysis)
 
     def variant(self, name: Optional[str]) -> "Scenario":
         """The scenario with a variant's overrides applied (None: the base scenario)."""
@@ -180,7 +186,7 @@ def parse_scenario(text: str, path: Optional[Path] = None, fmu_resolver=None) ->
             raise ScenarioError(f"{locate.at(f'[variants.{name}')}: variant {name!r} must be a table of overrides")
         variants[name] = _overrides(_flatten(table), f"variant {name!r}:", locate)
     analysis = _table(data, "analysis", where)
-    _check_analysis(analysis, components, record, locate)
+    _check_analysis(analysis, components, record, locate, experiment)
     scenario = Scenario(name=str(meta.get("name", path.stem if path else "scenario")), path=path,
                         description=str(meta.get("description", "")), experiment=experiment,
                         components=components, connections=connections, record=record, variants=variants,
@@ -372,7 +378,7 @@ def _overrides(flat: dict[str, Any], origin: str, locate: _Locator) -> dict[tupl
     return result
 
 
-def _check_analysis(analysis: dict, components: dict, record: list, locate: _Locator) -> None:
+def _check_analysis(analysis: dict, components: dict, record: list, locate: _Locator, experiment: Experiment) -> None:
     tracking = analysis.get("tracking")
     unknown = set(analysis) - {"tracking"}
     if unknown:
@@ -388,7 +394,10 @@ def _check_analysis(analysis: dict, components: dict, record: list, locate: _Loc
             raise ScenarioError(f"{locate.at(tracking[signal])}: [analysis.tracking] {signal} = {tracking[signal]!r} "
                                 "is not recorded; add it to record")
     if "steady_start" in tracking:
-        _number(tracking, "steady_start", locate, "analysis.tracking")
+        value = _number(tracking, "steady_start", locate, "analysis.tracking")
+        if not experiment.start <= value < experiment.stop:
+            raise ScenarioError(f"{locate.at('steady_start')}: [analysis.tracking] steady_start = {value!r} must lie "
+                                f"in [start, stop) = [{experiment.start!r}, {experiment.stop!r})")
 
 
 def parse_override(text: str) -> tuple[tuple[str, str], Any]:

@@ -18,8 +18,7 @@ SIGNALS = {"plant.x": "x", "plant.y": "y", "plant.theta": "theta", "plant.v": "v
            "controller.tau_l": "tau_l", "controller.tau_r": "tau_r", "controller.S1": "S1", "controller.S2": "S2",
            "controller.rho_e": "rho_e", "controller.phi_e": "phi_e", "controller.theta_e": "theta_e",
            "controller.A22": "A22", "controller.g_hat1": "g_hat1", "controller.g_hat2": "g_hat2",
-           "controller.W_norm1": "W_norm1", "controller.W_norm2": "W_norm2", "controller.V": "V",
-           "controller.guard_count": "guard_count"}
+           "controller.W_norm1": "W_norm1", "controller.W_norm2": "W_norm2", "controller.V": "V"}
 STOP = 4.0
 
 
@@ -32,6 +31,14 @@ def test_gauss_seidel_cosimulation_equals_the_direct_simulator(disturbance, vari
     assert set(SIGNALS) == set(cosim.signals)
     for name, key in SIGNALS.items():
         assert np.abs(cosim[name] - direct[key]).max() <= 1e-9, name
+
+
+def test_integer_outputs_are_recorded_exactly():
+    scenario = load_scenario(SCENARIOS["constant"]).with_experiment(stop=0.5)
+    scenario.record.append(("controller", "guard_count"))
+    cosim = run(scenario.variant("asmc").with_overrides({("controller", "invert_A"): True}))
+    direct = simulate(paper_plant("constant"), paper_controller("asmc", invert_A=True), paper_reference(), 0.5, 1e-3)
+    assert np.array_equal(cosim["controller.guard_count"], direct["guard_count"])
 
 
 def test_our_plant_can_be_swapped_for_a_c_unicycle_with_the_same_interface(c_fmus, tmp_path):

@@ -100,3 +100,13 @@ def build_c_fmu(name: str, out_dir: Path) -> Path:
         z.write(HERE / "test_fmu.c", "sources/test_fmu.c")
     library.unlink()
     return fmu
+
+
+if __name__ == "__main__":
+    import argparse
+    parser = argparse.ArgumentParser(description="Build the C test FMUs (gcc and fmpy's FMI 2.0 headers).")
+    parser.add_argument("--out", required=True, help="folder for the .fmu files")
+    parser.add_argument("names", nargs="*", default=list(MODELS), help=f"models (default: {' '.join(MODELS)})")
+    args = parser.parse_args()
+    for model in args.names:
+        print(build_c_fmu(model, Path(args.out)))

@@ -1,0 +1,82 @@
+"""Wall time of the paper scenario through the orchestrator vs the direct simulator, and the master's overhead.
+
+Run on demand: ``python benchmarks/bench_orchestrator.py``.  Runs are
+interleaved (co-simulation, direct, co-simulation, ...) and medians quoted,
+because the machine is shared.  Targets: co-simulation at most 1.3x the
+direct simulator; the 20 s paper scenario at least 10x faster than real time.
+The master's own cost per step is measured with trivial C FMUs (a gain fed by
+an integrator), whose model work is negligible.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from fmus.model import simulate
+from fmus.model.paper import paper_controller, paper_plant, paper_reference
+from orchestrator.execution import run
+from orchestrator.scenario import load_scenario, parse_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+
+    scenario = load_scenario(ROOT / "scenarios" / "paper-constant.toml")
+    cosim, direct = [], []
+    for _ in range(args.repeat):
+        start = time.perf_counter()
+        run(scenario, variant="asmc")
+        cosim.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        simulate(paper_plant("constant"), paper_controller("asmc"), paper_reference(), 20.0, 1e-3)
+        direct.append(time.perf_counter() - start)
+    c, d = statistics.median(cosim), statistics.median(direct)
+    ratios = [a / b for a, b in zip(cosim, direct)]
+
+    from c_fmus.build import build_c_fmu
+    with tempfile.TemporaryDirectory() as tmp:
+        integ, gain = build_c_fmu("CIntegrator", Path(tmp)), build_c_fmu("CGain", Path(tmp))
+        trivial = parse_scenario(f'''
+connections = ["integ.y -> gain.u"]
+record = ["gain.y"]
+[experiment]
+stop = 20.0
+step = 0.001
+[components.integ]
+fmu = "{integ}"
+parameters = {{ u = 1.0 }}
+[components.gain]
+fmu = "{gain}"
+''')
+        per_step = []
+        for _ in range(args.repeat):
+            start = time.perf_counter()
+            run(trivial)
+            per_step.append((time.perf_counter() - start) / 20000 * 1e6)
+
+    print(f"{'figure':<62} {'median':>10} {'target':>10}  verdict")
+    rows = [("paper scenario 20 s @ 1 ms, three FMUs, Gauss-Seidel [s]", c, None),
+            ("direct simulator, same scenario [s]", d, None),
+            ("co-simulation / direct (per interleaved pair)", statistics.median(ratios), 1.3),
+            ("real-time factor of the co-simulation (20 s / wall time)", 20.0 / c, -10.0),
+            ("master cost per step, 2 trivial C FMUs [us]", statistics.median(per_step), None)]
+    for name, value, target in rows:
+        if target is None:
+            print(f"{name:<62} {value:>10.3f}")
+        elif target > 0:
+            print(f"{name:<62} {value:>10.3f} {'<= ' + str(target):>10}  {'meets' if value <= target else 'MISSES'}")
+        else:
+            print(f"{name:<62} {value:>10.2f} {'>= ' + str(-target):>10}  {'meets' if value >= -target else 'MISSES'}")
+
+
+if __name__ == "__main__":
+    main()
