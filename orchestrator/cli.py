@@ -196,7 +196,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from fmus.model.closed_loop import SimulationDiverged  # noqa: F401  (import check)
+    import faulthandler
+    import io
+    try:
+        faulthandler.enable()  # a crash inside an FMU's native code prints the Python stack
+    except (ValueError, AttributeError, io.UnsupportedOperation):
+        pass  # stderr without a file descriptor (captured)
 
     from .execution import SimulationFailed
     from .fmu import FmuLoadError

@@ -68,6 +68,31 @@ def _dispatch(env, instance, status, category, message):
 _LOGGER = fmi2CallbackLoggerTYPE(_dispatch)  # lives as long as the process
 
 
+def logging_callbacks(sink: Callable[[int, str, str], None]) -> tuple[fmi2CallbackFunctions, int]:
+    """FMI callbacks whose logger delivers (status, category, text) to ``sink``.
+
+    Every instance in the process must use callbacks from here: fmpy's logger
+    proxy (which formats the variadic message) keeps ONE static pointer to the
+    Python logger, so per-instance loggers would overwrite each other and be
+    freed while still installed.  Call :func:`release_callbacks` after
+    fmi2FreeInstance.
+    """
+    environment = next(_environments)
+    _LOG_SINKS[environment] = sink
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = _LOGGER
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    callbacks.componentEnvironment = environment
+    addLoggerProxy(ctypes.byref(callbacks))
+    return callbacks, environment
+
+
+def release_callbacks(environment: int) -> None:
+    _LOG_SINKS.pop(environment, None)
+    _PENDING_ERRORS.discard(environment)
+
+
 @dataclass
 class FmuArchive:
     """A checked FMU archive: its path, modelDescription and SHA-256."""
@@ -143,14 +168,7 @@ class Slave:
                 # pythonfmu's binary dereferences NULL without it (docs/fmi.md): refuse before instantiating.
                 raise FmuLoadError(f"{archive.path}: a pythonfmu FMU needs its resources folder, which is missing")
             md = archive.model_description
-            self._environment = next(_environments)
-            _LOG_SINKS[self._environment] = self._on_message
-            self._callbacks = fmi2CallbackFunctions()
-            self._callbacks.logger = _LOGGER
-            self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            self._callbacks.componentEnvironment = self._environment
-            addLoggerProxy(ctypes.byref(self._callbacks))
+            self._callbacks, self._environment = logging_callbacks(self._on_message)
             self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._folder,
                                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
         except Exception:
@@ -215,8 +233,7 @@ class Slave:
                 self.fmu.fmi2FreeInstance(self.fmu.component)  # the library stays loaded (pythonfmu)
         finally:
             self._instantiated = False
-            _LOG_SINKS.pop(getattr(self, "_environment", -1), None)
-            _PENDING_ERRORS.discard(getattr(self, "_environment", -1))
+            release_callbacks(getattr(self, "_environment", -1))
             self._remove_folder()
 
     def _remove_folder(self) -> None:

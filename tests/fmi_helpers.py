@@ -1,34 +1,16 @@
 """Drive an FMU through fmpy's FMU2Slave with a logger that records (status, message)."""
 from __future__ import annotations
 
-from ctypes import byref
 from pathlib import Path
 
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-from fmpy.logging import addLoggerProxy
+from fmpy.fmi2 import FMU2Slave
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 
-# fmpy's logger proxy (it formats the variadic message) keeps the Python logger in ONE static C
-# pointer, so every instance must share one callback that lives as long as the process and
-# dispatches on componentEnvironment; a per-instance callback would be freed while still installed.
-_MESSAGES: dict[int, list] = {}
-_next_environment = [1]
-
-
-def _dispatch(env, instance, status, category, message):
-    target = _MESSAGES.get(env or 0)
-    text = message.decode("utf-8", "replace")
-    if target is None:
-        print(f"[{instance.decode(errors='replace')}] status {status}: {text}")
-    else:
-        target.append((status, text))
-
-
-_LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
+# One process-wide logger for every instance (see orchestrator.fmu.logging_callbacks).
+from orchestrator.fmu import logging_callbacks, release_callbacks  # noqa: E402
 
 
 class LoggedSlave:
@@ -36,21 +18,12 @@ class LoggedSlave:
 
     def __init__(self, fmu_path: Path, unzip_dir: Path | None = None, instance_name: str = "instance",
                  guid: str | None = None, logging_on: bool = True) -> None:
-        import fmpy
         self.md = read_model_description(str(fmu_path))
         self._owns_unzip_dir = unzip_dir is None
         self.unzip_dir = unzip_dir or extract(str(fmu_path))
         self.messages: list[tuple[int, str]] = []
-        self._environment = _next_environment[0]
-        _next_environment[0] += 1
-        _MESSAGES[self._environment] = self.messages
-
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = _LOGGER
-        self.callbacks.componentEnvironment = self._environment
-        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
-        addLoggerProxy(byref(self.callbacks))
+        self.callbacks, self._environment = logging_callbacks(
+            lambda status, category, text: self.messages.append((status, text)))
         self.fmu = FMU2Slave(guid=guid or self.md.guid, unzipDirectory=self.unzip_dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance_name)
         self.fmu.instantiate(loggingOn=logging_on, callbacks=self.callbacks)
@@ -89,6 +62,7 @@ class LoggedSlave:
             self.fmu.freeInstance()
         except Exception:
             pass
+        release_callbacks(self._environment)
         if self._owns_unzip_dir:
             import shutil
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
