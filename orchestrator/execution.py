@@ -203,7 +203,36 @@ def _make_loop(scenario: Scenario, slaves: dict[str, Slave], names: list[str], b
     return _BatchLoop(scenario, slaves, names, block)
 
 
-class _Loop:
+class _LoopBase:
+    """What both step loops share: status handling, logged-error checks, stepping every FMU."""
+
+    slaves: dict
+    warnings: list
+    steppers: list
+
+    def _status(self, status: int, name: str, call: str, t: float) -> None:
+        slave = self.slaves[name]
+        if status == fmu_layer.WARNING:
+            text = slave.messages[-1].text if slave.messages else ""
+            self.warnings.append((name, f"FMU {name!r}: {call} returned Warning at t = {t:.9g} s: {text}"))
+            return
+        logged = slave.take_logged_error() or (slave.messages[-1] if slave.messages else None)
+        raise FmuError(name, call, status, t, logged.text if logged else "")
+
+    def _check_logged_errors(self, t: float) -> None:
+        for name, slave in self.slaves.items():
+            if slave.error_logged is not None:
+                raise FmuError(name, "an FMI call", fmu_layer.ERROR, t,
+                               "the FMU logged an error: " + slave.take_logged_error().text)
+
+    def step(self, t: float, h: float) -> None:
+        for do_step, comp, name in self.steppers:
+            st = do_step(comp, t, h, 1)
+            if st:
+                self._status(st, name, "fmi2DoStep", t)
+
+
+class _Loop(_LoopBase):
     """The fast step loop: one getReal per component per step into one shared buffer.
 
     The exchanged and recorded Real outputs of each component are read by one
@@ -295,9 +324,6 @@ class _Loop:
         self._check_extra = any(values.dtype.kind == "f" for _, _, _, values, _, _, _ in self.extra)
         self._pending_errors = fmu_layer._PENDING_ERRORS
 
-    _status = None  # bound below from _BatchLoop
-    _check_logged_errors = None
-
     def exchange(self, t: float) -> None:
         if self.jacobi:
             for get, comp, vrs, n, address, name, targets in self.reads:
@@ -343,14 +369,8 @@ class _Loop:
         if self._pending_errors:
             self._check_logged_errors(t)
 
-    def step(self, t: float, h: float) -> None:
-        for do_step, comp, name in self.steppers:
-            st = do_step(comp, t, h, 1)
-            if st:
-                self._status(st, name, "fmi2DoStep", t)
 
-
-class _BatchLoop:
+class _BatchLoop(_LoopBase):
     """Preallocated buffers and raw calls, one get and set per (source, target) batch (any connection graph)."""
 
     def __init__(self, scenario: Scenario, slaves: dict[str, Slave], names: list[str], block: np.ndarray) -> None:
@@ -401,21 +421,6 @@ class _BatchLoop:
         self.steppers = [(slaves[n].raw.do_step, slaves[n].raw.component, n) for n in names]
         self._exchange_values = [b[6] for b in self.batches if b[10] == "Real"]
 
-    def _status(self, status: int, name: str, call: str, t: float) -> None:
-        slave = self.slaves[name]
-        if status == fmu_layer.WARNING:
-            text = slave.messages[-1].text if slave.messages else ""
-            self.warnings.append((name, f"FMU {name!r}: {call} returned Warning at t = {t:.9g} s: {text}"))
-            return
-        logged = slave.take_logged_error() or (slave.messages[-1] if slave.messages else None)
-        raise FmuError(name, call, status, t, logged.text if logged else "")
-
-    def _check_logged_errors(self, t: float) -> None:
-        for name, slave in self.slaves.items():
-            if slave.error_logged is not None:
-                raise FmuError(name, "an FMI call", fmu_layer.ERROR, t,
-                               "the FMU logged an error: " + slave.take_logged_error().text)
-
     def exchange(self, t: float) -> None:
         if self.jacobi:
             for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, _ in self.batches:
@@ -459,17 +464,6 @@ class _BatchLoop:
                              f"t = {t:.9g} s (step {row}); the run stops at this step")
         if fmu_layer.errors_logged():
             self._check_logged_errors(t)
-
-    def step(self, t: float, h: float) -> None:
-        for do_step, comp, name in self.steppers:
-            st = do_step(comp, t, h, 1)
-            if st:
-                self._status(st, name, "fmi2DoStep", t)
-
-
-_Loop._status = _BatchLoop._status
-_Loop._check_logged_errors = _BatchLoop._check_logged_errors
-
 
 def _versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version

@@ -124,8 +124,10 @@ def open_fmu(path: Path | str) -> FmuArchive:
             bad = archive.testzip()
             if bad is not None:
                 raise FmuLoadError(f"corrupt FMU archive {path}: entry {bad!r} fails its CRC check")
-            if "modelDescription.xml" not in archive.namelist():
+            names = archive.namelist()
+            if "modelDescription.xml" not in names:
                 raise FmuLoadError(f"not an FMU: {path} has no modelDescription.xml")
+            has_resources = any(n.startswith("resources/") for n in names)
     except zipfile.BadZipFile as err:
         raise FmuLoadError(f"corrupt FMU archive {path}: {err}") from None
     try:
@@ -136,6 +138,9 @@ def open_fmu(path: Path | str) -> FmuArchive:
         raise FmuLoadError(f"{path}: FMI {md.fmiVersion} is not supported by this master (FMI 2.0 only)")
     if md.coSimulation is None:
         raise FmuLoadError(f"{path}: the FMU has no co-simulation interface")
+    if (md.generationTool or "").startswith("PythonFMU") and not has_resources:
+        # pythonfmu's binary dereferences NULL without it (docs/fmi.md): refuse before instantiating.
+        raise FmuLoadError(f"{path}: a pythonfmu FMU needs its resources folder, which is missing")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     return FmuArchive(path, md, digest)
 
@@ -163,10 +168,6 @@ class Slave:
         try:
             with zipfile.ZipFile(archive.path) as z:
                 z.extractall(self._folder)
-            generator = archive.model_description.generationTool or ""
-            if generator.startswith("PythonFMU") and not (Path(self._folder) / "resources").is_dir():
-                # pythonfmu's binary dereferences NULL without it (docs/fmi.md): refuse before instantiating.
-                raise FmuLoadError(f"{archive.path}: a pythonfmu FMU needs its resources folder, which is missing")
             md = archive.model_description
             self._callbacks, self._environment = logging_callbacks(self._on_message)
             self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._folder,

@@ -218,3 +218,22 @@ def test_finished_run_writes_results_metadata_and_an_exact_time_grid(c_fmus, wri
     assert meta["status"] == "completed" and meta["steps"] == 100_000
     assert meta["parameters"]["lag"]["T"] == 0.5
     assert len(meta["fmus"]["lag"]["sha256"]) == 64 and meta["versions"]["fmpy"] == "0.3.32"
+
+
+def test_a_pythonfmu_fmu_without_resources_is_refused_before_instantiation(fmu_paths, write_scenario, tmp_path,
+                                                                          private_tmp, capsys):
+    stripped = tmp_path / "NoResources.fmu"
+    with zipfile.ZipFile(fmu_paths["ReferenceTrajectory"]) as src, zipfile.ZipFile(stripped, "w") as dst:
+        for item in src.infolist():
+            if not item.filename.startswith("resources/"):
+                dst.writestr(item, src.read(item))
+    text = f'''
+[experiment]
+stop = 1.0
+step = 0.1
+[components.ref]
+fmu = "{stripped}"
+'''
+    code, out, err = cli(capsys, "run", write_scenario(text))
+    assert code == EXIT_BAD_INPUT and "needs its resources folder" in err and str(stripped) in err
+    assert list(private_tmp.iterdir()) == []
