@@ -11,6 +11,8 @@ from __future__ import annotations
 import ctypes
 import math
 import platform
+import signal
+import threading
 import time as wallclock
 from dataclasses import dataclass, field
 from typing import Any, Callable, Optional, Sequence
@@ -95,6 +97,7 @@ def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[O
     started = wallclock.perf_counter()
     block = np.empty((BLOCK_ROWS, 1 + len(columns)))
     rows_in_block = 0
+    stop_requested = _StopOnSigint()
     for sink in sinks:
         sink.start(columns, meta)
     try:
@@ -125,6 +128,8 @@ def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[O
                 for sink in sinks:
                     sink.rows(block)
                 rows_in_block = 0
+            if stop_requested.flag:
+                raise KeyboardInterrupt  # at a step boundary: every sink holds whole steps
             last_time = t
             if k < n:
                 loop.step(t, h)
@@ -148,15 +153,15 @@ def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[O
     except _NonFinite as err:
         message = str(err)
     except KeyboardInterrupt:
-        message = "interrupted (Ctrl-C)"
-        raise
+        status, message = "interrupted", f"interrupted (Ctrl-C) at t = {last_time} s"
     finally:
+        stop_requested.restore()
         if rows_in_block:
             for sink in sinks:
                 sink.rows(block[:rows_in_block])
         for slave in slaves.values():
             slave.free(terminate=True)
-        meta.update(status=status, message=message, completed=status == "completed", warnings=warnings,
+        meta.update(status=status, message=message or "failed", completed=status == "completed", warnings=warnings,
                     rows_recorded=rows_recorded, last_time=last_time,
                     wall_time_s=wallclock.perf_counter() - started)
         for sink in sinks:
@@ -170,6 +175,26 @@ def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[O
 
 class _NonFinite(RuntimeError):
     pass
+
+
+class _StopOnSigint:
+    """During a run, the first Ctrl-C asks the loop to stop at the next step boundary; a second one interrupts."""
+
+    def __init__(self) -> None:
+        self.flag = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+
+    def _handler(self, signum, frame) -> None:
+        if self.flag:
+            raise KeyboardInterrupt
+        self.flag = True
+
+    def restore(self) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
 
 
 def _component_order(scenario: Scenario) -> Optional[list[str]]:

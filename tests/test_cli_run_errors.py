@@ -237,3 +237,28 @@ fmu = "{stripped}"
     code, out, err = cli(capsys, "run", write_scenario(text))
     assert code == EXIT_BAD_INPUT and "needs its resources folder" in err and str(stripped) in err
     assert list(private_tmp.iterdir()) == []
+
+
+def test_ctrl_c_keeps_partial_results_and_metadata_and_frees_everything(c_fmus, write_scenario, tmp_path):
+    """Case 25's Ctrl-C path, in a real child process that receives SIGINT mid-run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    text = lag_scenario(c_fmus, stop=2000.0, step=0.001)  # two million steps: still running after 1.5 s
+    out_dir, scratch = tmp_path / "out", tmp_path / "scratch"
+    scratch.mkdir()
+    env = {**os.environ, "TMPDIR": str(scratch)}
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(write_scenario(text)), "--out",
+                             str(out_dir), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    time.sleep(1.5)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == EXIT_SIMULATION_FAILED, err
+    assert "interrupted (Ctrl-C)" in err
+    meta = json.loads((out_dir / "metadata.json").read_text())
+    assert meta["status"] == "interrupted" and meta["completed"] is False and meta["rows_recorded"] > 0
+    time_, columns = read_csv(out_dir / "results.csv")
+    assert len(time_) == meta["rows_recorded"] and np.all(np.isfinite(columns["lag.y"]))
+    assert list(scratch.iterdir()) == []
