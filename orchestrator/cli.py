@@ -48,7 +48,7 @@ def _print_table(rows: dict[str, dict], first: str = "variant") -> None:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from .api import run_scenario
-    result = run_scenario(args.scenario, variant=args.variant, overrides=args.set, out=args.out,
+    result = run_scenario(_load(args), variant=args.variant, overrides=args.set, out=args.out,
                           parquet=args.parquet, plots=not args.no_plots, strict=args.strict,
                           progress=_Progress(args.variant or "run", args.quiet))
     if not args.quiet:
@@ -65,12 +65,30 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from .api import compare_scenario
-    results = compare_scenario(args.scenario, out=args.out, variants=args.variant, overrides=args.set,
+    results = compare_scenario(_load(args), out=args.out, variants=args.variant, overrides=args.set,
                                plots=not args.no_plots, progress_factory=lambda name: _Progress(name, args.quiet))
     if not args.quiet:
         _print_table({name: r.metrics for name, r in results.items()})
         if args.out:
             print(f"results in {args.out}/ (comparison.png, metrics.json, one folder per variant)")
+    return EXIT_OK
+
+
+def _load(args: argparse.Namespace):
+    """The scenario (TOML or .ssp), with --step applied."""
+    from .scenario import load_scenario
+    path = Path(args.scenario)
+    if path.suffix.lower() == ".ssp":
+        from .ssp import load_ssp
+        return load_ssp(path, step=args.step)
+    scenario = load_scenario(path)
+    return scenario.with_experiment(step=args.step) if args.step else scenario
+
+
+def _cmd_export_ssp(args: argparse.Namespace) -> int:
+    from .ssp import export_ssp
+    scenario = _load(args)
+    print(f"written {export_ssp(scenario, args.output, variant=args.variant)}")
     return EXIT_OK
 
 
@@ -153,7 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     def scenario_args(p, variant_help):
-        p.add_argument("scenario", help="scenario file (TOML)")
+        p.add_argument("scenario", help="scenario file (TOML) or SSP package (.ssp)")
+        p.add_argument("--step", type=_positive_float, help="communication step [s] (overrides the scenario's; "
+                       "needed for an .ssp written without our annotation)")
         p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE",
                        help="override a parameter or start value (repeatable; the value is read as TOML)")
         p.add_argument("--out", help="folder for the results")
@@ -170,6 +190,13 @@ def build_parser() -> argparse.ArgumentParser:
     compare = sub.add_parser("compare", help="co-simulate every variant; one overlay figure and one metrics table")
     scenario_args(compare, {"action": "append", "help": "variant to include (repeatable; default: all)"})
     compare.set_defaults(func=_cmd_compare)
+
+    ssp = sub.add_parser("export-ssp", help="write a scenario (one variant) as an SSP 1.0 package")
+    ssp.add_argument("scenario", help="scenario file (TOML)")
+    ssp.add_argument("-o", "--output", required=True, help="the .ssp file to write")
+    ssp.add_argument("--variant", help="variant to export (default: the base scenario)")
+    ssp.add_argument("--step", type=_positive_float, help="communication step [s] (overrides the scenario's)")
+    ssp.set_defaults(func=_cmd_export_ssp)
 
     validate = sub.add_parser("validate", help="check FMUs (fmpy validate plus the master's own checks)")
     validate.add_argument("fmu", nargs="+")

@@ -151,6 +151,9 @@ class _Locator:
 def load_scenario(path: Path | str, fmu_resolver=None) -> Scenario:
     """Read and validate a scenario file (TOML)."""
     path = Path(path)
+    if path.suffix.lower() == ".ssp":
+        from .ssp import load_ssp
+        return load_ssp(path)
     if not path.is_file():
         raise ScenarioError(f"scenario file not found: {path}")
     text = path.read_text()

@@ -1,0 +1,253 @@
+"""SSP 1.0: export a scenario as a System Structure Package, and run an .ssp with this master.
+
+An exported package holds:
+- ``SystemStructure.ssd``: the components with their connectors, inline
+  parameter bindings (one ``ssv:ParameterSet`` named :data:`PARAMETER_SET`
+  per component), the connections and the DefaultExperiment;
+- the FMUs under ``resources/``.
+
+SSP 1.0 has no communication step, so the step, the algorithm, the recorded
+variables and the analysis mapping go into an annotation of type
+:data:`ANNOTATION_TYPE`; a package written elsewhere without it needs a step
+from the caller.  Third-party masters apply the bindings when the parameter
+set is named (ecospy: ``init(parameter_set="scenario")``).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any, Optional
+from xml.etree import ElementTree as ET
+
+from .scenario import Scenario, ScenarioError, parse_scenario
+
+SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+PARAMETER_SET = "scenario"
+ANNOTATION_TYPE = "org.asmc-cosim.scenario"
+_KINDS = {"input": "input", "output": "output", "parameter": "parameter"}
+_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
+
+for prefix, uri in (("ssd", SSD), ("ssc", SSC), ("ssv", SSV)):
+    ET.register_namespace(prefix, uri)
+
+
+def _q(ns: str, tag: str) -> str:
+    return f"{{{ns}}}{tag}"
+
+
+def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = None) -> Path:
+    """Write ``scenario`` (with ``variant`` applied) as an SSP 1.0 package; return its path."""
+    sc = scenario.variant(variant)
+    path = Path(path)
+    root = ET.Element(_q(SSD, "SystemStructureDescription"), {"version": "1.0", "name": sc.name})
+    system = ET.SubElement(root, _q(SSD, "System"), {"name": sc.name})
+    elements = ET.SubElement(system, _q(SSD, "Elements"))
+    sources: dict[str, Path] = {}
+    for name, comp in sc.components.items():
+        source = _resource_name(comp.archive.path, sources)
+        element = ET.SubElement(elements, _q(SSD, "Component"),
+                                {"name": name, "type": "application/x-fmu-sharedlibrary", "source": source})
+        connectors = ET.SubElement(element, _q(SSD, "Connectors"))
+        for v in comp.archive.model_description.modelVariables:
+            if v.causality in _KINDS and v.type in _TYPES:
+                connector = ET.SubElement(connectors, _q(SSD, "Connector"), {"name": v.name, "kind": _KINDS[v.causality]})
+                ET.SubElement(connector, _q(SSC, "Integer" if v.type == "Enumeration" else v.type))
+        if comp.parameters:
+            bindings = ET.SubElement(element, _q(SSD, "ParameterBindings"))
+            values = ET.SubElement(ET.SubElement(bindings, _q(SSD, "ParameterBinding")), _q(SSD, "ParameterValues"))
+            parameter_set = ET.SubElement(values, _q(SSV, "ParameterSet"), {"version": "1.0", "name": PARAMETER_SET})
+            parameters = ET.SubElement(parameter_set, _q(SSV, "Parameters"))
+            for var, value in comp.parameters.items():
+                kind = comp.archive.variables[var].type
+                parameter = ET.SubElement(parameters, _q(SSV, "Parameter"), {"name": var})
+                ET.SubElement(parameter, _q(SSV, "Integer" if kind == "Enumeration" else kind),
+                              {"value": _ssv_value(value, kind)})
+    connections = ET.SubElement(system, _q(SSD, "Connections"))
+    for c in sc.connections:
+        ET.SubElement(connections, _q(SSD, "Connection"), {"startElement": c.src, "startConnector": c.src_var,
+                                                            "endElement": c.dst, "endConnector": c.dst_var})
+    exp = sc.experiment
+    ET.SubElement(root, _q(SSD, "DefaultExperiment"), {"startTime": repr(exp.start), "stopTime": repr(exp.stop)})
+    annotations = ET.SubElement(root, _q(SSD, "Annotations"))
+    annotation = ET.SubElement(annotations, _q(SSC, "Annotation"), {"type": ANNOTATION_TYPE})
+    extra = ET.SubElement(annotation, "{urn:asmc-cosim}Scenario")
+    extra.text = json.dumps({"step": exp.step, "algorithm": exp.algorithm, "description": sc.description,
+                             "record": [f"{c}.{v}" for c, v in sc.record], "analysis": sc.analysis,
+                             "variant": variant})
+    ET.indent(root)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(path.suffix + ".part")
+    with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("SystemStructure.ssd", b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, "utf-8"))
+        for source, fmu in sources.items():
+            z.write(fmu, source)
+    os.replace(partial, path)
+    return path
+
+
+def _resource_name(fmu: Path, taken: dict[str, Path]) -> str:
+    name = f"resources/{fmu.name}"
+    if name in taken and taken[name] != fmu:
+        stem, n = fmu.stem, 2
+        while f"resources/{stem}_{n}.fmu" in taken:
+            n += 1
+        name = f"resources/{stem}_{n}.fmu"
+    taken[name] = fmu
+    return name
+
+
+def _ssv_value(value: Any, kind: str) -> str:
+    if kind == "Boolean":
+        return "true" if value else "false"
+    if kind == "Real":
+        return repr(float(value))
+    return str(value)
+
+
+# --- import --------------------------------------------------------------------------------
+def load_ssp(path: Path | str, step: Optional[float] = None, cache: Optional[Path] = None) -> Scenario:
+    """Read an SSP 1.0 package into a validated :class:`Scenario` (FMUs extracted to a cache folder)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"SSP file not found: {path}")
+    if not zipfile.is_zipfile(path):
+        raise ScenarioError(f"not an SSP (not a zip archive): {path}")
+    with zipfile.ZipFile(path) as z:
+        names = z.namelist()
+        for name in names:
+            if name.startswith("/") or ".." in Path(name).parts or "\\" in name:
+                raise ScenarioError(f"{path}: refused archive entry {name!r} (absolute or outside the package)")
+        if "SystemStructure.ssd" not in names:
+            raise ScenarioError(f"{path}: no SystemStructure.ssd in the package")
+        ssd = z.read("SystemStructure.ssd")
+        folder = _extract_resources(path, z, cache)
+    if b"<!DOCTYPE" in ssd or b"<!ENTITY" in ssd:
+        raise ScenarioError(f"{path}: SystemStructure.ssd declares a DOCTYPE or entities; refused")
+    try:
+        root = ET.fromstring(ssd)
+    except ET.ParseError as err:
+        raise ScenarioError(f"{path}: malformed SystemStructure.ssd: {err}") from None
+    if root.tag != _q(SSD, "SystemStructureDescription"):
+        raise ScenarioError(f"{path}: SystemStructure.ssd is not an SSP 1.0 SystemStructureDescription")
+    try:
+        scenario = parse_scenario(_as_toml(root, path, folder, step), path=None,
+                                  fmu_resolver=lambda ref, base: Path(ref))
+    except ScenarioError as err:
+        raise ScenarioError(f"{path}: {str(err).split(': ', 1)[-1] if str(err).startswith('<scenario>') else err}") \
+            from None
+    scenario.path = path
+    return scenario
+
+
+def _extract_resources(path: Path, z: zipfile.ZipFile, cache: Optional[Path]) -> Path:
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    from fmus.build import cache_root
+    folder = (cache or cache_root().parent / "ssp") / digest
+    if not folder.is_dir():
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=".staging_", dir=folder.parent))
+        try:
+            for name in z.namelist():
+                if name.startswith("resources/") and not name.endswith("/"):
+                    target = staging / name
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    with z.open(name) as src, open(target, "wb") as dst:
+                        shutil.copyfileobj(src, dst)
+            os.replace(staging, folder)
+        except OSError:
+            shutil.rmtree(staging, ignore_errors=True)
+            if not folder.is_dir():
+                raise
+    return folder
+
+
+def _toml(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{json.dumps(k)} = {_toml(v)}" for k, v in value.items()) + " }"
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return json.dumps(str(value))
+
+
+def _parameter_value(element: ET.Element, where: str) -> Any:
+    for kind in ("Real", "Integer", "Boolean", "String", "Enumeration"):
+        typed = element.find(_q(SSV, kind))
+        if typed is not None:
+            raw = typed.get("value")
+            if raw is None:
+                raise ScenarioError(f"{where}: {kind} value missing")
+            try:
+                if kind == "Real":
+                    return float(raw)
+                if kind in ("Integer", "Enumeration"):
+                    return int(raw)
+                if kind == "Boolean":
+                    return {"true": True, "false": False, "1": True, "0": False}[raw.strip()]
+            except (ValueError, KeyError):
+                raise ScenarioError(f"{where}: {kind} value {raw!r} is not valid") from None
+            return raw
+    raise ScenarioError(f"{where}: no ssv:Real, ssv:Integer, ssv:Boolean or ssv:String value")
+
+
+def _as_toml(root: ET.Element, path: Path, folder: Path, step: Optional[float]) -> str:
+    system = root.find(_q(SSD, "System"))
+    if system is None:
+        raise ScenarioError(f"{path}: SystemStructure.ssd has no ssd:System")
+    meta = {}
+    for annotation in root.iter(_q(SSC, "Annotation")):
+        if annotation.get("type") == ANNOTATION_TYPE:
+            extra = annotation.find("{urn:asmc-cosim}Scenario")
+            meta = json.loads(extra.text or "{}") if extra is not None else {}
+    experiment = root.find(_q(SSD, "DefaultExperiment"))
+    start = float(experiment.get("startTime", 0.0)) if experiment is not None else 0.0
+    stop = experiment.get("stopTime") if experiment is not None else None
+    if stop is None:
+        raise ScenarioError(f"{path}: the SSP has no DefaultExperiment stopTime")
+    chosen_step = step if step is not None else meta.get("step")
+    if chosen_step is None:
+        raise ScenarioError(f"{path}: the SSP defines no communication step (SSP 1.0 has none); give one "
+                            "(run --step H, or load_ssp(path, step=H))")
+    connections = []
+    for c in system.iter(_q(SSD, "Connection")):
+        connections.append(f"{c.get('startElement')}.{c.get('startConnector')} -> "
+                           f"{c.get('endElement')}.{c.get('endConnector')}")
+    lines = [f"connections = {_toml(connections)}"]
+    if meta.get("record"):
+        lines.append(f"record = {_toml(meta['record'])}")
+    lines += ["[scenario]", f"name = {_toml(system.get('name') or root.get('name') or path.stem)}",
+              f"description = {_toml(meta.get('description', ''))}", "[experiment]", f"start = {start!r}",
+              f"stop = {float(stop)!r}", f"step = {float(chosen_step)!r}",
+              f"algorithm = {_toml(meta.get('algorithm', 'gauss-seidel'))}"]
+    elements = system.find(_q(SSD, "Elements"))
+    for component in (elements if elements is not None else []):
+        if component.tag != _q(SSD, "Component"):
+            raise ScenarioError(f"{path}: element {component.tag!r} is not supported (components only)")
+        name = component.get("name")
+        source = component.get("source", "")
+        local = folder / source
+        if not source or not local.is_file():
+            raise ScenarioError(f"{path}: component {name!r}: source {source!r} is not in the package")
+        lines += [f"[components.{name}]", f"fmu = {_toml(str(local))}"]
+        values = {}
+        for parameter in component.iter(_q(SSV, "Parameter")):
+            values[parameter.get("name")] = _parameter_value(parameter, f"{path}: component {name!r} parameter "
+                                                                         f"{parameter.get('name')!r}")
+        if values:
+            lines.append(f"[components.{name}.parameters]")
+            lines += [f"{json.dumps(k)} = {_toml(v)}" for k, v in values.items()]
+    if meta.get("analysis"):
+        for key, table in meta["analysis"].items():
+            lines.append(f"[analysis.{key}]")
+            lines += [f"{json.dumps(k)} = {_toml(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"

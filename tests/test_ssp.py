@@ -1,0 +1,147 @@
+"""SSP 1.0: export, import, round trip, a hand-written package, and the Ecos master reading our packages."""
+import math
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, main
+from orchestrator.execution import run
+from orchestrator.scenario import ScenarioError, load_scenario
+from orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture
+def short_paper(tmp_path):
+    text = (ROOT / "scenarios" / "paper-constant.toml").read_text()
+    path = tmp_path / "paper.toml"
+    path.write_text(text.replace("stop = 20.0", "stop = 2.0").replace("steady_start = 10.0", "steady_start = 1.0"))
+    return load_scenario(path)
+
+
+def test_scenario_to_ssp_and_back_gives_bit_identical_results(short_paper, tmp_path):
+    package = export_ssp(short_paper, tmp_path / "paper.ssp", variant="asmc")
+    with zipfile.ZipFile(package) as z:
+        assert sorted(z.namelist()) == ["SystemStructure.ssd", "resources/AsmcController.fmu",
+                                        "resources/ReferenceTrajectory.fmu", "resources/RobotPlant.fmu"]
+    loaded = load_ssp(package, cache=tmp_path / "cache")
+    assert [str(c) for c in loaded.connections] == [str(c) for c in short_paper.connections]
+    assert loaded.record == short_paper.record and loaded.analysis == short_paper.analysis
+    direct = run(short_paper, variant="asmc")
+    via_ssp = run(loaded)
+    assert np.array_equal(direct.time, via_ssp.time)
+    for name in direct.signals:
+        assert np.array_equal(direct[name], via_ssp[name]), name
+
+
+def test_cli_export_and_run_an_ssp(short_paper, tmp_path, capsys):
+    package = tmp_path / "out" / "paper.ssp"
+    assert main(["export-ssp", str(short_paper.path), "-o", str(package), "--variant", "smc"]) == EXIT_OK
+    assert main(["run", str(package), "--out", str(tmp_path / "run"), "--quiet", "--no-plots"]) == EXIT_OK
+    assert (tmp_path / "run" / "metrics.json").is_file()
+
+
+HAND_WRITTEN = """<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
+    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" version="1.0" name="chain">
+  <ssd:System name="chain">
+    <ssd:Elements>
+      <ssd:Component name="integ" type="application/x-fmu-sharedlibrary" source="resources/CIntegrator.fmu">
+        <ssd:Connectors>
+          <ssd:Connector name="u" kind="input"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="y" kind="output"><ssc:Real/></ssd:Connector>
+        </ssd:Connectors>
+        <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
+          <ssv:ParameterSet version="1.0" name="initial"><ssv:Parameters>
+            <ssv:Parameter name="u"><ssv:Real value="2.0"/></ssv:Parameter>
+          </ssv:Parameters></ssv:ParameterSet>
+        </ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>
+      </ssd:Component>
+      <ssd:Component name="lag" type="application/x-fmu-sharedlibrary" source="resources/CLag.fmu">
+        <ssd:Connectors>
+          <ssd:Connector name="u" kind="input"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="y" kind="output"><ssc:Real/></ssd:Connector>
+        </ssd:Connectors>
+        <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
+          <ssv:ParameterSet version="1.0" name="initial"><ssv:Parameters>
+            <ssv:Parameter name="T"><ssv:Real value="0.25"/></ssv:Parameter>
+          </ssv:Parameters></ssv:ParameterSet>
+        </ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>
+      </ssd:Component>
+    </ssd:Elements>
+    <ssd:Connections>
+      <ssd:Connection startElement="integ" startConnector="y" endElement="lag" endConnector="u"/>
+    </ssd:Connections>
+  </ssd:System>
+  <ssd:DefaultExperiment startTime="0" stopTime="1"/>
+</ssd:SystemStructureDescription>
+"""
+
+
+def _package(tmp_path, c_fmus, ssd=HAND_WRITTEN, extra=()):
+    path = tmp_path / "chain.ssp"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("SystemStructure.ssd", ssd)
+        z.write(c_fmus["CIntegrator"], "resources/CIntegrator.fmu")
+        z.write(c_fmus["CLag"], "resources/CLag.fmu")
+        for name, data in extra:
+            z.writestr(name, data)
+    return path
+
+
+def test_a_hand_written_ssp_in_the_standards_form_runs(c_fmus, tmp_path):
+    package = _package(tmp_path, c_fmus)
+    with pytest.raises(ScenarioError, match="defines no communication step"):
+        load_ssp(package, cache=tmp_path / "cache")
+    res = run(load_ssp(package, step=0.01, cache=tmp_path / "cache"))
+    t = res.time
+    assert np.abs(res["integ.y"] - 2 * t).max() < 1e-12
+    x = [1.0]
+    for k in range(100):
+        u = 2 * t[k]
+        x.append(u + (x[-1] - u) * math.exp(-0.01 / 0.25))
+    assert np.abs(res["lag.y"] - np.array(x)).max() < 1e-12
+
+
+@pytest.mark.parametrize("case, message", [
+    ("dotdot", "outside the package"),
+    ("doctype", "DOCTYPE or entities"),
+    ("no ssd", "no SystemStructure.ssd"),
+    ("not a zip", "not a zip archive"),
+])
+def test_bad_packages_are_refused(c_fmus, tmp_path, capsys, case, message):
+    if case == "dotdot":
+        package = _package(tmp_path, c_fmus, extra=[("../evil.txt", "x")])
+    elif case == "doctype":
+        package = _package(tmp_path, c_fmus, ssd='<?xml version="1.0"?>\n<!DOCTYPE x [<!ENTITY e "boom">]>\n<x>&e;</x>')
+    elif case == "no ssd":
+        package = tmp_path / "empty.ssp"
+        with zipfile.ZipFile(package, "w") as z:
+            z.writestr("readme.txt", "nothing")
+    else:
+        package = tmp_path / "text.ssp"
+        package.write_text("not a zip")
+    assert main(["run", str(package), "--step", "0.1"]) == EXIT_BAD_INPUT
+    assert message in capsys.readouterr().err
+
+
+def test_ecos_runs_our_ssp_like_the_structure_built_through_its_api(short_paper, tmp_path):
+    from ecospy import EcosSimulation
+    package = export_ssp(short_paper, tmp_path / "paper.ssp", variant="asmc")
+    sim = EcosSimulation(ssp_path=str(package), step_size=1e-3)
+    try:
+        sim.init(parameter_set=PARAMETER_SET)
+        sim.step(2000)
+        ecos = [sim.get_real(f"plant::{n}") for n in ("x", "y", "theta")]
+        assert sim.get_real("controller::lambda1") == 1.0 and sim.get_real("plant::tau_d_const_r") == 2.0
+    finally:
+        sim.terminate()
+        sim.free()
+    ours = run(load_ssp(package, cache=tmp_path / "cache"))
+    # Ecos exchanges values differently from both of our algorithms (a delay of the feedthrough
+    # torque): close, not equal; the exact comparison is the cross-check work of issue 5.
+    assert np.allclose(ecos, [ours[f"plant.{n}"][-1] for n in ("x", "y", "theta")], atol=0.05)
