@@ -10,7 +10,9 @@ connections, then every FMU steps over [t_k, t_k + h].
   state at t_k, and its torque is held over the step.
 - ``jacobi``: every output is read first, then every input is set.  A
   feedthrough output therefore reaches its consumer one step late, a
-  first-order error in h.
+  first-order error in h.  The first exchange (t0) is in dependency order,
+  so that the run starts from consistent values, as after initialisation
+  mode; this is what Ecos does.
 
 A cycle of feedthrough dependencies is an algebraic loop, which this master
 rejects (it does not iterate).

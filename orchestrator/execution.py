@@ -346,11 +346,12 @@ class _Loop(_LoopBase):
         self._record_cols = np.array(record_cols, dtype=np.intp)
         self._contiguous = record_cols == list(range(1, 1 + len(record_cols)))
         self.steppers = [(slaves[n].raw.do_step, ctypes.c_void_p(slaves[n].raw.component), n) for n in order]
+        self._initialised = False  # the first exchange (t0) is always in dependency order: consistent start
         self._check_extra = any(values.dtype.kind == "f" for _, _, _, values, _, _, _ in self.extra)
         self._pending_errors = fmu_layer._PENDING_ERRORS
 
     def exchange(self, t: float) -> None:
-        if self.jacobi:
+        if self.jacobi and self._initialised:
             for get, comp, vrs, n, address, name, targets in self.reads:
                 st = get(comp, vrs, n, address)
                 if st:
@@ -369,6 +370,7 @@ class _Loop(_LoopBase):
                     st = set_(dcomp, dvrs, dn, daddress)
                     if st:
                         self._status(st, dst, "fmi2SetReal", t)
+        self._initialised = True
         if not math.isfinite(self.buffer.sum()):
             bad = int(np.flatnonzero(~np.isfinite(self.buffer))[0])
             comp, var = self._layout[bad]
@@ -445,9 +447,10 @@ class _BatchLoop(_LoopBase):
         self._columns = columns
         self.steppers = [(slaves[n].raw.do_step, slaves[n].raw.component, n) for n in names]
         self._exchange_values = [b[6] for b in self.batches if b[10] == "Real"]
+        self._initialised = False
 
     def exchange(self, t: float) -> None:
-        if self.jacobi:
+        if self.jacobi and self._initialised:
             for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, _ in self.batches:
                 st = get(sc, svr, n, values)
                 if st:
@@ -464,6 +467,7 @@ class _BatchLoop(_LoopBase):
                 st = set_(dc, dvr, n, values)
                 if st:
                     self._status(st, dst, "fmi2SetReal", t)
+        self._initialised = True  # the first exchange (t0) is in dependency order: consistent start
         for values in self._exchange_values:
             if not math.isfinite(sum(values)):
                 self._non_finite_exchange(t)

@@ -129,19 +129,26 @@ def test_bad_packages_are_refused(c_fmus, tmp_path, capsys, case, message):
     assert message in capsys.readouterr().err
 
 
-def test_ecos_runs_our_ssp_like_the_structure_built_through_its_api(short_paper, tmp_path):
+def test_ecos_runs_our_ssp_and_agrees_with_our_jacobi_master(short_paper, tmp_path):
+    """Ecos: step every FMU, transfer cached outputs, set inputs (Jacobi), after a consistent initialisation.
+
+    Our Jacobi starts from a dependency-ordered exchange at t0 too, so the plant states agree to round-off
+    (Ecos accumulates time in floating point, we count steps).  Ecos reports a feedthrough output re-read
+    after the new inputs; we record the value actually applied over the next step, so torques are not compared.
+    """
     from ecospy import EcosSimulation
     package = export_ssp(short_paper, tmp_path / "paper.ssp", variant="asmc")
+    names = ("x", "y", "theta", "v", "w")
     sim = EcosSimulation(ssp_path=str(package), step_size=1e-3)
+    ecos = []
     try:
         sim.init(parameter_set=PARAMETER_SET)
-        sim.step(2000)
-        ecos = [sim.get_real(f"plant::{n}") for n in ("x", "y", "theta")]
         assert sim.get_real("controller::lambda1") == 1.0 and sim.get_real("plant::tau_d_const_r") == 2.0
+        for _ in range(2000):
+            sim.step(1)
+            ecos.append([sim.get_real(f"plant::{n}") for n in names])
     finally:
         sim.terminate()
         sim.free()
-    ours = run(load_ssp(package, cache=tmp_path / "cache"))
-    # Ecos exchanges values differently from both of our algorithms (a delay of the feedthrough
-    # torque): close, not equal; the exact comparison is the cross-check work of issue 5.
-    assert np.allclose(ecos, [ours[f"plant.{n}"][-1] for n in ("x", "y", "theta")], atol=0.05)
+    ours = run(load_ssp(package, cache=tmp_path / "cache").with_experiment(algorithm="jacobi"))
+    assert np.abs(np.array(ecos) - np.column_stack([ours[f"plant.{n}"][1:] for n in names])).max() < 1e-9
