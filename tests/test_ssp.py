@@ -152,3 +152,22 @@ def test_ecos_runs_our_ssp_and_agrees_with_our_jacobi_master(short_paper, tmp_pa
         sim.free()
     ours = run(load_ssp(package, cache=tmp_path / "cache").with_experiment(algorithm="jacobi"))
     assert np.abs(np.array(ecos) - np.column_stack([ours[f"plant.{n}"][1:] for n in names])).max() < 1e-9
+
+
+def test_libcosim_runs_our_ssp_and_agrees_with_our_jacobi_master(short_paper, tmp_path):
+    """libcosim (OSP) loads the SSP, applies its parameter bindings, and exchanges Jacobi-style after a
+    consistent initialisation; it keeps time in integer nanoseconds."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimObserver import CosimObserver
+    package = export_ssp(short_paper, tmp_path / "paper.ssp", variant="asmc")
+    execution = CosimExecution.from_ssp_file(str(package), step_size=1_000_000)  # ns
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    plant = execution.slave_index_from_instance_name("plant")
+    refs = {(v.name.decode() if isinstance(v.name, bytes) else v.name): v.reference
+            for v in execution.slave_variables(plant)}
+    names = ("x", "y", "theta", "v", "w")
+    execution.step(2000)
+    theirs = observer.last_real_values(plant, [refs[n] for n in names])
+    ours = run(load_ssp(package, cache=tmp_path / "cache").with_experiment(algorithm="jacobi"))
+    assert np.abs(np.array(theirs) - np.array([ours[f"plant.{n}"][-1] for n in names])).max() < 1e-9
