@@ -92,6 +92,18 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_crosscheck(args: argparse.Namespace) -> int:
+    from .crosscheck import crosscheck, report
+    scenario = _load(args)
+    if args.stop:
+        scenario = scenario.with_experiment(stop=args.stop)
+    masters = [m.strip() for m in args.masters.split(",") if m.strip()]
+    results, compared, skipped = crosscheck(scenario, variant=args.variant, masters=masters,
+                                            tolerance=args.tolerance)
+    print(report(results, compared, skipped, args.tolerance))
+    return EXIT_OK if all(r.passed for r in results) else EXIT_SIMULATION_FAILED
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from fmpy.validation import validate_fmu
 
@@ -197,6 +209,17 @@ def build_parser() -> argparse.ArgumentParser:
     ssp.add_argument("--variant", help="variant to export (default: the base scenario)")
     ssp.add_argument("--step", type=_positive_float, help="communication step [s] (overrides the scenario's)")
     ssp.set_defaults(func=_cmd_export_ssp)
+
+    cross = sub.add_parser("crosscheck", help="run a scenario here and in third-party masters (Ecos, libcosim) "
+                           "through its SSP, and compare")
+    cross.add_argument("scenario", help="scenario file (TOML) or .ssp")
+    cross.add_argument("--variant", help="variant to check (default: the base scenario)")
+    cross.add_argument("--masters", default="ecospy,libcosimpy", help="comma-separated (default: ecospy,libcosimpy)")
+    cross.add_argument("--tolerance", type=_positive_float, default=1e-9,
+                       help="largest difference relative to max(|x|, 1) (default 1e-9)")
+    cross.add_argument("--stop", type=_positive_float, help="shorter stop time [s]")
+    cross.add_argument("--step", type=_positive_float, help="communication step [s]")
+    cross.set_defaults(func=_cmd_crosscheck)
 
     validate = sub.add_parser("validate", help="check FMUs (fmpy validate plus the master's own checks)")
     validate.add_argument("fmu", nargs="+")

@@ -171,3 +171,17 @@ def test_libcosim_runs_our_ssp_and_agrees_with_our_jacobi_master(short_paper, tm
     theirs = observer.last_real_values(plant, [refs[n] for n in names])
     ours = run(load_ssp(package, cache=tmp_path / "cache").with_experiment(algorithm="jacobi"))
     assert np.abs(np.array(theirs) - np.array([ours[f"plant.{n}"][-1] for n in names])).max() < 1e-9
+
+
+def test_crosscheck_command_agrees_with_ecos_and_libcosim(short_paper, capsys):
+    code = main(["crosscheck", str(short_paper.path), "--variant", "asmc", "--stop", "1.0"])
+    out = capsys.readouterr().out
+    assert code == EXIT_OK, out
+    assert "ecospy: PASS" in out and "libcosimpy: PASS" in out
+    assert "plant.x" in out and "controller.W_norm1" in out
+    assert "not compared (direct feedthrough" in out and "controller.tau_l" in out
+
+
+def test_crosscheck_reports_a_master_that_cannot_run(short_paper, capsys):
+    code = main(["crosscheck", str(short_paper.path), "--stop", "0.1", "--masters", "ecospy,nonexistent"])
+    assert code == EXIT_BAD_INPUT and "unknown master 'nonexistent'" in capsys.readouterr().err
