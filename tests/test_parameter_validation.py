@@ -79,3 +79,14 @@ def test_a_diverging_run_stops_at_the_first_non_finite_value_and_keeps_the_rest(
     partial = err.partial
     assert not partial.completed and len(partial.time) == err.step
     assert all(np.all(np.isfinite(v)) for v in partial.signals.values())
+
+
+def test_a_diverging_asmc_run_reports_and_keeps_finite_weights():
+    """The WNN refuses a non-finite update; the run still stops at the first non-finite sample."""
+    plant = paper_plant("sinusoidal", params=RobotParams(m=0.08, I=0.05))
+    controller = paper_controller("asmc")
+    with pytest.raises(SimulationDiverged) as info:
+        simulate(plant, controller, paper_reference(), 20.0, 1e-3)
+    assert info.value.time < 20.0 and not info.value.partial.completed
+    assert all(np.all(np.isfinite(v)) for v in info.value.partial.signals.values())
+    assert controller.network.all_finite()
