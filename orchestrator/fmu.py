@@ -29,6 +29,8 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.logging import addLoggerProxy
 
+#: Largest total uncompressed size of an FMU archive that the master extracts (a decompression-bomb guard).
+MAX_UNCOMPRESSED_BYTES = 2 * 1024 ** 3
 STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 
@@ -110,6 +112,21 @@ class FmuArchive:
         return {v.name: v for v in self.model_description.modelVariables}
 
 
+def _check_entries(path: Path, archive: zipfile.ZipFile) -> None:
+    """Refuse entries that would land outside the extraction folder, links, and decompression bombs."""
+    total = 0
+    for info in archive.infolist():
+        name = info.filename
+        if name.startswith(("/", "\\")) or ".." in name.replace("\\", "/").split("/") or ":" in name.split("/")[0]:
+            raise FmuLoadError(f"{path}: refused archive entry {name!r}: absolute or outside the extraction folder")
+        if (info.external_attr >> 16) & 0o170000 == 0o120000:
+            raise FmuLoadError(f"{path}: refused archive entry {name!r}: a symbolic link")
+        total += info.file_size
+        if total > MAX_UNCOMPRESSED_BYTES:
+            raise FmuLoadError(f"{path}: refused archive: more than {MAX_UNCOMPRESSED_BYTES} bytes uncompressed "
+                               f"(at entry {name!r})")
+
+
 def open_fmu(path: Path | str) -> FmuArchive:
     """Check an FMU archive and read its modelDescription; raise FmuLoadError naming path and reason."""
     path = Path(path)
@@ -125,9 +142,14 @@ def open_fmu(path: Path | str) -> FmuArchive:
             if bad is not None:
                 raise FmuLoadError(f"corrupt FMU archive {path}: entry {bad!r} fails its CRC check")
             names = archive.namelist()
+            _check_entries(path, archive)
             if "modelDescription.xml" not in names:
                 raise FmuLoadError(f"not an FMU: {path} has no modelDescription.xml")
             has_resources = any(n.startswith("resources/") for n in names)
+            xml = archive.read("modelDescription.xml")
+            if b"<!DOCTYPE" in xml or b"<!ENTITY" in xml:
+                # fmpy parses with lxml, which resolves entities: refuse before it sees the file.
+                raise FmuLoadError(f"{path}: modelDescription.xml declares a DOCTYPE or entities; refused")
     except zipfile.BadZipFile as err:
         raise FmuLoadError(f"corrupt FMU archive {path}: {err}") from None
     try:

@@ -262,3 +262,49 @@ def test_ctrl_c_keeps_partial_results_and_metadata_and_frees_everything(c_fmus, 
     time_, columns = read_csv(out_dir / "results.csv")
     assert len(time_) == meta["rows_recorded"] and np.all(np.isfinite(columns["lag.y"]))
     assert list(scratch.iterdir()) == []
+
+
+# --- cases 18, 19: hostile archives and modelDescriptions ---------------------------------------------
+def _hostile(tmp_path, c_fmus, case):
+    path = tmp_path / f"{case}.fmu"
+    with zipfile.ZipFile(c_fmus["CLag"]) as src, zipfile.ZipFile(path, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if case == "xxe" and item.filename == "modelDescription.xml":
+                data = data.replace(b'<?xml version="1.0" encoding="UTF-8"?>\n',
+                                    b'<?xml version="1.0" encoding="UTF-8"?>\n<!DOCTYPE m [<!ENTITY x SYSTEM '
+                                    b'"file:///etc/passwd">]>\n').replace(b'description="input"', b'description="&x;"')
+            dst.writestr(item, data)
+        if case == "dotdot":
+            dst.writestr("../../escaped.txt", "outside")
+        elif case == "absolute":
+            dst.writestr("/tmp/absolute.txt", "outside")
+        elif case == "link":
+            link = zipfile.ZipInfo("resources/link")
+            link.external_attr = (0o120777 << 16)
+            dst.writestr(link, "/etc/passwd")
+    return path
+
+
+@pytest.mark.parametrize("case, message", [
+    ("dotdot", "refused archive entry '../../escaped.txt'"),
+    ("absolute", "refused archive entry '/tmp/absolute.txt'"),
+    ("link", "refused archive entry 'resources/link': a symbolic link"),
+    ("xxe", "declares a DOCTYPE or entities"),
+])
+def test_hostile_fmu_is_refused_naming_the_entry_and_nothing_is_written(c_fmus, write_scenario, tmp_path,
+                                                                        private_tmp, capsys, case, message):
+    path = _hostile(tmp_path, c_fmus, case)
+    text = lag_scenario(c_fmus).replace(str(c_fmus["CLag"]), str(path))
+    code, out, err = cli(capsys, "run", write_scenario(text))
+    assert code == EXIT_BAD_INPUT and message in err
+    assert "root:" not in err  # no file content leaks into a message
+    assert list(private_tmp.iterdir()) == [] and not (tmp_path.parent / "escaped.txt").exists()
+
+
+def test_decompression_bomb_is_refused(c_fmus, write_scenario, tmp_path, capsys, monkeypatch):
+    import orchestrator.fmu as layer
+    monkeypatch.setattr(layer, "MAX_UNCOMPRESSED_BYTES", 10_000)  # the real limit is 2 GiB; the rule is the same
+    text = lag_scenario(c_fmus)
+    code, out, err = cli(capsys, "run", write_scenario(text))
+    assert code == EXIT_BAD_INPUT and "more than 10000 bytes uncompressed" in err

@@ -70,7 +70,7 @@ def test_horizon_counts_steps_exactly():
 def test_a_diverging_run_stops_at_the_first_non_finite_value_and_keeps_the_rest():
     # A plant 100 times lighter than the nominal model: the sampled loop is unstable.
     plant = paper_plant("constant", params=RobotParams(m=0.08, I=0.05))
-    with pytest.raises(SimulationDiverged) as info:
+    with pytest.raises(SimulationDiverged) as info, np.errstate(all="ignore"):
         simulate(plant, paper_controller("smc"), paper_reference(), 20.0, 1e-3)
     err = info.value
     assert "diverged at t =" in str(err) and repr(err.signal) in str(err)
@@ -85,7 +85,7 @@ def test_a_diverging_asmc_run_reports_and_keeps_finite_weights():
     """The WNN refuses a non-finite update; the run still stops at the first non-finite sample."""
     plant = paper_plant("sinusoidal", params=RobotParams(m=0.08, I=0.05))
     controller = paper_controller("asmc")
-    with pytest.raises(SimulationDiverged) as info:
+    with pytest.raises(SimulationDiverged) as info, np.errstate(all="ignore"):  # the overflow is the point
         simulate(plant, controller, paper_reference(), 20.0, 1e-3)
     assert info.value.time < 20.0 and not info.value.partial.completed
     assert all(np.all(np.isfinite(v)) for v in info.value.partial.signals.values())
