@@ -8,6 +8,8 @@ rows received so far are every completed step).
 from __future__ import annotations
 
 import csv
+import io
+import os
 from pathlib import Path
 from typing import Sequence
 
@@ -47,28 +49,37 @@ class MemoryObserver(Observer):
 class CsvObserver(Observer):
     """Streaming CSV in the FMI cross-check layout: ``"time"`` first, quoted variable names, 17 digits.
 
-    Each block is written and flushed as it arrives, so an aborted run leaves
-    every completed step on disk.
+    While the run goes, rows go to ``<path>.part``, each block of steps in one
+    ``os.write`` of whole lines, so the file always ends with a complete step,
+    even if the process is killed.  When the run ends (completed, failed or
+    interrupted) the file is renamed to ``path``; a killed run leaves the
+    ``.part`` file, readable with :func:`read_csv`.
     """
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
-        self._file = None
+        self.partial_path = self.path.with_name(self.path.name + ".part")
+        self._fd = None
 
     def start(self, columns, metadata) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "w", newline="")
-        csv.writer(self._file, quoting=csv.QUOTE_ALL, lineterminator="\n").writerow(["time", *columns])
-        self._file.flush()
+        self._fd = os.open(self.partial_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        header = io.StringIO()
+        csv.writer(header, quoting=csv.QUOTE_ALL, lineterminator="\n").writerow(["time", *columns])
+        os.write(self._fd, header.getvalue().encode())
 
     def rows(self, block) -> None:
-        np.savetxt(self._file, block, fmt="%.17g", delimiter=",")
-        self._file.flush()
+        text = io.StringIO()
+        np.savetxt(text, block, fmt="%.17g", delimiter=",")
+        data = text.getvalue().encode()
+        while data:  # one write of whole lines (repeated only if the kernel writes less)
+            data = data[os.write(self._fd, data):]
 
     def finish(self, metadata) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+            os.replace(self.partial_path, self.path)
 
 
 class ParquetObserver(Observer):
@@ -100,7 +111,7 @@ class ParquetObserver(Observer):
 
 
 def read_csv(path: Path | str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Read a results CSV written by :class:`CsvObserver`: time and a dict of columns."""
+    """Read a results CSV written by :class:`CsvObserver` (or its ``.part`` file): time and a dict of columns."""
     with open(path, newline="") as f:
         header = next(csv.reader(f))
         data = np.loadtxt(f, delimiter=",", ndmin=2)

@@ -308,3 +308,28 @@ def test_decompression_bomb_is_refused(c_fmus, write_scenario, tmp_path, capsys,
     text = lag_scenario(c_fmus)
     code, out, err = cli(capsys, "run", write_scenario(text))
     assert code == EXIT_BAD_INPUT and "more than 10000 bytes uncompressed" in err
+
+
+def test_sigkill_leaves_a_readable_partial_file_ending_in_a_complete_step(c_fmus, write_scenario, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    text = lag_scenario(c_fmus, stop=2000.0, step=0.001)
+    out_dir = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(write_scenario(text)), "--out",
+                             str(out_dir), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    partial = out_dir / "results.csv.part"
+    deadline = time.time() + 30
+    while time.time() < deadline and not (partial.exists() and partial.stat().st_size > 200_000):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    assert not (out_dir / "results.csv").exists() and not (out_dir / "metadata.json").exists()
+    lines = partial.read_text().splitlines()
+    assert lines[0] == '"time","lag.y","integ.y"' and partial.read_text().endswith("\n")
+    assert all(len(line.split(",")) == 3 for line in lines[1:])
+    time_, columns = read_csv(partial)
+    assert len(time_) == len(lines) - 1 > 256 and np.array_equal(time_, np.arange(len(time_)) * 0.001)
