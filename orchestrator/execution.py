@@ -70,8 +70,11 @@ def _setter(slave: Slave, var: str):
 
 def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
         strict: bool = False, progress: Optional[Callable[[int, int], None]] = None,
-        metadata: Optional[dict] = None) -> RunResult:
+        metadata: Optional[dict] = None, keep_in_memory: bool = True) -> RunResult:
     """Co-simulate ``scenario`` (with ``variant`` applied); return the recorded results.
+
+    ``keep_in_memory=False`` streams to the observers only (long runs): the
+    result then has empty time series.
 
     Raises :class:`SimulationFailed` (with the partial result) when an FMU
     returns Discard, Error or Fatal, logs an Error-status message, produces a
@@ -81,7 +84,7 @@ def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[O
     scenario = scenario.variant(variant)
     exp = scenario.experiment
     memory = MemoryObserver()
-    sinks = [memory, *observers]
+    sinks = [memory, *observers] if keep_in_memory else list(observers)
     names = list(scenario.components)
     columns = [f"{c}.{v}" for c, v in scenario.record]
     meta = {**(metadata or {}), "scenario": scenario.name, "scenario_file": str(scenario.path or ""),

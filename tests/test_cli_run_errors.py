@@ -333,3 +333,15 @@ def test_sigkill_leaves_a_readable_partial_file_ending_in_a_complete_step(c_fmus
     assert all(len(line.split(",")) == 3 for line in lines[1:])
     time_, columns = read_csv(partial)
     assert len(time_) == len(lines) - 1 > 256 and np.array_equal(time_, np.arange(len(time_)) * 0.001)
+
+
+@pytest.mark.slow
+def test_soak_of_100k_steps_has_no_memory_growth_or_time_drift():
+    """The shortened soak (the full 10^6-step figure: benchmarks/soak.py)."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    from soak import soak
+    figures = soak(100_000)
+    assert figures["last_time_is_stop"] and figures["stop"] == 100.0
+    assert figures["rss_growth_after_warmup_MiB"] < 5.0, figures
