@@ -63,9 +63,8 @@ def _type_of(slave: Slave, var: str) -> str:
 
 
 def _setter(slave: Slave, var: str):
-    kind = _type_of(slave, var)
     return {"Real": slave.fmu.setReal, "Integer": slave.fmu.setInteger, "Enumeration": slave.fmu.setInteger,
-            "Boolean": slave.fmu.setBoolean, "String": slave.fmu.setString}[kind], kind
+            "Boolean": slave.fmu.setBoolean, "String": slave.fmu.setString}[_type_of(slave, var)]
 
 
 def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
@@ -112,7 +111,7 @@ def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[O
             slaves[name].call("setupExperiment", startTime=exp.start, stopTime=exp.stop)
             slaves[name].call("enterInitializationMode")
             for var, value in scenario.components[name].parameters.items():
-                setter, kind = _setter(slaves[name], var)
+                setter = _setter(slaves[name], var)
                 slaves[name].call(setter.__name__, [slaves[name].vr[var]], [value])
         for name in names:
             slaves[name].call("exitInitializationMode")
@@ -457,19 +456,19 @@ class _BatchLoop(_LoopBase):
             for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, _ in self.batches:
                 st = get(sc, svr, n, values)
                 if st:
-                    self._status(st, src, "fmi2GetReal", t)
+                    self._status(st, src, f"fmi2Get{kind}", t)
             for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, _ in self.batches:
                 st = set_(dc, dvr, n, values)
                 if st:
-                    self._status(st, dst, "fmi2SetReal", t)
+                    self._status(st, dst, f"fmi2Set{kind}", t)
         else:
             for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, _ in self.batches:
                 st = get(sc, svr, n, values)
                 if st:
-                    self._status(st, src, "fmi2GetReal", t)
+                    self._status(st, src, f"fmi2Get{kind}", t)
                 st = set_(dc, dvr, n, values)
                 if st:
-                    self._status(st, dst, "fmi2SetReal", t)
+                    self._status(st, dst, f"fmi2Set{kind}", t)
         self._initialised = True  # the first exchange (t0) is in dependency order: consistent start
         for values in self._exchange_values:
             if not math.isfinite(sum(values)):

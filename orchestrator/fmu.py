@@ -182,7 +182,6 @@ class Slave:
         self.name = instance_name
         self.messages: list[Message] = []
         self.error_logged: Optional[Message] = None
-        self.time: Optional[float] = None  # for messages
         self._instantiated = False
         self._dead = False  # after Fatal: no further call
         self.terminate_allowed = True  # False after Error (FMI: no fmi2Terminate then)
@@ -216,13 +215,13 @@ class Slave:
 
     def _raise_logged_error(self, call: str) -> None:
         message = self.take_logged_error()
-        raise FmuError(self.name, call, message.status, self.time, message.text)
+        raise FmuError(self.name, call, message.status, None, message.text)
 
     # --- calls -------------------------------------------------------------------------
     def call(self, method: str, *args, **kwargs):
         """Call an FMU2Slave method; raise FmuError on Discard/Error/Fatal or an Error-status log line."""
         if self._dead:
-            raise FmuError(self.name, method, FATAL, self.time, "the FMU returned Fatal before; it is not called again")
+            raise FmuError(self.name, method, FATAL, None, "the FMU returned Fatal before; it is not called again")
         try:
             result = getattr(self.fmu, method)(*args, **kwargs)
         except FMICallException as exc:
@@ -230,7 +229,7 @@ class Slave:
                 self._dead = True
             logged = self.take_logged_error()
             detail = logged.text if logged else ""
-            raise FmuError(self.name, f"fmi2{method[0].upper()}{method[1:]}", exc.status, self.time, detail) from None
+            raise FmuError(self.name, f"fmi2{method[0].upper()}{method[1:]}", exc.status, None, detail) from None
         if self.error_logged is not None:
             self._raise_logged_error(f"fmi2{method[0].upper()}{method[1:]}")
         return result
@@ -261,10 +260,6 @@ class Slave:
 
     def _remove_folder(self) -> None:
         shutil.rmtree(self._folder, ignore_errors=True)
-
-    @property
-    def dead(self) -> bool:
-        return self._dead
 
     def mark_dead(self) -> None:
         self._dead = True
