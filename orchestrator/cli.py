@@ -54,8 +54,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"{result.metadata['message']} in {result.metadata['wall_time_s']:.2f} s "
               f"({result.scenario.experiment.stop - result.scenario.experiment.start:g} s simulated)")
-        for warning in result.warnings:
+        for warning in result.warnings[:5]:
             print(f"warning: {warning}", file=sys.stderr)
+        more = result.metadata.get("warning_count", 0) - 5
+        if more > 0:
+            print(f"warning: ... and {more} more (listed in metadata.json)", file=sys.stderr)
         if result.metrics is not None:
             _print_table({args.variant or result.scenario.name: result.metrics})
         if args.out:
@@ -82,7 +85,8 @@ def _load(args: argparse.Namespace):
         from .ssp import load_ssp
         return load_ssp(path, step=args.step)
     scenario = load_scenario(path)
-    return scenario.with_experiment(step=args.step) if args.step else scenario
+    changes = {k: v for k, v in (("step", args.step), ("stop", getattr(args, "stop", None))) if v}
+    return scenario.with_experiment(**changes) if changes else scenario
 
 
 def _cmd_export_ssp(args: argparse.Namespace) -> int:
@@ -102,6 +106,49 @@ def _cmd_crosscheck(args: argparse.Namespace) -> int:
                                             tolerance=args.tolerance)
     print(report(results, compared, skipped, args.tolerance))
     return EXIT_OK if all(r.passed for r in results) else EXIT_SIMULATION_FAILED
+
+
+class _SweepProgress:
+    """cases done / total, failed, throughput and ETA on one line of stderr (terminal only)."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.enabled = (not quiet) and sys.stderr.isatty()
+
+    def __call__(self, finished: int, failed: int, total: int, rate: float) -> None:
+        if not self.enabled:
+            return
+        eta = (total - finished) / rate if rate > 0 else float("nan")
+        sys.stderr.write(f"\rsweep {finished:>6}/{total} runs  failed {failed:<5} {rate:6.2f} runs/s  ETA {eta:6.0f} s")
+        if finished == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep import load_sweep, run_sweep
+    from .sweep.report import variant_statistics
+    sweep = load_sweep(args.sweepfile)
+    out = Path(args.out or Path("results") / "sweeps" / sweep.name)
+    try:
+        outcome = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                            progress=_SweepProgress(args.quiet), plots=not args.no_plots)
+    except KeyboardInterrupt:
+        print(f"asmc-cosim: sweep interrupted; the cases done are in {out}/ (rerun with --resume)", file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
+    if not args.quiet:
+        print(f"{outcome.jobs_run} runs in {outcome.wall_s:.1f} s ({outcome.cases_per_s:.2f} runs/s)"
+              + (f", {outcome.jobs_skipped} already done" if outcome.jobs_skipped else "")
+              + f"; {outcome.failed} failed of {len(outcome.rows)}")
+        stats = variant_statistics(outcome.rows, sweep.variants, sweep.converged_metric)
+        print(f"{'variant':<14} {'runs':>6} {'failed':>7} {'converged':>10} {'median':>12} {'p90':>12} {'worst':>12}"
+              f"   ({sweep.converged_metric})")
+        for variant, s in stats.items():
+            print(f"{variant or 'base':<14} {s['cases']:>6} {s['failed']:>7} {100 * s['converged_fraction']:>9.1f}% "
+                  f"{s['median']:>12.4g} {s['p90']:>12.4g} {s['max']:>12.4g}")
+        files = ", ".join(p.name for p in outcome.summary_files)
+        print(f"results in {out}/ ({files}{', report/' if not args.no_plots else ''})"
+              + ("" if len(outcome.summary_files) > 1 else "; summary.parquet needs pyarrow"))
+    return EXIT_OK
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
@@ -186,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("scenario", help="scenario file (TOML) or SSP package (.ssp)")
         p.add_argument("--step", type=_positive_float, help="communication step [s] (overrides the scenario's; "
                        "needed for an .ssp written without our annotation)")
+        p.add_argument("--stop", type=float, help="stop time [s] (overrides the scenario's)")
         p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE",
                        help="override a parameter or start value (repeatable; the value is read as TOML)")
         p.add_argument("--out", help="folder for the results")
@@ -220,6 +268,17 @@ def build_parser() -> argparse.ArgumentParser:
     cross.add_argument("--stop", type=_positive_float, help="shorter stop time [s]")
     cross.add_argument("--step", type=_positive_float, help="communication step [s]")
     cross.set_defaults(func=_cmd_crosscheck)
+
+    sweep = sub.add_parser("sweep", help="Monte-Carlo or grid sweep of a scenario on Dask (local cluster by default)")
+    sweep.add_argument("sweepfile", help="sweep file (TOML)")
+    sweep.add_argument("--workers", type=int, help="local Dask process workers (default: one per CPU; "
+                       "0: run serially in this process)")
+    sweep.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    sweep.add_argument("--out", help="results folder (default results/sweeps/<name>)")
+    sweep.add_argument("--resume", action="store_true", help="continue a sweep in --out: run only missing cases")
+    sweep.add_argument("--no-plots", action="store_true", help="skip the report figures")
+    sweep.add_argument("--quiet", action="store_true", help="no progress line, no table")
+    sweep.set_defaults(func=_cmd_sweep)
 
     validate = sub.add_parser("validate", help="check FMUs (fmpy validate plus the master's own checks)")
     validate.add_argument("fmu", nargs="+")

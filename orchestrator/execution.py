@@ -26,6 +26,7 @@ from .observers import MemoryObserver, Observer
 from .scenario import Scenario
 
 _CTYPE = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int, "Enumeration": ctypes.c_int}
+MAX_WARNINGS_KEPT = 1000  # warnings listed in the metadata (all are counted in warning_count)
 BLOCK_ROWS = 256  # rows handed to the observers at a time (and on failure, the partial block)
 
 
@@ -80,99 +81,168 @@ def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[O
     non-finite value, or (``strict``) returns Warning.  Every instance is
     freed and every extraction folder removed on every path.
     """
-    scenario = scenario.variant(variant)
-    exp = scenario.experiment
-    memory = MemoryObserver()
-    sinks = [memory, *observers] if keep_in_memory else list(observers)
-    names = list(scenario.components)
-    columns = [f"{c}.{v}" for c, v in scenario.record]
-    meta = {**(metadata or {}), "scenario": scenario.name, "scenario_file": str(scenario.path or ""),
-            "variant": variant, "algorithm": exp.algorithm, "start": exp.start, "stop": exp.stop, "step": exp.step,
-            "steps": exp.steps, "parameters": {n: dict(c.parameters) for n, c in scenario.components.items()},
-            "fmus": {n: {"path": str(c.archive.path), "sha256": c.archive.sha256,
-                         "model_identifier": c.archive.model_identifier, "guid": c.archive.model_description.guid}
-                     for n, c in scenario.components.items()},
-            "versions": _versions()}
-    slaves: dict[str, Slave] = {}
-    status, message, warnings = "failed", "", []
-    rows_recorded, last_time = 0, None
-    started = wallclock.perf_counter()
-    block = np.empty((BLOCK_ROWS, 1 + len(columns)))
-    rows_in_block = 0
-    stop_requested = _StopOnSigint()
-    for sink in sinks:
-        sink.start(columns, meta)
-    try:
-        for name in names:
-            slaves[name] = Slave(scenario.components[name].archive, name)
-        for name in names:
-            slaves[name].instantiate()
-        for name in names:
-            slaves[name].call("setupExperiment", startTime=exp.start, stopTime=exp.stop)
-            slaves[name].call("enterInitializationMode")
-            for var, value in scenario.components[name].parameters.items():
-                setter = _setter(slaves[name], var)
-                slaves[name].call(setter.__name__, [slaves[name].vr[var]], [value])
-        for name in names:
-            slaves[name].call("exitInitializationMode")
+    with CoSimulation(scenario) as simulation:
+        return simulation.run(scenario, variant, observers, strict, progress, metadata, keep_in_memory)
 
-        loop = _make_loop(scenario, slaves, names, block)
-        t0, h, n = exp.start, exp.step, exp.steps
-        report_every = max(1, n // 200)
-        stop = exp.stop
-        for k in range(n + 1):
-            t = t0 + k * h if k < n else stop  # integer step counter; the last time is the stop time exactly
-            loop.exchange(t)
-            loop.record(t, rows_in_block)
-            rows_in_block += 1
-            rows_recorded = k + 1
-            if rows_in_block == BLOCK_ROWS:
-                for sink in sinks:
-                    sink.rows(block)
-                rows_in_block = 0
-            if stop_requested.flag:
-                raise KeyboardInterrupt  # at a step boundary: every sink holds whole steps
-            last_time = t
-            if k < n:
-                loop.step(t, h)
-            if loop.warnings:
-                for name, text in loop.warnings:
-                    warnings.append(text)
-                    if strict:
-                        raise FmuError(name, "a call (Warning is a failure under --strict)", fmu_layer.WARNING, t,
-                                       text)
-                loop.warnings.clear()
-            if progress is not None and (k % report_every == 0 or k == n):
-                progress(k, n)
-        status, message = "completed", f"completed {n} steps"
-    except FmuError as err:
-        message = str(err)
-        failed = slaves.get(err.component)
-        if failed is not None and err.status >= fmu_layer.FATAL:
-            failed.mark_dead()
-        if failed is not None and err.status >= fmu_layer.ERROR:
-            failed.terminate_allowed = False
-    except _NonFinite as err:
-        message = str(err)
-    except KeyboardInterrupt:
-        status, message = "interrupted", f"interrupted (Ctrl-C) at t = {last_time} s"
-    finally:
-        stop_requested.restore()
-        if rows_in_block:
-            for sink in sinks:
-                sink.rows(block[:rows_in_block])
-        for slave in slaves.values():
+
+def component_key(scenario: Scenario) -> tuple:
+    """What a :class:`CoSimulation` can be reused for: the component names and the FMU files (by hash)."""
+    return tuple((name, c.archive.sha256) for name, c in scenario.components.items())
+
+
+class CoSimulation:
+    """The FMU instances of one scenario, reusable for many runs (fmi2Reset between runs).
+
+    Instantiating a pythonfmu FMU again in a process leaks ``sys.path``
+    entries and costs milliseconds; a sweep worker therefore keeps one
+    ``CoSimulation`` and runs every case through it.  Any scenario with the
+    same components and FMU files (parameters, experiment, record and
+    connections may differ) can be run.  After a failed run the instances
+    are freed and the object refuses further runs (``usable`` is False).
+    """
+
+    def __init__(self, scenario: Scenario, folder_root: Optional[str] = None) -> None:
+        self.folder_root = folder_root  # where the FMUs are extracted (default: the system temp folder)
+        self.key = component_key(scenario)
+        self.names = list(scenario.components)
+        self.archives = {name: c.archive for name, c in scenario.components.items()}
+        self.slaves: dict[str, Slave] = {}
+        self.runs = 0
+        self.usable = True
+
+    def __enter__(self) -> "CoSimulation":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Terminate (where allowed) and free every instance; remove the extraction folders.  Never raises."""
+        for slave in self.slaves.values():
             slave.free(terminate=True)
-        meta.update(status=status, message=message or "failed", completed=status == "completed", warnings=warnings,
-                    rows_recorded=rows_recorded, last_time=last_time,
-                    wall_time_s=wallclock.perf_counter() - started)
+        self.slaves.clear()
+        self.usable = False
+
+    def _prepare(self, exp) -> None:
+        """Fresh instances on the first run, fmi2Reset on later ones; then the experiment setup."""
+        if not self.slaves:
+            for name in self.names:
+                self.slaves[name] = Slave(self.archives[name], name, self.folder_root)
+            for name in self.names:
+                self.slaves[name].instantiate()
+        else:
+            for name in self.names:
+                self.slaves[name].call("reset")
+        for name in self.names:
+            self.slaves[name].call("setupExperiment", startTime=exp.start, stopTime=exp.stop)
+
+    def run(self, scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
+            strict: bool = False, progress: Optional[Callable[[int, int], None]] = None,
+            metadata: Optional[dict] = None, keep_in_memory: bool = True) -> RunResult:
+        """One run of ``scenario`` on these instances; arguments and failures as :func:`run`."""
+        if not self.usable:
+            raise RuntimeError("this CoSimulation was closed or failed; create a new one")
+        if component_key(scenario) != self.key:
+            raise ValueError("the scenario's components or FMU files differ from this CoSimulation's")
+        scenario = scenario.variant(variant)
+        exp = scenario.experiment
+        memory = MemoryObserver()
+        sinks = [memory, *observers] if keep_in_memory else list(observers)
+        columns = [f"{c}.{v}" for c, v in scenario.record]
+        meta = {**(metadata or {}), "scenario": scenario.name, "scenario_file": str(scenario.path or ""),
+                "variant": variant, "algorithm": exp.algorithm, "start": exp.start, "stop": exp.stop,
+                "step": exp.step, "steps": exp.steps,
+                "parameters": {n: dict(c.parameters) for n, c in scenario.components.items()},
+                "fmus": {n: {"path": str(c.archive.path), "sha256": c.archive.sha256,
+                             "model_identifier": c.archive.model_identifier,
+                             "guid": c.archive.model_description.guid}
+                         for n, c in scenario.components.items()},
+                "versions": _versions()}
+        slaves = self.slaves
+        status, message, warnings, warning_count = "failed", "", [], 0
+        rows_recorded, last_time = 0, None
+        started = wallclock.perf_counter()
+        block = np.empty((BLOCK_ROWS, 1 + len(columns)))
+        rows_in_block = 0
+        stop_requested = _StopOnSigint()
         for sink in sinks:
-            sink.finish(meta)
-    time_, signals = memory.arrays()
-    result = RunResult(scenario, variant, status, message, time_, signals, meta, warnings)
-    if status != "completed":
-        raise SimulationFailed(message, result)
-    return result
+            sink.start(columns, meta)
+        try:
+            self._prepare(exp)
+            for name in self.names:
+                slaves[name].call("enterInitializationMode")
+                for var, value in scenario.components[name].parameters.items():
+                    setter = _setter(slaves[name], var)
+                    slaves[name].call(setter.__name__, [slaves[name].vr[var]], [value])
+            for name in self.names:
+                slaves[name].call("exitInitializationMode")
+
+            loop = _make_loop(scenario, slaves, self.names, block)
+            t0, h, n = exp.start, exp.step, exp.steps
+            report_every = max(1, n // 200)
+            stop = exp.stop
+            for k in range(n + 1):
+                t = t0 + k * h if k < n else stop  # integer step counter; the last time is the stop time exactly
+                loop.exchange(t)
+                loop.record(t, rows_in_block)
+                rows_in_block += 1
+                rows_recorded = k + 1
+                if rows_in_block == BLOCK_ROWS:
+                    for sink in sinks:
+                        sink.rows(block)
+                    rows_in_block = 0
+                if stop_requested.flag:
+                    raise KeyboardInterrupt  # at a step boundary: every sink holds whole steps
+                last_time = t
+                if k < n:
+                    loop.step(t, h)
+                if fmu_layer._PENDING_WARNINGS:
+                    for name, logged in fmu_layer._PENDING_WARNINGS:
+                        loop.warnings.append((name, f"FMU {name!r} logged a Warning at t = {t:.9g} s: {logged.text}"))
+                    fmu_layer._PENDING_WARNINGS.clear()
+                if loop.warnings:
+                    for name, text in loop.warnings:
+                        warning_count += 1
+                        if len(warnings) < MAX_WARNINGS_KEPT:
+                            warnings.append(text)
+                        if strict:
+                            raise FmuError(name, "a call (Warning is a failure under --strict)", fmu_layer.WARNING,
+                                           t, text)
+                    loop.warnings.clear()
+                if progress is not None and (k % report_every == 0 or k == n):
+                    progress(k, n)
+            for name in self.names:
+                slaves[name].call("terminate")
+            status, message = "completed", f"completed {n} steps"
+        except FmuError as err:
+            message = str(err)
+            failed = slaves.get(err.component)
+            if failed is not None and err.status >= fmu_layer.FATAL:
+                failed.mark_dead()
+            if failed is not None and err.status >= fmu_layer.ERROR:
+                failed.terminate_allowed = False
+        except _NonFinite as err:
+            message = str(err)
+        except KeyboardInterrupt:
+            status, message = "interrupted", f"interrupted (Ctrl-C) at t = {last_time} s"
+        finally:
+            stop_requested.restore()
+            self.runs += 1
+            if rows_in_block:
+                for sink in sinks:
+                    sink.rows(block[:rows_in_block])
+            if status != "completed":
+                self.close()
+            meta.update(status=status, message=message or "failed", completed=status == "completed",
+                        warnings=warnings, warning_count=warning_count, rows_recorded=rows_recorded, last_time=last_time,
+                        wall_time_s=wallclock.perf_counter() - started)
+            for sink in sinks:
+                sink.finish(meta)
+        time_, signals = memory.arrays()
+        result = RunResult(scenario, variant, status, message, time_, signals, meta, warnings)
+        if status != "completed":
+            raise SimulationFailed(message, result)
+        return result
 
 
 class _NonFinite(RuntimeError):
@@ -376,7 +446,7 @@ class _Loop(_LoopBase):
         if not math.isfinite(self.buffer.sum()):
             bad = int(np.flatnonzero(~np.isfinite(self.buffer))[0])
             comp, var = self._layout[bad]
-            raise _NonFinite(f"FMU {comp!r} output {var!r} is not finite ({self.buffer[bad]!r}) at t = {t:.9g} s; "
+            raise _NonFinite(f"FMU {comp!r} output {var!r} is not finite ({float(self.buffer[bad])!r}) at t = {t:.9g} s; "
                              "the run stops at this step")
 
     def record(self, t: float, row: int) -> None:
@@ -393,7 +463,7 @@ class _Loop(_LoopBase):
             line[cols] = values
         if self._check_extra and not math.isfinite(line.sum()):
             bad = int(np.flatnonzero(~np.isfinite(line))[0])
-            raise _NonFinite(f"recorded value {self._columns[bad - 1]} is not finite ({line[bad]!r}) at "
+            raise _NonFinite(f"recorded value {self._columns[bad - 1]} is not finite ({float(line[bad])!r}) at "
                              f"t = {t:.9g} s; the run stops at this step")
         if self._pending_errors:
             self._check_logged_errors(t)
@@ -479,7 +549,7 @@ class _BatchLoop(_LoopBase):
             for i in range(n):
                 if kind == "Real" and not math.isfinite(values[i]):
                     raise _NonFinite(f"FMU {src!r} output {names[i].split(' -> ')[0]} is not finite "
-                                     f"({values[i]!r}) at t = {t:.9g} s; the run stops at this step")
+                                     f"({float(values[i])!r}) at t = {t:.9g} s; the run stops at this step")
 
     def record(self, t: float, row: int) -> None:
         block = self._block
@@ -491,7 +561,7 @@ class _BatchLoop(_LoopBase):
             block[row, cols] = values
         if not math.isfinite(block[row].sum()):
             bad = int(np.flatnonzero(~np.isfinite(block[row]))[0])
-            raise _NonFinite(f"recorded value {self._columns[bad - 1]} is not finite ({block[row, bad]!r}) at "
+            raise _NonFinite(f"recorded value {self._columns[bad - 1]} is not finite ({float(block[row, bad])!r}) at "
                              f"t = {t:.9g} s (step {row}); the run stops at this step")
         if fmu_layer.errors_logged():
             self._check_logged_errors(t)

@@ -52,6 +52,7 @@ class FmuError(RuntimeError):
 # --- one logger for the whole process -------------------------------------------------------
 _LOG_SINKS: dict[int, Callable[[int, str, str], None]] = {}
 _PENDING_ERRORS: set[int] = set()  # environments with an Error-status message not yet raised
+_PENDING_WARNINGS: list = []       # Warning-status messages (Slave, Message) not yet reported by the loop
 
 
 def errors_logged() -> bool:
@@ -177,7 +178,7 @@ class Message:
 class Slave:
     """One FMU instance, extracted into its own temporary folder."""
 
-    def __init__(self, archive: FmuArchive, instance_name: str) -> None:
+    def __init__(self, archive: FmuArchive, instance_name: str, folder_root: Optional[str] = None) -> None:
         self.archive = archive
         self.name = instance_name
         self.messages: list[Message] = []
@@ -185,7 +186,8 @@ class Slave:
         self._instantiated = False
         self._dead = False  # after Fatal: no further call
         self.terminate_allowed = True  # False after Error (FMI: no fmi2Terminate then)
-        self._folder = tempfile.mkdtemp(prefix=f"asmc_{instance_name}_")
+        self.terminated = False
+        self._folder = tempfile.mkdtemp(prefix=f"asmc_{instance_name}_", dir=folder_root)
         try:
             with zipfile.ZipFile(archive.path) as z:
                 z.extractall(self._folder)
@@ -206,6 +208,8 @@ class Slave:
         if status >= ERROR and self.error_logged is None:
             self.error_logged = message
             _PENDING_ERRORS.add(self._environment)
+        elif status == WARNING:
+            _PENDING_WARNINGS.append((self.name, message))  # an FMU may warn by logging while returning OK
 
     def take_logged_error(self) -> Optional[Message]:
         """The first Error-status message not yet raised (and forget it)."""
@@ -232,6 +236,8 @@ class Slave:
             raise FmuError(self.name, f"fmi2{method[0].upper()}{method[1:]}", exc.status, None, detail) from None
         if self.error_logged is not None:
             self._raise_logged_error(f"fmi2{method[0].upper()}{method[1:]}")
+        if method in ("terminate", "reset"):
+            self.terminated = method == "terminate"  # fmi2Terminate twice is an error: free() must know
         return result
 
     def instantiate(self, logging_on: bool = True) -> None:
@@ -247,7 +253,7 @@ class Slave:
         """Terminate (if asked and allowed) and free the instance; never raises; removes the folder."""
         try:
             if self._instantiated and not self._dead:
-                if terminate and self.terminate_allowed:
+                if terminate and self.terminate_allowed and not self.terminated:
                     try:
                         self.fmu.terminate()
                     except Exception:

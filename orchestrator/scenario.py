@@ -120,6 +120,13 @@ class Scenario:
             analysis = {**analysis, "tracking": {k: v for k, v in tracking.items() if k != "steady_start"}}
         return replace(self, experiment=new, analysis=analysis)
 
+    def with_record(self, record: list[tuple[str, str]]) -> "Scenario":
+        """A copy recording only ``record`` (a subset of the recorded signals; fewer reads per step)."""
+        unknown = [f"{c}.{v}" for c, v in record if (c, v) not in self.record]
+        if unknown:
+            raise ScenarioError(f"{self._where()}: {unknown[0]} is not recorded by the scenario")
+        return replace(self, record=list(record))
+
     def variant(self, name: Optional[str]) -> "Scenario":
         """The scenario with a variant's overrides applied (None: the base scenario)."""
         if name is None:
@@ -291,6 +298,19 @@ def _check_start_value(component: Component, var: str, value: Any, what: str, lo
         raise ScenarioError(f"{here}: {what} {var!r} of {component.name!r} is {v.type}; got {value!r}")
     if v.type == "Real" and not math.isfinite(value):
         raise ScenarioError(f"{here}: {what} {var!r} of {component.name!r} must be finite, got {value!r}")
+    if v.type in ("Real", "Integer"):
+        low, high = _bound(v.min), _bound(v.max)
+        if (low is not None and value < low) or (high is not None and value > high):
+            span = f"[{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}]"
+            raise ScenarioError(f"{here}: {what} {var!r} of {component.name!r} = {value!r} is outside its declared "
+                                f"range {span}")
+
+
+def _bound(text: Any) -> Optional[float]:
+    try:
+        return None if text in (None, "") else float(text)
+    except (TypeError, ValueError):
+        return None
 
 
 def _parse_reference(text: Any, components: dict, locate: _Locator, what: str) -> tuple[str, str]:

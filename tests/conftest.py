@@ -39,3 +39,88 @@ def write_scenario(tmp_path):
         path.write_text(text)
         return path
     return write
+
+
+@pytest.fixture(scope="session")
+def fault_fmu(tmp_path_factory):
+    """The FaultInjector FMU (tests/fault_fmu), built with pythonfmu for this session."""
+    from fault_fmu.build import build_fault_fmu
+    return build_fault_fmu(tmp_path_factory.mktemp("fault_fmu"))
+
+
+#: The paper loop (constant disturbance) with the FaultInjector passing the torques to the plant.
+FAULTY_SCENARIO = """
+connections = [
+    "plant.x -> controller.x", "plant.y -> controller.y", "plant.theta -> controller.theta",
+    "plant.v -> controller.v", "plant.w -> controller.w",
+    "reference.x_r -> controller.x_r", "reference.y_r -> controller.y_r", "reference.theta_r -> controller.theta_r",
+    "reference.v_r -> controller.v_r", "reference.w_r -> controller.w_r",
+    "reference.vdot_r -> controller.vdot_r", "reference.wdot_r -> controller.wdot_r",
+    "controller.tau_l -> fault.u1", "controller.tau_r -> fault.u2",
+    "fault.y1 -> plant.tau_l", "fault.y2 -> plant.tau_r",
+]
+record = ["plant.x", "plant.y", "plant.theta", "reference.x_r", "reference.y_r", "reference.theta_r",
+          "controller.tau_l", "controller.tau_r", "fault.y1"]
+
+[scenario]
+name = "faulty"
+
+[experiment]
+start = 0.0
+stop = STOP
+step = 0.001
+
+[components.plant]
+fmu = "RobotPlant"
+[components.plant.parameters]
+x0 = -5.283286514528751
+y0 = 5.037547379965636
+theta0 = -0.38
+tau_d_const_l = 0.5
+tau_d_const_r = 2.0
+
+[components.controller]
+fmu = "AsmcController"
+
+[components.reference]
+fmu = "ReferenceTrajectory"
+[components.reference.parameters]
+x0 = 0.7071067811865476
+y0 = 0.7071067811865475
+theta0 = 1.46
+v = 5.0
+w = -0.1
+
+[components.fault]
+fmu = "FAULT_FMU"
+[components.fault.parameters]
+mode = 0
+fault_time = FAULT_TIME
+
+[analysis.tracking]
+x = "plant.x"
+y = "plant.y"
+theta = "plant.theta"
+x_r = "reference.x_r"
+y_r = "reference.y_r"
+theta_r = "reference.theta_r"
+tau_l = "controller.tau_l"
+tau_r = "controller.tau_r"
+
+[variants.smc]
+"controller.algorithm" = "smc"
+
+[variants.asmc]
+"controller.algorithm" = "asmc"
+"""
+
+
+@pytest.fixture
+def faulty_scenario(tmp_path, fault_fmu):
+    """Write the FaultInjector scenario (stop and fault time in s) to tmp_path; returns its path."""
+    def write(stop: float = 1.0, fault_time: float = 0.5, name: str = "faulty.toml"):
+        path = tmp_path / name
+        path.write_text(FAULTY_SCENARIO.replace("FAULT_FMU", str(fault_fmu)).replace("STOP", repr(float(stop)))
+                        .replace("FAULT_TIME", repr(float(fault_time))))
+        return path
+    return write

@@ -10,14 +10,14 @@ DIAGNOSTICS = (("controller.S1", "S1 [m/s]"), ("controller.S2", "S2 [rad/s]"),
                ("controller.W_norm1", "|W1|"), ("controller.W_norm2", "|W2|"), ("controller.V", "V"))
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
 
 
-def _save(fig, stem: Path) -> list[Path]:
+def save_figure(fig, stem: Path) -> list[Path]:
     paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
     for path in paths:
         fig.savefig(path, dpi=130, bbox_inches="tight")
@@ -33,7 +33,7 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
 
     ``runs`` maps a label to (time, signals).
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, (ax_xy, ax_err, ax_tau) = plt.subplots(1, 3, figsize=(16, 5))
     first_time, first = next(iter(runs.values()))
     ax_xy.plot(first[tracking["x_r"]], first[tracking["y_r"]], "k--", lw=2, label="reference")
@@ -49,14 +49,14 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    paths = _save(fig, Path(stem))
+    paths = save_figure(fig, Path(stem))
     plt.close(fig)
     return paths
 
 
 def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: str = "") -> list[Path]:
     """One run: x-y path, errors, torques and (when recorded) sliding variables, weight norms and V."""
-    plt = _pyplot()
+    plt = pyplot()
     extra = [(name, label) for name, label in DIAGNOSTICS if name in signals]
     rows = 2 + (len(extra) + 2) // 3
     fig, axes = plt.subplots(rows, 3, figsize=(15, 4 * rows))
@@ -83,6 +83,6 @@ def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: st
     for ax in axes:
         ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    paths = _save(fig, Path(stem))
+    paths = save_figure(fig, Path(stem))
     plt.close(fig)
     return paths

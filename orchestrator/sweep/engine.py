@@ -1,0 +1,231 @@
+"""Run a sweep: serially in this process, on a local Dask cluster (the default) or on an existing one.
+
+Dask is the distributed engine (we do not schedule anything ourselves): one
+task per (case, variant), submitted at once; results are journaled as they
+arrive.  A case whose worker process dies (an FMU crashed it, or the case
+outlived ``case_timeout`` and the worker ended itself) is recorded as
+"crashed" or "timed out" and the sweep goes on.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+from .results import Journal, summary_columns, summary_rows, write_series, write_summary
+from .spec import Sweep, SweepError
+from .worker import TIMEOUT_EVENT, CaseJob, run_case
+
+META = "sweep.json"
+ProgressCallback = Callable[[int, int, int, float], None]  # (finished, failed, total, cases per second)
+
+
+@dataclass
+class SweepOutcome:
+    """What a sweep did; ``rows`` is the summary (every case done so far, including earlier runs)."""
+    folder: Path
+    status: str                  # "completed" or "interrupted"
+    jobs_total: int
+    jobs_run: int                # in this invocation
+    jobs_skipped: int            # already in the journal (--resume)
+    failed: int                  # among all rows
+    wall_s: float
+    rows: list[dict] = field(default_factory=list)
+    summary_files: list[Path] = field(default_factory=list)
+
+    @property
+    def cases_per_s(self) -> float:
+        return self.jobs_run / self.wall_s if self.wall_s > 0 else 0.0
+
+
+def case_jobs(sweep: Sweep) -> list[CaseJob]:
+    """Every (case, variant) job of the sweep, in case order."""
+    targets = sweep.targets
+    series = tuple(sweep.timeseries_signals or _tracking_signals(sweep))
+    jobs = []
+    for case in sweep.cases():
+        for variant in sweep.variants:
+            jobs.append(CaseJob(case=case.index, variant=variant, overrides={t: case.values[t] for t in targets},
+                                metrics=tuple(sweep.metrics), converged_metric=sweep.converged_metric,
+                                converged_below=sweep.converged_below,
+                                series=series if case.index in sweep.timeseries_cases else (),
+                                timeout=sweep.case_timeout))
+    return jobs
+
+
+def _tracking_signals(sweep: Sweep) -> list[str]:
+    from ..scenario import TRACKING_SIGNALS
+    tracking = sweep.scenario.analysis["tracking"]
+    return [tracking[s] for s in TRACKING_SIGNALS]
+
+
+def case_scenario(sweep: Sweep):
+    """The scenario as the workers run it: recording only what the metrics and time series need."""
+    keep = set(_tracking_signals(sweep)) | set(sweep.timeseries_signals)
+    return sweep.scenario.with_record([r for r in sweep.scenario.record if f"{r[0]}.{r[1]}" in keep])
+
+
+def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, scheduler: Optional[str] = None,
+              resume: bool = False, progress: Optional[ProgressCallback] = None, plots: bool = True) -> SweepOutcome:
+    """Run every job of ``sweep`` not yet in ``out``'s journal; write the summary (and report) at the end.
+
+    ``workers=0`` runs serially in this process (debugging, and the reference
+    the distributed runs are tested against); ``workers=N`` starts a local
+    Dask cluster of N single-threaded process workers (default: the number
+    of CPUs); ``scheduler="tcp://host:8786"`` uses an existing cluster.
+    Ctrl-C stops after saving the summary of the cases done.
+    """
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    journal = Journal(folder)
+    fingerprint = sweep.fingerprint()
+    meta_path = folder / META
+    previous = journal.read()
+    if previous and not resume:
+        raise SweepError(f"{folder} already holds results of a sweep ({len(previous)} cases); "
+                         "pass --resume to continue it, or choose another --out")
+    if resume and meta_path.is_file():
+        import json
+        old = json.loads(meta_path.read_text())
+        if old.get("fingerprint") != fingerprint:
+            raise SweepError(f"{folder}: --resume with a different sweep (the sweep file, scenario or FMUs "
+                             "changed since it started); choose another --out")
+    jobs = case_jobs(sweep)
+    values = {case.index: case.values for case in sweep.cases()}
+    done = {(r["case"], r["variant"]) for r in previous}
+    todo = [j for j in jobs if (j.case, j.variant) not in done]
+    meta = {"name": sweep.name, "sweep_file": str(sweep.path or ""), "scenario": sweep.scenario.name,
+            "scenario_file": str(sweep.scenario.path or ""), "fingerprint": fingerprint, "method": sweep.method,
+            "samples": sweep.samples, "seed": sweep.seed, "variants": sweep.variants, "jobs_total": len(jobs),
+            "engine": "serial" if workers == 0 and not scheduler else ("dask " + (scheduler or "local")),
+            "workers": workers, "status": "running"}
+    _write_meta(meta_path, meta)
+    started = time.perf_counter()
+    failed_now, finished = 0, 0
+    status = "interrupted"
+
+    def on_result(row: dict) -> None:
+        nonlocal failed_now, finished
+        row = {"case": row["case"], "variant": row["variant"], **values[row["case"]], **row}
+        series = row.pop("series", None)
+        if series is not None:
+            write_series(folder, row["case"], row["variant"], series)
+        journal.append(row)
+        finished += 1
+        failed_now += row["status"] != "completed"
+        if progress is not None:
+            elapsed = time.perf_counter() - started
+            progress(finished + len(done), failed_now, len(jobs), finished / elapsed if elapsed > 0 else 0.0)
+
+    try:
+        if todo:
+            scenario = case_scenario(sweep)
+            if workers == 0 and not scheduler:
+                _run_serial(todo, scenario, on_result)
+            else:
+                _run_dask(todo, scenario, on_result, workers, scheduler)
+        status = "completed"
+    finally:
+        journal.close()
+        wall = time.perf_counter() - started
+        all_rows = summary_rows(journal.read(), sweep.variants)
+        files = write_summary(folder, all_rows, summary_columns(sweep.columns, sweep.metrics))
+        failed = sum(r["status"] != "completed" for r in all_rows)
+        meta.update(status=status, jobs_done=len(all_rows), jobs_failed=failed, jobs_run=finished,
+                    wall_s=wall, jobs_per_s=finished / wall if wall > 0 else 0.0)
+        _write_meta(meta_path, meta)
+        if plots and all_rows:
+            from .report import write_report
+            write_report(sweep, all_rows, folder)
+    return SweepOutcome(folder, status, len(jobs), finished, len(done), failed, wall, all_rows, files)
+
+
+def _write_meta(path: Path, meta: dict) -> None:
+    from ..api import write_json
+    from ..execution import _versions
+    tmp = path.with_suffix(".json.part")
+    write_json(tmp, {**meta, "versions": _versions()})
+    os.replace(tmp, path)
+
+
+def _run_serial(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None]) -> None:
+    from . import worker
+    try:
+        for job in jobs:
+            on_result(run_case(job, scenario))
+    finally:
+        worker.close_sessions()
+
+
+def _crash_row(job: CaseJob, status: str, message: str) -> dict:
+    import math
+    row = {"case": job.case, "variant": job.variant, **{m: math.nan for m in job.metrics}}
+    row.update(status=status, message=message, converged=False, wall_s=math.nan, pid=None)
+    return row
+
+
+def _run_dask(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None], workers: Optional[int],
+              scheduler: Optional[str]) -> None:
+    try:
+        import dask
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise SweepError("a distributed sweep needs Dask: pip install 'asmc-cosim[sweep]' "
+                         "(or --workers 0 to run serially)") from None
+    from .worker import SweepPayload, run_payload_case
+    cluster = None
+    # One task per worker thread at a time (no queued task shares a dying worker), and no retry
+    # of a task whose worker died: a crashing case must not take other workers down with it.
+    settings = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
+    with dask.config.set(settings):
+        if scheduler:
+            client = Client(scheduler, timeout="30s")
+        else:
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                   processes=True, dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+            client = Client(cluster)
+    token = f"{os.getpid()}-{time.time_ns()}"
+    plugin = f"asmc-cosim-sweep-{token}"
+    try:
+        blobs = {c.archive.sha256: Path(c.archive.path).read_bytes() for c in scenario.components.values()}
+        client.register_plugin(SweepPayload(token, scenario, blobs), name=plugin)
+        futures = {}
+        for job in jobs:
+            future = client.submit(run_payload_case, job, token, pure=False,
+                                   key=f"asmc-case-{job.case}-{job.variant or 'base'}-{token}")
+            futures[future.key] = (future, job)
+        for future in as_completed([f for f, _ in futures.values()]):
+            job = futures[future.key][1]
+            if future.status == "finished":
+                on_result(future.result())
+            else:
+                on_result(_crash_row(job, *_classify(client, job, future.exception())))
+            future.release()
+    finally:
+        try:
+            if scheduler:
+                client.unregister_worker_plugin(plugin)  # frees the instances on a cluster that lives on
+        except Exception:
+            pass
+        try:
+            client.close()
+        finally:
+            if cluster is not None:
+                cluster.close()
+
+
+def _classify(client, job: CaseJob, error: BaseException) -> tuple[str, str]:
+    """A task that ended without a row: its worker died (crash or our timeout) or run_case itself failed."""
+    name = type(error).__name__
+    if name == "KilledWorker":
+        for _, event in client.get_events(TIMEOUT_EVENT):
+            if event.get("case") == job.case and event.get("variant") == job.variant:
+                return "timed out", (f"case {job.case} ({job.variant}) exceeded case_timeout = {event['timeout']} s; "
+                                     "its worker process was ended")
+        return "crashed", (f"the worker process died while running case {job.case} ({job.variant}): an FMU "
+                           "crashed it (segfault or hard exit)")
+    return "failed", f"{name}: {error}"

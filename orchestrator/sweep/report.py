@@ -1,0 +1,147 @@
+"""The sweep report: figures and a Markdown summary (plotting apart from the sweep itself).
+
+Written to ``<out>/report/``:
+
+- ``metrics.png/.svg``: per variant, box plots of each reported metric;
+- ``histograms.png/.svg``: per metric, one histogram per variant;
+- ``scatter.png/.svg``: the convergence metric against each sampled column;
+- ``report.md``: per variant cases, failures, converged fraction and the
+  metric's median / 90th percentile / worst; the worst cases with the
+  ``asmc-cosim run`` command that reruns each.
+"""
+from __future__ import annotations
+
+import math
+import shlex
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ..analysis.plots import pyplot, save_figure
+
+#: Metrics shown in the box plots and histograms (when collected).
+REPORT_METRICS = ("rms_position_error_steady_m", "final_position_error_m", "max_position_error_steady_m",
+                  "rms_torque_Nm", "torque_variation_rate_steady_Nm_per_s", "settling_time_s")
+WORST = 5
+
+
+def _values(rows: list[dict], variant, metric: str) -> np.ndarray:
+    v = np.array([r.get(metric, math.nan) for r in rows if r["variant"] == variant], dtype=float)
+    return v[np.isfinite(v)]
+
+
+def variant_statistics(rows: list[dict], variants: list, metric: str) -> dict:
+    """Per variant: cases, failed, converged fraction, and the median, p90 and max of ``metric``."""
+    out = {}
+    for variant in variants:
+        mine = [r for r in rows if r["variant"] == variant]
+        values = _values(rows, variant, metric)
+        out[variant] = {"cases": len(mine), "failed": sum(r["status"] != "completed" for r in mine),
+                        "converged_fraction": (sum(bool(r["converged"]) for r in mine) / len(mine)) if mine else
+                        math.nan,
+                        "median": float(np.median(values)) if len(values) else math.nan,
+                        "p90": float(np.percentile(values, 90)) if len(values) else math.nan,
+                        "max": float(values.max()) if len(values) else math.nan}
+    return out
+
+
+def worst_cases(rows: list[dict], variant, metric: str, count: int = WORST) -> list[dict]:
+    """Failed cases first, then the largest ``metric``."""
+    mine = [r for r in rows if r["variant"] == variant]
+    key = lambda r: (r["status"] == "completed", -(r.get(metric) if _finite(r.get(metric)) else math.inf))
+    return sorted(mine, key=key)[:count]
+
+
+def _finite(value) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+def rerun_command(sweep, row: dict) -> str:
+    """The ``asmc-cosim run`` command line that reproduces one case."""
+    parts = ["asmc-cosim", "run", str(sweep.scenario.path or sweep.scenario.name)]
+    if row["variant"]:
+        parts += ["--variant", row["variant"]]
+    exp = sweep.scenario.experiment
+    parts += ["--stop", repr(exp.stop), "--step", repr(exp.step)]
+    for target in sweep.targets:
+        value = row[target]
+        text = f'"{value}"' if isinstance(value, str) else repr(value)
+        parts += ["--set", f"{target}={text}"]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def write_report(sweep, rows: list[dict], folder: Path) -> list[Path]:
+    out = Path(folder) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    plt = pyplot()
+    labels = [v or "base" for v in sweep.variants]
+    metrics = [m for m in REPORT_METRICS if m in sweep.metrics] or sweep.metrics[:6]
+    paths: list[Path] = []
+
+    fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 3.6), squeeze=False)
+    for ax, metric in zip(axes[0], metrics):
+        data = [_values(rows, v, metric) for v in sweep.variants]
+        ax.boxplot([d if len(d) else [math.nan] for d in data], tick_labels=labels)
+        ax.set_title(metric, fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{sweep.name}: metric distributions per variant ({len(rows)} runs)")
+    fig.tight_layout()
+    paths += save_figure(fig, out / "metrics")
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 3.2), squeeze=False)
+    for ax, metric in zip(axes[0], metrics):
+        for variant, label in zip(sweep.variants, labels):
+            values = _values(rows, variant, metric)
+            if len(values):
+                ax.hist(values, bins=min(30, max(5, len(values) // 4)), alpha=0.55, label=label)
+        ax.set_title(metric, fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths += save_figure(fig, out / "histograms")
+    plt.close(fig)
+
+    columns = [c for c in sweep.columns if any(_finite(r.get(c)) for r in rows)]
+    if columns:
+        fig, axes = plt.subplots(1, len(columns), figsize=(3.2 * len(columns), 3.2), squeeze=False, sharey=True)
+        for ax, column in zip(axes[0], columns):
+            for variant, label in zip(sweep.variants, labels):
+                mine = [r for r in rows if r["variant"] == variant and _finite(r.get(column))]
+                ax.scatter([r[column] for r in mine], [r.get(sweep.converged_metric, math.nan) for r in mine],
+                           s=8, alpha=0.6, label=label)
+            ax.set_xlabel(column)
+            ax.grid(alpha=0.3)
+        axes[0][0].set_ylabel(sweep.converged_metric)
+        axes[0][0].axhline(sweep.converged_below, color="k", lw=0.8, ls="--")
+        if axes[0][0].get_legend_handles_labels()[0]:
+            axes[0][0].legend(fontsize=7)
+        fig.tight_layout()
+        paths += save_figure(fig, out / "scatter")
+        plt.close(fig)
+
+    report = out / "report.md"
+    report.write_text(markdown_report(sweep, rows))
+    paths.append(report)
+    return paths
+
+
+def markdown_report(sweep, rows: list[dict]) -> str:
+    metric = sweep.converged_metric
+    stats = variant_statistics(rows, sweep.variants, metric)
+    lines = [f"# Sweep {sweep.name}", "", sweep.description, "",
+             f"Scenario `{sweep.scenario.name}`, {sweep.method} sampling, seed {sweep.seed}, "
+             f"{len({r['case'] for r in rows})} cases. A case converges when `{metric}` < {sweep.converged_below:g}.",
+             "", "![metrics](metrics.png)", "", "![scatter](scatter.png)", "",
+             f"| variant | runs | failed | converged | median {metric} | p90 | worst |", "|---|---|---|---|---|---|---|"]
+    for variant, s in stats.items():
+        lines.append(f"| {variant or 'base'} | {s['cases']} | {s['failed']} | {100 * s['converged_fraction']:.1f} % | "
+                     f"{s['median']:.4g} | {s['p90']:.4g} | {s['max']:.4g} |")
+    for variant in sweep.variants:
+        lines += ["", f"## Worst cases, {variant or 'base'}", ""]
+        for row in worst_cases(rows, variant, metric):
+            value = row.get(metric)
+            what = f"{metric} = {value:.4g}" if _finite(value) else f"{row['status']}: {row['message']}"
+            lines += [f"- case {row['case']}: {what}", "", f"      {rerun_command(sweep, row)}", ""]
+    return "\n".join(lines) + "\n"

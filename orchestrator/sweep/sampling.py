@@ -1,0 +1,122 @@
+"""Sampling plans for sweeps: Latin hypercube, plain random and full grids (pure numpy, no FMI).
+
+A plan is a list of :class:`Dimension` objects, one per entry of the sweep
+file's ``[parameters]`` table.  :func:`sample_cases` turns them into one dict
+per case mapping every target ``"component.variable"`` (and the auxiliary
+columns of compound dimensions, such as a ring's radius and angle) to its
+value.  The same plan and seed give the same cases on every machine.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from statistics import NormalDist
+from typing import Any, Sequence
+
+import numpy as np
+
+METHODS = ("lhs", "random", "grid")
+KINDS = ("uniform", "loguniform", "normal", "integers", "values", "linspace", "ring")
+_U_EPS = 1e-12  # keeps the normal inverse CDF finite at u = 0
+
+
+@dataclass(frozen=True)
+class Dimension:
+    """One sampled entry.
+
+    ``kind`` is one of :data:`KINDS`; ``args`` its numbers (or values);
+    ``targets`` the scenario variables it sets: one for scalar kinds, (x, y)
+    or (x, y, heading) for ``ring``, whose ``args`` are (centre x, centre y,
+    radius low, radius high).  ``name`` is the entry's key in the file.
+    """
+    name: str
+    kind: str
+    args: tuple
+    targets: tuple[str, ...]
+
+    @property
+    def width(self) -> int:
+        """How many unit-interval coordinates one sample of this dimension uses."""
+        return (3 if len(self.targets) == 3 else 2) if self.kind == "ring" else 1
+
+    def columns(self) -> list[str]:
+        """Summary columns this dimension fills (targets first, then auxiliary draws)."""
+        if self.kind == "ring":
+            return [*self.targets, f"{self.name}.radius", f"{self.name}.angle"]
+        return list(self.targets)
+
+    def grid_values(self) -> list:
+        if self.kind == "values":
+            return list(self.args)
+        if self.kind == "linspace":
+            low, high, count = self.args
+            return [float(v) for v in np.linspace(low, high, int(count))]
+        if self.kind == "integers":
+            low, high = self.args
+            return list(range(int(low), int(high) + 1))
+        raise ValueError(f"parameter {self.name!r}: a grid needs values, linspace or integers, not {self.kind}")
+
+    def from_unit(self, u: Sequence[float]) -> dict[str, Any]:
+        """Map unit-interval coordinates (``width`` of them) to this dimension's columns."""
+        kind, a = self.kind, self.args
+        if kind == "uniform":
+            return {self.targets[0]: a[0] + (a[1] - a[0]) * u[0]}
+        if kind == "loguniform":
+            return {self.targets[0]: math.exp(math.log(a[0]) + (math.log(a[1]) - math.log(a[0])) * u[0])}
+        if kind == "normal":
+            return {self.targets[0]: NormalDist(a[0], a[1]).inv_cdf(min(max(u[0], _U_EPS), 1 - _U_EPS))}
+        if kind == "integers":
+            low, high = int(a[0]), int(a[1])
+            return {self.targets[0]: min(high, low + int(u[0] * (high - low + 1)))}
+        if kind in ("values", "linspace"):
+            values = self.grid_values()
+            return {self.targets[0]: values[min(len(values) - 1, int(u[0] * len(values)))]}
+        if kind == "ring":
+            cx, cy, r_low, r_high = a
+            radius = r_low + (r_high - r_low) * u[0]
+            angle = 2.0 * math.pi * u[1]
+            out = {self.targets[0]: cx + radius * math.cos(angle), self.targets[1]: cy + radius * math.sin(angle)}
+            if len(self.targets) == 3:
+                out[self.targets[2]] = -math.pi + 2.0 * math.pi * u[2]  # heading uniform in [-pi, pi)
+            out[f"{self.name}.radius"] = radius
+            out[f"{self.name}.angle"] = angle
+            return out
+        raise ValueError(f"unknown distribution {kind!r}")
+
+
+def unit_samples(width: int, samples: int, method: str, rng: np.random.Generator) -> np.ndarray:
+    """``samples`` x ``width`` points in [0, 1): Latin hypercube (one point per stratum and axis) or random."""
+    if method == "random":
+        return rng.random((samples, width))
+    if method == "lhs":
+        out = np.empty((samples, width))
+        for j in range(width):
+            out[:, j] = (rng.permutation(samples) + rng.random(samples)) / samples
+        return out
+    raise ValueError(f"unknown sampling method {method!r} (use {', '.join(METHODS)})")
+
+
+def sample_cases(dimensions: Sequence[Dimension], method: str, samples: int | None, seed: int) -> list[dict]:
+    """Every case of the plan, in case order: a dict of column -> value per case."""
+    if method == "grid":
+        axes = [d.grid_values() for d in dimensions]
+        return [{d.targets[0]: v for d, v in zip(dimensions, combo)} for combo in itertools.product(*axes)]
+    if samples is None or samples < 1:
+        raise ValueError("samples must be a positive integer")
+    rng = np.random.Generator(np.random.PCG64(seed))
+    width = sum(d.width for d in dimensions)
+    unit = unit_samples(width, samples, method, rng)
+    cases = []
+    for row in unit:
+        case, col = {}, 0
+        for d in dimensions:
+            case.update(d.from_unit(row[col:col + d.width]))
+            col += d.width
+        cases.append({k: _plain(v) for k, v in case.items()})
+    return cases
+
+
+def _plain(value: Any) -> Any:
+    """numpy scalars to Python ones (TOML, JSON and FMI setters take plain values)."""
+    return value.item() if isinstance(value, np.generic) else value

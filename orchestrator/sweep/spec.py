@@ -1,0 +1,291 @@
+"""Sweep files (TOML): which scenario, which variants, what to sample, what to collect.
+
+    [sweep]
+    name = "mass-inertia-constant"
+    scenario = "../paper-constant.toml"     # relative to this file
+    variants = ["smc", "asmc"]              # every case runs each of them (paired comparison)
+    method = "lhs"                          # "lhs", "random" or "grid"
+    samples = 200                           # not for grids (the product of the axes)
+    seed = 2026
+    metrics = ["rms_position_error_steady_m", "final_position_error_m"]   # default: all
+    converged_metric = "rms_position_error_steady_m"   # a case converges when it is below ...
+    converged_below = 0.25                              # ... this value (metric units)
+    case_timeout = 600                      # seconds per case (optional)
+
+    [sweep.experiment]                      # optional: start, stop, step, algorithm of every case
+    stop = 20.0
+
+    [sweep.timeseries]                      # optional: full time series of some cases
+    cases = [0, 1]
+    signals = ["plant.x", "plant.y"]        # default: the tracking signals
+
+    [parameters]
+    "plant.m" = { uniform = [6.0, 18.0] }
+    "plant.I" = { normal = [2.5, 0.5] }
+    "controller.seed" = { integers = [0, 1000] }
+    "controller.algorithm" = { values = ["smc", "asmc"] }
+    "plant.tau_d_omega_l" = { linspace = [0.5, 4.0, 8] }          # grids
+    start = { ring = [2.0, 7.0], center = [0.7, 0.7], x = "plant.x0", y = "plant.y0", heading = "plant.theta0" }
+"""
+from __future__ import annotations
+
+import hashlib
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+from fmus.model.metrics import METRIC_DESCRIPTIONS
+
+from ..scenario import Scenario, ScenarioError, _Locator, load_scenario
+from .sampling import KINDS, METHODS, Dimension, sample_cases
+
+_SWEEP_KEYS = {"name", "description", "scenario", "variants", "method", "samples", "seed", "metrics",
+               "converged_metric", "converged_below", "case_timeout", "experiment", "timeseries"}
+DEFAULT_CONVERGED_METRIC = "rms_position_error_steady_m"
+DEFAULT_CONVERGED_BELOW = 0.25  # m: a quarter of the paper's 1 m reference radius
+
+
+class SweepError(ScenarioError):
+    """A sweep file that cannot run; the message names the item and file:line."""
+
+
+@dataclass
+class Case:
+    """One sampled point: its index and the scenario values it sets (plus auxiliary columns)."""
+    index: int
+    values: dict[str, Any]
+
+    def overrides(self, targets: list[str]) -> dict[tuple[str, str], Any]:
+        return {tuple(t.split(".", 1)): self.values[t] for t in targets}
+
+
+@dataclass
+class Sweep:
+    name: str
+    path: Optional[Path]
+    description: str
+    scenario: Scenario              # with [sweep.experiment] applied
+    variants: list[Optional[str]]   # [None]: the scenario as it is
+    method: str
+    samples: Optional[int]
+    seed: int
+    dimensions: list[Dimension]
+    metrics: list[str]
+    converged_metric: str
+    converged_below: float
+    case_timeout: Optional[float]
+    timeseries_cases: list[int] = field(default_factory=list)
+    timeseries_signals: list[str] = field(default_factory=list)
+    source: str = ""
+
+    @property
+    def targets(self) -> list[str]:
+        return [t for d in self.dimensions for t in d.targets]
+
+    @property
+    def columns(self) -> list[str]:
+        return [c for d in self.dimensions for c in d.columns()]
+
+    def cases(self) -> list[Case]:
+        return [Case(i, values) for i, values in
+                enumerate(sample_cases(self.dimensions, self.method, self.samples, self.seed))]
+
+    def fingerprint(self) -> str:
+        """Changes whenever anything that shapes the results changes: --resume refuses a different sweep."""
+        digest = hashlib.sha256(self.source.encode())
+        digest.update(self.scenario.source.encode())
+        for name, component in self.scenario.components.items():
+            digest.update(f"{name}:{component.archive.sha256}".encode())
+        return digest.hexdigest()
+
+
+def load_sweep(path: Path | str) -> Sweep:
+    """Read and validate a sweep file: the scenario, every target and every sampled case."""
+    path = Path(path)
+    if not path.is_file():
+        raise SweepError(f"sweep file not found: {path}")
+    text = path.read_text()
+    return parse_sweep(text, path)
+
+
+def parse_sweep(text: str, path: Optional[Path] = None) -> Sweep:
+    where = str(path or "<sweep>")
+    locate = _Locator(text, path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise SweepError(f"{where}: malformed TOML: {err}") from None
+    unknown = set(data) - {"sweep", "parameters"}
+    if unknown:
+        key = sorted(unknown)[0]
+        raise SweepError(f"{locate.at(key)}: unknown top-level key {key!r} (allowed: sweep, parameters)")
+    table = data.get("sweep")
+    if not isinstance(table, dict):
+        raise SweepError(f"{where}: missing [sweep] table")
+    bad = set(table) - _SWEEP_KEYS
+    if bad:
+        key = sorted(bad)[0]
+        raise SweepError(f"{locate.at(key)}: unknown key {key!r} in [sweep] (allowed: {', '.join(sorted(_SWEEP_KEYS))})")
+    if "scenario" not in table:
+        raise SweepError(f"{locate.at('[sweep]')}: [sweep] needs scenario = \"path/to/scenario.toml\"")
+    base = path.parent if path else Path.cwd()
+    scenario_path = Path(table["scenario"])
+    scenario = load_scenario(scenario_path if scenario_path.is_absolute() else base / scenario_path)
+    if "experiment" in table:
+        try:
+            scenario = scenario.with_experiment(**table["experiment"])
+        except ScenarioError as err:
+            raise SweepError(f"{locate.at('[sweep.experiment]')}: {err}") from None
+    variants = table.get("variants", [])
+    if not isinstance(variants, list) or not all(isinstance(v, str) for v in variants):
+        raise SweepError(f"{locate.at('variants')}: variants must be a list of variant names")
+    for v in variants:
+        if v not in scenario.variants:
+            raise SweepError(f"{locate.at('variants')}: unknown variant {v!r} of scenario {scenario.name!r} "
+                             f"(variants: {', '.join(scenario.variants) or 'none'})")
+    method = table.get("method", "lhs")
+    if method not in METHODS:
+        raise SweepError(f"{locate.at('method')}: unknown method {method!r} (use {', '.join(METHODS)})")
+    samples = table.get("samples")
+    if method == "grid":
+        if samples is not None:
+            raise SweepError(f"{locate.at('samples')}: a grid has as many cases as its axes give; remove samples")
+    elif not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
+        raise SweepError(f"{locate.at('samples')}: samples must be a positive integer (got {samples!r})")
+    seed = table.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise SweepError(f"{locate.at('seed')}: seed must be a non-negative integer (got {seed!r})")
+    tracking = scenario.analysis.get("tracking")
+    if not tracking:
+        raise SweepError(f"{where}: scenario {scenario.name!r} has no [analysis.tracking]; a sweep needs its metrics")
+    metrics = table.get("metrics", list(METRIC_DESCRIPTIONS))
+    for m in metrics:
+        if m not in METRIC_DESCRIPTIONS:
+            raise SweepError(f"{locate.at(m)}: unknown metric {m!r} (metrics: {', '.join(METRIC_DESCRIPTIONS)})")
+    converged_metric = table.get("converged_metric", DEFAULT_CONVERGED_METRIC)
+    if converged_metric not in METRIC_DESCRIPTIONS:
+        raise SweepError(f"{locate.at('converged_metric')}: unknown metric {converged_metric!r}")
+    if converged_metric not in metrics:
+        metrics = [*metrics, converged_metric]
+    converged_below = _positive(table.get("converged_below", DEFAULT_CONVERGED_BELOW), "converged_below", locate)
+    timeout = table.get("case_timeout")
+    if timeout is not None:
+        timeout = _positive(timeout, "case_timeout", locate)
+    dimensions = _dimensions(data.get("parameters"), scenario, method, locate, where)
+    series = table.get("timeseries", {})
+    ts_cases = series.get("cases", [])
+    ts_signals = series.get("signals", [])
+    record = {f"{c}.{v}" for c, v in scenario.record}
+    for s in ts_signals:
+        if s not in record:
+            raise SweepError(f"{locate.at(s)}: time series signal {s!r} is not recorded by the scenario")
+    sweep = Sweep(name=str(table.get("name", path.stem if path else "sweep")), path=path,
+                  description=str(table.get("description", "")), scenario=scenario,
+                  variants=list(variants) or [None], method=method, samples=samples, seed=seed,
+                  dimensions=dimensions, metrics=list(metrics), converged_metric=converged_metric,
+                  converged_below=converged_below, case_timeout=timeout, timeseries_cases=list(ts_cases),
+                  timeseries_signals=list(ts_signals), source=text)
+    cases = sweep.cases()
+    for i in ts_cases:
+        if not isinstance(i, int) or not 0 <= i < len(cases):
+            raise SweepError(f"{locate.at('cases')}: time series case {i!r} is not a case index (0..{len(cases) - 1})")
+    _check_cases(sweep, cases, locate)
+    return sweep
+
+
+def _positive(value: Any, key: str, locate: _Locator) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise SweepError(f"{locate.at(key)}: {key} must be a positive number (got {value!r})")
+    return float(value)
+
+
+def _dimensions(table: Any, scenario: Scenario, method: str, locate: _Locator, where: str) -> list[Dimension]:
+    if not isinstance(table, dict) or not table:
+        raise SweepError(f"{where}: a sweep needs a [parameters] table with at least one entry")
+    dims, seen = [], set()
+    for name, spec in table.items():
+        at = locate.at(f'"{name}"', f"{name} =", name)
+        if not isinstance(spec, dict):
+            raise SweepError(f"{at}: parameter {name!r} must be a table such as {{ uniform = [low, high] }}")
+        kinds = [k for k in spec if k in KINDS]
+        if len(kinds) != 1:
+            raise SweepError(f"{at}: parameter {name!r} needs exactly one of {', '.join(KINDS)} (got "
+                             f"{', '.join(spec) or 'nothing'})")
+        kind = kinds[0]
+        args = spec[kind]
+        if kind == "ring":
+            extra = set(spec) - {"ring", "center", "x", "y", "heading"}
+            if extra or "x" not in spec or "y" not in spec or "center" not in spec:
+                raise SweepError(f"{at}: a ring needs ring = [radius low, radius high], center = [x, y], "
+                                 f"x = \"comp.var\", y = \"comp.var\" and optionally heading = \"comp.var\"")
+            numbers = _numbers(args, 2, name, kind, at) + _numbers(spec["center"], 2, name, "center", at)
+            r_low, r_high, cx, cy = numbers
+            if not 0 <= r_low <= r_high:
+                raise SweepError(f"{at}: ring radii must satisfy 0 <= low <= high (got {args})")
+            targets = (spec["x"], spec["y"]) + ((spec["heading"],) if "heading" in spec else ())
+            dim = Dimension(name, kind, (cx, cy, r_low, r_high), tuple(targets))
+        else:
+            extra = set(spec) - {kind}
+            if extra:
+                raise SweepError(f"{at}: unexpected key {sorted(extra)[0]!r} in parameter {name!r}")
+            dim = Dimension(name, kind, _arguments(kind, args, name, at), (name,))
+        if method == "grid" and kind not in ("values", "linspace", "integers"):
+            raise SweepError(f"{at}: a grid needs values, linspace or integers for {name!r}, not {kind}")
+        for target in dim.targets:
+            if not isinstance(target, str) or "." not in target:
+                raise SweepError(f"{at}: {target!r} is not a component.variable name")
+            if target in seen:
+                raise SweepError(f"{at}: {target!r} is sampled twice")
+            seen.add(target)
+            comp, var = target.split(".", 1)
+            if comp not in scenario.components:
+                raise SweepError(f"{at}: unknown component {comp!r} in {target!r} "
+                                 f"(components: {', '.join(scenario.components)})")
+            if var not in scenario.components[comp].archive.variables:
+                raise SweepError(f"{at}: component {comp!r} has no variable {var!r}")
+        dims.append(dim)
+    return dims
+
+
+def _numbers(args: Any, count: int, name: str, kind: str, at: str) -> tuple:
+    if (not isinstance(args, list) or len(args) != count
+            or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args)):
+        raise SweepError(f"{at}: {kind} of {name!r} must be a list of {count} numbers (got {args!r})")
+    return tuple(args)
+
+
+def _arguments(kind: str, args: Any, name: str, at: str) -> tuple:
+    if kind == "values":
+        if not isinstance(args, list) or not args:
+            raise SweepError(f"{at}: values of {name!r} must be a non-empty list")
+        return tuple(args)
+    if kind == "linspace":
+        low, high, count = _numbers(args, 3, name, kind, at)
+        if not (isinstance(count, int) and count >= 1):
+            raise SweepError(f"{at}: linspace of {name!r} needs [low, high, count] with an integer count >= 1")
+        return (float(low), float(high), count)
+    low, high = _numbers(args, 2, name, kind, at)
+    if kind == "normal":
+        if not high > 0:
+            raise SweepError(f"{at}: normal of {name!r} needs [mean, std] with std > 0")
+    elif not low <= high:
+        raise SweepError(f"{at}: {kind} of {name!r} needs low <= high (got {args!r})")
+    if kind == "loguniform" and not low > 0:
+        raise SweepError(f"{at}: loguniform of {name!r} needs low > 0")
+    if kind == "integers" and not (float(low).is_integer() and float(high).is_integer()):
+        raise SweepError(f"{at}: integers of {name!r} needs integer bounds")
+    return (low, high)
+
+
+def _check_cases(sweep: Sweep, cases: list[Case], locate: _Locator) -> None:
+    """Every case must be a valid scenario (types, ranges) before anything is instantiated."""
+    targets = sweep.targets
+    for case in cases:
+        for variant in sweep.variants:
+            try:
+                sweep.scenario.variant(variant).with_overrides(case.overrides(targets), origin=f"case {case.index}")
+            except ScenarioError as err:
+                target = str(err).split(":")[0].split()[-1]
+                quoted = '"' + target + '"'
+                raise SweepError(f"{locate.at(quoted, '[parameters')}: {err}") from None

@@ -1,0 +1,219 @@
+"""What runs on a sweep worker: one case on reused FMU instances.
+
+Each worker process keeps one :class:`~orchestrator.execution.CoSimulation`
+per scenario (its FMUs extracted and instantiated once) and resets it
+between cases; a failed case discards it and the next case instantiates
+afresh.  FMU files travel with the job (as bytes, once per worker), so a
+worker on another machine needs only this package installed, not the files.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+
+from ..analysis.metrics import tracking_metrics_of
+from ..execution import CoSimulation, SimulationFailed, component_key
+from ..fmu import FmuArchive, FmuError, FmuLoadError, open_fmu
+from ..scenario import Scenario, ScenarioError
+
+TIMEOUT_EVENT = "asmc-cosim-case-timeout"  # Dask event topic a timed-out worker reports on before it exits
+TIMEOUT_EXIT_CODE = 70
+
+
+@dataclass(frozen=True)
+class CaseJob:
+    """One (case, variant) to run.  ``overrides`` maps "component.variable" to its value."""
+    case: int
+    variant: Optional[str]
+    overrides: dict
+    metrics: tuple[str, ...]
+    converged_metric: str
+    converged_below: float
+    series: tuple[str, ...] = ()    # signals to return in full (empty: none)
+    timeout: Optional[float] = None  # seconds; the worker process ends itself past it
+
+    @property
+    def key(self) -> str:
+        return f"{self.case}/{self.variant or '-'}"
+
+
+_SESSIONS: dict[tuple, CoSimulation] = {}
+_LOCAL: dict[str, FmuArchive] = {}      # sha256 -> the FMU file as found (or written) on this worker
+_FOLDER: list[str] = []
+
+
+def _work_folder() -> str:
+    """The Dask worker's own scratch folder (Dask removes it), else one temporary folder per process."""
+    if not _FOLDER:
+        try:
+            from distributed import get_worker
+            _FOLDER.append(get_worker().local_directory)
+        except (ImportError, ValueError):
+            _FOLDER.append(tempfile.mkdtemp(prefix="asmc_sweep_worker_"))
+            import atexit
+            import shutil
+            atexit.register(shutil.rmtree, _FOLDER[0], True)
+    return _FOLDER[0]
+
+
+def _local_scenario(scenario: Scenario, blobs: Optional[dict[str, bytes]]) -> Scenario:
+    """The scenario with FMU paths valid on this machine: the original file if it is here, else the shipped bytes."""
+    components = {}
+    for name, component in scenario.components.items():
+        archive = component.archive
+        local = _LOCAL.get(archive.sha256)
+        if local is None:
+            path = Path(archive.path)
+            local = open_fmu(path) if path.is_file() else None
+            if local is None or local.sha256 != archive.sha256:
+                if not blobs or archive.sha256 not in blobs:
+                    raise FmuLoadError(f"FMU of component {name!r} not found on this worker: {path}")
+                path = Path(_work_folder()) / f"{archive.sha256}.fmu"
+                if not path.is_file():
+                    path.write_bytes(blobs[archive.sha256])
+                local = open_fmu(path)
+            _LOCAL[archive.sha256] = local
+        components[name] = replace(component, archive=local)
+    return replace(scenario, components=components)
+
+
+def _session(scenario: Scenario) -> CoSimulation:
+    key = component_key(scenario)
+    session = _SESSIONS.get(key)
+    if session is None or not session.usable:
+        session = _SESSIONS[key] = CoSimulation(scenario, folder_root=_work_folder())
+    return session
+
+
+def close_sessions() -> None:
+    """Free every instance this process holds (worker teardown)."""
+    for session in _SESSIONS.values():
+        session.close()
+    _SESSIONS.clear()
+
+
+class _Watchdog:
+    """Ends the worker process if a case outlives its timeout: a hung FMU cannot be interrupted otherwise.
+
+    Before exiting it reports the case on a Dask event topic, so the client can
+    tell a timeout from a crash.
+    """
+
+    def __init__(self, job: CaseJob) -> None:
+        self._timer = None
+        if job.timeout:
+            try:
+                from distributed import get_worker
+                worker = get_worker()  # only from the task's own thread
+            except (ImportError, ValueError):
+                return  # a serial (debugging) sweep in the user's process: never end that process
+            self._timer = threading.Timer(job.timeout, self._expire, args=(job, worker))
+            self._timer.daemon = True
+            self._timer.start()
+
+    @staticmethod
+    def _expire(job: CaseJob, worker) -> None:
+        try:
+            worker.loop.add_callback(worker.log_event, TIMEOUT_EVENT,
+                                     {"case": job.case, "variant": job.variant, "timeout": job.timeout})
+            time.sleep(1.0)  # let the event reach the scheduler
+        finally:
+            os._exit(TIMEOUT_EXIT_CODE)
+
+    def cancel(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+
+
+def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]] = None) -> dict[str, Any]:
+    """Run one case; never raises for a failing simulation: the row says what happened.
+
+    Returns ``{"case", "variant", "status", "message", "converged", <metrics>,
+    "wall_s", "cosim_s", "rss_mib", "pid"}`` (the last four only go to the journal) plus ``"series"`` (time and the selected signals as
+    arrays) when the job asks for it.  ``status`` is "completed", "failed"
+    (an FMU refused or errored) or "diverged" (a non-finite value).
+    """
+    started = time.perf_counter()
+    row: dict[str, Any] = {"case": job.case, "variant": job.variant}
+    watchdog = _Watchdog(job)
+    try:
+        local = _local_scenario(scenario, blobs)
+        case_scenario = local.variant(job.variant).with_overrides(
+            {tuple(k.split(".", 1)): v for k, v in job.overrides.items()}, origin=f"case {job.case}")
+        session = _session(case_scenario)
+        try:
+            result = session.run(case_scenario)
+            status, message = "completed", ""
+        except SimulationFailed as failure:
+            result = failure.result
+            if result.status == "interrupted":
+                raise KeyboardInterrupt  # Ctrl-C in a serial sweep: not a result, nothing journaled
+            status = "diverged" if "not finite" in str(failure) else "failed"
+            message = str(failure)
+    except (FmuError, FmuLoadError, ScenarioError) as err:
+        result, status, message = None, "failed", str(err)
+    finally:
+        watchdog.cancel()
+    metrics = {}
+    if result is not None and status == "completed":
+        metrics = tracking_metrics_of(result.time, result.signals, case_scenario.analysis.get("tracking")) or {}
+    for name in job.metrics:
+        row[name] = float(metrics.get(name, np.nan))
+    value = row.get(job.converged_metric, np.nan)
+    row.update(status=status, message=message, converged=bool(status == "completed" and value < job.converged_below))
+    if job.series and result is not None and len(result.time):
+        row["series"] = {"time": result.time, **{s: result.signals[s] for s in job.series}}
+    row["wall_s"] = time.perf_counter() - started
+    row["cosim_s"] = result.metadata.get("wall_time_s", 0.0) if result is not None else 0.0
+    row["rss_mib"] = _rss_mib()
+    row["pid"] = os.getpid()
+    return row
+
+
+def _rss_mib() -> float:
+    """Resident memory of this process [MiB] (Linux; NaN elsewhere)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+try:
+    from distributed.diagnostics.plugin import WorkerPlugin
+except ImportError:  # Dask is optional: serial sweeps need none of it
+    WorkerPlugin = object
+
+_PAYLOADS: dict[str, tuple] = {}  # sweep token -> (scenario, FMU bytes by sha256), installed by SweepPayload
+
+
+class SweepPayload(WorkerPlugin):
+    """The sweep's scenario and FMU files, installed on every worker, including ones that join or restart later.
+
+    A worker plugin rather than scattered data: Dask keeps plugins on the
+    scheduler and replays them on new workers, so the payload survives a
+    worker killed by a crashing FMU.  Teardown frees the FMU instances.
+    """
+
+    def __init__(self, token: str, scenario: Scenario, blobs: dict[str, bytes]) -> None:
+        self.token, self.scenario, self.blobs = token, scenario, blobs
+
+    def setup(self, worker) -> None:
+        _PAYLOADS[self.token] = (self.scenario, self.blobs)
+
+    def teardown(self, worker) -> None:
+        _PAYLOADS.pop(self.token, None)
+        close_sessions()
+
+
+def run_payload_case(job: CaseJob, token: str) -> dict[str, Any]:
+    """:func:`run_case` with the scenario and FMU files of the installed :class:`SweepPayload`."""
+    scenario, blobs = _PAYLOADS[token]
+    return run_case(job, scenario, blobs)

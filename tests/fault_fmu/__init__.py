@@ -1,0 +1,1 @@
+"""A fault-injection FMU for the master's failure tests (built with pythonfmu by the tests)."""

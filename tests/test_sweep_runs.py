@@ -1,0 +1,273 @@
+"""Sweeps run for real: serially, on a local Dask cluster, and on a `dask scheduler` + two `dask worker`
+processes on loopback; failed, crashed and timed-out cases; --resume after a kill."""
+import json
+import os
+import shlex
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.sweep import load_sweep, run_sweep
+from orchestrator.sweep.report import rerun_command, worst_cases
+from orchestrator.sweep.results import read_summary
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+
+
+def _sweep_file(tmp_path, body: str, name: str = "sweep.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(body)
+    return path
+
+
+SMALL = f"""
+[sweep]
+name = "small"
+scenario = "{SCENARIOS / 'paper-constant.toml'}"
+variants = ["smc", "asmc"]
+method = "lhs"
+samples = 3
+seed = 11
+
+[sweep.experiment]
+stop = 0.6
+
+[sweep.timeseries]
+cases = [2]
+
+[parameters]
+"plant.m" = {{ uniform = [6.0, 18.0] }}
+"plant.I" = {{ uniform = [1.0, 8.0] }}
+"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """A real `dask scheduler` and two `dask worker` processes on loopback; yields the address."""
+    from distributed import Client
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    bindir = Path(sys.executable).parent
+    dask = str(bindir / "dask") if (bindir / "dask").exists() else "dask"
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]
+    try:
+        for _ in range(2):
+            procs.append(subprocess.Popen([dask, "worker", address, "--nworkers", "1", "--nthreads", "1",
+                                           "--no-dashboard", "--local-directory", str(tmp_path / "workers")],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                          start_new_session=True))
+        deadline = time.monotonic() + 90
+        while True:
+            try:
+                with Client(address, timeout="5s") as client:
+                    client.wait_for_workers(2, timeout=60)
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
+        yield address
+    finally:
+        for p in reversed(procs):
+            os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+def test_serial_local_cluster_and_external_cluster_give_the_same_summary_row_for_row(tmp_path, dask_cluster):
+    path = _sweep_file(tmp_path, SMALL)
+    outs = {}
+    for label, extra in {"serial": ["--workers", "0"], "local1": ["--workers", "1"], "local2": ["--workers", "2"],
+                         "external": ["--scheduler", dask_cluster]}.items():
+        outs[label] = tmp_path / label
+        assert main(["sweep", str(path), "--out", str(outs[label]), "--quiet", "--no-plots", *extra]) == 0
+    reference = (outs["serial"] / "summary.csv").read_bytes()
+    for label, out in outs.items():
+        assert (out / "summary.csv").read_bytes() == reference, label
+        assert (out / "timeseries" / "case-000002-asmc.csv").read_bytes() == \
+            (outs["serial"] / "timeseries" / "case-000002-asmc.csv").read_bytes()
+    columns, rows = read_summary(outs["external"] / "summary.csv")
+    assert [(r["case"], r["variant"]) for r in rows] == [(c, v) for c in range(3) for v in ("smc", "asmc")]
+    assert columns[:4] == ["case", "variant", "plant.m", "plant.I"]
+    assert all(r["status"] == "completed" and r["rms_position_error_m"] > 0 for r in rows)
+    import pyarrow.parquet as pq
+    table = pq.read_table(outs["external"] / "summary.parquet").to_pylist()
+    assert [r["plant.m"] for r in table] == [r["plant.m"] for r in rows]
+    # Each worker process instantiated the FMUs once and reused them (reset) for its later cases.
+    journal = [json.loads(line) for line in (outs["external"] / "cases.jsonl").read_text().splitlines()]
+    assert len({r["pid"] for r in journal}) <= 2
+
+
+def test_a_case_matches_a_plain_run_with_its_rerun_command(tmp_path, capsys):
+    path = _sweep_file(tmp_path, SMALL)
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "0"]) == 0
+    printed = capsys.readouterr().out
+    assert "6 runs in" in printed and "asmc" in printed
+    report = (out / "report" / "report.md").read_text()
+    for figure in ("metrics.png", "histograms.png", "scatter.png"):
+        assert (out / "report" / figure).stat().st_size > 10_000
+    sweep = load_sweep(path)
+    _, rows = read_summary(out / "summary.csv")
+    worst = worst_cases(rows, "asmc", sweep.converged_metric, 1)[0]
+    command = rerun_command(sweep, worst)
+    assert command in report
+    argv = shlex.split(command)[1:] + ["--out", str(tmp_path / "rerun"), "--no-plots", "--quiet"]
+    assert main(argv) == 0
+    metrics = json.loads((tmp_path / "rerun" / "metrics.json").read_text())
+    for name in sweep.metrics:
+        if metrics[name] is not None:
+            assert metrics[name] == worst[name], name
+
+
+def test_serial_sweep_reuses_one_instance_per_fmu_and_does_not_grow_sys_path(tmp_path):
+    sweep = load_sweep(_sweep_file(tmp_path, SMALL.replace("samples = 3", "samples = 8")))
+    before = len(sys.path)
+    first = run_sweep(sweep, tmp_path / "a", workers=0, plots=False)
+    after_first = len(sys.path)
+    run_sweep(sweep, tmp_path / "b", workers=0, plots=False)
+    assert after_first - before <= 3  # one instantiation per FMU for 16 runs
+    assert len(sys.path) == after_first or len(sys.path) - after_first <= 3
+    assert first.jobs_run == 16 and first.failed == 0
+
+
+def _fault_sweep(tmp_path, faulty_scenario, modes, timeout=None) -> Path:
+    scenario = faulty_scenario(stop=0.6, fault_time=0.3)
+    return _sweep_file(tmp_path, f"""
+[sweep]
+name = "faults"
+scenario = "{scenario}"
+method = "grid"
+{f'case_timeout = {timeout}' if timeout else ''}
+
+[parameters]
+"fault.mode" = {{ values = {modes} }}
+"plant.m" = {{ values = [8.0, 12.0] }}
+""", name="faults.toml")
+
+
+def test_a_case_that_raises_inside_an_fmu_is_recorded_failed_and_the_others_complete(tmp_path, faulty_scenario):
+    path = _fault_sweep(tmp_path, faulty_scenario, [0, 2, 1, 3])
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "2", "--quiet", "--no-plots"]) == 0
+    _, rows = read_summary(out / "summary.csv")
+    by_mode = {(r["fault.mode"], r["plant.m"]): r for r in rows}
+    assert len(rows) == 8
+    for m in (8.0, 12.0):
+        assert by_mode[(0, m)]["status"] == "completed" and by_mode[(0, m)]["final_position_error_m"] > 0
+        raised = by_mode[(2, m)]
+        assert raised["status"] == "failed" and "injected fault at t = 0.3" in raised["message"]
+        assert "Fatal" in raised["message"] and "'fault'" in raised["message"]
+        assert by_mode[(1, m)]["status"] == "failed" and "Discard" in by_mode[(1, m)]["message"]
+        assert by_mode[(3, m)]["status"] == "diverged" and "not finite" in by_mode[(3, m)]["message"]
+        assert not by_mode[(2, m)]["converged"]
+    # The failed cases do not change the others: the mode-0 rows equal a serial run's.
+    serial = tmp_path / "serial"
+    assert main(["sweep", str(path), "--out", str(serial), "--workers", "0", "--quiet", "--no-plots"]) == 0
+    assert (serial / "summary.csv").read_bytes() == (out / "summary.csv").read_bytes()
+
+
+def test_a_crashing_or_hanging_fmu_costs_its_case_only(tmp_path, faulty_scenario):
+    path = _fault_sweep(tmp_path, faulty_scenario, [0, 7, 5, 6], timeout=4)
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "2", "--quiet", "--no-plots"]) == 0
+    _, rows = read_summary(out / "summary.csv")
+    status = {(r["fault.mode"], r["plant.m"]): r for r in rows}
+    for m in (8.0, 12.0):
+        assert status[(0, m)]["status"] == "completed"
+        assert status[(7, m)]["status"] == "crashed" and "worker process died" in status[(7, m)]["message"]
+        assert status[(6, m)]["status"] == "crashed"
+        assert status[(5, m)]["status"] == "timed out" and "case_timeout = 4" in status[(5, m)]["message"]
+
+
+def _journal_lines(out: Path) -> list[dict]:
+    path = out / "cases.jsonl"
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.endswith("}")]
+
+
+def test_resume_after_a_kill_runs_only_the_missing_cases(tmp_path):
+    path = _sweep_file(tmp_path, SMALL.replace("samples = 3", "samples = 8").replace("stop = 0.6", "stop = 1.5"))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "sweep", str(path), "--out", str(out),
+                             "--workers", "1", "--quiet", "--no-plots"], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while len(_journal_lines(out)) < 3:
+        assert proc.poll() is None, "the sweep ended before it could be killed"
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its Dask workers, mid-case
+    proc.wait()
+    done_before = {(r["case"], r["variant"]) for r in _journal_lines(out)}
+    assert 3 <= len(done_before) < 16
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "0", "--resume", "--quiet", "--no-plots"]) == 0
+    lines = _journal_lines(out)
+    keys = [(r["case"], r["variant"]) for r in lines]
+    assert len(keys) == len(set(keys)) == 16          # nothing computed twice
+    assert set(keys[:len(done_before)]) == done_before  # the earlier lines are kept as they were
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["status"] == "completed" and meta["jobs_run"] == 16 - len(done_before)
+    fresh = tmp_path / "fresh"
+    assert main(["sweep", str(path), "--out", str(fresh), "--workers", "0", "--quiet", "--no-plots"]) == 0
+    assert (fresh / "summary.csv").read_bytes() == (out / "summary.csv").read_bytes()
+
+
+def test_a_second_sweep_into_the_same_folder_needs_resume_and_the_same_sweep(tmp_path, capsys):
+    path = _sweep_file(tmp_path, SMALL)
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "0", "--quiet", "--no-plots"]) == 0
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "0", "--quiet", "--no-plots"]) == 2
+    assert "pass --resume" in capsys.readouterr().err
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "0", "--resume", "--no-plots"]) == 0
+    assert "0 runs in" in capsys.readouterr().out
+    changed = _sweep_file(tmp_path, SMALL.replace("seed = 11", "seed = 12"),
+                          name="other.toml")
+    assert main(["sweep", str(changed), "--out", str(out), "--workers", "0", "--resume", "--quiet"]) == 2
+    assert "different sweep" in capsys.readouterr().err
+
+
+def test_a_worker_without_the_fmu_files_gets_them_shipped(tmp_path):
+    from dataclasses import replace
+
+    from orchestrator.sweep import worker
+    from orchestrator.sweep.engine import case_jobs, case_scenario
+    sweep = load_sweep(_sweep_file(tmp_path, SMALL))
+    scenario = case_scenario(sweep)
+    blobs = {c.archive.sha256: Path(c.archive.path).read_bytes() for c in scenario.components.values()}
+    elsewhere = replace(scenario, components={
+        n: replace(c, archive=replace(c.archive, path=tmp_path / "on-another-machine" / f"{n}.fmu"))
+        for n, c in scenario.components.items()})
+    job = case_jobs(sweep)[0]
+    try:
+        shipped = worker.run_case(job, elsewhere, blobs)
+        worker._LOCAL.clear()
+        worker.close_sessions()
+        local = worker.run_case(job, scenario, None)
+    finally:
+        worker._LOCAL.clear()
+        worker.close_sessions()
+    assert shipped["status"] == "completed"
+    timings = ("wall_s", "cosim_s", "rss_mib", "pid")
+    assert {k: v for k, v in shipped.items() if k not in timings} == {k: v for k, v in local.items() if k not in timings}
+    missing = worker.run_case(job, elsewhere, None)
+    worker._LOCAL.clear()
+    assert missing["status"] == "failed" and "not found on this worker" in missing["message"]
