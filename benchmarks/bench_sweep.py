@@ -56,13 +56,21 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--cases", type=int, default=12, help="paper-scenario runs per worker count")
     parser.add_argument("--memory-cases", type=int, default=500)
+    parser.add_argument("--memory-only", action="store_true", help="only part 2")
     args = parser.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
 
-    print(f"1. paper scenario (20 s at 1 ms), {args.cases} runs per setting")
+    if not args.memory_only:
+        _throughput(args.cases, tmp)
+    _memory(args.memory_cases, tmp)
+    return 0
+
+
+def _throughput(cases: int, tmp: Path) -> None:
+    print(f"1. paper scenario (20 s at 1 ms), {cases} runs per setting")
     results = {}
     for workers in (1, 2):
-        outcome = run_sweep(_sweep(args.cases), tmp / f"w{workers}", workers=workers, plots=False)
+        outcome = run_sweep(_sweep(cases), tmp / f"w{workers}", workers=workers, plots=False)
         rows = _journal(tmp / f"w{workers}")
         results[workers] = (outcome, rows)
         print(f"   {workers} worker(s): {outcome.jobs_run} runs in {outcome.wall_s:.1f} s (cluster start included) "
@@ -82,15 +90,17 @@ def main() -> int:
     print(f"   end to end on 1 worker incl. cluster start-up and the first instantiation: {100 * end_to_end:.1f} % "
           f"of the sweep's wall time ({o1.wall_s:.1f} s for {len(r1)} runs)")
 
-    print(f"2. worker memory over {args.memory_cases} consecutive runs (1 s horizon), 1 worker")
-    run_sweep(_sweep(args.memory_cases, stop=1.0), tmp / "memory", workers=1, plots=False)
+
+
+def _memory(cases: int, tmp: Path) -> None:
+    print(f"2. worker memory over {cases} consecutive runs (1 s horizon), 1 worker")
+    run_sweep(_sweep(cases, stop=1.0), tmp / "memory", workers=1, plots=False)
     rows = _journal(tmp / "memory")
     rss = [r["rss_mib"] for r in rows]
     warm = min(50, len(rss) - 1)
     print(f"   RSS after run 1: {rss[0]:.1f} MiB, after run {warm}: {rss[warm]:.1f} MiB, after run {len(rss)}: "
           f"{rss[-1]:.1f} MiB; growth from run {warm} on: {rss[-1] - rss[warm]:+.2f} MiB (target < 5 MiB); "
           f"one worker process: {len({r['pid'] for r in rows}) == 1}")
-    return 0
 
 
 if __name__ == "__main__":

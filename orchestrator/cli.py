@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -22,7 +23,8 @@ class _Progress:
     """A one-line progress bar on stderr (only on a terminal, and not with --quiet)."""
 
     def __init__(self, label: str, quiet: bool) -> None:
-        self.label, self.enabled = label, (not quiet) and sys.stderr.isatty()
+        from .supervisor import stderr_is_terminal
+        self.label, self.enabled = label, (not quiet) and stderr_is_terminal()
 
     def __call__(self, k: int, n: int) -> None:
         if not self.enabled:
@@ -77,6 +79,18 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _check_inputs(args: argparse.Namespace) -> None:
+    """Everything that makes bad input (exit 2), without instantiating: scenario, variants, --set values."""
+    from .api import _override_pairs
+    scenario = _load(args)
+    variants = args.variant if isinstance(args.variant, list) else [args.variant]
+    pairs = _override_pairs(args.set)
+    for variant in variants or [None]:
+        checked = scenario.variant(variant)
+        if pairs:
+            checked.with_overrides(pairs, origin="--set")
+
+
 def _load(args: argparse.Namespace):
     """The scenario (TOML or .ssp), with --step applied."""
     from .scenario import load_scenario
@@ -112,7 +126,8 @@ class _SweepProgress:
     """cases done / total, failed, throughput and ETA on one line of stderr (terminal only)."""
 
     def __init__(self, quiet: bool) -> None:
-        self.enabled = (not quiet) and sys.stderr.isatty()
+        from .supervisor import stderr_is_terminal
+        self.enabled = (not quiet) and stderr_is_terminal()
 
     def __call__(self, finished: int, failed: int, total: int, rate: float) -> None:
         if not self.enabled:
@@ -241,14 +256,23 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
         p.add_argument("--variant", **variant_help)
 
+    def supervision_args(p):
+        p.add_argument("--timeout", type=_positive_float, metavar="SECONDS",
+                       help="stop the whole command after this wall time (a hung FMU is killed)")
+        p.add_argument("--in-process", action="store_true",
+                       help="co-simulate in this process instead of a supervised child (debuggers, profilers); "
+                            "a crashing FMU then takes the command down")
+
     run = sub.add_parser("run", help="co-simulate one variant of a scenario")
     scenario_args(run, {"help": "variant to run (default: the base scenario)"})
+    supervision_args(run)
     run.add_argument("--parquet", action="store_true", help="results.parquet instead of results.csv (needs pyarrow)")
     run.add_argument("--strict", action="store_true", help="treat an FMU Warning as a failure")
     run.set_defaults(func=_cmd_run)
 
     compare = sub.add_parser("compare", help="co-simulate every variant; one overlay figure and one metrics table")
     scenario_args(compare, {"action": "append", "help": "variant to include (repeatable; default: all)"})
+    supervision_args(compare)
     compare.set_defaults(func=_cmd_compare)
 
     ssp = sub.add_parser("export-ssp", help="write a scenario (one variant) as an SSP 1.0 package")
@@ -316,11 +340,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .fmu import FmuLoadError
     from .scenario import ScenarioError
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse exits 2 on bad usage, 0 on --help
         return int(exc.code or 0)
     try:
+        if getattr(args, "in_process", None) is False:
+            _check_inputs(args)  # bad input: exit 2 here, before any child process
+            from .supervisor import supervise
+            return supervise(argv, args.timeout)
+        if getattr(args, "in_process", False):
+            from .supervisor import HEARTBEAT_ENV, child_setup
+            if args.timeout and not os.environ.get(HEARTBEAT_ENV):
+                raise ValueError("--timeout needs the supervised mode: drop --in-process")
+            child_setup()
         return args.func(args)
     except SimulationFailed as err:
         meta = err.result.metadata

@@ -22,7 +22,8 @@ import numpy as np
 from . import fmu as fmu_layer
 from .algorithms import batches, exchange_order
 from .fmu import FmuError, Slave
-from .observers import MemoryObserver, Observer
+from .observers import CsvObserver, MemoryObserver, Observer
+from .supervisor import DO_STEP, GET, SET, TERMINATE, activity, heartbeat
 from .scenario import Scenario
 
 _CTYPE = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int, "Enumeration": ctypes.c_int}
@@ -165,6 +166,9 @@ class CoSimulation:
         block = np.empty((BLOCK_ROWS, 1 + len(columns)))
         rows_in_block = 0
         stop_requested = _StopOnSigint()
+        beat = heartbeat()  # where the run is, for a supervising parent (supervisor.py)
+        beat.begin(self.names, meta, next((str(s.path) for s in sinks if isinstance(s, CsvObserver)), None))
+        beat_steps, beat_time = beat.ints[1:2], beat.last_time
         for sink in sinks:
             sink.start(columns, meta)
         try:
@@ -177,7 +181,7 @@ class CoSimulation:
             for name in self.names:
                 slaves[name].call("exitInitializationMode")
 
-            loop = _make_loop(scenario, slaves, self.names, block)
+            loop = _make_loop(scenario, slaves, self.names, block, beat.where)
             t0, h, n = exp.start, exp.step, exp.steps
             report_every = max(1, n // 200)
             stop = exp.stop
@@ -187,6 +191,8 @@ class CoSimulation:
                 loop.record(t, rows_in_block)
                 rows_in_block += 1
                 rows_recorded = k + 1
+                beat_steps[0] = rows_recorded
+                beat_time[0] = t
                 if rows_in_block == BLOCK_ROWS:
                     for sink in sinks:
                         sink.rows(block)
@@ -211,6 +217,7 @@ class CoSimulation:
                     loop.warnings.clear()
                 if progress is not None and (k % report_every == 0 or k == n):
                     progress(k, n)
+            beat.where[0] = activity(-1, TERMINATE)
             for name in self.names:
                 slaves[name].call("terminate")
             status, message = "completed", f"completed {n} steps"
@@ -290,14 +297,17 @@ def _component_order(scenario: Scenario) -> Optional[list[str]]:
     return order
 
 
-def _make_loop(scenario: Scenario, slaves: dict[str, Slave], names: list[str], block: np.ndarray):
+def _make_loop(scenario: Scenario, slaves: dict[str, Slave], names: list[str], block: np.ndarray,
+               where: Optional[np.ndarray] = None):
+    """The fast loop when the graph allows it, else the batch loop; ``where`` gets the activity codes."""
+    where = where if where is not None else np.zeros(1, dtype=np.int64)
     order = _component_order(scenario)
     if order is not None:
         try:
-            return _Loop(scenario, slaves, order, block)
+            return _Loop(scenario, slaves, order, block, where, names)
         except ValueError:
             pass  # Integer or Boolean connections
-    return _BatchLoop(scenario, slaves, names, block)
+    return _BatchLoop(scenario, slaves, names, block, where)
 
 
 class _LoopBase:
@@ -323,7 +333,9 @@ class _LoopBase:
                                "the FMU logged an error: " + slave.take_logged_error().text)
 
     def step(self, t: float, h: float) -> None:
-        for do_step, comp, name in self.steppers:
+        where = self.where
+        for do_step, comp, name, code in self.steppers:
+            where[0] = code
             st = do_step(comp, t, h, 1)
             if st:
                 self._status(st, name, "fmi2DoStep", t)
@@ -338,8 +350,11 @@ class _Loop(_LoopBase):
     it, and one sum checks every value read for finiteness.
     """
 
-    def __init__(self, scenario: Scenario, slaves: dict[str, Slave], order: list[str], block: np.ndarray) -> None:
+    def __init__(self, scenario: Scenario, slaves: dict[str, Slave], order: list[str], block: np.ndarray,
+                 where: np.ndarray, names: list[str]) -> None:
         self.slaves = slaves
+        self.where = where
+        index = {n: i for i, n in enumerate(names)}
         self.warnings: list[tuple[str, str]] = []
         self._block = block
         self.jacobi = scenario.experiment.algorithm == "jacobi"
@@ -392,8 +407,9 @@ class _Loop(_LoopBase):
             self.reads.append((raw.get_real, ctypes.c_void_p(raw.component), vrs, ctypes.c_size_t(stop - start),
                                ctypes.c_void_p(base + 8 * start), name,
                                [(slaves[dst].raw.set_real, ctypes.c_void_p(slaves[dst].raw.component), dvrs,
-                                 ctypes.c_size_t(n), ctypes.c_void_p(base + 8 * slot), dst)
-                                for dst, slot, n, dvrs, _ in sets[name]]))
+                                 ctypes.c_size_t(n), ctypes.c_void_p(base + 8 * slot), dst,
+                                 activity(index[dst], SET))
+                                for dst, slot, n, dvrs, _ in sets[name]], activity(index[name], GET)))
         # Recorded Real outputs: positions in the buffer; the rest from small extra reads.
         slot_of = {}
         for i, key in enumerate(layout):
@@ -417,28 +433,34 @@ class _Loop(_LoopBase):
         self._record_slots = np.array(record_slots, dtype=np.intp)
         self._record_cols = np.array(record_cols, dtype=np.intp)
         self._contiguous = record_cols == list(range(1, 1 + len(record_cols)))
-        self.steppers = [(slaves[n].raw.do_step, ctypes.c_void_p(slaves[n].raw.component), n) for n in order]
+        self.steppers = [(slaves[n].raw.do_step, ctypes.c_void_p(slaves[n].raw.component), n,
+                          activity(index[n], DO_STEP)) for n in order]
         self._initialised = False  # the first exchange (t0) is always in dependency order: consistent start
         self._check_extra = any(values.dtype.kind == "f" for _, _, _, values, _, _, _ in self.extra)
         self._pending_errors = fmu_layer._PENDING_ERRORS
 
     def exchange(self, t: float) -> None:
+        where = self.where
         if self.jacobi and self._initialised:
-            for get, comp, vrs, n, address, name, targets in self.reads:
+            for get, comp, vrs, n, address, name, targets, code in self.reads:
+                where[0] = code
                 st = get(comp, vrs, n, address)
                 if st:
                     self._status(st, name, "fmi2GetReal", t)
-            for get, comp, vrs, n, address, name, targets in self.reads:
-                for set_, dcomp, dvrs, dn, daddress, dst in targets:
+            for get, comp, vrs, n, address, name, targets, code in self.reads:
+                for set_, dcomp, dvrs, dn, daddress, dst, dcode in targets:
+                    where[0] = dcode
                     st = set_(dcomp, dvrs, dn, daddress)
                     if st:
                         self._status(st, dst, "fmi2SetReal", t)
         else:
-            for get, comp, vrs, n, address, name, targets in self.reads:
+            for get, comp, vrs, n, address, name, targets, code in self.reads:
+                where[0] = code
                 st = get(comp, vrs, n, address)
                 if st:
                     self._status(st, name, "fmi2GetReal", t)
-                for set_, dcomp, dvrs, dn, daddress, dst in targets:
+                for set_, dcomp, dvrs, dn, daddress, dst, dcode in targets:
+                    where[0] = dcode
                     st = set_(dcomp, dvrs, dn, daddress)
                     if st:
                         self._status(st, dst, "fmi2SetReal", t)
@@ -472,8 +494,11 @@ class _Loop(_LoopBase):
 class _BatchLoop(_LoopBase):
     """Preallocated buffers and raw calls, one get and set per (source, target) batch (any connection graph)."""
 
-    def __init__(self, scenario: Scenario, slaves: dict[str, Slave], names: list[str], block: np.ndarray) -> None:
+    def __init__(self, scenario: Scenario, slaves: dict[str, Slave], names: list[str], block: np.ndarray,
+                 where: np.ndarray) -> None:
         self.slaves = slaves
+        self.where = where
+        index = {n: i for i, n in enumerate(names)}
         self.warnings: list[str] = []
         self.jacobi = scenario.experiment.algorithm == "jacobi"
         self._block = block
@@ -494,7 +519,8 @@ class _BatchLoop(_LoopBase):
                 get = raw_s.get_real if kind == "Real" else raw_s.get_boolean if kind == "Boolean" else raw_s.get_integer
                 set_ = raw_d.set_real if kind == "Real" else raw_d.set_boolean if kind == "Boolean" else raw_d.set_integer
                 self.batches.append((get, raw_s.component, src_vrs, set_, raw_d.component, dst_vrs, values, n, src, dst,
-                                     kind, [str(c) for c in conns]))
+                                     kind, [str(c) for c in conns], activity(index[src], GET),
+                                     activity(index[dst], SET)))
         # Recording: one getReal per component straight into the row; other types via a small buffer.
         self.records = []
         self._column_of = {}
@@ -517,25 +543,31 @@ class _BatchLoop(_LoopBase):
                 get = raw.get_boolean if kind == "Boolean" else raw.get_integer
             self.records.append((get, raw.component, vrs, values, values.ctypes.data, n, cols, comp))
         self._columns = columns
-        self.steppers = [(slaves[n].raw.do_step, slaves[n].raw.component, n) for n in names]
+        self.steppers = [(slaves[n].raw.do_step, slaves[n].raw.component, n, activity(index[n], DO_STEP))
+                         for n in names]
         self._exchange_values = [b[6] for b in self.batches if b[10] == "Real"]
         self._initialised = False
 
     def exchange(self, t: float) -> None:
+        where = self.where
         if self.jacobi and self._initialised:
-            for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, _ in self.batches:
+            for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, _, gcode, scode in self.batches:
+                where[0] = gcode
                 st = get(sc, svr, n, values)
                 if st:
                     self._status(st, src, f"fmi2Get{kind}", t)
-            for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, _ in self.batches:
+            for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, _, gcode, scode in self.batches:
+                where[0] = scode
                 st = set_(dc, dvr, n, values)
                 if st:
                     self._status(st, dst, f"fmi2Set{kind}", t)
         else:
-            for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, _ in self.batches:
+            for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, _, gcode, scode in self.batches:
+                where[0] = gcode
                 st = get(sc, svr, n, values)
                 if st:
                     self._status(st, src, f"fmi2Get{kind}", t)
+                where[0] = scode
                 st = set_(dc, dvr, n, values)
                 if st:
                     self._status(st, dst, f"fmi2Set{kind}", t)
@@ -545,7 +577,7 @@ class _BatchLoop(_LoopBase):
                 self._non_finite_exchange(t)
 
     def _non_finite_exchange(self, t: float) -> None:
-        for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, names in self.batches:
+        for get, sc, svr, set_, dc, dvr, values, n, src, dst, kind, names, _get_code, _set_code in self.batches:
             for i in range(n):
                 if kind == "Real" and not math.isfinite(values[i]):
                     raise _NonFinite(f"FMU {src!r} output {names[i].split(' -> ')[0]} is not finite "

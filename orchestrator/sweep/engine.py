@@ -180,7 +180,10 @@ def _run_dask(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None], 
     cluster = None
     # One task per worker thread at a time (no queued task shares a dying worker), and no retry
     # of a task whose worker died: a crashing case must not take other workers down with it.
-    settings = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
+    # Shorter in-memory logs on the local workers: the defaults keep filling for thousands of
+    # tasks and read as memory growth.
+    settings = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0,
+                "distributed.admin.low-level-log-length": 100, "distributed.admin.log-length": 1000}
     with dask.config.set(settings):
         if scheduler:
             client = Client(scheduler, timeout="30s")

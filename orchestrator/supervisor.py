@@ -1,0 +1,293 @@
+"""Supervised execution: the co-simulation runs in a child process watched by this one.
+
+A crashing FMU (segfault, ``os._exit``) or a hanging one cannot take the
+command line down: the parent reports which FMU, which call and the
+simulation time, keeps the results the child streamed to disk (renaming
+``results.csv.part`` and writing ``metadata.json`` with status "crashed" or
+"timed out"), exits non-zero and leaves no process and no temporary folder
+behind.
+
+The child tells the parent where it is through a *heartbeat*: a small
+memory-mapped file holding the completed steps, the last recorded time, the
+component and the FMI call in progress (written by the step loop: a few
+integer stores per step), and a JSON header with the run's metadata, written
+at the start of each run.
+"""
+from __future__ import annotations
+
+import ctypes
+import json
+import mmap
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+HEARTBEAT_ENV = "ASMC_COSIM_HEARTBEAT"
+TMP_ENV = "ASMC_COSIM_TMP"
+TTY_ENV = "ASMC_COSIM_TTY"
+FOLDER_PREFIX = "asmc_supervised_"
+_SIZE = 1 << 16
+_HEADER_AT = 64
+#: FMI call codes in the heartbeat.
+CALLS = {0: "no FMI call", 1: "fmi2GetReal", 2: "fmi2SetReal", 3: "fmi2DoStep", 4: "initialisation", 5: "termination"}
+GET, SET, DO_STEP, INIT, TERMINATE = 1, 2, 3, 4, 5
+GRACE_S = 3.0  # after the timeout: SIGINT (stop at the next step boundary), then SIGKILL
+
+
+def activity(component: int, call: int) -> int:
+    """One integer for (component index, call code): the loops store it with a single write."""
+    return (component + 1) * 8 + call
+
+
+class Heartbeat:
+    """The child's side.  ``ints`` = [magic, steps completed, activity, unused, runs] with
+    activity = :func:`activity` (component, call); ``last_time`` = [time of the last completed
+    step].  Without supervision it is plain memory."""
+
+    def __init__(self, path: Optional[str] = None) -> None:
+        self.path = path
+        if path:
+            fd = os.open(path, os.O_RDWR)
+            try:
+                self._map = mmap.mmap(fd, _SIZE)
+            finally:
+                os.close(fd)
+            buffer = self._map
+        else:
+            self._map = None
+            buffer = bytearray(_SIZE)
+        self.ints = np.frombuffer(buffer, dtype=np.int64, count=5, offset=0)
+        self.last_time = np.frombuffer(buffer, dtype=np.float64, count=1, offset=40)
+        self.where = self.ints[2:3]  # the loops write the activity code here
+        self._buffer = buffer
+
+    def begin(self, components: Sequence[str], metadata: dict, results: Optional[str]) -> None:
+        """At the start of a run: its components, metadata and partial results file."""
+        header = json.dumps({"components": list(components), "metadata": metadata, "results": results},
+                            default=str).encode()[:_SIZE - _HEADER_AT - 8]
+        self._buffer[_HEADER_AT:_HEADER_AT + 8] = len(header).to_bytes(8, "little")
+        self._buffer[_HEADER_AT + 8:_HEADER_AT + 8 + len(header)] = header
+        self.ints[1:4] = (0, activity(-1, INIT), 0)
+        self.ints[4] += 1
+        self.last_time[0] = np.nan
+
+
+_CURRENT: list[Heartbeat] = []
+
+
+def heartbeat() -> Heartbeat:
+    """This process's heartbeat: the supervisor's file when supervised, plain memory otherwise."""
+    if not _CURRENT:
+        _CURRENT.append(Heartbeat(os.environ.get(HEARTBEAT_ENV)))
+    return _CURRENT[0]
+
+
+def read_heartbeat(path: Path) -> dict:
+    data = Path(path).read_bytes()
+    ints = np.frombuffer(data, dtype=np.int64, count=5)
+    last_time = float(np.frombuffer(data, dtype=np.float64, count=1, offset=40)[0])
+    length = int.from_bytes(data[_HEADER_AT:_HEADER_AT + 8], "little")
+    header = json.loads(data[_HEADER_AT + 8:_HEADER_AT + 8 + length]) if length else {}
+    return {"steps": int(ints[1]), "component": int(ints[2]) // 8 - 1, "call": int(ints[2]) % 8, "runs": int(ints[4]),
+            "last_time": last_time, **header}
+
+
+def child_setup() -> None:
+    """In the supervised child: temporary folders go where the parent removes them."""
+    folder = os.environ.get(TMP_ENV)
+    if folder:
+        tempfile.tempdir = folder
+
+
+def stderr_is_terminal() -> bool:
+    return sys.stderr.isatty() or os.environ.get(TTY_ENV) == "1"
+
+
+def _die_with_parent() -> None:
+    """preexec_fn: the child gets SIGKILL if the parent dies (Linux), so nothing is orphaned."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (AttributeError, OSError):
+        pass
+
+
+def remove_stale_folders(root: Optional[str] = None) -> None:
+    """Folders of supervisors that were killed outright (their PID is gone)."""
+    root = root or tempfile.gettempdir()
+    try:
+        entries = os.listdir(root)
+    except OSError:
+        return
+    for name in entries:
+        if not name.startswith(FOLDER_PREFIX):
+            continue
+        try:
+            pid = int(name[len(FOLDER_PREFIX):].split("_", 1)[0])
+        except ValueError:
+            continue
+        if not _alive(pid):
+            shutil.rmtree(os.path.join(root, name), ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _relay(stream, sink) -> threading.Thread:
+    """Copy the child's output as it comes (chunks, not lines: the progress bar has no newline)."""
+    import codecs
+    decoder = codecs.getincrementaldecoder("utf-8")("replace")
+    fd = stream.fileno()
+
+    def pump() -> None:
+        while True:
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                break
+            sink.write(decoder.decode(chunk))
+            sink.flush()
+        stream.close()
+    thread = threading.Thread(target=pump, daemon=True)
+    thread.start()
+    return thread
+
+
+def supervise(argv: Sequence[str], timeout: Optional[float] = None) -> int:
+    """Run ``asmc-cosim ARGV --in-process`` in a child process and watch it; return the exit code.
+
+    The child's output is relayed line by line.  Ctrl-C is passed on (the
+    child stops at the next step boundary).  Past ``timeout`` seconds the
+    child gets SIGINT, then SIGKILL after a grace period.  A child killed by a
+    signal or ending with an unexpected code is reported as a crash.
+    """
+    remove_stale_folders()
+    folder = tempfile.mkdtemp(prefix=f"{FOLDER_PREFIX}{os.getpid()}_")
+    try:
+        beat = os.path.join(folder, "heartbeat")
+        with open(beat, "wb") as f:
+            f.truncate(_SIZE)
+        work = os.path.join(folder, "tmp")
+        os.mkdir(work)
+        env = {**os.environ, HEARTBEAT_ENV: beat, TMP_ENV: work, TTY_ENV: "1" if sys.stderr.isatty() else "0",
+               "PYTHONUNBUFFERED": "1"}
+        child = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *argv, "--in-process"], env=env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                 start_new_session=True, preexec_fn=_die_with_parent)
+        relays = [_relay(child.stdout, sys.stdout), _relay(child.stderr, sys.stderr)]
+        timed_out = False
+        previous = _forward_signals(child)
+        try:
+            started = time.monotonic()
+            while True:
+                try:
+                    child.wait(timeout=0.2)
+                    break
+                except subprocess.TimeoutExpired:
+                    if timeout is not None and time.monotonic() - started > timeout and not timed_out:
+                        timed_out = True
+                        _signal_group(child, signal.SIGINT)
+                        try:
+                            child.wait(timeout=GRACE_S)
+                        except subprocess.TimeoutExpired:
+                            _signal_group(child, signal.SIGKILL)
+                        child.wait()
+                        break
+        finally:
+            _restore_signals(previous)
+            _signal_group(child, signal.SIGKILL)  # anything the child started
+            if child.poll() is None:
+                child.wait()
+            for relay in relays:
+                relay.join(timeout=5)
+        code = child.returncode
+        if timed_out or code not in (0, 1, 2):
+            return _report(read_heartbeat(beat), code, timed_out, timeout)
+        return code
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _signal_group(child: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(child.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _forward_signals(child: subprocess.Popen) -> dict:
+    previous = {}
+    if threading.current_thread() is not threading.main_thread():
+        return previous
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, lambda signum, frame: _signal_group(child, signal.SIGINT))
+    return previous
+
+
+def _restore_signals(previous: dict) -> None:
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+
+
+def _describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"signal {-code}"
+    return f"exit code {code}"
+
+
+def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float]) -> int:
+    """Name the FMU and call, finish the partial results on disk, write the metadata; return exit code 1."""
+    from .api import write_json
+    from .observers import read_csv
+    components = state.get("components") or []
+    index, call = state.get("component", -1), CALLS.get(state.get("call", 0), "an FMI call")
+    who = f"FMU {components[index]!r}" if 0 <= index < len(components) else "the co-simulation"
+    steps, last = state.get("steps", 0), state.get("last_time")
+    where = f"in {call} after {steps} completed steps" + (f" (last t = {last:.9g} s)" if steps else "")
+    if timed_out:
+        status, message = "timed out", f"{who} timed out: the run exceeded --timeout {timeout:g} s, {where}"
+    else:
+        status, message = "crashed", f"{who} crashed the run ({_describe_exit(code)}) {where}"
+    print(f"asmc-cosim: {message}", file=sys.stderr)
+    results = state.get("results")
+    if results and state.get("metadata") is not None:
+        partial, final = Path(results + ".part"), Path(results)
+        if partial.exists():
+            os.replace(partial, final)  # ends with a complete step (whole-line block writes)
+        rows, last_on_disk = 0, None
+        if final.exists():
+            try:
+                time_, _ = read_csv(final)
+                rows, last_on_disk = len(time_), (float(time_[-1]) if len(time_) else None)
+            except Exception:
+                pass
+        meta_path = final.parent / "metadata.json"
+        base = state["metadata"]
+        if meta_path.exists():  # the child stopped cleanly after our SIGINT and wrote its own
+            try:
+                base = {**base, **json.loads(meta_path.read_text())}
+            except ValueError:
+                pass
+        meta = {**base, "status": status, "message": message, "completed": False, "rows_recorded": rows,
+                "last_time": last_on_disk, "steps_completed": steps,
+                "exit": f"timeout after {timeout:g} s" if timed_out else _describe_exit(code)}
+        write_json(meta_path, meta)
+        print(f"asmc-cosim: {rows} completed steps kept in {final}", file=sys.stderr)
+    return 1
