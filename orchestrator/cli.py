@@ -240,6 +240,7 @@ def _positive_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .crosscheck import MASTERS
     parser = argparse.ArgumentParser(prog="asmc-cosim", description="FMI co-simulation of wheeled-robot tracking "
                                      "control (ASMC-WNN vs SMC). Exit codes: 0 ok, 1 simulation failure, 2 bad input.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -282,11 +283,12 @@ def build_parser() -> argparse.ArgumentParser:
     ssp.add_argument("--step", type=_positive_float, help="communication step [s] (overrides the scenario's)")
     ssp.set_defaults(func=_cmd_export_ssp)
 
-    cross = sub.add_parser("crosscheck", help="run a scenario here and in third-party masters (Ecos, libcosim) "
-                           "through its SSP, and compare")
+    cross = sub.add_parser("crosscheck", help="run a scenario here and in third-party masters (Ecos and libcosim "
+                           "through its SSP and through their APIs, and an fmucontainer FMU run by fmpy), and compare")
     cross.add_argument("scenario", help="scenario file (TOML) or .ssp")
     cross.add_argument("--variant", help="variant to check (default: the base scenario)")
-    cross.add_argument("--masters", default="ecospy,libcosimpy", help="comma-separated (default: ecospy,libcosimpy)")
+    cross.add_argument("--masters", default=",".join(MASTERS),
+                       help=f"comma-separated (default: {','.join(MASTERS)})")
     cross.add_argument("--tolerance", type=_positive_float, default=1e-9,
                        help="largest difference relative to max(|x|, 1) (default 1e-9)")
     cross.add_argument("--stop", type=_positive_float, help="shorter stop time [s]")

@@ -1,13 +1,16 @@
-"""Run one system in this master and in third-party masters (through the exported SSP) and compare.
+"""Run one system in this master and in third-party masters and compare, signal by signal.
 
-Both third-party masters here exchange values Jacobi-style after a
+The masters: Ecos (ecospy) and libcosim (libcosimpy), each loading the
+exported SSP and, separately, with the system built through its own API;
+and fmu-manipulation-toolbox's container, one FMI 2.0 FMU holding the whole
+system, run by fmpy.  All of them exchange values Jacobi-style after a
 consistent initialisation, which is this master's ``jacobi`` algorithm, so
 the same numbers are expected (to round-off: Ecos accumulates time in
-floating point, libcosim counts integer nanoseconds).  Compared: every
-recorded output that does not depend directly on inputs.  Feedthrough
-outputs are listed but not compared, because each master reports them at a
-different point of its exchange (we record the value applied over the next
-step; Ecos re-reads it after the new inputs).
+floating point, libcosim counts integer nanoseconds; the container agrees
+bit for bit).  Compared: every recorded output that does not depend directly
+on inputs.  Feedthrough outputs are listed but not compared, because each
+master reports them at a different point of its exchange (we record the
+value applied over the next step; Ecos re-reads it after the new inputs).
 """
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ from .execution import run
 from .scenario import Scenario
 from .ssp import PARAMETER_SET, export_ssp, load_ssp
 
-MASTERS = ("ecospy", "libcosimpy")
+MASTERS = ("ecospy", "libcosimpy", "ecospy-api", "libcosimpy-api", "fmucontainer")
 
 
 @dataclass
@@ -49,7 +52,7 @@ def compared_signals(scenario: Scenario) -> tuple[list[tuple[str, str]], list[tu
     return compared, skipped
 
 
-def _ecospy(package: Path, steps: int, step: float, signals) -> np.ndarray:
+def _ecospy(scenario: Scenario, package: Path, steps: int, step: float, signals) -> np.ndarray:
     from ecospy import EcosSimulation
     sim = EcosSimulation(ssp_path=str(package), step_size=step)
     rows = []
@@ -64,7 +67,7 @@ def _ecospy(package: Path, steps: int, step: float, signals) -> np.ndarray:
     return np.array(rows)
 
 
-def _libcosimpy(package: Path, steps: int, step: float, signals) -> np.ndarray:
+def _libcosimpy(scenario: Scenario, package: Path, steps: int, step: float, signals) -> np.ndarray:
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimObserver import CosimObserver
     nanoseconds = round(step * 1e9)
@@ -85,7 +88,120 @@ def _libcosimpy(package: Path, steps: int, step: float, signals) -> np.ndarray:
     return np.array(rows)
 
 
-RUNNERS: dict[str, Callable] = {"ecospy": _ecospy, "libcosimpy": _libcosimpy}
+def _typed_parameters(scenario: Scenario):
+    """(component, variable, FMI type, value reference, value) of every start value of the scenario."""
+    for name, component in scenario.components.items():
+        for var, value in component.parameters.items():
+            v = component.archive.variables[var]
+            yield name, var, v.type, v.valueReference, value
+
+
+def _ecospy_api(scenario: Scenario, package: Path, steps: int, step: float, signals) -> np.ndarray:
+    """Ecos with the system built through its API (models, connections, a parameter set), not the SSP."""
+    from ecospy import EcosSimulation
+    from ecospy.EcosParameterSet import EcosParameterSet
+    from ecospy.EcosSimulationStructure import EcosSimulationStructure
+    structure = EcosSimulationStructure()
+    for name, component in scenario.components.items():
+        structure.add_model(name, str(component.archive.path))
+    for c in scenario.connections:
+        structure.make_real_connection(f"{c.src}::{c.src_var}", f"{c.dst}::{c.dst_var}")
+    parameters = EcosParameterSet()
+    add = {"Real": parameters.add_real, "Integer": parameters.add_int, "Enumeration": parameters.add_int,
+           "Boolean": parameters.add_bool, "String": parameters.add_string}
+    for comp, var, kind, _, value in _typed_parameters(scenario):
+        add[kind](f"{comp}::{var}", value)
+    structure.add_parameter_set("initial", parameters)
+    sim = EcosSimulation(step_size=step, structure=structure)
+    rows = []
+    try:
+        sim.init(parameter_set="initial")
+        for _ in range(steps):
+            sim.step(1)
+            rows.append([sim.get_real(f"{c}::{v}") for c, v in signals])
+    finally:
+        sim.terminate()
+        sim.free()
+    return np.array(rows)
+
+
+def _libcosimpy_api(scenario: Scenario, package: Path, steps: int, step: float, signals) -> np.ndarray:
+    """libcosim with the system built through its API (local slaves, connections, initial values)."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+    execution = CosimExecution.from_step_size(step_size=round(step * 1e9))
+    index = {}
+    for name, component in scenario.components.items():
+        index[name] = execution.add_local_slave(CosimLocalSlave(fmu_path=str(component.archive.path),
+                                                                instance_name=name))
+    vr = {name: {v: var.valueReference for v, var in c.archive.variables.items()}
+          for name, c in scenario.components.items()}
+    for c in scenario.connections:
+        execution.connect_real_variables(index[c.src], vr[c.src][c.src_var], index[c.dst], vr[c.dst][c.dst_var])
+    initial = {"Real": execution.real_initial_value, "Integer": execution.integer_initial_value,
+               "Enumeration": execution.integer_initial_value, "Boolean": execution.boolean_initial_value,
+               "String": execution.string_initial_value}
+    for comp, var, kind, ref, value in _typed_parameters(scenario):
+        initial[kind](index[comp], ref, value)
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    rows = []
+    for _ in range(steps):
+        execution.step(1)
+        rows.append([observer.last_real_values(index[c], [vr[c][v]])[0] for c, v in signals])
+    return np.array(rows)
+
+
+def exposed_name(component: str, variable: str) -> str:
+    """The container's output for component.variable (the container itself uses the dotted names)."""
+    return f"{component}__{variable}"
+
+
+def container_fmu(scenario: Scenario, folder: Path, signals) -> Path:
+    """The scenario as one FMI 2.0 container FMU (fmu-manipulation-toolbox), exposing ``signals`` as outputs.
+
+    Built from the scenario itself, not the SSP: the toolbox's SSP reader
+    ignores parameter bindings, so the start values are given one by one.
+    The container's default (parallel) scheduling sets every embedded FMU's
+    inputs from the outputs read after the previous step, then steps them all:
+    this master's Jacobi algorithm.
+    """
+    import logging
+    import shutil
+
+    from fmu_manipulation_toolbox.assembly import AssemblyNode
+    logging.getLogger("fmu_manipulation_toolbox").setLevel(logging.ERROR)  # one line per unexposed output
+    folder.mkdir(parents=True, exist_ok=True)
+    node = AssemblyNode("container.fmu", step_size=scenario.experiment.step, auto_link=False, auto_input=False,
+                        auto_output=False)
+    file_of = {}
+    for name, component in scenario.components.items():
+        file_of[name] = f"{name}.fmu"
+        shutil.copy2(component.archive.path, folder / file_of[name])
+        node.add_fmu(file_of[name])
+        for var, value in component.parameters.items():
+            text = ("true" if value else "false") if isinstance(value, bool) else str(value)
+            node.add_start_value(file_of[name], var, text)
+    for c in scenario.connections:
+        node.add_link(file_of[c.src], c.src_var, file_of[c.dst], c.dst_var)
+    for comp, var in signals:
+        node.add_output(file_of[comp], var, exposed_name(comp, var))
+    node.make_fmu(folder)
+    return folder / "container.fmu"
+
+
+def _fmucontainer(scenario: Scenario, package: Path, steps: int, step: float, signals) -> np.ndarray:
+    from fmpy import simulate_fmu
+    exp = scenario.experiment
+    container = container_fmu(scenario, package.parent / "container", signals)
+    result = simulate_fmu(str(container), start_time=exp.start, stop_time=exp.stop, step_size=step,
+                          output_interval=step, output=[exposed_name(c, v) for c, v in signals], fmi_type="CoSimulation")
+    return np.column_stack([result[exposed_name(c, v)] for c, v in signals])[1:steps + 1]
+
+
+RUNNERS: dict[str, Callable] = {"ecospy": _ecospy, "libcosimpy": _libcosimpy, "ecospy-api": _ecospy_api,
+                                "libcosimpy-api": _libcosimpy_api, "fmucontainer": _fmucontainer}
 
 
 def crosscheck(scenario: Scenario, variant: Optional[str] = None, masters: Sequence[str] = MASTERS,
@@ -106,7 +222,7 @@ def crosscheck(scenario: Scenario, variant: Optional[str] = None, masters: Seque
             start = time.perf_counter()
             result = MasterResult(master, 0.0)
             try:
-                theirs = RUNNERS[master](package, exp.steps, exp.step, compared)
+                theirs = RUNNERS[master](sc, package, exp.steps, exp.step, compared)
             except Exception as err:  # a master that fails is a failed check, reported with its reason
                 result.error = f"{type(err).__name__}: {err}"
                 results.append(result)

@@ -12,6 +12,7 @@ from orchestrator.scenario import ScenarioError, load_scenario
 from orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
 
 ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ROOT / "scenarios"
 
 
 @pytest.fixture
@@ -173,11 +174,12 @@ def test_libcosim_runs_our_ssp_and_agrees_with_our_jacobi_master(short_paper, tm
     assert np.abs(np.array(theirs) - np.array([ours[f"plant.{n}"][-1] for n in names])).max() < 1e-9
 
 
-def test_crosscheck_command_agrees_with_ecos_and_libcosim(short_paper, capsys):
+def test_crosscheck_command_agrees_with_every_third_party_master(short_paper, capsys):
     code = main(["crosscheck", str(short_paper.path), "--variant", "asmc", "--stop", "1.0"])
     out = capsys.readouterr().out
     assert code == EXIT_OK, out
-    assert "ecospy: PASS" in out and "libcosimpy: PASS" in out
+    for master in ("ecospy", "libcosimpy", "ecospy-api", "libcosimpy-api", "fmucontainer"):
+        assert f"{master}: PASS" in out
     assert "plant.x" in out and "controller.W_norm1" in out
     assert "not compared (direct feedthrough" in out and "controller.tau_l" in out
 
@@ -185,3 +187,25 @@ def test_crosscheck_command_agrees_with_ecos_and_libcosim(short_paper, capsys):
 def test_crosscheck_reports_a_master_that_cannot_run(short_paper, capsys):
     code = main(["crosscheck", str(short_paper.path), "--stop", "0.1", "--masters", "ecospy,nonexistent"])
     assert code == EXIT_BAD_INPUT and "unknown master 'nonexistent'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("scenario", ["paper-constant", "paper-sinusoidal"])
+def test_the_paper_experiment_in_an_fmucontainer_equals_our_jacobi_master(scenario):
+    """The whole 20 s paper loop as one container FMU (fmu-manipulation-toolbox) run by fmpy: its parallel
+    scheduling is our Jacobi algorithm, and the states agree bit for bit."""
+    from orchestrator.crosscheck import crosscheck
+    from orchestrator.scenario import load_scenario
+    sc = load_scenario(SCENARIOS / f"{scenario}.toml")
+    results, compared, _ = crosscheck(sc, variant="asmc", masters=["fmucontainer"])
+    container = results[1]
+    assert container.error == "" and container.passed
+    assert "plant.x" in compared and max(container.max_rel.values()) < 1e-12
+
+
+def test_ecos_and_libcosim_built_through_their_apis_agree_with_our_jacobi_master(short_paper):
+    from orchestrator.crosscheck import crosscheck
+    results, compared, _ = crosscheck(short_paper.with_experiment(stop=1.0), variant="smc",
+                                      masters=["ecospy-api", "libcosimpy-api"])
+    for result in results[1:]:
+        assert result.error == "" and result.passed, result.master
+        assert max(result.max_rel.values()) < 1e-9
