@@ -166,6 +166,46 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_export_crosscheck(args: argparse.Namespace) -> int:
+    from . import xcfiles
+    folders = xcfiles.export(Path(args.out), stop=args.stop, step=args.step)
+    for folder in folders:
+        print(f"written {folder}/")
+    return _verify_folders(folders, ["asmc-cosim", "fmpy"])
+
+
+def _cmd_verify_crosscheck(args: argparse.Namespace) -> int:
+    folders = []
+    for root in map(Path, args.folder):
+        found = sorted(p.parent for p in root.rglob("*_ref.opt"))
+        if not found:
+            raise ValueError(f"{root}: no cross-check folder (no *_ref.opt file) found")
+        folders += found
+    return _verify_folders(folders, args.master or ["asmc-cosim", "fmpy"])
+
+
+def _verify_folders(folders: list, masters: list[str]) -> int:
+    from fmpy.cross_check.validate_vendor_repo import validate_test_fmu
+
+    from . import xcfiles
+    status = EXIT_OK
+    print(f"{'model':<22} {'layout':<8} " + " ".join(f"{m:<12}" for m in masters))
+    for folder in folders:
+        problems = validate_test_fmu(str(folder))
+        cells = []
+        for master in masters:
+            problem = xcfiles.verify(folder, master)
+            cells.append("passed" if problem is None else "FAILED")
+            if problem is not None:
+                print(f"{folder.name}: {master}: {problem}", file=sys.stderr)
+        if problems or "FAILED" in cells:
+            status = EXIT_SIMULATION_FAILED
+        for problem in problems:
+            print(f"{folder.name}: {problem}", file=sys.stderr)
+        print(f"{folder.name:<22} {'ok' if not problems else 'PROBLEMS':<8} " + " ".join(f"{c:<12}" for c in cells))
+    return status
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from fmpy.validation import validate_fmu
 
@@ -305,6 +345,20 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--no-plots", action="store_true", help="skip the report figures")
     sweep.add_argument("--quiet", action="store_true", help="no progress line, no table")
     sweep.set_defaults(func=_cmd_sweep)
+
+    xc = sub.add_parser("export-crosscheck", help="write FMI Cross-Check folders (FMU, _in.csv, _ref.csv, "
+                        "_ref.opt) for the three FMUs, then verify them with this master and fmpy")
+    xc.add_argument("--out", required=True, help="root folder (fmus/2.0/cs/<platform>/asmc-cosim/<version>/...)")
+    xc.add_argument("--stop", type=_positive_float, default=10.0, help="StopTime [s] (default 10)")
+    xc.add_argument("--step", type=_positive_float, default=0.01, help="StepSize [s], whole ms (default 0.01)")
+    xc.set_defaults(func=_cmd_export_crosscheck)
+
+    xv = sub.add_parser("verify-crosscheck", help="rerun FMI Cross-Check folders and compare with their "
+                        "references in the cross-check tolerance band")
+    xv.add_argument("folder", nargs="+", help="cross-check folders, or roots searched for them")
+    xv.add_argument("--master", action="append", choices=["asmc-cosim", "fmpy"],
+                    help="master to rerun with (repeatable; default both)")
+    xv.set_defaults(func=_cmd_verify_crosscheck)
 
     validate = sub.add_parser("validate", help="check FMUs (fmpy validate plus the master's own checks)")
     validate.add_argument("fmu", nargs="+")

@@ -158,6 +158,8 @@ class CoSimulation:
                              "model_identifier": c.archive.model_identifier,
                              "guid": c.archive.model_description.guid}
                          for n, c in scenario.components.items()},
+                "inputs": [{"file": str(i.path), "sha256": i.sha256,
+                            "connect": [f"{col} -> {c}.{v}" for col, c, v in i.targets]} for i in scenario.inputs],
                 "versions": _versions()}
         slaves = self.slaves
         status, message, warnings, warning_count = "failed", "", [], 0
@@ -178,15 +180,19 @@ class CoSimulation:
                 for var, value in scenario.components[name].parameters.items():
                     setter = _setter(slaves[name], var)
                     slaves[name].call(setter.__name__, [slaves[name].vr[var]], [value])
+            t0, h, n = exp.start, exp.step, exp.steps
+            feeds = _InputFeeds(scenario, slaves, t0, h, n, exp.stop)
+            feeds.apply(0)  # the inputs' values at t0, before the initial unknowns are computed
             for name in self.names:
                 slaves[name].call("exitInitializationMode")
 
             loop = _make_loop(scenario, slaves, self.names, block, beat.where)
-            t0, h, n = exp.start, exp.step, exp.steps
             report_every = max(1, n // 200)
             stop = exp.stop
             for k in range(n + 1):
                 t = t0 + k * h if k < n else stop  # integer step counter; the last time is the stop time exactly
+                if feeds:
+                    feeds.apply(k)
                 loop.exchange(t)
                 loop.record(t, rows_in_block)
                 rows_in_block += 1
@@ -250,6 +256,36 @@ class CoSimulation:
         if status != "completed":
             raise SimulationFailed(message, result)
         return result
+
+
+class _InputFeeds:
+    """The scenario's CSV input signals, sampled once at every communication point and set by raw setReal."""
+
+    def __init__(self, scenario: Scenario, slaves: dict[str, Slave], t0: float, h: float, n: int,
+                 stop: float) -> None:
+        self.feeds = []
+        if not scenario.inputs:
+            return
+        times = t0 + h * np.arange(n + 1)
+        times[-1] = stop
+        for signals in scenario.inputs:
+            values = signals.sampled(times)
+            for comp in dict.fromkeys(c for _, c, _ in signals.targets):
+                cols = [j for j, (_, c, _) in enumerate(signals.targets) if c == comp]
+                matrix = np.ascontiguousarray(values[:, cols])
+                raw = slaves[comp].raw
+                vrs = (ctypes.c_uint * len(cols))(*[slaves[comp].vr[signals.targets[j][2]] for j in cols])
+                self.feeds.append((raw.set_real, ctypes.c_void_p(raw.component), vrs, len(cols), matrix,
+                                   matrix.ctypes.data, matrix.strides[0], comp, times))
+
+    def __bool__(self) -> bool:
+        return bool(self.feeds)
+
+    def apply(self, k: int) -> None:
+        for set_, comp, vrs, n, matrix, base, stride, name, times in self.feeds:
+            status = set_(comp, vrs, n, ctypes.c_void_p(base + k * stride))
+            if status:
+                raise FmuError(name, "fmi2SetReal (input signals)", status, float(times[k]), "")
 
 
 class _NonFinite(RuntimeError):

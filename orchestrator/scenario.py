@@ -38,12 +38,15 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Optional
 
+import numpy as np
+
 from fmus.model.closed_loop import step_count
 
 from .fmu import FmuArchive, FmuLoadError, open_fmu
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
-_TOP_LEVEL = {"scenario", "experiment", "components", "connections", "record", "variants", "analysis"}
+_TOP_LEVEL = {"scenario", "experiment", "components", "connections", "record", "variants", "analysis", "inputs"}
+_INPUT_CONNECTION = re.compile(r"^\s*(\S+)\s*->\s*([A-Za-z_][\w]*)\.(\S+)\s*$")
 _CONNECTION = re.compile(r"^\s*([A-Za-z_][\w]*)\.(\S+)\s*->\s*([A-Za-z_][\w]*)\.(\S+)\s*$")
 TRACKING_SIGNALS = ("x", "y", "theta", "x_r", "y_r", "theta_r", "tau_l", "tau_r")
 
@@ -73,6 +76,28 @@ class Experiment:
 
 
 @dataclass
+class InputSignals:
+    """Input signals from a CSV file (time first), fed to FMU inputs at every communication point.
+
+    Values between rows are interpolated linearly; before the first row and
+    after the last they are held.  ``targets`` lists (column, component, variable).
+    """
+    name: str
+    path: Path
+    time: np.ndarray
+    columns: dict[str, np.ndarray]
+    targets: list[tuple[str, str, str]]
+    sha256: str = ""
+
+    def sampled(self, times: np.ndarray) -> np.ndarray:
+        """len(times) x len(targets) values, C-contiguous (one row per communication point)."""
+        out = np.empty((len(times), len(self.targets)))
+        for j, (column, _, _) in enumerate(self.targets):
+            out[:, j] = np.interp(times, self.time, self.columns[column])
+        return out
+
+
+@dataclass
 class Component:
     name: str
     fmu: str                     # as written in the file
@@ -92,6 +117,7 @@ class Scenario:
     variants: dict[str, dict[tuple[str, str], Any]]
     analysis: dict[str, Any]
     source: str = ""
+    inputs: list[InputSignals] = field(default_factory=list)
 
     def with_overrides(self, overrides: dict[tuple[str, str], Any], origin: str = "override") -> "Scenario":
         """A copy with parameter values replaced (validated like the file's own)."""
@@ -196,11 +222,12 @@ def parse_scenario(text: str, path: Optional[Path] = None, fmu_resolver=None) ->
             raise ScenarioError(f"{locate.at(f'[variants.{name}')}: variant {name!r} must be a table of overrides")
         variants[name] = _overrides(_flatten(table), f"variant {name!r}:", locate)
     analysis = _table(data, "analysis", where)
+    inputs = _inputs(_table(data, "inputs", where), components, connections, base, locate)
     _check_analysis(analysis, components, record, locate, experiment)
     scenario = Scenario(name=str(meta.get("name", path.stem if path else "scenario")), path=path,
                         description=str(meta.get("description", "")), experiment=experiment,
                         components=components, connections=connections, record=record, variants=variants,
-                        analysis=analysis, source=text)
+                        analysis=analysis, source=text, inputs=inputs)
     for name in variants:  # every variant must apply cleanly
         scenario.variant(name)
     from .algorithms import exchange_order
@@ -361,6 +388,97 @@ def _connections(items: Any, components: dict, locate: _Locator) -> list[Connect
         fed_by[key] = connection
         result.append(connection)
     return result
+
+
+def _inputs(table: dict, components: dict, connections: list[Connection], base: Path,
+            locate: _Locator) -> list[InputSignals]:
+    """[inputs.NAME] tables: file = "signals.csv" and connect = ["column -> component.input", ...].
+
+    Without ``connect`` every column feeds the input of that name of the one
+    component that has it (or the input named by a "component.variable" column).
+    """
+    import hashlib
+    fed = {(c.dst, c.dst_var): str(c) for c in connections}
+    result = []
+    for name, spec in table.items():
+        here = locate.at(f"[inputs.{name}]")
+        if not isinstance(spec, dict) or "file" not in spec:
+            raise ScenarioError(f"{here}: [inputs.{name}] needs file = \"signals.csv\"")
+        unknown = set(spec) - {"file", "connect"}
+        if unknown:
+            raise ScenarioError(f"{here}: unknown key {sorted(unknown)[0]!r} in [inputs.{name}] (allowed: file, connect)")
+        path = Path(spec["file"])
+        path = path if path.is_absolute() else base / path
+        if not path.is_file():
+            raise ScenarioError(f"{locate.at(str(spec['file']))}: input file not found: {path}")
+        try:
+            time_, columns = _read_signals(path)
+        except ValueError as err:
+            raise ScenarioError(f"{locate.at(str(spec['file']))}: input file {path}: {err}") from None
+        if "connect" in spec:
+            pairs = []
+            for item in spec["connect"]:
+                match = _INPUT_CONNECTION.match(item) if isinstance(item, str) else None
+                if not match:
+                    raise ScenarioError(f"{locate.at(str(item))}: {item!r} must read \"column -> component.input\"")
+                if match[1] not in columns:
+                    raise ScenarioError(f"{locate.at(item)}: {path.name} has no column {match[1]!r} "
+                                        f"(columns: {', '.join(columns)})")
+                pairs.append((match[1], f"{match[2]}.{match[3]}", item))
+        else:
+            pairs = [(column, _default_target(column, components, locate, here), column) for column in columns]
+        targets = []
+        for column, target, item in pairs:
+            comp, var = _parse_reference(target, components, locate, f"input signal {column!r}")
+            v = components[comp].archive.variables[var]
+            if v.causality != "input" or v.type != "Real":
+                raise ScenarioError(f"{locate.at(item)}: input signal {column!r} -> {comp}.{var}: the target must be "
+                                    f"a Real input (it is a {v.type} {v.causality})")
+            if (comp, var) in fed:
+                raise ScenarioError(f"{locate.at(item)}: input {comp}.{var} is fed twice: by {fed[(comp, var)]} and "
+                                    f"by column {column!r} of {path.name}")
+            fed[(comp, var)] = f"column {column!r} of {path.name}"
+            targets.append((column, comp, var))
+        result.append(InputSignals(name, path, time_, columns, targets, hashlib.sha256(path.read_bytes()).hexdigest()))
+    return result
+
+
+def _default_target(column: str, components: dict, locate: _Locator, here: str) -> str:
+    if "." in column and column.split(".", 1)[0] in components:
+        return column
+    owners = [name for name, c in components.items()
+              if column in c.archive.variables and c.archive.variables[column].causality == "input"]
+    if len(owners) != 1:
+        raise ScenarioError(f"{here}: column {column!r} matches an input of {len(owners)} components; "
+                            "say where it goes with connect = [\"column -> component.input\"]")
+    return f"{owners[0]}.{column}"
+
+
+def _read_signals(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """A CSV with a header row (optionally quoted names), "time" first and strictly increasing."""
+    import csv
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise ValueError("empty file") from None
+        rows = [line for line in reader if line]
+    if not header or header[0] != "time":
+        raise ValueError(f"the first column must be 'time' (got {header[0] if header else 'nothing'!r})")
+    try:
+        data = np.array([[float(x) for x in line] for line in rows], dtype=float).reshape(len(rows), -1)
+    except ValueError as err:
+        raise ValueError(f"not a table of numbers: {err}") from None
+    if data.shape[0] < 1 or data.shape[1] != len(header):
+        raise ValueError(f"expected {len(header)} values per row")
+    if not np.all(np.isfinite(data)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(data), axis=1))[0])
+        raise ValueError(f"row {row + 2} holds a value that is not finite")
+    if np.any(np.diff(data[:, 0]) <= 0):
+        row = int(np.flatnonzero(np.diff(data[:, 0]) <= 0)[0])
+        raise ValueError(f"time must increase strictly (row {row + 3})")
+    return data[:, 0].copy(), {h: data[:, i].copy() for i, h in enumerate(header) if i > 0}
 
 
 def _record(items: Any, components: dict, locate: _Locator) -> list[tuple[str, str]]:

@@ -45,6 +45,9 @@ def _q(ns: str, tag: str) -> str:
 def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = None) -> Path:
     """Write ``scenario`` (with ``variant`` applied) as an SSP 1.0 package; return its path."""
     sc = scenario.variant(variant)
+    if sc.inputs:
+        raise ScenarioError(f"{sc.path or sc.name}: a scenario with [inputs] signal files cannot be exported as SSP "
+                            "(SSP 1.0 describes FMU systems only)")
     path = Path(path)
     root = ET.Element(_q(SSD, "SystemStructureDescription"), {"version": "1.0", "name": sc.name})
     system = ET.SubElement(root, _q(SSD, "System"), {"name": sc.name})
