@@ -242,7 +242,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 def _cmd_build(args: argparse.Namespace) -> int:
     from fmus.build import FMUS, build_all
-    for name, path in build_all(Path(args.out), args.names or FMUS).items():
+    for name, path in build_all(Path(args.out), args.names or FMUS, args.fmi).items():
         print(f"{name}: {path}")
     return EXIT_OK
 
@@ -371,6 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
     build = sub.add_parser("build", help="build the RobotPlant, AsmcController and ReferenceTrajectory FMUs")
     build.add_argument("--out", required=True, help="folder for the .fmu files")
     build.add_argument("names", nargs="*", help="FMUs to build (default: all three)")
+    build.add_argument("--fmi", choices=["2.0", "3.0"], default="2.0",
+                       help="FMI version: 2.0 (pythonfmu, default) or 3.0 (pythonfmu3), from the same code")
     build.set_defaults(func=_cmd_build)
 
     direct = sub.add_parser("direct", help="the paper's experiment through the direct (non-FMI) simulator")

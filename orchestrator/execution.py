@@ -64,9 +64,10 @@ def _type_of(slave: Slave, var: str) -> str:
     return slave.variables[var].type
 
 
-def _setter(slave: Slave, var: str):
-    return {"Real": slave.fmu.setReal, "Integer": slave.fmu.setInteger, "Enumeration": slave.fmu.setInteger,
-            "Boolean": slave.fmu.setBoolean, "String": slave.fmu.setString}[_type_of(slave, var)]
+def _setter(slave: Slave, var: str) -> str:
+    """The FMI 2.0 name of the set call for a variable (Slave.call maps it for FMI 3.0)."""
+    return {"Real": "setReal", "Integer": "setInteger", "Enumeration": "setInteger", "Boolean": "setBoolean",
+            "String": "setString"}[_type_of(slave, var)]
 
 
 def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
@@ -178,8 +179,7 @@ class CoSimulation:
             for name in self.names:
                 slaves[name].call("enterInitializationMode")
                 for var, value in scenario.components[name].parameters.items():
-                    setter = _setter(slaves[name], var)
-                    slaves[name].call(setter.__name__, [slaves[name].vr[var]], [value])
+                    slaves[name].call(_setter(slaves[name], var), [slaves[name].vr[var]], [value])
             t0, h, n = exp.start, exp.step, exp.steps
             feeds = _InputFeeds(scenario, slaves, t0, h, n, exp.stop)
             feeds.apply(0)  # the inputs' values at t0, before the initial unknowns are computed
@@ -395,7 +395,7 @@ class _Loop(_LoopBase):
         self._block = block
         self.jacobi = scenario.experiment.algorithm == "jacobi"
         self._columns = [f"{c}.{v}" for c, v in scenario.record]
-        outputs = {name: {v.name for v in c.archive.model_description.modelVariables if v.causality == "output"}
+        outputs = {name: {v.name for v in c.archive.variables.values() if v.causality == "output"}
                    for name, c in scenario.components.items()}
         # Layout of the shared buffer: per component, one segment per target, then the recorded-only outputs.
         layout: list[tuple[str, str]] = []        # (component, variable) per buffer slot

@@ -109,8 +109,37 @@ class FmuArchive:
         return self.model_description.coSimulation.modelIdentifier
 
     @property
+    def fmi_version(self) -> str:
+        return self.model_description.fmiVersion
+
+    @property
     def variables(self) -> dict:
-        return {v.name: v for v in self.model_description.modelVariables}
+        """Variables by name; FMI 3.0 types read as the FMI 2.0 ones (Float64 -> Real, Int32 -> Integer)."""
+        cached = self.__dict__.get("_variables")
+        if cached is None:
+            if self.fmi_version == "2.0":
+                cached = {v.name: v for v in self.model_description.modelVariables}
+            else:
+                cached = {v.name: Fmi3Variable(v) for v in self.model_description.modelVariables
+                          if v.causality != "independent"}
+            self.__dict__["_variables"] = cached
+        return cached
+
+
+#: FMI 3.0 types and the FMI 2.0 type the master handles them as.
+FMI3_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
+
+
+class Fmi3Variable:
+    """An FMI 3.0 variable of fmpy's modelDescription, with ``type`` as its FMI 2.0 counterpart."""
+
+    def __init__(self, variable) -> None:
+        self._variable = variable
+        self.type = FMI3_TYPES.get(variable.type, variable.type)
+        self.fmi3_type = variable.type
+
+    def __getattr__(self, name: str):
+        return getattr(self._variable, name)
 
 
 def _check_entries(path: Path, archive: zipfile.ZipFile) -> None:
@@ -157,8 +186,13 @@ def open_fmu(path: Path | str) -> FmuArchive:
         md = read_model_description(str(path), validate=False)
     except Exception as err:
         raise FmuLoadError(f"cannot read the modelDescription of {path}: {err}") from None
-    if md.fmiVersion != "2.0":
-        raise FmuLoadError(f"{path}: FMI {md.fmiVersion} is not supported by this master (FMI 2.0 only)")
+    if md.fmiVersion not in ("2.0", "3.0"):
+        raise FmuLoadError(f"{path}: FMI {md.fmiVersion} is not supported by this master (FMI 2.0 and 3.0)")
+    if md.fmiVersion == "3.0":
+        unsupported = sorted({v.type for v in md.modelVariables if v.causality != "independent"} - set(FMI3_TYPES))
+        if unsupported:
+            raise FmuLoadError(f"{path}: FMI 3.0 variables of type {', '.join(unsupported)} are not supported "
+                               f"(supported: {', '.join(FMI3_TYPES)})")
     if md.coSimulation is None:
         raise FmuLoadError(f"{path}: the FMU has no co-simulation interface")
     if (md.generationTool or "").startswith("PythonFMU") and not has_resources:
@@ -192,9 +226,21 @@ class Slave:
             with zipfile.ZipFile(archive.path) as z:
                 z.extractall(self._folder)
             md = archive.model_description
-            self._callbacks, self._environment = logging_callbacks(self._on_message)
-            self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._folder,
-                                 modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+            self.fmi3 = md.fmiVersion == "3.0"
+            if self.fmi3:
+                from fmpy.fmi3 import FMU3Slave, fmi3LogMessageCallback
+                self._environment = next(_environments)
+                # FMI 3.0 logging is not variadic: a per-instance callback is safe (no shared proxy).
+                self._log_callback = fmi3LogMessageCallback(
+                    lambda env, status, category, message: self._on_message(
+                        status, (category or b"").decode("utf-8", "replace"),
+                        message.decode("utf-8", "replace") if message else ""))
+                self.fmu = FMU3Slave(guid=md.guid, unzipDirectory=self._folder,
+                                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+            else:
+                self._callbacks, self._environment = logging_callbacks(self._on_message)
+                self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._folder,
+                                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
         except Exception:
             self._remove_folder()
             raise
@@ -223,9 +269,17 @@ class Slave:
 
     # --- calls -------------------------------------------------------------------------
     def call(self, method: str, *args, **kwargs):
-        """Call an FMU2Slave method; raise FmuError on Discard/Error/Fatal or an Error-status log line."""
+        """Call an FMU2Slave method (FMI 2.0 names, mapped for FMI 3.0); raise FmuError on Discard/Error/Fatal
+        or an Error-status log line."""
         if self._dead:
             raise FmuError(self.name, method, FATAL, None, "the FMU returned Fatal before; it is not called again")
+        if self.fmi3:
+            if method == "setupExperiment":  # FMI 3.0 passes the times to fmi3EnterInitializationMode
+                self._experiment = kwargs
+                return None
+            if method == "enterInitializationMode":
+                kwargs = dict(getattr(self, "_experiment", {}))
+            method = _FMI3_METHODS.get(method, method)
         try:
             result = getattr(self.fmu, method)(*args, **kwargs)
         except FMICallException as exc:
@@ -233,21 +287,27 @@ class Slave:
                 self._dead = True
             logged = self.take_logged_error()
             detail = logged.text if logged else ""
-            raise FmuError(self.name, f"fmi2{method[0].upper()}{method[1:]}", exc.status, None, detail) from None
+            raise FmuError(self.name, self._call_name(method), exc.status, None, detail) from None
         if self.error_logged is not None:
-            self._raise_logged_error(f"fmi2{method[0].upper()}{method[1:]}")
+            self._raise_logged_error(self._call_name(method))
         if method in ("terminate", "reset"):
             self.terminated = method == "terminate"  # fmi2Terminate twice is an error: free() must know
         return result
 
+    def _call_name(self, method: str) -> str:
+        return f"{'fmi3' if self.fmi3 else 'fmi2'}{method[0].upper()}{method[1:]}"
+
     def instantiate(self, logging_on: bool = True) -> None:
         try:
-            self.fmu.instantiate(loggingOn=logging_on, callbacks=self._callbacks)
+            if self.fmi3:
+                self.fmu.instantiate(loggingOn=logging_on, logMessage=self._log_callback)
+            else:
+                self.fmu.instantiate(loggingOn=logging_on, callbacks=self._callbacks)
         except Exception:
             detail = "; ".join(m.text for m in self.messages if m.status >= ERROR)
             raise FmuError(self.name, "fmi2Instantiate", ERROR, None, detail or "the FMU returned NULL") from None
         self._instantiated = True
-        self.raw = RawCalls(self.fmu)
+        self.raw = RawCalls3(self.fmu) if self.fmi3 else RawCalls(self.fmu)
 
     def free(self, terminate: bool) -> None:
         """Terminate (if asked and allowed) and free the instance; never raises; removes the folder."""
@@ -258,7 +318,10 @@ class Slave:
                         self.fmu.terminate()
                     except Exception:
                         pass
-                self.fmu.fmi2FreeInstance(self.fmu.component)  # the library stays loaded (pythonfmu)
+                if self.fmi3:
+                    self.fmu.fmi3FreeInstance(self.fmu.component)
+                else:
+                    self.fmu.fmi2FreeInstance(self.fmu.component)  # the library stays loaded (pythonfmu)
         finally:
             self._instantiated = False
             release_callbacks(getattr(self, "_environment", -1))
@@ -290,3 +353,55 @@ class RawCalls:
                   self.set_boolean):
             f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
             f.restype = ctypes.c_int
+
+
+_FMI3_METHODS = {"setReal": "setFloat64", "getReal": "getFloat64", "setInteger": "setInt32",
+                 "getInteger": "getInt32"}
+
+
+class RawCalls3:
+    """The FMI 3.0 functions behind the same call signatures as :class:`RawCalls` (the loops use both).
+
+    fmi3GetFloat64 takes the value count twice and fmi3DoStep returns four
+    more values; small wrappers adapt them.  fmi3Boolean is one byte, so
+    Boolean values go through a C bool buffer.
+    """
+
+    def __init__(self, fmu) -> None:
+        self.component = fmu.component
+        dll = fmu.dll
+        do_step = dll.fmi3DoStep
+        do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_bool] + [ctypes.c_void_p] * 4
+        do_step.restype = ctypes.c_int
+        # The FMU writes these four outputs at every doStep: they must live as long as the instance.
+        self._step_outputs = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double())
+        refs = tuple(ctypes.addressof(x) for x in self._step_outputs)
+        self.do_step = lambda c, t, h, flag: do_step(c, t, h, True, *refs)
+        typed = {}
+        for name in ("fmi3GetFloat64", "fmi3SetFloat64", "fmi3GetInt32", "fmi3SetInt32", "fmi3GetBoolean",
+                     "fmi3SetBoolean"):
+            f = getattr(dll, name)
+            f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t]
+            f.restype = ctypes.c_int
+            typed[name] = f
+        self.get_real = lambda c, v, n, a, f=typed["fmi3GetFloat64"]: f(c, v, n, a, n)
+        self.set_real = lambda c, v, n, a, f=typed["fmi3SetFloat64"]: f(c, v, n, a, n)
+        self.get_integer = lambda c, v, n, a, f=typed["fmi3GetInt32"]: f(c, v, n, a, n)
+        self.set_integer = lambda c, v, n, a, f=typed["fmi3SetInt32"]: f(c, v, n, a, n)
+        self.get_boolean = lambda c, v, n, a: self._booleans(typed["fmi3GetBoolean"], c, v, n, a, read=True)
+        self.set_boolean = lambda c, v, n, a: self._booleans(typed["fmi3SetBoolean"], c, v, n, a, read=False)
+
+    @staticmethod
+    def _booleans(f, component, vrs, n, address, read: bool) -> int:
+        count = n.value if isinstance(n, ctypes.c_size_t) else int(n)
+        if isinstance(address, ctypes.Array):
+            ints = address
+        else:
+            ints = (ctypes.c_int * count).from_address(address.value if isinstance(address, ctypes.c_void_p)
+                                                       else int(address))
+        flags = (ctypes.c_bool * count)(*([] if read else [bool(x) for x in ints]))
+        status = f(component, vrs, count, flags, count)
+        if read:
+            for i in range(count):
+                ints[i] = int(flags[i])
+        return status

@@ -240,6 +240,8 @@ def default_fmu_resolver(reference: str, base: Path) -> Path:
     from fmus.build import FMUS, cached_fmu
     if reference in FMUS:
         return cached_fmu(reference)
+    if reference.startswith("fmi3:") and reference[5:] in FMUS:  # the FMI 3.0 build of the same FMU
+        return cached_fmu(reference[5:], "3.0")
     path = Path(reference)
     return path if path.is_absolute() else base / path
 
@@ -483,7 +485,7 @@ def _read_signals(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
 def _record(items: Any, components: dict, locate: _Locator) -> list[tuple[str, str]]:
     if items is None:
-        return [(name, v.name) for name, c in components.items() for v in c.archive.model_description.modelVariables
+        return [(name, v.name) for name, c in components.items() for v in c.archive.variables.values()
                 if v.causality == "output" and v.type in ("Real", "Integer", "Boolean")]
     if not isinstance(items, list):
         raise ScenarioError(f"{locate.at('record')}: record must be a list of \"component.variable\" strings")

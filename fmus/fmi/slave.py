@@ -32,10 +32,8 @@ import math
 import traceback
 from typing import Any, ClassVar, Optional, Sequence
 
-from pythonfmu import Fmi2Slave
-from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
-from pythonfmu.variables import Boolean, Integer, Real, String
-
+from .flavour import PREFIX as _P
+from .flavour import TIME_VARIABLE, TYPES, Causality, SlaveBase, Status, Variability
 from .variables import Variable
 
 INSTANTIATED = "Instantiated"
@@ -44,15 +42,18 @@ STEP_COMPLETE = "StepComplete"
 TERMINATED = "Terminated"
 ERROR = "Error"
 
-_PYTHONFMU_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 _CASTS = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
 TIME_TOLERANCE = 1e-12  # relative, for the continuity of communication points
 _HIGHEST = 1.7976931348623157e308  # largest finite float
 _LOWEST = -_HIGHEST
 
 
-class GuardedSlave(Fmi2Slave):
-    """FMI 2.0 co-simulation slave with the state machine and guards; subclass per FMU."""
+class GuardedSlave(SlaveBase):
+    """FMI co-simulation slave with the state machine and guards; subclass per FMU.
+
+    FMI 2.0 (pythonfmu) or 3.0 (pythonfmu3), whichever ``flavour.py`` this copy
+    of the package was bundled with; the messages name the calls accordingly.
+    """
 
     #: The FMU's variables, in value-reference order.
     VARIABLES: ClassVar[Sequence[Variable]] = ()
@@ -87,11 +88,16 @@ class GuardedSlave(Fmi2Slave):
         self._model_built = False
         for i, v in enumerate(variables):
             self._register(i, v)
+        self._time_vr = None
+        if TIME_VARIABLE:  # FMI 3.0: exactly one independent variable, after the others
+            self._time_vr = len(variables)
+            self.register_variable(TYPES["Real"]("time", causality=Causality.independent,
+                                                 variability=Variability.continuous, getter=lambda: self._time))
 
     # --- registration ---------------------------------------------------------------
     def _register(self, vr: int, v: Variable) -> None:
-        var_class = _PYTHONFMU_TYPES[v.type]
-        kwargs = dict(causality=Fmi2Causality[v.causality], variability=Fmi2Variability[v.variability],
+        var_class = TYPES[v.type]
+        kwargs = dict(causality=Causality[v.causality], variability=Variability[v.variability],
                       description=v.description or None,
                       getter=lambda: self._values[vr], setter=lambda value: None)
         if v.causality != "output":
@@ -140,7 +146,7 @@ class GuardedSlave(Fmi2Slave):
     # --- logging ----------------------------------------------------------------------
     def _error(self, message: str) -> None:
         # pythonfmu hands the text to the FMI logger as its printf *format* string: escape '%'.
-        self.log(f"[{self.instance_name}] {message}".replace("%", "%%"), Fmi2Status.error)
+        self.log(f"[{self.instance_name}] {message}".replace("%", "%%"), Status.error)
 
     def _refuse(self, call: str, message: str, latch: bool = True) -> None:
         self._error(f"{call} refused in state {self._state}: {message}")
@@ -152,11 +158,11 @@ class GuardedSlave(Fmi2Slave):
                          tolerance: Optional[float] = None) -> None:
         if self._state != INSTANTIATED or self._setup_done:
             what = "it was already called" if self._setup_done else "it is allowed only after instantiation"
-            return self._refuse("fmi2SetupExperiment", what)
+            return self._refuse(f"{_P}SetupExperiment", what)
         if not math.isfinite(start_time):
-            return self._refuse("fmi2SetupExperiment", f"startTime {start_time!r} is not finite")
+            return self._refuse(f"{_P}SetupExperiment", f"startTime {start_time!r} is not finite")
         if stop_time is not None and not (math.isfinite(stop_time) and stop_time >= start_time):
-            return self._refuse("fmi2SetupExperiment", f"stopTime {stop_time!r} is not a finite time >= startTime")
+            return self._refuse(f"{_P}SetupExperiment", f"stopTime {stop_time!r} is not a finite time >= startTime")
         self._setup_done = True
         self._start_time = float(start_time)
         self._stop_time = None if stop_time is None else float(stop_time)
@@ -164,26 +170,26 @@ class GuardedSlave(Fmi2Slave):
 
     def enter_initialization_mode(self) -> None:
         if self._state != INSTANTIATED:
-            return self._refuse("fmi2EnterInitializationMode", "it is allowed only after instantiation")
+            return self._refuse(f"{_P}EnterInitializationMode", "it is allowed only after instantiation")
         self._state = INITIALIZATION_MODE
 
     def exit_initialization_mode(self) -> None:
         if self._state != INITIALIZATION_MODE:
-            return self._refuse("fmi2ExitInitializationMode", "it is allowed only in InitializationMode")
+            return self._refuse(f"{_P}ExitInitializationMode", "it is allowed only in InitializationMode")
         try:
             self.build_model()
             self._model_built = True
         except ValueError as err:  # a bad parameter value: the model names it
-            return self._refuse("fmi2ExitInitializationMode", f"invalid parameters: {err}")
+            return self._refuse(f"{_P}ExitInitializationMode", f"invalid parameters: {err}")
         except Exception:
-            return self._refuse("fmi2ExitInitializationMode", "exception in the model:\n" + traceback.format_exc())
+            return self._refuse(f"{_P}ExitInitializationMode", "exception in the model:\n" + traceback.format_exc())
         self._time = self._start_time
         self._outputs_stale = True
         self._state = STEP_COMPLETE
 
     def terminate(self) -> None:
         if self._state != STEP_COMPLETE:
-            return self._refuse("fmi2Terminate", "it is allowed only in StepComplete")
+            return self._refuse(f"{_P}Terminate", "it is allowed only in StepComplete")
         self._state = TERMINATED
 
     def do_step(self, current_time: float, step_size: float) -> bool:
@@ -221,9 +227,9 @@ class GuardedSlave(Fmi2Slave):
         return True
 
     def _step_refused(self, current_time: float, step_size: float, why: str, latch: bool = False) -> bool:
-        call = f"fmi2DoStep(currentCommunicationPoint={current_time!r}, communicationStepSize={step_size!r})"
+        call = f"{_P}DoStep(currentCommunicationPoint={current_time!r}, communicationStepSize={step_size!r})"
         if self._state == ERROR:
-            self._error(f"{call} refused: the instance is in the Error state (fmi2Reset clears it)")
+            self._error(f"{call} refused: the instance is in the Error state ({_P}Reset clears it)")
         else:
             self._refuse(call, why, latch=latch)
         return False  # -> fmi2Discard
@@ -272,17 +278,32 @@ class GuardedSlave(Fmi2Slave):
         values = self._values
         return [values[vr] for vr in vrs]
 
+    def get_float64(self, vrs: Sequence[int]) -> list:  # FMI 3.0
+        if self._time_vr in vrs:
+            return [self._time if vr == self._time_vr else self._get([vr], "Real", f"{_P}GetFloat64")[0]
+                    for vr in vrs]
+        return self._get(vrs, "Real", f"{_P}GetFloat64")
+
+    def get_int32(self, vrs: Sequence[int]) -> list:  # FMI 3.0
+        return self._get(vrs, "Integer", f"{_P}GetInt32")
+
+    def set_float64(self, vrs: Sequence[int], values: Sequence[float]) -> None:  # FMI 3.0
+        self.set_real(vrs, values)
+
+    def set_int32(self, vrs: Sequence[int], values: Sequence[int]) -> None:  # FMI 3.0
+        self._set(vrs, values, "Integer", f"{_P}SetInt32")
+
     def get_real(self, vrs: Sequence[int]) -> list:
-        return self._get(vrs, "Real", "fmi2GetReal")
+        return self._get(vrs, "Real", f"{_P}GetReal")
 
     def get_integer(self, vrs: Sequence[int]) -> list:
-        return self._get(vrs, "Integer", "fmi2GetInteger")
+        return self._get(vrs, "Integer", f"{_P}GetInteger")
 
     def get_boolean(self, vrs: Sequence[int]) -> list:
-        return self._get(vrs, "Boolean", "fmi2GetBoolean")
+        return self._get(vrs, "Boolean", f"{_P}GetBoolean")
 
     def get_string(self, vrs: Sequence[int]) -> list:
-        return self._get(vrs, "String", "fmi2GetString")
+        return self._get(vrs, "String", f"{_P}GetString")
 
     # --- set --------------------------------------------------------------------------
     def _set(self, vrs: Sequence[int], values: Sequence[Any], type_name: str, call: str) -> None:
@@ -301,7 +322,7 @@ class GuardedSlave(Fmi2Slave):
                 continue
             if self._state == STEP_COMPLETE and spec.causality == "parameter" and spec.variability != "tunable":
                 self._refuse(call, f"{where} is a fixed parameter; it can be set only before "
-                                   "fmi2ExitInitializationMode (value unchanged)")
+                                   f"{_P}ExitInitializationMode (value unchanged)")
                 continue
             value = _CASTS[type_name](value)
             problem = _range_problem(spec, value)
@@ -335,16 +356,16 @@ class GuardedSlave(Fmi2Slave):
             else:
                 self._outputs_stale = True
                 return
-        self._set(vrs, values, "Real", "fmi2SetReal")
+        self._set(vrs, values, "Real", f"{_P}SetReal")
 
     def set_integer(self, vrs: Sequence[int], values: Sequence[int]) -> None:
-        self._set(vrs, values, "Integer", "fmi2SetInteger")
+        self._set(vrs, values, "Integer", f"{_P}SetInteger")
 
     def set_boolean(self, vrs: Sequence[int], values: Sequence[bool]) -> None:
-        self._set(vrs, values, "Boolean", "fmi2SetBoolean")
+        self._set(vrs, values, "Boolean", f"{_P}SetBoolean")
 
     def set_string(self, vrs: Sequence[int], values: Sequence[str]) -> None:
-        self._set(vrs, values, "String", "fmi2SetString")
+        self._set(vrs, values, "String", f"{_P}SetString")
 
     # --- FMU state (rollback) ---------------------------------------------------------
     def _get_fmu_state(self) -> dict:
