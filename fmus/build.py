@@ -176,6 +176,18 @@ def _finish(built: Path, target: Path, spec: FmuSpec, fmi_version: str = "2.0") 
     os.replace(tmp_target, target)
 
 
+def _set_declared_attributes(element: ET.Element, v) -> None:
+    """Unit, range and exact Real start of a variable's XML element, from its table entry."""
+    if v.unit:
+        element.set("unit", v.unit)
+    if v.min is not None:
+        element.set("min", repr(float(v.min)))
+    if v.max is not None:
+        element.set("max", repr(float(v.max)))
+    if v.type == "Real" and v.start is not None:
+        element.set("start", repr(float(v.start)))
+
+
 def complete_model_description(xml_bytes: bytes, spec: FmuSpec) -> bytes:
     """The modelDescription with units, ranges, dependencies, InitialUnknowns and a stable GUID."""
     root = ET.fromstring(xml_bytes)
@@ -190,15 +202,7 @@ def complete_model_description(xml_bytes: bytes, spec: FmuSpec) -> bytes:
     index = {sv.get("name"): i + 1 for i, sv in enumerate(scalars)}
     for sv in scalars:
         v = by_name[sv.get("name")]
-        typed = sv.find(v.type)
-        if v.unit:
-            typed.set("unit", v.unit)
-        if v.min is not None:
-            typed.set("min", repr(float(v.min)))
-        if v.max is not None:
-            typed.set("max", repr(float(v.max)))
-        if v.type == "Real" and v.start is not None:
-            typed.set("start", repr(float(v.start)))
+        _set_declared_attributes(sv.find(v.type), v)
 
     # UnitDefinitions go first, DefaultExperiment after LogCategories (schema order).
     used = sorted({v.unit for v in variables if v.unit})
@@ -250,14 +254,7 @@ def complete_model_description3(xml_bytes: bytes, spec: FmuSpec) -> bytes:
         v = by_name.get(element.get("name"))
         if v is None:
             continue  # the independent variable "time"
-        if v.unit:
-            element.set("unit", v.unit)
-        if v.min is not None:
-            element.set("min", repr(float(v.min)))
-        if v.max is not None:
-            element.set("max", repr(float(v.max)))
-        if v.type == "Real" and v.start is not None:
-            element.set("start", repr(float(v.start)))
+        _set_declared_attributes(element, v)
     time_var = model_vars.find("Float64[@name='time']")
     if time_var is not None:
         time_var.set("unit", "s")

@@ -54,10 +54,14 @@ def compared_signals(scenario: Scenario) -> tuple[list[tuple[str, str]], list[tu
 
 def _ecospy(scenario: Scenario, package: Path, steps: int, step: float, signals) -> np.ndarray:
     from ecospy import EcosSimulation
-    sim = EcosSimulation(ssp_path=str(package), step_size=step)
+    return _ecos_rows(EcosSimulation(ssp_path=str(package), step_size=step), PARAMETER_SET, steps, signals)
+
+
+def _ecos_rows(sim, parameter_set: str, steps: int, signals) -> np.ndarray:
+    """Initialise an Ecos simulation with a parameter set, step it, and read ``signals`` after each step."""
     rows = []
     try:
-        sim.init(parameter_set=PARAMETER_SET)
+        sim.init(parameter_set=parameter_set)
         for _ in range(steps):
             sim.step(1)
             rows.append([sim.get_real(f"{c}::{v}") for c, v in signals])
@@ -112,17 +116,7 @@ def _ecospy_api(scenario: Scenario, package: Path, steps: int, step: float, sign
     for comp, var, kind, _, value in _typed_parameters(scenario):
         add[kind](f"{comp}::{var}", value)
     structure.add_parameter_set("initial", parameters)
-    sim = EcosSimulation(step_size=step, structure=structure)
-    rows = []
-    try:
-        sim.init(parameter_set="initial")
-        for _ in range(steps):
-            sim.step(1)
-            rows.append([sim.get_real(f"{c}::{v}") for c, v in signals])
-    finally:
-        sim.terminate()
-        sim.free()
-    return np.array(rows)
+    return _ecos_rows(EcosSimulation(step_size=step, structure=structure), "initial", steps, signals)
 
 
 def _libcosimpy_api(scenario: Scenario, package: Path, steps: int, step: float, signals) -> np.ndarray:
