@@ -6,7 +6,6 @@ Exit codes: 0 success, 1 simulation failure (or validation problems found),
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path

@@ -15,7 +15,7 @@ import signal
 import threading
 import time as wallclock
 from dataclasses import dataclass, field
-from typing import Any, Callable, Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
@@ -171,7 +171,7 @@ class CoSimulation:
         stop_requested = _StopOnSigint()
         beat = heartbeat()  # where the run is, for a supervising parent (supervisor.py)
         beat.begin(self.names, meta, next((str(s.path) for s in sinks if isinstance(s, CsvObserver)), None))
-        beat_steps, beat_time = beat.ints[1:2], beat.last_time
+        beat_steps, beat_time = beat.ints[0:1], beat.last_time
         for sink in sinks:
             sink.start(columns, meta)
         try:

@@ -19,7 +19,7 @@ import itertools
 import shutil
 import tempfile
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -52,7 +52,7 @@ class FmuError(RuntimeError):
 # --- one logger for the whole process -------------------------------------------------------
 _LOG_SINKS: dict[int, Callable[[int, str, str], None]] = {}
 _PENDING_ERRORS: set[int] = set()  # environments with an Error-status message not yet raised
-_PENDING_WARNINGS: list = []       # Warning-status messages (Slave, Message) not yet reported by the loop
+_PENDING_WARNINGS: list = []       # (instance name, Message) of Warning-status messages not yet reported
 
 
 def errors_logged() -> bool:

@@ -49,9 +49,9 @@ def activity(component: int, call: int) -> int:
 
 
 class Heartbeat:
-    """The child's side.  ``ints`` = [magic, steps completed, activity, unused, runs] with
-    activity = :func:`activity` (component, call); ``last_time`` = [time of the last completed
-    step].  Without supervision it is plain memory."""
+    """The child's side.  ``ints`` = [steps completed, activity] with activity =
+    :func:`activity` (component, call); ``last_time`` = [time of the last completed step].
+    Without supervision it is plain memory."""
 
     def __init__(self, path: Optional[str] = None) -> None:
         self.path = path
@@ -65,9 +65,9 @@ class Heartbeat:
         else:
             self._map = None
             buffer = bytearray(_SIZE)
-        self.ints = np.frombuffer(buffer, dtype=np.int64, count=5, offset=0)
-        self.last_time = np.frombuffer(buffer, dtype=np.float64, count=1, offset=40)
-        self.where = self.ints[2:3]  # the loops write the activity code here
+        self.ints = np.frombuffer(buffer, dtype=np.int64, count=2, offset=0)
+        self.last_time = np.frombuffer(buffer, dtype=np.float64, count=1, offset=16)
+        self.where = self.ints[1:2]  # the loops write the activity code here
         self._buffer = buffer
 
     def begin(self, components: Sequence[str], metadata: dict, results: Optional[str]) -> None:
@@ -76,8 +76,7 @@ class Heartbeat:
                             default=str).encode()[:_SIZE - _HEADER_AT - 8]
         self._buffer[_HEADER_AT:_HEADER_AT + 8] = len(header).to_bytes(8, "little")
         self._buffer[_HEADER_AT + 8:_HEADER_AT + 8 + len(header)] = header
-        self.ints[1:4] = (0, activity(-1, INIT), 0)
-        self.ints[4] += 1
+        self.ints[:] = (0, activity(-1, INIT))
         self.last_time[0] = np.nan
 
 
@@ -93,11 +92,11 @@ def heartbeat() -> Heartbeat:
 
 def read_heartbeat(path: Path) -> dict:
     data = Path(path).read_bytes()
-    ints = np.frombuffer(data, dtype=np.int64, count=5)
-    last_time = float(np.frombuffer(data, dtype=np.float64, count=1, offset=40)[0])
+    ints = np.frombuffer(data, dtype=np.int64, count=2)
+    last_time = float(np.frombuffer(data, dtype=np.float64, count=1, offset=16)[0])
     length = int.from_bytes(data[_HEADER_AT:_HEADER_AT + 8], "little")
     header = json.loads(data[_HEADER_AT + 8:_HEADER_AT + 8 + length]) if length else {}
-    return {"steps": int(ints[1]), "component": int(ints[2]) // 8 - 1, "call": int(ints[2]) % 8, "runs": int(ints[4]),
+    return {"steps": int(ints[0]), "component": int(ints[1]) // 8 - 1, "call": int(ints[1]) % 8,
             "last_time": last_time, **header}
 
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import csv
 import platform as _platform
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Optional
 

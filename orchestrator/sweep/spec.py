@@ -88,8 +88,11 @@ class Sweep:
         return [c for d in self.dimensions for c in d.columns()]
 
     def cases(self) -> list[Case]:
-        return [Case(i, values) for i, values in
-                enumerate(sample_cases(self.dimensions, self.method, self.samples, self.seed))]
+        """The sampled cases (computed once per Sweep)."""
+        if "_cases" not in self.__dict__:
+            self.__dict__["_cases"] = [Case(i, values) for i, values in
+                                       enumerate(sample_cases(self.dimensions, self.method, self.samples, self.seed))]
+        return self.__dict__["_cases"]
 
     def fingerprint(self) -> str:
         """Changes whenever anything that shapes the results changes: --resume refuses a different sweep."""
@@ -286,6 +289,6 @@ def _check_cases(sweep: Sweep, cases: list[Case], locate: _Locator) -> None:
             try:
                 sweep.scenario.variant(variant).with_overrides(case.overrides(targets), origin=f"case {case.index}")
             except ScenarioError as err:
-                target = str(err).split(":")[0].split()[-1]
-                quoted = '"' + target + '"'
+                target = next((t for t in targets if f" {t} " in str(err)), "")
+                quoted = f'"{target}"'
                 raise SweepError(f"{locate.at(quoted, '[parameters')}: {err}") from None
