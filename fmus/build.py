@@ -32,6 +32,8 @@ from pathlib import Path
 from typing import Iterable
 from xml.etree import ElementTree as ET
 
+from . import loader as c_loader
+
 PYTHONFMU_VERSION = "0.7.0"
 PACKAGE_ROOT = Path(__file__).resolve().parent
 _GUID_NAMESPACE = uuid.UUID("6f1c1f3e-6a43-4b8a-9d61-5b0f0c6f2a11")
@@ -114,9 +116,14 @@ def _entry_script(spec: FmuSpec, package: str, fmi_version: str = "2.0") -> str:
             f'    """{spec.model_identifier}: see {spec.adapter_module}.{spec.adapter_class}."""\n')
 
 
-def build_fmu(name: str, out_dir: Path, fmi_version: str = "2.0") -> Path:
+def build_fmu(name: str, out_dir: Path, fmi_version: str = "2.0", loader: bool = True) -> Path:
     """Build one FMU (FMI 2.0 with pythonfmu, or 3.0 with pythonfmu3) into ``out_dir``; return
-    the path of ``<model identifier>.fmu``."""
+    the path of ``<model identifier>.fmu``.
+
+    With ``loader`` (the default) the C loader of :mod:`fmus.loader` becomes the FMU's Linux
+    binary, so the FMU loads in any FMI host; where it cannot be compiled, one line on stderr
+    says why and the plain pythonfmu FMU (Python hosts only) is built.  ``loader=False`` builds
+    the plain one on purpose."""
     if fmi_version not in FMI_VERSIONS:
         raise ValueError(f"FMI version {fmi_version!r}: choose from {', '.join(FMI_VERSIONS)}")
     spec = FMUS[name]
@@ -149,7 +156,7 @@ def build_fmu(name: str, out_dir: Path, fmi_version: str = "2.0") -> Path:
             raise RuntimeError(f"pythonfmu failed to build {name}:\n{proc.stderr.strip()}")
         built = raw / f"{spec.model_identifier}.fmu"
         target = out_dir / f"{spec.model_identifier}.fmu"
-        _finish(built, target, spec, fmi_version)
+        _finish(built, target, spec, fmi_version, loader)
     return target
 
 
@@ -158,13 +165,40 @@ def _variables(spec: FmuSpec):
     return getattr(module, spec.adapter_class).VARIABLES
 
 
-def _finish(built: Path, target: Path, spec: FmuSpec, fmi_version: str = "2.0") -> None:
-    """Complete the modelDescription from the variable table and repack deterministically."""
+#: Appended to pythonfmu's generationTool text: which kind of FMU this is (``asmc-cosim info`` shows it).
+LOADER_NOTE = "+ asmc-cosim C loader (loads in any FMI host)"
+PLAIN_NOTE = "(plain: no C loader, loads in Python hosts only)"
+
+
+def instantiation_token(spec: FmuSpec, fmi_version: str = "2.0") -> str:
+    """The GUID (FMI 2.0) or instantiation token (FMI 3.0): derived from the source hash."""
+    key = f"{spec.model_identifier}:{source_hash(spec)}" if fmi_version == "2.0" else \
+        f"{spec.model_identifier}:3:{source_hash(spec, '3.0')}"
+    return "{%s}" % uuid.uuid5(_GUID_NAMESPACE, key)
+
+
+def _put_loader(entries: dict[str, bytes], spec: FmuSpec, fmi_version: str) -> str:
+    """Make the C loader the Linux binary, pythonfmu's beside it; return the generationTool note.
+    Where the loader cannot be compiled, leave pythonfmu's binary and say so in one line."""
+    binary = f"binaries/{c_loader.PLATFORM_FOLDERS[fmi_version]}/{spec.model_identifier}.so"
+    try:
+        compiled = c_loader.compile_loader(fmi_version, spec.model_identifier, instantiation_token(spec, fmi_version))
+    except c_loader.LoaderUnavailable as why:
+        print(f"asmc-cosim build: {spec.model_identifier}: {why}; built the plain pythonfmu FMU, which loads "
+              f"in Python hosts only", file=sys.stderr)
+        return PLAIN_NOTE
+    entries[binary.rsplit("/", 1)[0] + "/" + c_loader.REAL_BINARY] = entries[binary]
+    entries[binary] = compiled
+    return LOADER_NOTE
+
+
+def _finish(built: Path, target: Path, spec: FmuSpec, fmi_version: str = "2.0", loader: bool = True) -> None:
+    """Put the loader in, complete the modelDescription from the variable table, repack deterministically."""
     with zipfile.ZipFile(built) as zin:
         entries = {info.filename: zin.read(info) for info in zin.infolist() if not info.is_dir()}
+    note = _put_loader(entries, spec, fmi_version) if loader else PLAIN_NOTE
     complete = complete_model_description if fmi_version == "2.0" else complete_model_description3
-    xml = complete(entries["modelDescription.xml"], spec)
-    entries["modelDescription.xml"] = xml
+    entries["modelDescription.xml"] = complete(entries["modelDescription.xml"], spec, note)
     tmp_target = target.with_suffix(".fmu.part")
     with zipfile.ZipFile(tmp_target, "w", zipfile.ZIP_DEFLATED) as zout:
         for name in sorted(entries):
@@ -187,13 +221,20 @@ def _set_declared_attributes(element: ET.Element, v) -> None:
         element.set("start", repr(float(v.start)))
 
 
-def complete_model_description(xml_bytes: bytes, spec: FmuSpec) -> bytes:
+def _stamp(root: ET.Element, tool_note: str) -> None:
+    """Version, no build date (builds are byte-identical), and the kind of FMU in generationTool."""
+    root.attrib.pop("generationDateAndTime", None)
+    root.set("version", _project_version())
+    if tool_note:
+        root.set("generationTool", f"{root.get('generationTool', 'PythonFMU')} {tool_note}")
+
+
+def complete_model_description(xml_bytes: bytes, spec: FmuSpec, tool_note: str = "") -> bytes:
     """The modelDescription with units, ranges, dependencies, InitialUnknowns and a stable GUID."""
     root = ET.fromstring(xml_bytes)
     variables = _variables(spec)
-    root.set("guid", "{%s}" % uuid.uuid5(_GUID_NAMESPACE, f"{spec.model_identifier}:{source_hash(spec)}"))
-    root.attrib.pop("generationDateAndTime", None)
-    root.set("version", _project_version())
+    root.set("guid", instantiation_token(spec))
+    _stamp(root, tool_note)
 
     model_vars = root.find("ModelVariables")
     scalars = model_vars.findall("ScalarVariable")
@@ -236,14 +277,12 @@ def complete_model_description(xml_bytes: bytes, spec: FmuSpec) -> bytes:
 _FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
 
 
-def complete_model_description3(xml_bytes: bytes, spec: FmuSpec) -> bytes:
+def complete_model_description3(xml_bytes: bytes, spec: FmuSpec, tool_note: str = "") -> bytes:
     """The FMI 3.0 modelDescription with units, ranges, dependencies, InitialUnknowns, a stable token."""
     root = ET.fromstring(xml_bytes)
     variables = _variables(spec)
-    root.set("instantiationToken",
-             "{%s}" % uuid.uuid5(_GUID_NAMESPACE, f"{spec.model_identifier}:3:{source_hash(spec, '3.0')}"))
-    root.attrib.pop("generationDateAndTime", None)
-    root.set("version", _project_version())
+    root.set("instantiationToken", instantiation_token(spec, "3.0"))
+    _stamp(root, tool_note)
     root.find("CoSimulation").set("canHandleVariableCommunicationStepSize", "true")
     model_vars = root.find("ModelVariables")
     by_name = {v.name: v for v in variables}
@@ -296,12 +335,13 @@ def _project_version() -> str:
         return "0+unknown"
 
 
-def build_all(out_dir: Path, names: Iterable[str] = tuple(FMUS), fmi_version: str = "2.0") -> dict[str, Path]:
+def build_all(out_dir: Path, names: Iterable[str] = tuple(FMUS), fmi_version: str = "2.0",
+              loader: bool = True) -> dict[str, Path]:
     """Build the named FMUs (default: all three) into ``out_dir``; return {name: path}."""
     unknown = [n for n in names if n not in FMUS]
     if unknown:
         raise ValueError(f"unknown FMU {', '.join(unknown)}; choose from {', '.join(FMUS)}")
-    return {name: build_fmu(name, Path(out_dir), fmi_version) for name in names}
+    return {name: build_fmu(name, Path(out_dir), fmi_version, loader) for name in names}
 
 
 # --- cache -----------------------------------------------------------------------------
@@ -317,7 +357,10 @@ def cache_root() -> Path:
 def cached_fmu(name: str, fmi_version: str = "2.0") -> Path:
     """Path of the named FMU built from the current source, building it on first use."""
     spec = FMUS[name]
-    folder = cache_root() / source_hash(spec, fmi_version)[:16]
+    # The kind of FMU is part of the key: installing a compiler later gives the loader FMU.
+    kind = f"loader-{c_loader.sources_hash()[:8]}" \
+        if c_loader.supported_platform() and c_loader.find_compiler() else "plain"
+    folder = cache_root() / f"{source_hash(spec, fmi_version)[:16]}-{kind}"
     path = folder / f"{spec.model_identifier}.fmu"
     if path.is_file():
         return path

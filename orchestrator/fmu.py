@@ -13,6 +13,7 @@
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
 import hashlib
 import itertools
@@ -96,13 +97,32 @@ def release_callbacks(environment: int) -> None:
     _PENDING_ERRORS.discard(environment)
 
 
+#: What each kind of FMU binary means for the hosts that can load it (``info`` and ``validate`` say it).
+BINARY_KINDS = {
+    "loader": "pythonfmu behind the asmc-cosim C loader: loads in any FMI host (C, C++ or Python)",
+    "plain-pythonfmu": "plain pythonfmu: loads only in a Python host (fmpy, ecospy, libcosimpy, this master)",
+    "other": "not a pythonfmu FMU",
+}
+#: pythonfmu's own binary, shipped beside the loader (fmus/loader).
+PYTHONFMU_BINARY = "libpythonfmu-export.so"
+
+
+def binary_kind(names: list[str], model_identifier: str, generation_tool: str) -> str:
+    """Which key of :data:`BINARY_KINDS` an archive with these entries is."""
+    for folder in {n.rsplit("/", 1)[0] for n in names if n.startswith("binaries/") and n.count("/") == 2}:
+        if f"{folder}/{PYTHONFMU_BINARY}" in names and f"{folder}/{model_identifier}.so" in names:
+            return "loader"
+    return "plain-pythonfmu" if generation_tool.startswith("PythonFMU") else "other"
+
+
 @dataclass
 class FmuArchive:
-    """A checked FMU archive: its path, modelDescription and SHA-256."""
+    """A checked FMU archive: its path, modelDescription, SHA-256 and kind of binary (:data:`BINARY_KINDS`)."""
 
     path: Path
     model_description: object
     sha256: str
+    kind: str = "other"
 
     @property
     def model_identifier(self) -> str:
@@ -199,7 +219,30 @@ def open_fmu(path: Path | str) -> FmuArchive:
         # pythonfmu's binary dereferences NULL without it (docs/fmi.md): refuse before instantiating.
         raise FmuLoadError(f"{path}: a pythonfmu FMU needs its resources folder, which is missing")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return FmuArchive(path, md, digest)
+    kind = binary_kind(names, md.coSimulation.modelIdentifier, md.generationTool or "")
+    return FmuArchive(path, md, digest, kind)
+
+
+_EXIT_GUARDED: set[str] = set()  # binaries whose exit-time double release is already defused
+
+
+def guard_pythonfmu_exit(library: ctypes.CDLL) -> None:
+    """Defuse pythonfmu's exit-time heap corruption in this process, for a plain pythonfmu binary.
+
+    pythonfmu 0.7.0 (and pythonfmu3 0.3.4) keep their interpreter state in a namespace-scope
+    ``std::shared_ptr``: at exit the C++ runtime destroys it, then the library's destructor assigns
+    to the destroyed pointer and releases the freed block again (``corrupted double-linked list``
+    at random).  Our loader FMUs prevent this themselves (``fmus/loader/loader.c``); for plain
+    pythonfmu binaries, ours built without a compiler or anyone else's, the master empties the
+    pointer through the exported ``finalizePythonInterpreter`` at interpreter exit, before the C++
+    exit handlers run.  In a Python process this never finalises Python, and instances still
+    alive keep their own reference.  Binaries that do not export the function are left alone.
+    """
+    if library._name in _EXIT_GUARDED or not hasattr(library, "finalizePythonInterpreter"):
+        return
+    _EXIT_GUARDED.add(library._name)
+    pinned = ctypes.CDLL(library._name)  # a reference of our own: mapped until exit whatever fmpy frees
+    atexit.register(pinned.finalizePythonInterpreter)
 
 
 @dataclass
@@ -307,6 +350,7 @@ class Slave:
             detail = "; ".join(m.text for m in self.messages if m.status >= ERROR)
             raise FmuError(self.name, "fmi2Instantiate", ERROR, None, detail or "the FMU returned NULL") from None
         self._instantiated = True
+        guard_pythonfmu_exit(self.fmu.dll)
         self.raw = RawCalls3(self.fmu) if self.fmi3 else RawCalls(self.fmu)
 
     def free(self, terminate: bool) -> None:

@@ -24,6 +24,20 @@ def fmu_paths(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def fmi3_fmu_paths(tmp_path_factory):
+    """The three FMUs built for FMI 3.0 (pythonfmu3) from the working tree for this test session."""
+    from fmus.build import build_all
+    return build_all(tmp_path_factory.mktemp("fmi3"), fmi_version="3.0")
+
+
+@pytest.fixture(scope="session")
+def plain_fmu_paths(tmp_path_factory):
+    """The three FMUs as plain pythonfmu builds (no C loader): what pythonfmu alone exports."""
+    from fmus.build import build_all
+    return build_all(tmp_path_factory.mktemp("plain_fmus"), loader=False)
+
+
+@pytest.fixture(scope="session")
 def c_fmus(tmp_path_factory):
     """The C test FMUs (tests/c_fmus/test_fmu.c), compiled with gcc for this session."""
     from c_fmus.build import MODELS, build_c_fmu

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmus.build import FMUS, build_all
+from fmus.build import FMUS
 from orchestrator.cli import EXIT_OK, main
 from orchestrator.execution import run
 from orchestrator.observers import read_csv
@@ -18,8 +18,8 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 
 
 @pytest.fixture(scope="module")
-def fmi3_paths(tmp_path_factory):
-    return build_all(tmp_path_factory.mktemp("fmi3"), fmi_version="3.0")
+def fmi3_paths(fmi3_fmu_paths):
+    return fmi3_fmu_paths
 
 
 def test_the_fmi3_fmus_pass_fmpy_validate_and_declare_units_ranges_and_dependencies(fmi3_paths, capsys):

@@ -140,27 +140,71 @@ def test_setting_an_unknown_or_mistyped_reference_is_refused_not_fatal(controlle
 
 
 # --- case 7: instantiation ---------------------------------------------------------------------------
-def test_missing_resources_crash_the_pythonfmu_binary_so_the_master_must_check(fmu_paths, tmp_path):
-    """Documented limitation (docs/fmi.md): with no resources folder, pythonfmu's C++ findClass
-    returns NULL without a Python error and the binary dereferences it (SIGSEGV) before any of
-    the FMU's Python runs.  Run in a child process; our master checks the folder first."""
+def instantiate_logged(fmu_path, unzip_dir, guid):
+    """fmi2Instantiate through fmpy; return (the instance or None, the messages logged)."""
+    from fmpy import read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from orchestrator.fmu import logging_callbacks, release_callbacks
+    messages = []
+    callbacks, environment = logging_callbacks(lambda status, category, text: messages.append((status, text)))
+    md = read_model_description(str(fmu_path))
+    fmu = FMU2Slave(guid=guid or md.guid, unzipDirectory=str(unzip_dir),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="refused")
+    try:
+        fmu.instantiate(loggingOn=True, callbacks=callbacks)
+    except Exception:
+        return None, messages
+    finally:
+        release_callbacks(environment)
+    fmu.freeInstance()
+    return fmu, messages
+
+
+def test_missing_resources_are_refused_by_the_loader_with_a_message(fmu_paths, tmp_path):
+    """The loader checks the resources folder before pythonfmu's binary sees it (below: that binary
+    crashes without one)."""
+    from fmpy import extract
+    folder = extract(str(fmu_paths["RobotPlant"]), unzipdir=str(tmp_path / "unzipped"))
+    shutil.rmtree(tmp_path / "unzipped" / "resources")
+    instance, messages = instantiate_logged(fmu_paths["RobotPlant"], folder, None)
+    assert instance is None
+    assert messages == [(ERROR, f"the FMU's resources are not at {folder}/resources (from the resources location "
+                                f"file://{folder}/resources): pass the extracted FMU's resources folder")]
+
+
+def test_a_wrong_guid_is_refused_by_the_loader_naming_both(fmu_paths, tmp_path):
+    from fmpy import extract, read_model_description
+    folder = extract(str(fmu_paths["RobotPlant"]), unzipdir=str(tmp_path / "unzipped"))
+    wrong = "{00000000-0000-0000-0000-000000000000}"
+    instance, messages = instantiate_logged(fmu_paths["RobotPlant"], folder, wrong)
+    assert instance is None
+    guid = read_model_description(str(fmu_paths["RobotPlant"])).guid
+    assert messages == [(ERROR, f"the GUID passed to instantiate ({wrong}) is not this FMU's ({guid}): the host "
+                                f"read the modelDescription.xml of another build of RobotPlant")]
+
+
+def test_plain_pythonfmu_crashes_without_resources_so_the_master_checks_too(plain_fmu_paths, tmp_path):
+    """Documented limitation of a plain pythonfmu FMU (docs/fmi.md): with no resources folder,
+    pythonfmu's C++ findClass returns NULL without a Python error and the binary dereferences it
+    (SIGSEGV) before any of the FMU's Python runs.  Run in a child process; our master checks the
+    folder first, for anyone's pythonfmu FMU."""
     import signal
     import subprocess
     import sys
     from fmpy import extract
-    folder = extract(str(fmu_paths["RobotPlant"]), unzipdir=str(tmp_path / "unzipped"))
+    folder = extract(str(plain_fmu_paths["RobotPlant"]), unzipdir=str(tmp_path / "unzipped"))
     shutil.rmtree(tmp_path / "unzipped" / "resources")
     code = ("import sys; sys.path.insert(0, sys.argv[3]); from fmi_helpers import LoggedSlave; "
             "LoggedSlave(sys.argv[1], unzip_dir=sys.argv[2])")
-    proc = subprocess.run([sys.executable, "-c", code, str(fmu_paths["RobotPlant"]), folder,
+    proc = subprocess.run([sys.executable, "-c", code, str(plain_fmu_paths["RobotPlant"]), folder,
                            str(__import__("pathlib").Path(__file__).parent)], capture_output=True, text=True)
     assert proc.returncode == -signal.SIGSEGV, (proc.returncode, proc.stderr[-500:])
 
 
-def test_wrong_guid_is_not_detectable_inside_a_pythonfmu_fmu(fmu_paths, open_slaves):
-    """Documented limitation (docs/fmi.md): pythonfmu's binary never passes the GUID to Python.
-    Our master checks it against the modelDescription instead."""
-    slave = LoggedSlave(fmu_paths["RobotPlant"], guid="{00000000-0000-0000-0000-000000000000}")
+def test_a_wrong_guid_is_not_detectable_inside_a_plain_pythonfmu_fmu(plain_fmu_paths, open_slaves):
+    """Documented limitation of a plain pythonfmu FMU (docs/fmi.md): its binary never passes the
+    GUID to Python.  Our loader checks it, and our master checks it against the modelDescription."""
+    slave = LoggedSlave(plain_fmu_paths["RobotPlant"], guid="{00000000-0000-0000-0000-000000000000}")
     open_slaves.append(slave)
     slave.initialize()
     assert slave.status("doStep", 0.0, 1e-3) == OK

@@ -1,0 +1,143 @@
+"""Process exit with our FMUs loaded: never an abort, in any host (docs/fmi.md, "At process exit").
+
+pythonfmu's binary releases its interpreter-state shared_ptr twice at exit (a C++ static
+destructor, then its __attribute__((destructor))), corrupting the heap at random.  The C loader
+empties the pointer from an exit handler that runs first; the master does the same for plain
+pythonfmu binaries.  Each check starts many fresh processes, because the corruption shows only
+at exit and only sometimes; the controls show that the same checks catch the fault."""
+import shutil
+import signal
+import subprocess
+import sys
+import sysconfig
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+import numpy as np
+from c_host import build_c_host, host_environment, hosted, run_host
+
+from fmus.build import FMUS
+
+ROOT = Path(__file__).resolve().parent.parent
+PROCESSES = 50
+SITE = str(Path(np.__file__).resolve().parent.parent)
+LIBPYTHON = str(Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("INSTSONAME"))
+
+#: One FMU through fmpy's high-level entry point: instantiate, 20 steps, terminate, free, exit.
+FMPY_RUN = ("import sys; from fmpy import simulate_fmu; "
+            "simulate_fmu(sys.argv[1], stop_time=0.02, step_size=1e-3, output_interval=1e-3)")
+
+
+def run_many(commands: list[list[str]], **kwargs) -> list[subprocess.CompletedProcess]:
+    """Run the commands two at a time (the machine has two cores)."""
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return list(pool.map(lambda c: subprocess.run(c, capture_output=True, text=True, timeout=300, **kwargs),
+                             commands))
+
+
+def failures(results: list[subprocess.CompletedProcess]) -> list[str]:
+    return [f"exit {r.returncode}: {(r.stderr or r.stdout)[-300:]}" for r in results if r.returncode != 0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmi_version", ["2.0", "3.0"])
+def test_fifty_python_processes_per_fmu_run_free_and_exit_without_an_abort(fmi_version, fmu_paths, fmi3_fmu_paths):
+    paths = fmu_paths if fmi_version == "2.0" else fmi3_fmu_paths
+    commands = [[sys.executable, "-c", FMPY_RUN, str(paths[name])] for name in FMUS for _ in range(PROCESSES)]
+    results = run_many(commands)
+    assert len(results) == 3 * PROCESSES and failures(results) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_fifty_cli_runs_exit_without_an_abort(command, tmp_path):
+    """The supervised child used to report "crashed (SIGABRT) in termination" after every step was done."""
+    scenario = str(ROOT / "scenarios" / "paper-constant.toml")
+    cli = [sys.executable, "-m", "orchestrator.cli", command, scenario, "--stop", "0.02", "--no-plots", "--quiet"]
+    results = run_many([cli + ["--out", str(tmp_path / str(k))] for k in range(PROCESSES)])
+    assert failures(results) == []
+    assert all("crashed" not in (r.stdout + r.stderr) for r in results)
+
+
+@pytest.fixture(scope="module")
+def c_host(tmp_path_factory):
+    return build_c_host(tmp_path_factory.mktemp("c_host"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmi_version", ["2.0", "3.0"])
+def test_fifty_c_host_processes_per_fmu_exit_without_an_abort(fmi_version, c_host, fmu_paths, fmi3_fmu_paths,
+                                                               tmp_path):
+    paths = fmu_paths if fmi_version == "2.0" else fmi3_fmu_paths
+    fmus = [hosted(paths[name], tmp_path / name) for name in FMUS]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        results = list(pool.map(lambda f: run_host(c_host, [f], 20, 1e-3), [f for f in fmus for _ in range(PROCESSES)]))
+    assert failures(results) == []
+
+
+def test_control_the_plain_pythonfmu_controller_aborts_a_c_host_at_exit(c_host, plain_fmu_paths, fmu_paths,
+                                                                         tmp_path):
+    """The fault itself, where it is certain: a C host that embeds Python (libpython loaded with
+    global symbols) runs pythonfmu's own binary and aborts after a normal terminate and free.
+    The loader FMU in the same host exits 0."""
+    plain = hosted(plain_fmu_paths["AsmcController"], tmp_path / "plain")
+    ours = hosted(fmu_paths["AsmcController"], tmp_path / "ours")
+    env = host_environment(PYTHONPATH=SITE)  # pythonfmu's binary alone cannot find numpy otherwise
+    aborted = [run_host(c_host, [plain], 20, 1e-3, "--libpython", LIBPYTHON, env=env) for _ in range(3)]
+    assert all(r.returncode == -signal.SIGABRT for r in aborted), [(r.returncode, r.stderr[-200:]) for r in aborted]
+    clean = [run_host(c_host, [ours], 20, 1e-3, "--libpython", LIBPYTHON, env=env) for _ in range(3)]
+    assert failures(clean) == []
+
+
+VALGRIND_ERRORS = ("Invalid read", "Invalid write", "Invalid free", "Mismatched free", "definitely lost in")
+
+
+def valgrind_errors_in(log: str, marker: str) -> list[str]:
+    """valgrind's error blocks whose stack or allocation mentions ``marker``."""
+    blocks, current = [], []
+    for line in log.splitlines():
+        text = line.split("== ", 1)[-1]
+        if not text.strip():
+            if current:
+                blocks.append("\n".join(current))
+            current = []
+        else:
+            current.append(text)
+    return [b for b in blocks if b.startswith(VALGRIND_ERRORS) and marker in b]
+
+
+@pytest.mark.slow
+def test_valgrind_finds_no_invalid_access_in_our_binaries_over_the_whole_c_host_lifecycle(
+        c_host, fmu_paths, plain_fmu_paths, tmp_path):
+    """Two of our FMUs in one C host (two instances each, reset, a new instance after the last
+    free, exit) under valgrind: no invalid read, write or free and no definite leak in the loader
+    or pythonfmu's binary.  The control: pythonfmu's own binary shows the invalid read at exit."""
+    if shutil.which("valgrind") is None:
+        pytest.fail("valgrind is missing (.ci/run installs it)")
+    fmus = [hosted(fmu_paths[name], tmp_path / name) for name in ("AsmcController", "RobotPlant")]
+    ours = run_host(c_host, fmus, 10, 1e-3, prefix=["valgrind", "--leak-check=full",
+                                                      f"--log-file={tmp_path / 'ours.log'}"])
+    assert ours.returncode == 0, ours.stderr[-2000:]
+    log = (tmp_path / "ours.log").read_text()
+    assert "ERROR SUMMARY" in log
+    assert valgrind_errors_in(log, "/binaries/") == []
+    plain = hosted(plain_fmu_paths["AsmcController"], tmp_path / "plain")
+    run_host(c_host, [plain], 10, 1e-3, "--libpython", LIBPYTHON, env=host_environment(PYTHONPATH=SITE),
+             prefix=["valgrind", f"--log-file={tmp_path / 'plain.log'}"])
+    found = valgrind_errors_in((tmp_path / "plain.log").read_text(), "/binaries/")
+    assert any("finalizePythonInterpreter" in b and "free'd" in b for b in found), found
+
+
+def test_the_loader_keeps_sys_path_from_growing_per_instance_in_a_python_host(fmu_paths, plain_fmu_paths):
+    """pythonfmu puts the resources folder on sys.path at every instantiate; the loader removes the repeats."""
+    code = ("import sys; from fmpy import read_model_description, extract; from fmpy.fmi2 import FMU2Slave\n"
+            "md = read_model_description(sys.argv[1]); d = extract(sys.argv[1]); n = len(sys.path)\n"
+            "for _ in range(20):\n"
+            "    s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier='RobotPlant', instanceName='a')\n"
+            "    s.instantiate(); s.fmi2FreeInstance(s.component)\n"
+            "print(len(sys.path) - n)")
+    growth = {kind: int(subprocess.run([sys.executable, "-c", code, str(paths["RobotPlant"])], capture_output=True,
+                                       text=True, check=True).stdout)
+              for kind, paths in (("loader", fmu_paths), ("plain", plain_fmu_paths))}
+    assert growth == {"loader": 1, "plain": 20}
