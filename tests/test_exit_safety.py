@@ -4,9 +4,9 @@ pythonfmu's binary releases its interpreter-state shared_ptr twice at exit (a C+
 destructor, then its __attribute__((destructor))), corrupting the heap at random.  The C loader
 empties the pointer from an exit handler that runs first; the master does the same for plain
 pythonfmu binaries.  Each check starts many fresh processes, because the corruption shows only
-at exit and only sometimes; the controls show that the same checks catch the fault."""
+at exit and only sometimes.  The deterministic evidence is valgrind's: the invalid read in
+pythonfmu's own binary (the control), none in ours."""
 import shutil
-import signal
 import subprocess
 import sys
 import sysconfig
@@ -76,18 +76,12 @@ def test_fifty_c_host_processes_per_fmu_exit_without_an_abort(fmi_version, c_hos
     assert failures(results) == []
 
 
-def test_control_the_plain_pythonfmu_controller_aborts_a_c_host_at_exit(c_host, plain_fmu_paths, fmu_paths,
-                                                                         tmp_path):
-    """The fault itself, where it is certain: a C host that embeds Python (libpython loaded with
-    global symbols) runs pythonfmu's own binary and aborts after a normal terminate and free.
-    The loader FMU in the same host exits 0."""
-    plain = hosted(plain_fmu_paths["AsmcController"], tmp_path / "plain")
+def test_a_host_that_embeds_python_without_starting_it_runs_and_exits_cleanly(c_host, fmu_paths, tmp_path):
+    """libpython already loaded with global symbols but not initialised (a tool with a Python plugin
+    layer): the loader starts it, and the process exits 0, every time."""
     ours = hosted(fmu_paths["AsmcController"], tmp_path / "ours")
-    env = host_environment(PYTHONPATH=SITE)  # pythonfmu's binary alone cannot find numpy otherwise
-    aborted = [run_host(c_host, [plain], 20, 1e-3, "--libpython", LIBPYTHON, env=env) for _ in range(3)]
-    assert all(r.returncode == -signal.SIGABRT for r in aborted), [(r.returncode, r.stderr[-200:]) for r in aborted]
-    clean = [run_host(c_host, [ours], 20, 1e-3, "--libpython", LIBPYTHON, env=env) for _ in range(3)]
-    assert failures(clean) == []
+    results = [run_host(c_host, [ours], 20, 1e-3, "--libpython", LIBPYTHON) for _ in range(5)]
+    assert failures(results) == []
 
 
 VALGRIND_ERRORS = ("Invalid read", "Invalid write", "Invalid free", "Mismatched free", "definitely lost in")

@@ -3,7 +3,9 @@ fmu-manipulation-toolbox's container FMU inside the C host.  No LD_PRELOAD anywh
 in front of pythonfmu's binary (fmus/loader/loader.c) finds and starts Python by itself."""
 import csv
 import glob
+import os
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -134,8 +136,12 @@ def debian_libpython_without_numpy() -> str:
 
 
 def test_a_python_without_numpy_is_refused_with_what_to_set(c_host, hosted_fmus):
+    """Whatever the PATH says: a venv's python first on it (as in CI) does not lend its numpy to
+    Debian's libpython, which is started as /usr/bin/python3.X."""
     libpython = debian_libpython_without_numpy()
-    message = refused(run_host(c_host, hosted_fmus[:1], 1, STEP, env=host_environment(ASMC_COSIM_LIBPYTHON=libpython)))
+    path = f"{Path(sys.executable).parent}:{os.environ.get('PATH', '/usr/bin:/bin')}"
+    env = host_environment(ASMC_COSIM_LIBPYTHON=libpython, PATH=path)
+    message = refused(run_host(c_host, hosted_fmus[:1], 1, STEP, env=env))
     assert f"numpy cannot be imported by the Python in {libpython} (ModuleNotFoundError: No module named " \
            f"'numpy'): install numpy for that Python, or set PYTHONPATH" in message
 

@@ -34,7 +34,7 @@ class Builder:
     """What the loader records about the Python that builds it (hints for non-Python hosts)."""
 
     libpython: str  # absolute path of its shared libpython, "" for a static build
-    site: str       # the folder holding its numpy
+    python: str     # its executable as started (a venv's python gives that venv's site-packages)
 
 
 def supported_platform() -> bool:
@@ -60,14 +60,13 @@ def sources_hash() -> str:
 
 
 def this_builder() -> Builder:
-    """The running Python's libpython (if it has a shared one) and numpy's site folder."""
-    import numpy
+    """The running Python's libpython (if it has a shared one) and its executable."""
     libpython = ""
     if sysconfig.get_config_var("Py_ENABLE_SHARED"):
         candidate = Path(sysconfig.get_config_var("LIBDIR") or "") / (sysconfig.get_config_var("INSTSONAME") or "")
         if candidate.is_file():
             libpython = str(candidate)
-    return Builder(libpython=libpython, site=str(Path(numpy.__file__).resolve().parent.parent))
+    return Builder(libpython=libpython, python=sys.executable)
 
 
 def _c_string(text: str) -> str:
@@ -107,7 +106,7 @@ def compile_loader(fmi_version: str, model_identifier: str, token: str, builder:
         f"#define LOADER_TOKEN {_c_string(token)}",
         f"#define LOADER_REAL_BINARY {_c_string(REAL_BINARY)}",
         f"#define LOADER_BUILDER_LIBPYTHON {_c_string(builder.libpython)}",
-        f"#define LOADER_BUILDER_SITE {_c_string(builder.site)}",
+        f"#define LOADER_BUILDER_PYTHON {_c_string(builder.python)}",
         ""])
     with tempfile.TemporaryDirectory(prefix="asmc_loader_") as tmp:
         folder = Path(tmp)

@@ -8,7 +8,10 @@
    - on the first instantiate, finds Python: in a process that already has one (fmpy, ecospy, our
      master) it adds nothing; otherwise it loads a libpython with global symbol visibility (the one
      named by $ASMC_COSIM_LIBPYTHON, else the one of the Python that built the FMU, else the newest
-     libpython3.X the dynamic loader finds) and initialises it without signal handlers;
+     libpython3.X the dynamic loader finds) and initialises it without signal handlers, as the
+     Python executable that belongs to that library (so its prefix and site-packages are that
+     Python's, whatever the host's PATH: the building Python, venv included, or e.g. /usr/bin/python3.11
+     for /usr/lib/x86_64-linux-gnu/libpython3.11.so.1.0);
    - then loads pythonfmu's binary from beside itself and forwards every call to it unchanged;
    - refuses to instantiate, with one message through the host's logger, when no libpython,
      numpy, or the FMU's resources can be found, or when the GUID (instantiation token) passed is
@@ -26,7 +29,7 @@
    initialisation, and hosts may instantiate again after freeing every instance.
 
    loader_config.h (generated per FMU) defines LOADER_FMI_VERSION, LOADER_MODEL, LOADER_TOKEN,
-   LOADER_REAL_BINARY, LOADER_BUILDER_LIBPYTHON and LOADER_BUILDER_SITE. */
+   LOADER_REAL_BINARY, LOADER_BUILDER_LIBPYTHON and LOADER_BUILDER_PYTHON. */
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <limits.h>
@@ -36,6 +39,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <unistd.h>
+#include <wchar.h>
 
 #include "loader_config.h"
 
@@ -60,6 +64,7 @@ typedef int GilState; /* PyGILState_STATE, an enum */
 #define PY_FILE_INPUT 257 /* Py_file_input */
 
 static struct {
+    void (*SetProgramName)(const wchar_t *); /* deprecated since 3.11, still in 3.14; optional */
     int (*IsInitialized)(void);
     void (*InitializeEx)(int);
     void *(*EvalSaveThread)(void);
@@ -190,14 +195,6 @@ static void run_python(const char *code, const char *const names[], const char *
     py.GILStateRelease(gil);
 }
 
-/* In a Python the loader initialised itself, the building environment's site-packages (where its
-   numpy is) is appended to sys.path, but only when that Python is the one that built the FMU. */
-static const char ADD_BUILDER_SITE[] =
-    "import os, sys\n"
-    "if site and os.path.isdir(site) and site not in sys.path:\n"
-    "    sys.path.append(site)\n"
-    "result = ''\n";
-
 static const char IMPORT_NUMPY[] =
     "try:\n"
     "    import numpy\n"
@@ -222,6 +219,29 @@ static int same_file(const char *a, const char *b)
     return a[0] && b[0] && realpath(a, real_a) && realpath(b, real_b) && strcmp(real_a, real_b) == 0;
 }
 
+/* The Python executable that belongs to a libpython: the building one (venv included) for the
+   building Python's library, else python3.X in ../bin or ../../bin of the library's folder
+   (pyenv and python.org builds; Debian's multiarch folder).  0 when none exists: Python then
+   searches PATH, as any embedded Python does. */
+static int python_of(const char *library, wchar_t *program, size_t size)
+{
+    char candidate[PATH_SIZE], folder[PATH_SIZE];
+    const char *name = strrchr(library, '/');
+    int minor = -1;
+    if (same_file(library, LOADER_BUILDER_LIBPYTHON) && access(LOADER_BUILDER_PYTHON, X_OK) == 0) {
+        snprintf(candidate, sizeof candidate, "%s", LOADER_BUILDER_PYTHON);
+    } else {
+        if (!name || sscanf(name, "/libpython3.%d", &minor) != 1) return 0;
+        snprintf(folder, sizeof folder, "%.*s", (int)(name - library), library);
+        snprintf(candidate, sizeof candidate, "%s/../bin/python3.%d", folder, minor);
+        if (access(candidate, X_OK) != 0)
+            snprintf(candidate, sizeof candidate, "%s/../../bin/python3.%d", folder, minor);
+        if (access(candidate, X_OK) != 0) return 0;
+    }
+    return mbstowcs(program, candidate, size) != (size_t)-1;
+}
+
+
 static void call_finalize_python_interpreter(void)
 {
     if (finalize_python_interpreter) finalize_python_interpreter();
@@ -244,13 +264,11 @@ static void prepare(void)
     }
     note_libpython_path();
     if (!py.IsInitialized()) {
+        static wchar_t program[PATH_SIZE];
+        py.SetProgramName = (void (*)(const wchar_t *))dlsym(RTLD_DEFAULT, "Py_SetProgramName");
+        if (py.SetProgramName && python_of(libpython_path, program, PATH_SIZE)) py.SetProgramName(program);
         py.InitializeEx(0); /* 0: the host keeps its own signal handlers */
-        const char *names[] = {"site"};
-        const char *values[] = {LOADER_BUILDER_SITE};
-        char result[MESSAGE_SIZE];
         py.EvalSaveThread(); /* release the GIL: pythonfmu takes it for every call */
-        if (same_file(libpython_path, LOADER_BUILDER_LIBPYTHON))
-            run_python(ADD_BUILDER_SITE, names, values, 1, result, sizeof result);
     }
 
     if (!self) {
@@ -294,12 +312,13 @@ static void resources_folder(const char *location, char *out, size_t size)
 {
     const char *p = location;
     size_t n = 0;
+    int uri = strncmp(p, "file:", 5) == 0;
     if (strncmp(p, "file://localhost/", 17) == 0) p += 16;
     else if (strncmp(p, "file://", 7) == 0) p += 7;
-    else if (strncmp(p, "file:", 5) == 0) p += 5;
+    else if (uri) p += 5;
     for (; *p && n + 1 < size; ++p) {
         unsigned int byte;
-        if (p[0] == '%' && p[1] && p[2] && sscanf(p + 1, "%2x", &byte) == 1) {
+        if (uri && p[0] == '%' && p[1] && p[2] && sscanf(p + 1, "%2x", &byte) == 1) {
             out[n++] = (char)byte;
             p += 2;
         } else {
