@@ -246,13 +246,16 @@ def test_ctrl_c_keeps_partial_results_and_metadata_and_frees_everything(c_fmus, 
     import subprocess
     import sys
     import time
-    text = lag_scenario(c_fmus, stop=2000.0, step=0.001)  # two million steps: still running after 1.5 s
+    text = lag_scenario(c_fmus, stop=2000.0, step=0.001)  # two million steps: still running when signalled
     out_dir, scratch = tmp_path / "out", tmp_path / "scratch"
     scratch.mkdir()
     env = {**os.environ, "TMPDIR": str(scratch)}
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(write_scenario(text)), "--out",
                              str(out_dir), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    time.sleep(1.5)
+    part = out_dir / "results.csv.part"
+    deadline = time.monotonic() + 120
+    while not (part.is_file() and part.stat().st_size > 0) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)  # signal only once the run is stepping, however slow the start on a loaded machine
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == EXIT_SIMULATION_FAILED, err
@@ -321,8 +324,9 @@ def test_sigkill_leaves_a_readable_partial_file_ending_in_a_complete_step(c_fmus
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(write_scenario(text)), "--out",
                              str(out_dir), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     partial = out_dir / "results.csv.part"
-    deadline = time.time() + 30
-    while time.time() < deadline and not (partial.exists() and partial.stat().st_size > 200_000):
+    deadline = time.monotonic() + 120  # generous: a loaded machine starts slowly
+    while not (partial.exists() and partial.stat().st_size > 200_000):
+        assert time.monotonic() < deadline and proc.poll() is None
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
