@@ -20,6 +20,8 @@ rejects (it does not iterate).
 from __future__ import annotations
 
 from collections import defaultdict
+from dataclasses import dataclass
+from typing import Callable, Optional
 
 from .scenario import Connection, Scenario, ScenarioError
 
@@ -84,3 +86,145 @@ def batches(order: list[Connection]) -> list[tuple[str, str, list[Connection]]]:
         done.update(group)
         pending = [c for c in pending if c not in done]
     return groups
+
+
+# --- the exchange plan -----------------------------------------------------------------------------
+#: Types the exchange moves; an Enumeration travels as an Integer.
+KINDS = ("Real", "Integer", "Boolean")
+
+
+@dataclass(frozen=True)
+class Transfer:
+    """One get or set of ``variables`` of ``component``, whose values occupy ``buffer[kind][slot:slot + n]``."""
+
+    op: str                           # "get" or "set"
+    component: str
+    kind: str                         # one of KINDS
+    variables: tuple[str, ...]
+    slot: int
+    connections: tuple[str, ...] = ()  # for a set: the connections it completes ("a.y -> b.u")
+
+
+@dataclass(frozen=True)
+class ExchangePlan:
+    """What the executor does at every communication point, and where each value lives.
+
+    ``first`` is the exchange at t0 (dependency order whatever the algorithm: a
+    consistent start); ``later`` the exchange at every later point (Jacobi: every
+    get, then every set); ``record_after`` the gets of recorded values that the
+    exchange does not read, done after it.  ``layout[kind]`` names the
+    (component, variable) of each buffer slot; ``record`` gives each recorded
+    column's (kind, slot).  ``steps`` is the order in which components step.
+    """
+
+    first: tuple[Transfer, ...]
+    later: tuple[Transfer, ...]
+    record_after: tuple[Transfer, ...]
+    layout: dict[str, tuple[tuple[str, str], ...]]
+    record: tuple[tuple[str, int], ...]
+    steps: tuple[str, ...]
+
+
+def component_order(scenario: Scenario) -> Optional[list[str]]:
+    """Components ordered so that each feedthrough component is read after all that feed it; None on a cycle."""
+    feeders = {name: set() for name in scenario.components}
+    for c in scenario.connections:
+        feeders[c.dst].add(c.src)
+    needs = {}
+    for name, comp in scenario.components.items():
+        has_feedthrough = any(feedthrough_inputs(comp.archive.model_description).values())
+        needs[name] = feeders[name] if has_feedthrough else set()
+    order, done = [], set()
+    while len(order) < len(needs):
+        ready = [n for n in scenario.components if n not in done and needs[n] <= done]
+        if not ready:
+            return None
+        order.extend(ready)
+        done.update(ready)
+    return order
+
+
+class _Layout:
+    """Buffer slots per kind, handed out in order."""
+
+    def __init__(self) -> None:
+        self.slots: dict[str, list[tuple[str, str]]] = {kind: [] for kind in KINDS}
+
+    def take(self, kind: str, component: str, variables) -> int:
+        start = len(self.slots[kind])
+        self.slots[kind].extend((component, v) for v in variables)
+        return start
+
+
+def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> ExchangePlan:
+    """The scenario's exchange plan; ``kind_of(component, variable)`` gives the variable's type.
+
+    When the components can be ordered (no cycle through feedthrough
+    components), each component's exchanged and recorded Real outputs are read
+    by one get per kind, in component order, and every set reads its slice of
+    that segment.  Otherwise each (source, target) batch of
+    :func:`exchange_order` is one get and one set, and everything recorded is
+    read after the exchange.
+    """
+    def kind(component: str, variable: str) -> str:
+        k = kind_of(component, variable)
+        return "Integer" if k == "Enumeration" else k
+
+    layout = _Layout()
+    order = component_order(scenario)
+    gets_sets: list[tuple[Transfer, list[Transfer]]] = []  # each get with the sets that read its values
+    in_exchange: dict[tuple[str, str], tuple[str, int]] = {}
+    if order is not None:
+        outputs = {name: {v.name for v in c.archive.variables.values() if v.causality == "output"}
+                   for name, c in scenario.components.items()}
+        for name in order:
+            targets: dict[str, list[Connection]] = {}
+            for c in scenario.connections:
+                if c.src == name:
+                    targets.setdefault(c.dst, []).append(c)
+            for k in KINDS:
+                segment: list[str] = []
+                sets = []
+                for dst, conns in targets.items():
+                    typed = [c for c in conns if kind(name, c.src_var) == k]
+                    if typed:
+                        sets.append((dst, len(segment), typed))
+                        segment.extend(c.src_var for c in typed)
+                if k == "Real":  # recorded Real outputs ride along in the same get
+                    segment.extend(v for comp, v in scenario.record if comp == name and v in outputs[name]
+                                   and kind(name, v) == "Real" and v not in segment)
+                if not segment:
+                    continue
+                start = layout.take(k, name, segment)
+                for offset, v in enumerate(segment):
+                    in_exchange.setdefault((name, v), (k, start + offset))
+                get = Transfer("get", name, k, tuple(segment), start)
+                gets_sets.append((get, [Transfer("set", dst, k, tuple(c.dst_var for c in typed), start + offset,
+                                                 tuple(str(c) for c in typed)) for dst, offset, typed in sets]))
+    else:
+        for src, dst, group in batches(exchange_order(scenario)):
+            for k in KINDS:
+                typed = [c for c in group if kind(src, c.src_var) == k]
+                if typed:
+                    start = layout.take(k, src, [c.src_var for c in typed])
+                    gets_sets.append((Transfer("get", src, k, tuple(c.src_var for c in typed), start),
+                                      [Transfer("set", dst, k, tuple(c.dst_var for c in typed), start,
+                                                tuple(str(c) for c in typed))]))
+    first = tuple(t for get, sets in gets_sets for t in (get, *sets))
+    if scenario.experiment.algorithm == "jacobi":
+        later = tuple(get for get, _ in gets_sets) + tuple(s for _, sets in gets_sets for s in sets)
+    else:
+        later = first
+    # Everything recorded that the exchange does not read: one get per (component, kind), after it.
+    pending: dict[tuple[str, str], list[str]] = {}
+    for comp, v in scenario.record:
+        if (comp, v) not in in_exchange or order is None:
+            pending.setdefault((comp, kind(comp, v)), []).append(v)
+    record_after = []
+    for (comp, k), variables in pending.items():
+        start = layout.take(k, comp, variables)
+        record_after.append(Transfer("get", comp, k, tuple(variables), start))
+        for offset, v in enumerate(variables):
+            in_exchange[(comp, v)] = (k, start + offset)
+    return ExchangePlan(first, later, tuple(record_after), {k: tuple(s) for k, s in layout.slots.items()},
+                        tuple(in_exchange[key] for key in scenario.record), tuple(scenario.components))

@@ -145,9 +145,9 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
 
 def _write_meta(path: Path, meta: dict) -> None:
     from ..api import write_json
-    from ..execution import _versions
+    from ..provenance import versions
     tmp = path.with_suffix(".json.part")
-    write_json(tmp, {**meta, "versions": _versions()})
+    write_json(tmp, {**meta, "versions": versions()})
     os.replace(tmp, path)
 
 

@@ -1,0 +1,137 @@
+"""One executor for any exchange plan (:func:`orchestrator.algorithms.exchange_plan`).
+
+Every transfer of the plan becomes a prebuilt call of the instance's raw ctypes function on
+a preallocated buffer: values read by a get land in their slots, every set reads its slice,
+the recorded row is gathered from the slots.  Nothing is allocated per step.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import numpy as np
+
+from . import fmu as fmu_layer
+from .algorithms import ExchangePlan, Transfer
+from .fmu import FmuError, Slave
+from .supervisor import DO_STEP, GET, SET, activity
+
+#: numpy type of each kind's buffer (FMI 2.0 Integer and Boolean are C ints; RawCalls3 adapts FMI 3.0).
+_DTYPE = {"Real": np.float64, "Integer": np.int32, "Boolean": np.int32}
+_RAW = {("get", "Real"): "get_real", ("set", "Real"): "set_real", ("get", "Integer"): "get_integer",
+        ("set", "Integer"): "set_integer", ("get", "Boolean"): "get_boolean", ("set", "Boolean"): "set_boolean"}
+
+
+class NonFinite(RuntimeError):
+    """A value read from an FMU is NaN or infinite: the run stops at this step."""
+
+
+class Executor:
+    """Runs an exchange plan on the instances: :meth:`exchange`, :meth:`record` and :meth:`step` per point.
+
+    ``block`` receives the recorded rows; ``where`` gets the activity code of the call in progress
+    (the supervisor's heartbeat).  Warnings returned by calls are collected in ``warnings``.
+    """
+
+    def __init__(self, plan: ExchangePlan, slaves: dict[str, Slave], block: np.ndarray, where: np.ndarray,
+                 columns: list[str]) -> None:
+        self.plan = plan
+        self.slaves = slaves
+        self.where = where
+        self.warnings: list[tuple[str, str]] = []
+        self._block = block
+        self._columns = columns
+        self.buffers = {kind: np.zeros(max(1, len(slots)), dtype=_DTYPE[kind]) for kind, slots in plan.layout.items()}
+        index = {name: i for i, name in enumerate(slaves)}
+        self._first = [self._call(t, index) for t in plan.first]
+        self._later = [self._call(t, index) for t in plan.later]
+        self._record_after = [self._call(t, index) for t in plan.record_after]
+        self._started = False
+        real = [(col + 1, slot) for col, (kind, slot) in enumerate(plan.record) if kind == "Real"]
+        self._real_cols = np.array([c for c, _ in real], dtype=np.intp)
+        self._real_slots = np.array([s for _, s in real], dtype=np.intp)
+        self._contiguous = [c for c, _ in real] == list(range(1, 1 + len(real)))
+        self._int_columns = [(kind, np.array([col + 1 for col, (k, _) in enumerate(plan.record) if k == kind],
+                                             dtype=np.intp),
+                              np.array([s for k, s in plan.record if k == kind], dtype=np.intp))
+                             for kind in ("Integer", "Boolean") if any(k == kind for k, _ in plan.record)]
+        # A recorded Real read after the exchange is not covered by the exchange's finiteness check.
+        self._check_row = any(t.kind == "Real" for t in plan.record_after)
+        self.steppers = [(slaves[n].raw.do_step, ctypes.c_void_p(slaves[n].raw.component), n,
+                          activity(index[n], DO_STEP)) for n in plan.steps]
+        self._pending_errors = fmu_layer._PENDING_ERRORS
+
+    def _call(self, transfer: Transfer, index: dict[str, int]) -> tuple:
+        """(raw function, instance, value references, count, address, component, FMI call name, activity code)."""
+        slave = self.slaves[transfer.component]
+        raw = slave.raw
+        n = len(transfer.variables)
+        buffer = self.buffers[transfer.kind]
+        vrs = (ctypes.c_uint * n)(*[slave.vr[v] for v in transfer.variables])
+        code = activity(index[transfer.component], GET if transfer.op == "get" else SET)
+        return (getattr(raw, _RAW[(transfer.op, transfer.kind)]), ctypes.c_void_p(raw.component), vrs,
+                ctypes.c_size_t(n), ctypes.c_void_p(buffer.ctypes.data + buffer.itemsize * transfer.slot),
+                transfer.component, f"fmi2{transfer.op.capitalize()}{transfer.kind}", code)
+
+    def _status(self, status: int, name: str, call: str, t: float) -> None:
+        slave = self.slaves[name]
+        if status == fmu_layer.WARNING:
+            text = slave.messages[-1].text if slave.messages else ""
+            self.warnings.append((name, f"FMU {name!r}: {call} returned Warning at t = {t:.9g} s: {text}"))
+            return
+        logged = slave.take_logged_error() or (slave.messages[-1] if slave.messages else None)
+        raise FmuError(name, call, status, t, logged.text if logged else "")
+
+    def _run(self, calls: list, t: float) -> None:
+        where = self.where
+        for function, component, vrs, n, address, name, call, code in calls:
+            where[0] = code
+            status = function(component, vrs, n, address)
+            if status:
+                self._status(status, name, call, t)
+
+    def exchange(self, t: float) -> None:
+        """The plan's exchange at communication point ``t`` (the first one in dependency order)."""
+        self._run(self._later if self._started else self._first, t)
+        self._started = True
+        real = self.buffers["Real"]
+        if not math.isfinite(real.sum()):
+            bad = int(np.flatnonzero(~np.isfinite(real))[0])
+            comp, var = self.plan.layout["Real"][bad]
+            raise NonFinite(f"FMU {comp!r} output {var!r} is not finite ({float(real[bad])!r}) at t = {t:.9g} s; "
+                            "the run stops at this step")
+
+    def record(self, t: float, row: int) -> None:
+        """Recorded values at ``t`` into row ``row`` of the block."""
+        if self._record_after:
+            self._run(self._record_after, t)
+        line = self._block[row]
+        line[0] = t
+        real = self.buffers["Real"]
+        if self._contiguous:
+            np.take(real, self._real_slots, out=line[1:1 + len(self._real_slots)])
+        else:
+            line[self._real_cols] = real[self._real_slots]
+        for kind, cols, slots in self._int_columns:
+            line[cols] = self.buffers[kind][slots]
+        if self._check_row and not math.isfinite(line.sum()):
+            bad = int(np.flatnonzero(~np.isfinite(line))[0])
+            raise NonFinite(f"recorded value {self._columns[bad - 1]} is not finite ({float(line[bad])!r}) at "
+                            f"t = {t:.9g} s; the run stops at this step")
+        if self._pending_errors:
+            self._check_logged_errors(t)
+
+    def _check_logged_errors(self, t: float) -> None:
+        for name, slave in self.slaves.items():
+            if slave.error_logged is not None:
+                raise FmuError(name, "an FMI call", fmu_layer.ERROR, t,
+                               "the FMU logged an error: " + slave.take_logged_error().text)
+
+    def step(self, t: float, h: float) -> None:
+        """Every component steps over [t, t + h]."""
+        where = self.where
+        for do_step, component, name, code in self.steppers:
+            where[0] = code
+            status = do_step(component, t, h, 1)
+            if status:
+                self._status(status, name, "fmi2DoStep", t)
+

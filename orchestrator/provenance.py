@@ -1,0 +1,36 @@
+"""Run metadata and provenance: what a results folder records about the run that made it."""
+from __future__ import annotations
+
+import platform
+from typing import Optional
+
+from .scenario import Scenario
+
+
+def versions() -> dict[str, str]:
+    """Python, platform and the versions of the packages that determine a result."""
+    from importlib.metadata import PackageNotFoundError, version
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in ("asmc-cosim", "fmpy", "pythonfmu", "numpy"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def run_metadata(scenario: Scenario, variant: Optional[str], extra: Optional[dict] = None) -> dict:
+    """The metadata of one run before it starts: scenario, experiment, parameters, FMUs, inputs, versions
+    (``extra`` first: the caller's own keys, such as the --set overrides)."""
+    exp = scenario.experiment
+    return {**(extra or {}), "scenario": scenario.name, "scenario_file": str(scenario.path or ""),
+            "variant": variant, "algorithm": exp.algorithm, "start": exp.start, "stop": exp.stop,
+            "step": exp.step, "steps": exp.steps,
+            "parameters": {n: dict(c.parameters) for n, c in scenario.components.items()},
+            "fmus": {n: {"path": str(c.archive.path), "sha256": c.archive.sha256,
+                         "model_identifier": c.archive.model_identifier,
+                         "guid": c.archive.model_description.guid}
+                     for n, c in scenario.components.items()},
+            "inputs": [{"file": str(i.path), "sha256": i.sha256,
+                        "connect": [f"{col} -> {c}.{v}" for col, c, v in i.targets]} for i in scenario.inputs],
+            "versions": versions()}

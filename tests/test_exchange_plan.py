@@ -1,0 +1,161 @@
+"""The exchange plan (orchestrator.algorithms.exchange_plan) and the one executor that runs it."""
+import numpy as np
+import pytest
+
+from orchestrator.algorithms import exchange_plan
+from orchestrator.execution import run
+from orchestrator.scenario import ScenarioError, load_scenario
+
+
+def kinds(scenario):
+    """The variable types, read from the modelDescriptions (as the master does)."""
+    return lambda component, variable: scenario.components[component].archive.variables[variable].type
+
+
+def ops(transfers):
+    return [(t.op, t.component, t.variables) for t in transfers]
+
+
+CHAIN = '''
+connections = ["integ.y -> gain.u", "gain.y -> lag.u"]
+record = ["integ.y", "gain.y", "lag.y"]
+[experiment]
+stop = 0.05
+step = 0.01
+algorithm = "{algorithm}"
+[components.lag]
+fmu = "{lag}"
+[components.gain]
+fmu = "{gain}"
+parameters = {{ k = 3.0 }}
+[components.integ]
+fmu = "{integ}"
+parameters = {{ u = 2.0 }}
+'''
+
+
+def chain(c_fmus, write_scenario, algorithm):
+    return load_scenario(write_scenario(CHAIN.format(algorithm=algorithm, lag=c_fmus["CLag"], gain=c_fmus["CGain"],
+                                                     integ=c_fmus["CIntegrator"])))
+
+
+def test_gauss_seidel_reads_each_component_after_what_feeds_its_feedthrough(c_fmus, write_scenario):
+    plan = exchange_plan(sc := chain(c_fmus, write_scenario, "gauss-seidel"), kinds(sc))
+    # lag and integ have no feedthrough: first; gain (y = k u) after integ has set its input.
+    assert ops(plan.first) == [("get", "lag", ("y",)), ("get", "integ", ("y",)), ("set", "gain", ("u",)),
+                               ("get", "gain", ("y",)), ("set", "lag", ("u",))]
+    assert plan.later == plan.first and plan.record_after == ()
+    assert plan.layout["Real"] == (("lag", "y"), ("integ", "y"), ("gain", "y"))
+    assert plan.record == (("Real", 1), ("Real", 2), ("Real", 0))
+    assert plan.steps == ("lag", "gain", "integ")
+
+
+def test_jacobi_reads_everything_before_setting_after_a_dependency_ordered_start(c_fmus, write_scenario):
+    sc = chain(c_fmus, write_scenario, "jacobi")
+    plan = exchange_plan(sc, kinds(sc))
+    assert plan.first == exchange_plan(chain(c_fmus, write_scenario, "gauss-seidel"), kinds(sc)).first
+    assert [t.op for t in plan.later] == ["get", "get", "get", "set", "set"]
+    assert {(t.component, t.slot) for t in plan.later if t.op == "set"} == {(t.component, t.slot) for t in plan.first
+                                                                           if t.op == "set"}
+
+
+def test_a_set_reads_the_slots_its_source_get_filled(c_fmus, write_scenario):
+    sc = chain(c_fmus, write_scenario, "gauss-seidel")
+    plan = exchange_plan(sc, kinds(sc))
+    for transfer in plan.first:
+        if transfer.op == "set":
+            (connection,) = transfer.connections
+            source = connection.split(" -> ")[0].split(".")
+            assert plan.layout["Real"][transfer.slot] == tuple(source)
+
+
+CYCLE = '''
+connections = ["a.y -> b.u", "b.n_out -> a.n_in"]
+record = ["a.y", "b.y", "a.n_out", "b.n_out"]
+[experiment]
+stop = 0.05
+step = 0.01
+algorithm = "{algorithm}"
+[components.a]
+fmu = "{gain}"
+parameters = {{ k = 3.0, u = 1.0 }}
+[components.b]
+fmu = "{gain}"
+parameters = {{ n_in = 4 }}
+'''
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_a_cycle_between_feedthrough_components_exchanges_connection_by_connection(c_fmus, write_scenario, algorithm):
+    """a.y -> b.u and b.n_out -> a.n_in: both components have feedthrough, no output depends on its own
+    input through the other, so there is no algebraic loop but no component order either.  Each
+    connection is its own get and set (Real and Integer), and everything recorded is read after."""
+    sc = load_scenario(write_scenario(CYCLE.format(algorithm=algorithm, gain=c_fmus["CGain"])))
+    plan = exchange_plan(sc, kinds(sc))
+    assert sorted(ops(plan.first)) == sorted([("get", "a", ("y",)), ("set", "b", ("u",)),
+                                              ("get", "b", ("n_out",)), ("set", "a", ("n_in",))])
+    assert {t.kind for t in plan.first} == {"Real", "Integer"}
+    assert {(t.component, t.kind) for t in plan.record_after} == {("a", "Real"), ("b", "Real"), ("a", "Integer"),
+                                                                  ("b", "Integer")}
+    res = run(sc)
+    assert np.all(res["a.y"] == 3.0) and np.all(res["b.n_out"] == 8)
+    assert np.all(res["a.n_out"] == 16)      # a doubles what b sent (2 * 8), from t0: a consistent start
+    assert np.all(res["b.y"] == 6.0)         # b's default k = 2 times a.y
+
+
+def test_jacobi_exchanges_integers_and_delivers_feedthrough_one_step_late(c_fmus, write_scenario):
+    """src (no feedthrough) -> a (y = 2 u, n_out = 2 n_in) -> b: a component order with an Integer segment."""
+    text = f'''
+connections = ["a.n_out -> b.n_in", "src.y -> a.u"]
+record = ["a.n_out", "b.n_out", "a.y"]
+[experiment]
+stop = 0.05
+step = 0.01
+algorithm = "jacobi"
+[components.src]
+fmu = "{c_fmus['CIntegrator']}"
+parameters = {{ u = 100.0 }}
+[components.a]
+fmu = "{c_fmus['CGain']}"
+parameters = {{ n_in = 5 }}
+[components.b]
+fmu = "{c_fmus['CGain']}"
+'''
+    sc = load_scenario(write_scenario(text))
+    assert [t.kind for t in exchange_plan(sc, kinds(sc)).later
+            if t.component == "a" and t.op == "get"] == ["Real", "Integer"]
+    res = run(sc)
+    assert np.all(res["a.n_out"] == 10) and np.all(res["b.n_out"] == 20)
+    assert res["a.y"][0] == 0.0 and np.allclose(res["a.y"][1:], 200.0 * res.time[:-1], rtol=1e-12, atol=1e-12)
+
+
+def test_an_algebraic_loop_gets_no_plan(c_fmus, write_scenario):
+    text = f'''
+connections = ["a.y -> b.u", "b.y -> a.u"]
+[experiment]
+stop = 1.0
+step = 0.1
+[components.a]
+fmu = "{c_fmus['CGain']}"
+[components.b]
+fmu = "{c_fmus['CGain']}"
+'''
+    with pytest.raises(ScenarioError, match="algebraic loop"):
+        load_scenario(write_scenario(text))
+
+
+def test_a_non_finite_exchanged_value_stops_the_run_naming_output_and_time(c_fmus, write_scenario):
+    text = f'''
+connections = ["a.y -> b.u"]
+[experiment]
+stop = 0.05
+step = 0.01
+[components.a]
+fmu = "{c_fmus['CGain']}"
+parameters = {{ u = 1e308, k = 10.0 }}
+[components.b]
+fmu = "{c_fmus['CGain']}"
+'''
+    from orchestrator.execution import SimulationFailed
+    with pytest.raises(SimulationFailed, match=r"FMU 'a' output 'y' is not finite \(inf\) at t = 0 s"):
+        run(load_scenario(write_scenario(text)))
