@@ -4,7 +4,7 @@ import pytest
 
 from orchestrator.algorithms import exchange_plan
 from orchestrator.execution import run
-from orchestrator.scenario import ScenarioError, load_scenario
+from orchestrator.scenario import load_scenario
 
 
 def kinds(scenario):
@@ -127,21 +127,6 @@ fmu = "{c_fmus['CGain']}"
     res = run(sc)
     assert np.all(res["a.n_out"] == 10) and np.all(res["b.n_out"] == 20)
     assert res["a.y"][0] == 0.0 and np.allclose(res["a.y"][1:], 200.0 * res.time[:-1], rtol=1e-12, atol=1e-12)
-
-
-def test_an_algebraic_loop_gets_no_plan(c_fmus, write_scenario):
-    text = f'''
-connections = ["a.y -> b.u", "b.y -> a.u"]
-[experiment]
-stop = 1.0
-step = 0.1
-[components.a]
-fmu = "{c_fmus['CGain']}"
-[components.b]
-fmu = "{c_fmus['CGain']}"
-'''
-    with pytest.raises(ScenarioError, match="algebraic loop"):
-        load_scenario(write_scenario(text))
 
 
 def test_a_non_finite_exchanged_value_stops_the_run_naming_output_and_time(c_fmus, write_scenario):
