@@ -5,7 +5,9 @@ FMU and to the source it was built from (pythonfmu makes module names
 process-global), a generated entry script, pythonfmu itself (added by
 pythonfmu) and ``requirements.txt`` for ``pythonfmu deploy``.
 
-After pythonfmu has written the archive, the modelDescription is completed
+After pythonfmu has written the archive, the C loader (:mod:`fmus.loader`)
+becomes the Linux binary, with pythonfmu's own binary beside it, so that the
+FMU loads in any FMI host; then the modelDescription is completed
 from the adapters' variable tables: units, ranges, descriptions, output
 dependencies (none for the plant and the reference, all inputs for the
 controller's feedthrough outputs), InitialUnknowns, a default experiment and a
