@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from orchestrator.execution import run
-from orchestrator.scenario import load_scenario
+from orchestrator.scenario_files import load_scenario
 from orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -67,7 +67,7 @@ def main() -> None:
                              variant="asmc")
         cache = Path(tmp) / "cache"
         from orchestrator.crosscheck import container_fmu
-        scenario = load_scenario(ROOT / "scenarios" / "paper-constant.toml").variant("asmc")
+        scenario = load_scenario(ROOT / "scenarios" / "paper-constant.toml").with_variant("asmc")
         fmu = container_fmu(scenario, Path(tmp) / "container", [("plant", "x")])
         times = {"asmc-cosim gauss-seidel": [], "asmc-cosim jacobi": [], "ecospy": [], "libcosimpy": [],
                  "fmucontainer (fmpy)": []}

@@ -19,7 +19,7 @@ from pathlib import Path
 from fmus.model import simulate
 from fmus.model.paper import paper_controller, paper_plant, paper_reference
 from orchestrator.execution import run
-from orchestrator.scenario import load_scenario, parse_scenario
+from orchestrator.scenario_files import load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from orchestrator.execution import run
 from orchestrator.observers import Observer
-from orchestrator.scenario import load_scenario
+from orchestrator.scenario_files import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -36,7 +36,7 @@ class MemorySampler(Observer):
 
 def soak(steps: int, step: float = 1e-3) -> dict:
     scenario = load_scenario(ROOT / "scenarios" / "figure-eight.toml").with_experiment(stop=steps * step, step=step)
-    scenario.record = [("plant", "x"), ("controller", "tau_l")]
+    scenario = scenario.with_record([("plant", "x"), ("controller", "tau_l")])
     sampler = MemorySampler()
     start = time.perf_counter()
     run(scenario, observers=[sampler], keep_in_memory=False)

@@ -14,11 +14,12 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 from .analysis import comparison_figure, run_figures, tracking_metrics_of
 from .execution import RunResult, SimulationFailed, run
 from .observers import CsvObserver, Observer, ParquetObserver
-from .scenario import Scenario, ScenarioError, load_scenario, parse_override
+from .scenario import Scenario, ScenarioError, configure
+from .scenario_files import load_scenario, override_pairs
 
 
-def _scenario(scenario: Scenario | str | Path) -> Scenario:
-    return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+def _scenario(scenario: Scenario | str | Path, step: Optional[float] = None) -> Scenario:
+    return scenario if isinstance(scenario, Scenario) else load_scenario(scenario, step=step)
 
 
 def _json_safe(value: Any) -> Any:
@@ -39,34 +40,28 @@ def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
                  overrides: Mapping[str, Any] | Sequence[str] | None = None, out: Path | str | None = None,
                  parquet: bool = False, plots: bool = True, strict: bool = False,
                  progress: Optional[Callable[[int, int], None]] = None,
-                 observers: Sequence[Observer] = ()) -> RunResult:
+                 observers: Sequence[Observer] = (), stop: Optional[float] = None,
+                 step: Optional[float] = None) -> RunResult:
     """Run one variant; with ``out``, write results.csv (or .parquet), metadata.json, metrics.json and figures.
 
     ``overrides``: {"comp.var": value} or ["comp.var=value", ...] (the CLI's --set).
+    ``stop``, ``step`` [s]: replace the scenario's (the CLI's --stop and --step).
     The metadata is written whatever happens; on failure the partial results
     are on disk and :class:`SimulationFailed` is raised.
     """
-    sc = _scenario(scenario)
-    pairs = _override_pairs(overrides)
-    base = sc.variant(variant)
-    if pairs:
-        base = base.with_overrides(pairs, origin="--set")
+    sc = _scenario(scenario, step)
+    base = configure(sc, variant, override_pairs(overrides), stop=stop, step=step)
     sinks = list(observers)
     folder = Path(out) if out is not None else None
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
         sinks.append(ParquetObserver(folder / "results.parquet") if parquet else CsvObserver(folder / "results.csv"))
-    extra = {"overrides": {f"{c}.{v}": value for (c, v), value in pairs.items()}}
     try:
-        result = run(base, variant=None, observers=sinks, strict=strict, progress=progress, metadata=extra)
+        result = run(base, observers=sinks, strict=strict, progress=progress)
     except SimulationFailed as failure:
-        failure.result.variant = variant
-        failure.result.metadata["variant"] = variant
         if folder is not None:
             write_json(folder / "metadata.json", failure.result.metadata)
         raise
-    result.variant = variant
-    result.metadata["variant"] = variant
     result.metrics = tracking_metrics_of(result.time, result.signals, base.analysis.get("tracking"))
     if folder is not None:
         write_json(folder / "metadata.json", result.metadata)
@@ -80,11 +75,11 @@ def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
 
 def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = None,
                      variants: Optional[Sequence[str]] = None, overrides=None, plots: bool = True,
-                     progress_factory: Optional[Callable[[str], Callable[[int, int], None]]] = None
-                     ) -> dict[str, RunResult]:
+                     progress_factory: Optional[Callable[[str], Callable[[int, int], None]]] = None,
+                     stop: Optional[float] = None, step: Optional[float] = None) -> dict[str, RunResult]:
     """Run every variant (or the named ones); with ``out``, one folder per variant plus the overlay figure
-    ``comparison.png/.svg`` and ``metrics.json`` keyed by variant."""
-    sc = _scenario(scenario)
+    ``comparison.png/.svg`` and ``metrics.json`` keyed by variant.  Other arguments as :func:`run_scenario`."""
+    sc = _scenario(scenario, step)
     names = list(variants or sc.variants)
     if not names:
         raise ScenarioError(f"{sc.path or '<scenario>'}: the scenario defines no [variants.*] to compare")
@@ -93,7 +88,8 @@ def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = N
     for name in names:
         progress = progress_factory(name) if progress_factory else None
         results[name] = run_scenario(sc, variant=name, overrides=overrides,
-                                     out=folder / name if folder is not None else None, plots=plots, progress=progress)
+                                     out=folder / name if folder is not None else None, plots=plots, progress=progress,
+                                     stop=stop, step=step)
     tracking = sc.analysis.get("tracking")
     if folder is not None:
         write_json(folder / "metrics.json", {name: r.metrics for name, r in results.items()})
@@ -102,16 +98,3 @@ def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = N
                               folder / "comparison", title=sc.name)
     return results
 
-
-def _override_pairs(overrides) -> dict:
-    if not overrides:
-        return {}
-    if isinstance(overrides, Mapping):
-        items = {}
-        for key, value in overrides.items():
-            if "." not in key:
-                raise ScenarioError(f"override {key!r}: expected component.variable")
-            comp, var = key.split(".", 1)
-            items[(comp, var)] = value
-        return items
-    return dict(parse_override(text) for text in overrides)

@@ -80,26 +80,21 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 def _check_inputs(args: argparse.Namespace) -> None:
     """Everything that makes bad input (exit 2), without instantiating: scenario, variants, --set values."""
-    from .api import _override_pairs
+    from .scenario import configure
+    from .scenario_files import override_pairs
     scenario = _load(args)
     variants = args.variant if isinstance(args.variant, list) else [args.variant]
-    pairs = _override_pairs(args.set)
+    pairs = override_pairs(args.set)
     for variant in variants or [None]:
-        checked = scenario.variant(variant)
-        if pairs:
-            checked.with_overrides(pairs, origin="--set")
+        configure(scenario, variant, pairs)
 
 
 def _load(args: argparse.Namespace):
-    """The scenario (TOML or .ssp), with --step applied."""
-    from .scenario import load_scenario
-    path = Path(args.scenario)
-    if path.suffix.lower() == ".ssp":
-        from .ssp import load_ssp
-        return load_ssp(path, step=args.step)
-    scenario = load_scenario(path)
-    changes = {k: v for k, v in (("step", args.step), ("stop", getattr(args, "stop", None))) if v}
-    return scenario.with_experiment(**changes) if changes else scenario
+    """The scenario (TOML or .ssp) with the command's --stop and --step applied."""
+    from .scenario import configure
+    from .scenario_files import load_scenario
+    scenario = load_scenario(args.scenario, step=args.step)
+    return configure(scenario, stop=getattr(args, "stop", None), step=args.step)
 
 
 def _cmd_export_ssp(args: argparse.Namespace) -> int:
@@ -112,8 +107,6 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
 def _cmd_crosscheck(args: argparse.Namespace) -> int:
     from .crosscheck import crosscheck, report
     scenario = _load(args)
-    if args.stop:
-        scenario = scenario.with_experiment(stop=args.stop)
     masters = [m.strip() for m in args.masters.split(",") if m.strip()]
     results, compared, skipped = crosscheck(scenario, variant=args.variant, masters=masters,
                                             tolerance=args.tolerance)

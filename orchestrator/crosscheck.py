@@ -24,7 +24,7 @@ import numpy as np
 
 from .algorithms import feedthrough_inputs
 from .execution import run
-from .scenario import Scenario
+from .scenario import Scenario, configure
 from .ssp import PARAMETER_SET, export_ssp, load_ssp
 
 MASTERS = ("ecospy", "libcosimpy", "ecospy-api", "libcosimpy-api", "fmucontainer")
@@ -201,7 +201,7 @@ RUNNERS: dict[str, Callable] = {"ecospy": _ecospy, "libcosimpy": _libcosimpy, "e
 def crosscheck(scenario: Scenario, variant: Optional[str] = None, masters: Sequence[str] = MASTERS,
                tolerance: float = 1e-9) -> tuple[list[MasterResult], list[str], list[str]]:
     """Run ``scenario`` here (Jacobi) and in each master; return per-master differences and the signal lists."""
-    sc = scenario.variant(variant).with_experiment(algorithm="jacobi")
+    sc = configure(scenario, variant, algorithm="jacobi")
     compared, skipped = compared_signals(sc)
     exp = sc.experiment
     with tempfile.TemporaryDirectory(prefix="asmc_crosscheck_") as tmp:

@@ -24,7 +24,7 @@ from .provenance import run_metadata
 from .fmu import FmuError, Slave
 from .observers import CsvObserver, MemoryObserver, Observer
 from .supervisor import TERMINATE, activity, heartbeat
-from .scenario import Scenario
+from .scenario import Scenario, configure
 
 MAX_WARNINGS_KEPT = 1000  # warnings listed in the metadata (all are counted in warning_count)
 BLOCK_ROWS = 256  # rows handed to the observers at a time (and on failure, the partial block)
@@ -145,12 +145,12 @@ class CoSimulation:
             raise RuntimeError("this CoSimulation was closed or failed; create a new one")
         if component_key(scenario) != self.key:
             raise ValueError("the scenario's components or FMU files differ from this CoSimulation's")
-        scenario = scenario.variant(variant)
+        scenario = configure(scenario, variant=variant)
         exp = scenario.experiment
         memory = MemoryObserver()
         sinks = [memory, *observers] if keep_in_memory else list(observers)
         columns = [f"{c}.{v}" for c, v in scenario.record]
-        meta = run_metadata(scenario, variant, metadata)
+        meta = run_metadata(scenario, metadata)
         slaves = self.slaves
         status, message, warnings, warning_count = "failed", "", [], 0
         rows_recorded, last_time = 0, None
@@ -242,7 +242,7 @@ class CoSimulation:
             for sink in sinks:
                 sink.finish(meta)
         time_, signals = memory.arrays()
-        result = RunResult(scenario, variant, status, message, time_, signals, meta, warnings)
+        result = RunResult(scenario, scenario.variant, status, message, time_, signals, meta, warnings)
         if status != "completed":
             raise SimulationFailed(message, result)
         return result

@@ -19,12 +19,12 @@ def versions() -> dict[str, str]:
     return out
 
 
-def run_metadata(scenario: Scenario, variant: Optional[str], extra: Optional[dict] = None) -> dict:
-    """The metadata of one run before it starts: scenario, experiment, parameters, FMUs, inputs, versions
-    (``extra`` first: the caller's own keys, such as the --set overrides)."""
+def run_metadata(scenario: Scenario, extra: Optional[dict] = None) -> dict:
+    """The metadata of one run before it starts: the start values set on top of the scenario (--set),
+    scenario, variant, experiment, parameters, FMUs, inputs, versions (and the caller's ``extra`` keys)."""
     exp = scenario.experiment
-    return {**(extra or {}), "scenario": scenario.name, "scenario_file": str(scenario.path or ""),
-            "variant": variant, "algorithm": exp.algorithm, "start": exp.start, "stop": exp.stop,
+    return {"overrides": {f"{c}.{v}": value for (c, v), value in scenario.overrides.items()}, **(extra or {}),
+            "scenario": scenario.name, "scenario_file": str(scenario.path or ""), "variant": scenario.variant, "algorithm": exp.algorithm, "start": exp.start, "stop": exp.stop,
             "step": exp.step, "steps": exp.steps,
             "parameters": {n: dict(c.parameters) for n, c in scenario.components.items()},
             "fmus": {n: {"path": str(c.archive.path), "sha256": c.archive.sha256,

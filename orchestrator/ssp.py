@@ -24,7 +24,11 @@ from pathlib import Path
 from typing import Any, Optional
 from xml.etree import ElementTree as ET
 
-from .scenario import Scenario, ScenarioError, parse_scenario
+from fmus.build import cache_root
+
+from .analysis.tracking import check_analysis
+from .builder import ScenarioBuilder
+from .scenario import Scenario, ScenarioError
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -44,7 +48,7 @@ def _q(ns: str, tag: str) -> str:
 
 def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = None) -> Path:
     """Write ``scenario`` (with ``variant`` applied) as an SSP 1.0 package; return its path."""
-    sc = scenario.variant(variant)
+    sc = scenario.with_variant(variant)
     if sc.inputs:
         raise ScenarioError(f"{sc.path or sc.name}: a scenario with [inputs] signal files cannot be exported as SSP "
                             "(SSP 1.0 describes FMU systems only)")
@@ -83,7 +87,7 @@ def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = No
     extra = ET.SubElement(annotation, "{urn:asmc-cosim}Scenario")
     extra.text = json.dumps({"step": exp.step, "algorithm": exp.algorithm, "description": sc.description,
                              "record": [f"{c}.{v}" for c, v in sc.record], "analysis": sc.analysis,
-                             "variant": variant})
+                             "variant": sc.variant})
     ET.indent(root)
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_suffix(path.suffix + ".part")
@@ -139,19 +143,11 @@ def load_ssp(path: Path | str, step: Optional[float] = None, cache: Optional[Pat
         raise ScenarioError(f"{path}: malformed SystemStructure.ssd: {err}") from None
     if root.tag != _q(SSD, "SystemStructureDescription"):
         raise ScenarioError(f"{path}: SystemStructure.ssd is not an SSP 1.0 SystemStructureDescription")
-    try:
-        scenario = parse_scenario(_as_toml(root, path, folder, step), path=None,
-                                  fmu_resolver=lambda ref, base: Path(ref))
-    except ScenarioError as err:
-        raise ScenarioError(f"{path}: {str(err).split(': ', 1)[-1] if str(err).startswith('<scenario>') else err}") \
-            from None
-    scenario.path = path
-    return scenario
+    return _scenario(root, path, folder, step, ssd.decode("utf-8", "replace"))
 
 
 def _extract_resources(path: Path, z: zipfile.ZipFile, cache: Optional[Path]) -> Path:
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-    from fmus.build import cache_root
     folder = (cache or cache_root().parent / "ssp") / digest
     if not folder.is_dir():
         folder.parent.mkdir(parents=True, exist_ok=True)
@@ -169,18 +165,6 @@ def _extract_resources(path: Path, z: zipfile.ZipFile, cache: Optional[Path]) ->
             if not folder.is_dir():
                 raise
     return folder
-
-
-def _toml(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, dict):
-        return "{ " + ", ".join(f"{json.dumps(k)} = {_toml(v)}" for k, v in value.items()) + " }"
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    return json.dumps(str(value))
 
 
 def _parameter_value(element: ET.Element, where: str) -> Any:
@@ -203,7 +187,8 @@ def _parameter_value(element: ET.Element, where: str) -> Any:
     raise ScenarioError(f"{where}: no ssv:Real, ssv:Integer, ssv:Boolean or ssv:String value")
 
 
-def _as_toml(root: ET.Element, path: Path, folder: Path, step: Optional[float]) -> str:
+def _scenario(root: ET.Element, path: Path, folder: Path, step: Optional[float], source: str) -> Scenario:
+    """The package's system through the builder; every error names the package."""
     system = root.find(_q(SSD, "System"))
     if system is None:
         raise ScenarioError(f"{path}: SystemStructure.ssd has no ssd:System")
@@ -221,17 +206,10 @@ def _as_toml(root: ET.Element, path: Path, folder: Path, step: Optional[float]) 
     if chosen_step is None:
         raise ScenarioError(f"{path}: the SSP defines no communication step (SSP 1.0 has none); give one "
                             "(run --step H, or load_ssp(path, step=H))")
-    connections = []
-    for c in system.iter(_q(SSD, "Connection")):
-        connections.append(f"{c.get('startElement')}.{c.get('startConnector')} -> "
-                           f"{c.get('endElement')}.{c.get('endConnector')}")
-    lines = [f"connections = {_toml(connections)}"]
-    if meta.get("record"):
-        lines.append(f"record = {_toml(meta['record'])}")
-    lines += ["[scenario]", f"name = {_toml(system.get('name') or root.get('name') or path.stem)}",
-              f"description = {_toml(meta.get('description', ''))}", "[experiment]", f"start = {start!r}",
-              f"stop = {float(stop)!r}", f"step = {float(chosen_step)!r}",
-              f"algorithm = {_toml(meta.get('algorithm', 'gauss-seidel'))}"]
+    where = str(path)
+    builder = ScenarioBuilder(system.get("name") or root.get("name") or path.stem, path,
+                              str(meta.get("description", "")), source)
+    builder.set_experiment(start, float(stop), float(chosen_step), meta.get("algorithm", "gauss-seidel"), where)
     elements = system.find(_q(SSD, "Elements"))
     for component in (elements if elements is not None else []):
         if component.tag != _q(SSD, "Component"):
@@ -241,16 +219,20 @@ def _as_toml(root: ET.Element, path: Path, folder: Path, step: Optional[float]) 
         local = folder / source
         if not source or not local.is_file():
             raise ScenarioError(f"{path}: component {name!r}: source {source!r} is not in the package")
-        lines += [f"[components.{name}]", f"fmu = {_toml(str(local))}"]
-        values = {}
+        builder.add_component(name, local, str(local), where)
         for parameter in component.iter(_q(SSV, "Parameter")):
-            values[parameter.get("name")] = _parameter_value(parameter, f"{path}: component {name!r} parameter "
-                                                                         f"{parameter.get('name')!r}")
-        if values:
-            lines.append(f"[components.{name}.parameters]")
-            lines += [f"{json.dumps(k)} = {_toml(v)}" for k, v in values.items()]
-    if meta.get("analysis"):
-        for key, table in meta["analysis"].items():
-            lines.append(f"[analysis.{key}]")
-            lines += [f"{json.dumps(k)} = {_toml(v)}" for k, v in table.items()]
-    return "\n".join(lines) + "\n"
+            var = parameter.get("name")
+            here = f"{path}: component {name!r} parameter {var!r}"
+            builder.set_start(name, var, _parameter_value(parameter, here), where)
+    for c in system.iter(_q(SSD, "Connection")):
+        builder.connect(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"),
+                        where)
+    for item in meta.get("record") or []:
+        comp, _, var = str(item).partition(".")
+        builder.reference(comp, var, where, "recorded variable")
+        builder.record(comp, var, where)
+    analysis = meta.get("analysis") or {}
+    builder.set_analysis(analysis)
+    scenario = builder.build()
+    check_analysis(analysis, scenario, lambda *needles: where, window=False)
+    return scenario

@@ -25,7 +25,9 @@ from typing import Optional
 
 import numpy as np
 
-from .scenario import load_scenario, parse_scenario
+from .builder import ScenarioBuilder
+from .execution import run
+from .scenario_files import load_scenario
 
 MODELS = ("RobotPlant", "AsmcController", "ReferenceTrajectory")
 #: Inputs of each model, taken from the closed loop (component.variable of the paper scenario).
@@ -55,22 +57,24 @@ def _write_csv(path: Path, time: np.ndarray, columns: dict[str, np.ndarray]) -> 
 
 
 def _closed_loop_signals(stop: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    from dataclasses import replace
-
-    from .execution import run
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper-constant.toml")
     wanted = sorted({s for sources in INPUT_SOURCES.values() for s in sources.values()})
-    scenario = replace(scenario.with_experiment(stop=stop), record=[tuple(s.split(".", 1)) for s in wanted])
+    scenario = scenario.with_experiment(stop=stop).with_record([tuple(s.split(".", 1)) for s in wanted])
     result = run(scenario, variant="asmc")
     return result.time, result.signals
 
 
-def _scenario_text(model: str, fmu: Path, inputs: Optional[Path], start: float, stop: float, step: float) -> str:
-    text = (f'[scenario]\nname = "{model}-crosscheck"\n[experiment]\nstart = {start!r}\nstop = {stop!r}\n'
-            f'step = {step!r}\n[components.m]\nfmu = "{fmu}"\n')
+def _folder_scenario(model: str, fmu: Path, inputs: Optional[Path], start: float, stop: float, step: float):
+    """The cross-check rules as a scenario: one component "m", the input file, every Real output recorded."""
+    builder = ScenarioBuilder(f"{model}-crosscheck", fmu.parent / "crosscheck")
+    builder.set_experiment(start, stop, step)
+    builder.add_component("m", fmu)
     if inputs is not None:
-        text += f'[inputs.signals]\nfile = "{inputs}"\n'
-    return text
+        builder.add_input_signals("signals", inputs)
+    for v in builder.components["m"].archive.model_description.modelVariables:
+        if v.causality == "output" and v.type == "Real":
+            builder.record("m", v.name)
+    return builder.build()
 
 
 def run_folder(folder: Path, master: str = "asmc-cosim") -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -92,14 +96,7 @@ def run_folder(folder: Path, master: str = "asmc-cosim") -> tuple[np.ndarray, di
         return result["time"], {name: result[name] for name in outputs}
     if master != "asmc-cosim":
         raise ValueError(f"unknown master {master!r} (asmc-cosim or fmpy)")
-    from .execution import run
-    text = _scenario_text(model, fmu, inputs, opt["StartTime"], opt["StopTime"], opt["StepSize"])
-    scenario = parse_scenario(text, folder / "crosscheck.toml")
-    from dataclasses import replace
-    md = scenario.components["m"].archive.model_description
-    scenario = replace(scenario, record=[("m", v.name) for v in md.modelVariables
-                                         if v.causality == "output" and v.type == "Real"])
-    result = run(scenario)
+    result = run(_folder_scenario(model, fmu, inputs, opt["StartTime"], opt["StopTime"], opt["StepSize"]))
     return result.time, {name.split(".", 1)[1]: values for name, values in result.signals.items()}
 
 

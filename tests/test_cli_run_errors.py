@@ -113,7 +113,7 @@ fmu = "{c_fmus['CGain']}"
     (("stop = 1.0", "stop = [1.0"), "malformed TOML"),
     (("step = 0.01", "step = 0.0"), "step must be > 0"),
     (("step = 0.01", "step = -0.01"), "step must be > 0"),
-    (("stop = 1.0", "stop = 0.0"), "must be greater than t_start"),
+    (("stop = 1.0", "stop = 0.0"), "must be greater than start"),
     (("step = 0.01", "step = 0.3"), "not a whole number of steps"),
     (("step = 0.01", 'step = "fast"'), "step must be a finite number"),
     (("[experiment]", "[experimentt]"), "unknown top-level key 'experimentt'"),

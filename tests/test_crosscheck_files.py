@@ -9,7 +9,8 @@ import pytest
 from orchestrator import xcfiles
 from orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_SIMULATION_FAILED, main
 from orchestrator.execution import run
-from orchestrator.scenario import ScenarioError, load_scenario
+from orchestrator.scenario import ScenarioError
+from orchestrator.scenario_files import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ import pytest
 
 from orchestrator.algorithms import exchange_plan
 from orchestrator.execution import run
-from orchestrator.scenario import load_scenario
+from orchestrator.scenario_files import load_scenario
 
 
 def kinds(scenario):

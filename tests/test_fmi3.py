@@ -12,7 +12,7 @@ from fmus.build import FMUS
 from orchestrator.cli import EXIT_OK, main
 from orchestrator.execution import run
 from orchestrator.observers import read_csv
-from orchestrator.scenario import load_scenario
+from orchestrator.scenario_files import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 

@@ -14,7 +14,7 @@ from fmus.build import FMUS
 from orchestrator.cli import EXIT_OK, main
 from orchestrator.crosscheck import RUNNERS, compared_signals
 from orchestrator.execution import run
-from orchestrator.scenario import load_scenario
+from orchestrator.scenario_files import load_scenario
 from orchestrator.ssp import export_ssp
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -85,7 +85,7 @@ def packages(fmu_paths, plain_fmu_paths, tmp_path_factory):
         for name in FMUS:
             kind_text = kind_text.replace(f'fmu = "{name}"', f'fmu = "{paths[name]}"')
         (folder / "paper.toml").write_text(kind_text)
-        scenario = load_scenario(folder / "paper.toml").variant("asmc").with_experiment(algorithm="jacobi")
+        scenario = load_scenario(folder / "paper.toml").with_variant("asmc").with_experiment(algorithm="jacobi")
         made[kind] = scenario, export_ssp(scenario, folder / "paper.ssp")
     return made
 

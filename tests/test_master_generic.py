@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from orchestrator.execution import run
-from orchestrator.scenario import ScenarioError, load_scenario
+from orchestrator.scenario import ScenarioError
+from orchestrator.scenario_files import load_scenario
 
 
 def chain(c_fmus, algorithm="gauss-seidel", step=0.01, stop=2.0):

@@ -9,7 +9,7 @@ from fmus.model import simulate
 from fmus.model.paper import paper_controller, paper_plant, paper_reference
 from orchestrator.api import compare_scenario
 from orchestrator.execution import run
-from orchestrator.scenario import load_scenario
+from orchestrator.scenario_files import load_scenario
 
 SCENARIOS = {"constant": "scenarios/paper-constant.toml", "sinusoidal": "scenarios/paper-sinusoidal.toml"}
 SIGNALS = {"plant.x": "x", "plant.y": "y", "plant.theta": "theta", "plant.v": "v", "plant.w": "w",
@@ -35,8 +35,8 @@ def test_gauss_seidel_cosimulation_equals_the_direct_simulator(disturbance, vari
 
 def test_integer_outputs_are_recorded_exactly():
     scenario = load_scenario(SCENARIOS["constant"]).with_experiment(stop=0.5)
-    scenario.record.append(("controller", "guard_count"))
-    cosim = run(scenario.variant("asmc").with_overrides({("controller", "invert_A"): True}))
+    scenario = scenario.with_record([*scenario.record, ("controller", "guard_count")])
+    cosim = run(scenario.with_variant("asmc").with_overrides({("controller", "invert_A"): True}))
     direct = simulate(paper_plant("constant"), paper_controller("asmc", invert_A=True), paper_reference(), 0.5, 1e-3)
     assert np.array_equal(cosim["controller.guard_count"], direct["guard_count"])
 

@@ -8,7 +8,8 @@ import pytest
 
 from orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, main
 from orchestrator.execution import run
-from orchestrator.scenario import ScenarioError, load_scenario
+from orchestrator.scenario import ScenarioError
+from orchestrator.scenario_files import load_scenario
 from orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -194,7 +195,7 @@ def test_the_paper_experiment_in_an_fmucontainer_equals_our_jacobi_master(scenar
     """The whole 20 s paper loop as one container FMU (fmu-manipulation-toolbox) run by fmpy: its parallel
     scheduling is our Jacobi algorithm, and the states agree bit for bit."""
     from orchestrator.crosscheck import crosscheck
-    from orchestrator.scenario import load_scenario
+    from orchestrator.scenario_files import load_scenario
     sc = load_scenario(SCENARIOS / f"{scenario}.toml")
     results, compared, _ = crosscheck(sc, variant="asmc", masters=["fmucontainer"])
     container = results[1]

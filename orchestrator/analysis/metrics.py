@@ -5,12 +5,19 @@ from typing import Mapping, Optional
 
 from fmus.model.metrics import tracking_metrics
 
-from ..scenario import TRACKING_SIGNALS
+from .tracking import TRACKING_SIGNALS
 
 
 def tracking_metrics_of(time, signals: Mapping, tracking: Optional[Mapping]) -> Optional[dict[str, float]]:
-    """Metrics of :func:`fmus.model.metrics.tracking_metrics` (flat keys, SI units), or None without a mapping."""
+    """Metrics of :func:`fmus.model.metrics.tracking_metrics` (flat keys, SI units), or None without a mapping.
+
+    A ``steady_start`` outside the run (a run shortened with ``--stop``) falls
+    back to the default steady window, the second half of the run.
+    """
     if not tracking or len(time) < 2:
         return None
     columns = [signals[tracking[name]] for name in TRACKING_SIGNALS]
-    return tracking_metrics(time, *columns, steady_start=tracking.get("steady_start"))
+    steady_start = tracking.get("steady_start")
+    if steady_start is not None and not time[0] <= steady_start < time[-1]:
+        steady_start = None
+    return tracking_metrics(time, *columns, steady_start=steady_start)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from .results import Journal, summary_columns, summary_rows, write_series, write_summary
+from ..analysis.tracking import TRACKING_SIGNALS
 from .spec import Sweep, SweepError
 from .worker import TIMEOUT_EVENT, CaseJob, run_case
 
@@ -57,7 +58,6 @@ def case_jobs(sweep: Sweep) -> list[CaseJob]:
 
 
 def _tracking_signals(sweep: Sweep) -> list[str]:
-    from ..scenario import TRACKING_SIGNALS
     tracking = sweep.scenario.analysis["tracking"]
     return [tracking[s] for s in TRACKING_SIGNALS]
 

@@ -37,7 +37,8 @@ from typing import Any, Optional
 
 from fmus.model.metrics import METRIC_DESCRIPTIONS
 
-from ..scenario import Scenario, ScenarioError, _Locator, load_scenario
+from ..scenario import Scenario, ScenarioError, configure
+from ..scenario_files import Locator, load_scenario
 from .sampling import KINDS, METHODS, Dimension, sample_cases
 
 _SWEEP_KEYS = {"name", "description", "scenario", "variants", "method", "samples", "seed", "metrics",
@@ -114,7 +115,7 @@ def load_sweep(path: Path | str) -> Sweep:
 
 def parse_sweep(text: str, path: Optional[Path] = None) -> Sweep:
     where = str(path or "<sweep>")
-    locate = _Locator(text, path)
+    locate = Locator(text, path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -197,13 +198,13 @@ def parse_sweep(text: str, path: Optional[Path] = None) -> Sweep:
     return sweep
 
 
-def _positive(value: Any, key: str, locate: _Locator) -> float:
+def _positive(value: Any, key: str, locate: Locator) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
         raise SweepError(f"{locate.at(key)}: {key} must be a positive number (got {value!r})")
     return float(value)
 
 
-def _dimensions(table: Any, scenario: Scenario, method: str, locate: _Locator, where: str) -> list[Dimension]:
+def _dimensions(table: Any, scenario: Scenario, method: str, locate: Locator, where: str) -> list[Dimension]:
     if not isinstance(table, dict) or not table:
         raise SweepError(f"{where}: a sweep needs a [parameters] table with at least one entry")
     dims, seen = [], set()
@@ -281,13 +282,13 @@ def _arguments(kind: str, args: Any, name: str, at: str) -> tuple:
     return (low, high)
 
 
-def _check_cases(sweep: Sweep, cases: list[Case], locate: _Locator) -> None:
+def _check_cases(sweep: Sweep, cases: list[Case], locate: Locator) -> None:
     """Every case must be a valid scenario (types, ranges) before anything is instantiated."""
     targets = sweep.targets
     for case in cases:
         for variant in sweep.variants:
             try:
-                sweep.scenario.variant(variant).with_overrides(case.overrides(targets), origin=f"case {case.index}")
+                configure(sweep.scenario, variant, case.overrides(targets), origin=f"case {case.index}")
             except ScenarioError as err:
                 target = next((t for t in targets if f" {t} " in str(err)), "")
                 quoted = f'"{target}"'

@@ -12,7 +12,7 @@ import os
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
 
@@ -21,7 +21,7 @@ import numpy as np
 from ..analysis.metrics import tracking_metrics_of
 from ..execution import CoSimulation, SimulationFailed, component_key
 from ..fmu import FmuArchive, FmuError, FmuLoadError, open_fmu
-from ..scenario import Scenario, ScenarioError
+from ..scenario import Scenario, ScenarioError, configure
 
 TIMEOUT_EVENT = "asmc-cosim-case-timeout"  # Dask event topic a timed-out worker reports on before it exits
 TIMEOUT_EXIT_CODE = 70
@@ -80,8 +80,8 @@ def _local_scenario(scenario: Scenario, blobs: Optional[dict[str, bytes]]) -> Sc
                     path.write_bytes(blobs[archive.sha256])
                 local = open_fmu(path)
             _LOCAL[archive.sha256] = local
-        components[name] = replace(component, archive=local)
-    return replace(scenario, components=components)
+        components[name] = local
+    return scenario.with_archives(components)
 
 
 def _session(scenario: Scenario) -> CoSimulation:
@@ -145,8 +145,8 @@ def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]
     watchdog = _Watchdog(job)
     try:
         local = _local_scenario(scenario, blobs)
-        case_scenario = local.variant(job.variant).with_overrides(
-            {tuple(k.split(".", 1)): v for k, v in job.overrides.items()}, origin=f"case {job.case}")
+        case_scenario = configure(local, job.variant, {tuple(k.split(".", 1)): v for k, v in job.overrides.items()},
+                                  origin=f"case {job.case}")
         session = _session(case_scenario)
         try:
             result = session.run(case_scenario)

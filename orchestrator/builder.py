@@ -1,0 +1,228 @@
+"""Building a :class:`~orchestrator.scenario.Scenario` item by item, each checked against the FMUs.
+
+The front ends (TOML scenario files, SSP packages, the cross-check folders)
+call this builder; they only parse their format and say where each item came
+from (``where``: "file:line" or a description), which every error names::
+
+    b = ScenarioBuilder("demo")
+    b.set_experiment(0.0, 1.0, 1e-3)
+    b.add_component("plant", Path("RobotPlant.fmu"))
+    b.set_start("plant", "m", 12.0)
+    b.connect("plant", "x", "controller", "x")
+    scenario = b.build()            # also rejects algebraic loops and bad variants
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+from pathlib import Path
+from typing import Any, Mapping, Optional, Sequence
+
+import numpy as np
+
+from .algorithms import exchange_order
+from .fmu import FmuLoadError, open_fmu
+from .scenario import (NUMERIC_TYPES, Component, Connection, Experiment, FrozenMap, InputSignals, Scenario,
+                       ScenarioError, frozen)
+
+
+class ScenarioBuilder:
+    """Collects components, connections, start values, records, variants and inputs; :meth:`build` freezes them."""
+
+    def __init__(self, name: str, path: Optional[Path] = None, description: str = "", source: str = "") -> None:
+        self.name, self.path, self.description, self.source = name, path, description, source
+        self.where = str(path or "<scenario>")
+        self.experiment: Optional[Experiment] = None
+        self.components: dict[str, Component] = {}
+        self.connections: list[Connection] = []
+        self.record_list: Optional[list[tuple[str, str]]] = None
+        self.variants: dict[str, dict[tuple[str, str], Any]] = {}
+        self.variant_where: dict[str, str] = {}
+        self.inputs: list[InputSignals] = []
+        self.analysis: dict[str, Any] = {}
+        self._fed: dict[tuple[str, str], str] = {}
+
+    def set_experiment(self, start: float, stop: float, step: float, algorithm: str = "gauss-seidel",
+                       where: Optional[str] = None) -> None:
+        self.experiment = Experiment.make(start, stop, step, algorithm, where or self.where)
+
+    def add_component(self, name: str, fmu: Path, reference: Optional[str] = None,
+                      where: Optional[str] = None) -> None:
+        """Add the FMU at ``fmu`` as ``name`` (``reference``: the FMU as the user wrote it)."""
+        here = where or self.where
+        if name in self.components:
+            raise ScenarioError(f"{here}: component {name!r} is defined twice")
+        try:
+            archive = open_fmu(fmu)
+        except FmuLoadError as err:
+            raise ScenarioError(f"{here}: component {name!r}: {err}") from None
+        self.components[name] = Component(name, reference or str(fmu), archive)
+
+    def set_start(self, component: str, var: str, value: Any, where: Optional[str] = None,
+                  what: Optional[str] = None) -> None:
+        here = where or self.where
+        self.components[self._component(component, here)] = self.components[component].with_start(
+            var, value, here, what or f"component {component!r}: parameter")
+
+    def connect(self, src: str, src_var: str, dst: str, dst_var: str, where: Optional[str] = None,
+                label: Optional[str] = None) -> None:
+        """Connect output ``src.src_var`` to input ``dst.dst_var``: same type, compatible units, one feed per input."""
+        here = where or self.where
+        connection = Connection(src, src_var, dst, dst_var)
+        label = label or str(connection)
+        self.reference(src, src_var, here, f"connection {label!r}: source")
+        self.reference(dst, dst_var, here, f"connection {label!r}: target")
+        out = self.components[src].archive.variables[src_var]
+        inp = self.components[dst].archive.variables[dst_var]
+        if out.causality != "output":
+            raise ScenarioError(f"{here}: connection {connection}: the source {src}.{src_var} is a {out.causality}, "
+                                "not an output")
+        if inp.causality != "input":
+            raise ScenarioError(f"{here}: connection {connection}: the target {dst}.{dst_var} is a {inp.causality}, "
+                                "not an input")
+        if out.type != inp.type:
+            raise ScenarioError(f"{here}: connection {connection}: type mismatch, {src}.{src_var} is {out.type} and "
+                                f"{dst}.{dst_var} is {inp.type}")
+        if out.type == "String":
+            raise ScenarioError(f"{here}: connection {connection}: String connections are not supported")
+        if out.unit and inp.unit and out.unit != inp.unit:
+            raise ScenarioError(f"{here}: connection {connection}: unit mismatch, {src}.{src_var} is in {out.unit!r} "
+                                f"and {dst}.{dst_var} in {inp.unit!r}")
+        self._feed(dst, dst_var, str(connection), f"by {connection}", here)
+        self.connections.append(connection)
+
+    def record(self, component: str, var: str, where: Optional[str] = None) -> None:
+        """Record ``component.var`` (numbers only); without any call, :meth:`build` records every numeric output."""
+        here = where or self.where
+        self.reference(component, var, here, "recorded variable")
+        if self.components[component].archive.variables[var].type not in NUMERIC_TYPES:
+            raise ScenarioError(f"{here}: recorded variable {f'{component}.{var}'!r} is a String; record numbers only")
+        self.record_list = self.record_list or []
+        if (component, var) in self.record_list:
+            raise ScenarioError(f"{here}: a variable is recorded twice")
+        self.record_list.append((component, var))
+
+    def add_variant(self, name: str, overrides: Mapping[tuple[str, str], Any], where: Optional[str] = None) -> None:
+        """A named set of start values; checked when :meth:`build` applies it."""
+        self.variants[name] = dict(overrides)
+        self.variant_where[name] = where or self.where
+
+    def add_input_signals(self, name: str, path: Path, pairs: Optional[Sequence[tuple[str, str, str, str]]] = None,
+                          where: Optional[str] = None) -> None:
+        """Feed columns of a CSV file (see :func:`read_signals`) to Real inputs.
+
+        ``pairs``: (column, component, variable, where) for each fed input;
+        None feeds every column to the input of that name of the one component
+        that has it (or to the input a "component.variable" column names).
+        """
+        here = where or self.where
+        time_, columns = self.read(path, here)
+        if pairs is None:
+            pairs = [(column, *self.input_owner(column, here), here) for column in columns]
+        targets = []
+        for column, comp, var, item in pairs:
+            if column not in columns:
+                raise ScenarioError(f"{item}: {path.name} has no column {column!r} (columns: {', '.join(columns)})")
+            self.reference(comp, var, item, f"input signal {column!r}")
+            v = self.components[comp].archive.variables[var]
+            if v.causality != "input" or v.type != "Real":
+                raise ScenarioError(f"{item}: input signal {column!r} -> {comp}.{var}: the target must be "
+                                    f"a Real input (it is a {v.type} {v.causality})")
+            self._feed(comp, var, f"column {column!r} of {path.name}", f"by column {column!r} of {path.name}", item)
+            targets.append((column, comp, var))
+        self.inputs.append(InputSignals(name, path, time_, FrozenMap(columns), tuple(targets),
+                                        hashlib.sha256(path.read_bytes()).hexdigest()))
+
+    @staticmethod
+    def read(path: Path, where: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The time column and the other columns of an input-signal file; errors name the file."""
+        if not path.is_file():
+            raise ScenarioError(f"{where}: input file not found: {path}")
+        try:
+            return read_signals(path)
+        except ValueError as err:
+            raise ScenarioError(f"{where}: input file {path}: {err}") from None
+
+    def input_owner(self, column: str, where: str) -> tuple[str, str]:
+        """The (component, input) a column feeds without an explicit target: "comp.var", else the one input of that name."""
+        if "." in column and column.split(".", 1)[0] in self.components:
+            comp, var = column.split(".", 1)
+            return comp, var
+        owners = [name for name, c in self.components.items()
+                  if column in c.archive.variables and c.archive.variables[column].causality == "input"]
+        if len(owners) != 1:
+            raise ScenarioError(f"{where}: column {column!r} matches an input of {len(owners)} components; "
+                                "say where it goes with connect = [\"column -> component.input\"]")
+        return owners[0], column
+
+    def set_analysis(self, analysis: Mapping[str, Any]) -> None:
+        """Tables the master carries without reading them (e.g. the robot's [analysis.tracking])."""
+        self.analysis = dict(analysis)
+
+    def build(self) -> Scenario:
+        """The frozen scenario; every variant must apply, and an algebraic loop is refused now."""
+        if self.experiment is None:
+            raise ScenarioError(f"{self.where}: missing [experiment] table")
+        if not self.components:
+            raise ScenarioError(f"{self.where}: the scenario has no components")
+        record = self.record_list
+        if record is None:
+            record = [(name, v.name) for name, c in self.components.items() for v in c.archive.variables.values()
+                      if v.causality == "output" and v.type in NUMERIC_TYPES]
+        scenario = Scenario(name=self.name, path=self.path, description=self.description, experiment=self.experiment,
+                            components=FrozenMap(self.components), connections=tuple(self.connections),
+                            record=tuple(record), variants=frozen(self.variants), analysis=frozen(self.analysis),
+                            source=self.source, inputs=tuple(self.inputs))
+        for name in self.variants:
+            try:
+                scenario.with_variant(name)
+            except ScenarioError as err:
+                raise ScenarioError(f"{self.variant_where[name]}: {err}") from None
+        exchange_order(scenario)
+        return scenario
+
+    def reference(self, component: str, var: str, where: str, what: str) -> None:
+        """Check that ``component.var`` exists; errors say ``what`` it was meant to be."""
+        text = f"{component}.{var}"
+        if component not in self.components:
+            raise ScenarioError(f"{where}: {what} {text!r}: unknown component {component!r} "
+                                f"(components: {', '.join(self.components)})")
+        if var not in self.components[component].archive.variables:
+            raise ScenarioError(f"{where}: {what} {text!r}: {component!r} "
+                                f"({self.components[component].archive.path.name}) has no variable {var!r}")
+
+    def _component(self, name: str, where: str) -> str:
+        if name not in self.components:
+            raise ScenarioError(f"{where}: unknown component {name!r} (components: {', '.join(self.components)})")
+        return name
+
+    def _feed(self, comp: str, var: str, feeder: str, by: str, where: str) -> None:
+        if (comp, var) in self._fed:
+            raise ScenarioError(f"{where}: input {comp}.{var} is fed twice: by {self._fed[(comp, var)]} and {by}")
+        self._fed[(comp, var)] = feeder
+
+
+def read_signals(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """A CSV with a header row (optionally quoted names), "time" first and strictly increasing."""
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise ValueError("empty file") from None
+        rows = [line for line in reader if line]
+    if not header or header[0] != "time":
+        raise ValueError(f"the first column must be 'time' (got {header[0] if header else 'nothing'!r})")
+    try:
+        data = np.array([[float(x) for x in line] for line in rows], dtype=float).reshape(len(rows), -1)
+    except ValueError as err:
+        raise ValueError(f"not a table of numbers: {err}") from None
+    if data.shape[0] < 1 or data.shape[1] != len(header):
+        raise ValueError(f"expected {len(header)} values per row")
+    if not np.all(np.isfinite(data)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(data), axis=1))[0])
+        raise ValueError(f"row {row + 2} holds a value that is not finite")
+    if np.any(np.diff(data[:, 0]) <= 0):
+        row = int(np.flatnonzero(np.diff(data[:, 0]) <= 0)[0])
+        raise ValueError(f"time must increase strictly (row {row + 3})")
+    return data[:, 0].copy(), {h: data[:, i].copy() for i, h in enumerate(header) if i > 0}

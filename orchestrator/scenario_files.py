@@ -1,0 +1,285 @@
+"""Scenario files: TOML (parsed here) and SSP packages (:mod:`orchestrator.ssp`) -> a validated
+:class:`~orchestrator.scenario.Scenario`, through :class:`~orchestrator.builder.ScenarioBuilder`.
+
+Nothing is instantiated here.  Every problem raises :class:`ScenarioError`
+naming the item, the component, and the file and line.
+
+Format (see README, "Scenario format")::
+
+    connections = ["plant.x -> controller.x", ...]      # top-level keys come before any table
+    record = ["plant.x", "controller.tau_l"]           # optional; default: every output
+
+    [scenario]
+    name = "paper-constant"
+    description = "..."
+
+    [experiment]
+    start = 0.0
+    stop = 20.0
+    step = 0.001
+    algorithm = "gauss-seidel"                         # or "jacobi"
+
+    [components.plant]
+    fmu = "RobotPlant"                                 # one of our FMUs, or a path to any .fmu
+    [components.plant.parameters]
+    m = 12.0
+
+    [variants.smc]
+    "controller.algorithm" = "smc"
+
+    [analysis.tracking]                                # optional: robot metrics from recorded signals
+    x = "plant.x"                                      # ... y, theta, x_r, y_r, theta_r, tau_l, tau_r
+"""
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from pathlib import Path
+from typing import Any, Callable, Mapping, Optional, Sequence
+
+from fmus.build import FMUS, cached_fmu
+
+from .analysis.tracking import check_analysis
+from .builder import ScenarioBuilder
+from .scenario import ALGORITHMS, Scenario, ScenarioError
+from .ssp import load_ssp
+
+_TOP_LEVEL = {"scenario", "experiment", "components", "connections", "record", "variants", "analysis", "inputs"}
+_INPUT_CONNECTION = re.compile(r"^\s*(\S+)\s*->\s*([A-Za-z_][\w]*)\.(\S+)\s*$")
+_CONNECTION = re.compile(r"^\s*([A-Za-z_][\w]*)\.(\S+)\s*->\s*([A-Za-z_][\w]*)\.(\S+)\s*$")
+FmuResolver = Callable[[str, Path], Path]
+
+
+class Locator:
+    """Finds the line of an item in a TOML text (tomllib keeps no positions)."""
+
+    def __init__(self, text: str, path: Optional[Path]) -> None:
+        self.lines = text.splitlines()
+        self.path = path
+
+    def at(self, *needles: str) -> str:
+        for needle in needles:
+            for number, line in enumerate(self.lines, start=1):
+                if needle in line:
+                    return f"{self.path or '<scenario>'}:{number}"
+        return str(self.path or "<scenario>")
+
+
+def load_scenario(path: Path | str, fmu_resolver: Optional[FmuResolver] = None,
+                  step: Optional[float] = None) -> Scenario:
+    """Read and validate a scenario file: TOML, or an SSP package (``.ssp``).
+
+    ``step`` [s] is the communication step for an SSP package that defines none
+    (SSP 1.0 has no such field); a TOML file always has its own.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".ssp":
+        return load_ssp(path, step=step)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file not found: {path}")
+    return parse_scenario(path.read_text(), path, fmu_resolver)
+
+
+def default_fmu_resolver(reference: str, base: Path) -> Path:
+    """One of this project's FMUs by name (built and cached on first use), else a path relative to ``base``."""
+    if reference in FMUS:
+        return cached_fmu(reference)
+    if reference.startswith("fmi3:") and reference[5:] in FMUS:  # the FMI 3.0 build of the same FMU
+        return cached_fmu(reference[5:], "3.0")
+    path = Path(reference)
+    return path if path.is_absolute() else base / path
+
+
+def parse_scenario(text: str, path: Optional[Path] = None, fmu_resolver: Optional[FmuResolver] = None) -> Scenario:
+    """Validate a scenario given as TOML text; FMU paths are relative to ``path``'s folder."""
+    where = str(path or "<scenario>")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{where}: malformed TOML: {err}") from None
+    locate = Locator(text, path)
+    unknown = set(data) - _TOP_LEVEL
+    if unknown:
+        key = sorted(unknown)[0]
+        raise ScenarioError(f"{locate.at(key)}: unknown top-level key {key!r} (allowed: {', '.join(sorted(_TOP_LEVEL))})")
+    meta = _table(data, "scenario", where)
+    builder = ScenarioBuilder(str(meta.get("name", path.stem if path else "scenario")), path,
+                              str(meta.get("description", "")), source=text)
+    _experiment(builder, _table(data, "experiment", where, required=True), locate)
+    base = path.parent if path else Path.cwd()
+    resolver = fmu_resolver or default_fmu_resolver
+    for name, table in _table(data, "components", where, required=True).items():
+        _component(builder, name, table, base, resolver, locate)
+    _connections(builder, data.get("connections", []), locate)
+    _record(builder, data.get("record"), locate)
+    for name, table in _table(data, "variants", where).items():
+        if not isinstance(table, dict):
+            raise ScenarioError(f"{locate.at(f'[variants.{name}')}: variant {name!r} must be a table of overrides")
+        builder.add_variant(name, _overrides(_flatten(table), f"variant {name!r}:", locate),
+                            locate.at(f"[variants.{name}]", f"[variants.{name}"))
+    _inputs(builder, _table(data, "inputs", where), base, locate)
+    analysis = _table(data, "analysis", where)
+    builder.set_analysis(analysis)
+    scenario = builder.build()
+    check_analysis(analysis, scenario, locate.at)
+    return scenario
+
+
+def _table(data: dict, key: str, where: str, required: bool = False) -> dict:
+    value = data.get(key)
+    if value is None:
+        if required:
+            raise ScenarioError(f"{where}: missing [{key}] table")
+        return {}
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{where}: {key!r} must be a table")
+    return value
+
+
+def _number(table: dict, key: str, locate: Locator, section: str) -> float:
+    if key not in table:
+        raise ScenarioError(f"{locate.at(f'[{section}]')}: [{section}] needs {key!r}")
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ScenarioError(f"{locate.at(key + ' =', key)}: [{section}] {key} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _experiment(builder: ScenarioBuilder, table: dict, locate: Locator) -> None:
+    unknown = set(table) - {"start", "stop", "step", "algorithm"}
+    if unknown:
+        key = sorted(unknown)[0]
+        raise ScenarioError(f"{locate.at(key)}: unknown key {key!r} in [experiment]")
+    start = _number(table, "start", locate, "experiment") if "start" in table else 0.0
+    stop = _number(table, "stop", locate, "experiment")
+    step = _number(table, "step", locate, "experiment")
+    algorithm = table.get("algorithm", "gauss-seidel")
+    where = locate.at("algorithm") if algorithm not in ALGORITHMS else locate.at("step =", "stop =")
+    builder.set_experiment(start, stop, step, algorithm, where)
+
+
+def _component(builder: ScenarioBuilder, name: str, table: Any, base: Path, resolver: FmuResolver,
+               locate: Locator) -> None:
+    here = locate.at(f"[components.{name}]", f"components.{name}")
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{here}: component {name!r} must be a table")
+    unknown = set(table) - {"fmu", "parameters"}
+    if unknown:
+        raise ScenarioError(f"{here}: unknown key {sorted(unknown)[0]!r} in component {name!r} (allowed: fmu, parameters)")
+    reference = table.get("fmu")
+    if not isinstance(reference, str) or not reference:
+        raise ScenarioError(f"{here}: component {name!r} needs fmu = \"<FMU name or path>\"")
+    builder.add_component(name, resolver(reference, base), reference, here)
+    parameters = table.get("parameters", {})
+    if not isinstance(parameters, dict):
+        raise ScenarioError(f"{here}: parameters of {name!r} must be a table")
+    for var, value in parameters.items():
+        builder.set_start(name, var, value, locate.at(f"{name}.{var}", f"{var} ="))
+
+
+def _split_reference(text: Any, builder: ScenarioBuilder, locate: Locator, what: str) -> tuple[str, str]:
+    if not isinstance(text, str) or "." not in text:
+        raise ScenarioError(f"{locate.at(str(text))}: {what} {text!r} must be \"component.variable\"")
+    comp, var = text.split(".", 1)
+    builder.reference(comp, var, locate.at(text), what)
+    return comp, var
+
+
+def _connections(builder: ScenarioBuilder, items: Any, locate: Locator) -> None:
+    if not isinstance(items, list):
+        raise ScenarioError(f"{locate.at('connections')}: connections must be a list of \"a.x -> b.y\" strings")
+    for item in items:
+        match = _CONNECTION.match(item) if isinstance(item, str) else None
+        if not match:
+            raise ScenarioError(f"{locate.at(str(item))}: connection {item!r} must read \"component.output -> "
+                                "component.input\"")
+        builder.connect(match[1], match[2], match[3], match[4], locate.at(item), label=item)
+
+
+def _inputs(builder: ScenarioBuilder, table: dict, base: Path, locate: Locator) -> None:
+    """[inputs.NAME] tables: file = "signals.csv" and, optionally, connect = ["column -> component.input", ...]."""
+    for name, spec in table.items():
+        here = locate.at(f"[inputs.{name}]")
+        if not isinstance(spec, dict) or "file" not in spec:
+            raise ScenarioError(f"{here}: [inputs.{name}] needs file = \"signals.csv\"")
+        unknown = set(spec) - {"file", "connect"}
+        if unknown:
+            raise ScenarioError(f"{here}: unknown key {sorted(unknown)[0]!r} in [inputs.{name}] (allowed: file, connect)")
+        path = Path(spec["file"])
+        path = path if path.is_absolute() else base / path
+        pairs = None
+        if "connect" in spec:
+            pairs = []
+            for item in spec["connect"]:
+                match = _INPUT_CONNECTION.match(item) if isinstance(item, str) else None
+                if not match:
+                    raise ScenarioError(f"{locate.at(str(item))}: {item!r} must read \"column -> component.input\"")
+                pairs.append((match[1], match[2], match[3], locate.at(item)))
+        file_where = locate.at(str(spec["file"])) if pairs is not None else here
+        builder.add_input_signals(name, path, pairs, file_where)
+
+
+def _record(builder: ScenarioBuilder, items: Any, locate: Locator) -> None:
+    if items is None:
+        return
+    if not isinstance(items, list):
+        raise ScenarioError(f"{locate.at('record')}: record must be a list of \"component.variable\" strings")
+    for item in items:
+        comp, var = _split_reference(item, builder, locate, "recorded variable")
+        where = locate.at(item) if (comp, var) not in (builder.record_list or []) else locate.at("record")
+        builder.record(comp, var, where)
+    if not items:
+        builder.record_list = []
+
+
+def _flatten(table: dict, prefix: str = "") -> dict[str, Any]:
+    flat = {}
+    for key, value in table.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _overrides(flat: dict[str, Any], origin: str, locate: Locator) -> dict[tuple[str, str], Any]:
+    result = {}
+    for key, value in flat.items():
+        if "." not in key:
+            raise ScenarioError(f"{locate.at(key)}: {origin} override {key!r} must be \"component.variable\"")
+        comp, var = key.split(".", 1)
+        result[(comp, var)] = value
+    return result
+
+
+def parse_override(text: str) -> tuple[tuple[str, str], Any]:
+    """``comp.var=value`` from the command line; the value is read as TOML, else taken as a string."""
+    if "=" not in text:
+        raise ScenarioError(f"--set {text!r}: expected component.variable=value")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if "." not in key:
+        raise ScenarioError(f"--set {text!r}: expected component.variable=value")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    comp, var = key.split(".", 1)
+    return (comp, var), value
+
+
+def override_pairs(overrides: Mapping[str, Any] | Sequence[str] | None) -> dict[tuple[str, str], Any]:
+    """{"comp.var": value} or ["comp.var=value", ...] (the CLI's --set) as {(comp, var): value}."""
+    if not overrides:
+        return {}
+    if isinstance(overrides, Mapping):
+        items = {}
+        for key, value in overrides.items():
+            if "." not in key:
+                raise ScenarioError(f"override {key!r}: expected component.variable")
+            comp, var = key.split(".", 1)
+            items[(comp, var)] = value
+        return items
+    return dict(parse_override(text) for text in overrides)
