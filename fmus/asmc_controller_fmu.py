@@ -7,52 +7,19 @@ from __future__ import annotations
 
 import dataclasses
 
-
 from .fmi.slave import GuardedSlave
-from .fmi.variables import output, parameter, real_input
+from .fmi.variables import declared_parameters, output, real_input
 from .model.control import ControllerParams, TrackingController
+from .model.quantity import quantities
 
-_D = ControllerParams()
 _POSITION, _SPEED, _RATE = 1e6, 1e3, 1e3  # input ranges [m, m/s, rad/s]: beyond them the master is broken
 
-#: Parameters whose value may change between steps (gains of the reaching law).
-TUNABLE = ("q1", "q2", "p1", "p2")
-
-_UNITS = {"k1": "1/s", "k2": "1/s", "k3": "1/s", "q1": "1/s", "q2": "1/s", "p1": "m/s2", "p2": "rad/s2",
-          "eps_e": None, "eps_t": "rad/s", "rho_min": "m", "m0": "kg", "I0": "kg.m2", "r0": "m", "R0": "m",
-          "d0": "m", "v_scale": "m/s", "w_scale": "rad/s", "k0": "1", "a22_min": "1",
-          "dilation_init": "1", "dilation_min": "1", "translation_range": "1"}
-#: Parameters and outputs whose unit differs between the two channels (or is a mix): no unit declared.
+#: Parameters whose value may change between steps (gains of the reaching law), as ControllerParams declares.
+TUNABLE = tuple(name for name, (_, quantity) in quantities(ControllerParams).items() if quantity.tunable)
+#: Real variables whose unit differs between the two channels (or is a mix): no unit declared.
 MIXED_UNITS = ("phi_b", "eps_e", "s_scale", "lambda1", "lambda2", "sigma", "V")
-_DESCRIPTIONS = {
-    "algorithm": "'asmc' (adaptive, with the wavelet networks) or 'smc' (the baseline)",
-    "k0": "coupling gain of |s_theta| in the surface (> 1)", "k1": "rho error gain", "k2": "phi error gain",
-    "k3": "theta error gain", "eps_e": "tanh width replacing sgn(rho_e), sgn(phi_e) (0: pure sign)",
-    "eps_t": "smoothing of |s_theta| (0: pure |.|)", "rho_min": "lower clamp of the robot's rho",
-    "q1": "linear reaching gain, channel 1", "q2": "linear reaching gain, channel 2",
-    "p1": "switching gain, channel 1", "p2": "switching gain, channel 2",
-    "phi_b": "boundary layer of sat(S/phi_b) (0: pure sign)", "invert_A": "use the A^-1 law",
-    "a22_min": "guard |A22| >= a22_min of the invert_A law", "m0": "nominal mass", "I0": "nominal yaw inertia",
-    "r0": "nominal wheel radius", "R0": "nominal half track", "d0": "nominal centre-of-mass offset",
-    "nodes": "wavelet nodes per network", "seed": "seed of the initial translations",
-    "lambda1": "learning rate, channel 1 (paper: 0.003)", "lambda2": "learning rate, channel 2 (paper: 0.003)",
-    "sigma": "sigma-modification gain", "s_scale": "WNN input scale of S1, S2",
-    "v_scale": "WNN input scale of v", "w_scale": "WNN input scale of w",
-    "dilation_init": "initial dilations", "dilation_min": "lower bound of the dilations",
-    "translation_range": "initial translations uniform in [-range, range]",
-}
-_MIN_ZERO = {"q1", "q2", "p1", "p2", "phi_b", "eps_e", "eps_t", "lambda1", "lambda2", "sigma"}
 
 INPUTS = ("x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r", "v_r", "w_r", "vdot_r", "wdot_r")
-
-
-def _parameters():
-    for f in dataclasses.fields(ControllerParams):
-        default = getattr(_D, f.name)
-        if f.name in ("nodes", "seed"):
-            default = int(default)
-        yield parameter(f.name, default, _UNITS.get(f.name), _DESCRIPTIONS[f.name],
-                        min=0.0 if f.name in _MIN_ZERO else None, tunable=f.name in TUNABLE)
 
 
 class AsmcControllerSlave(GuardedSlave):
@@ -87,7 +54,7 @@ class AsmcControllerSlave(GuardedSlave):
         output("W_norm1", "m/s2", "norm of the output weights, channel 1"),
         output("W_norm2", "rad/s2", "norm of the output weights, channel 2"),
         output("guard_count", None, "samples at which the |A22| guard acted", type="Integer"),
-        *_parameters(),
+        *declared_parameters(ControllerParams),
     )
 
     def build_model(self) -> None:

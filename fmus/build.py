@@ -31,7 +31,7 @@ import uuid
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Optional
 from xml.etree import ElementTree as ET
 
 from . import loader as c_loader
@@ -199,8 +199,8 @@ def _finish(built: Path, target: Path, spec: FmuSpec, fmi_version: str = "2.0", 
     with zipfile.ZipFile(built) as zin:
         entries = {info.filename: zin.read(info) for info in zin.infolist() if not info.is_dir()}
     note = _put_loader(entries, spec, fmi_version) if loader else PLAIN_NOTE
-    complete = complete_model_description if fmi_version == "2.0" else complete_model_description3
-    entries["modelDescription.xml"] = complete(entries["modelDescription.xml"], spec, note)
+    entries["modelDescription.xml"] = complete_model_description(entries["modelDescription.xml"], spec, note,
+                                                                 fmi_version)
     tmp_target = target.with_suffix(".fmu.part")
     with zipfile.ZipFile(tmp_target, "w", zipfile.ZIP_DEFLATED) as zout:
         for name in sorted(entries):
@@ -215,10 +215,11 @@ def _set_declared_attributes(element: ET.Element, v) -> None:
     """Unit, range and exact Real start of a variable's XML element, from its table entry."""
     if v.unit:
         element.set("unit", v.unit)
+    bound = (lambda x: str(int(x))) if v.type == "Integer" else (lambda x: repr(float(x)))
     if v.min is not None:
-        element.set("min", repr(float(v.min)))
+        element.set("min", bound(v.min))
     if v.max is not None:
-        element.set("max", repr(float(v.max)))
+        element.set("max", bound(v.max))
     if v.type == "Real" and v.start is not None:
         element.set("start", repr(float(v.start)))
 
@@ -231,75 +232,51 @@ def _stamp(root: ET.Element, tool_note: str) -> None:
         root.set("generationTool", f"{root.get('generationTool', 'PythonFMU')} {tool_note}")
 
 
-def complete_model_description(xml_bytes: bytes, spec: FmuSpec, tool_note: str = "") -> bytes:
-    """The modelDescription with units, ranges, dependencies, InitialUnknowns and a stable GUID."""
+@dataclass(frozen=True)
+class _DescriptionFlavour:
+    """Where FMI 2.0 and 3.0 modelDescriptions differ, as far as the build completes them."""
+
+    token: str                  # attribute of the instantiation token
+    variables: str              # path of the variables' elements under ModelVariables
+    typed_child: bool           # FMI 2.0: unit and range sit on a typed child of ScalarVariable
+    reference: str              # how ModelStructure refers to a variable: 1-based "index" or "valueReference"
+    outputs: Optional[str]      # FMI 2.0 wraps the outputs and initial unknowns in Outputs / InitialUnknowns
+    initial: Optional[str]
+    unknown: tuple[str, str]    # element names of an output and of an initial unknown
+
+
+_DESCRIPTIONS = {
+    "2.0": _DescriptionFlavour("guid", "ScalarVariable", True, "index", "Outputs", "InitialUnknowns", ("Unknown", "Unknown")),
+    "3.0": _DescriptionFlavour("instantiationToken", "*", False, "valueReference", None, None, ("Output", "InitialUnknown")),
+}
+
+
+def complete_model_description(xml_bytes: bytes, spec: FmuSpec, tool_note: str = "", fmi_version: str = "2.0") -> bytes:
+    """pythonfmu's modelDescription completed from the variable table: units, ranges, exact starts,
+    dependencies, initial unknowns, a stable instantiation token and the build's version and note."""
+    flavour = _DESCRIPTIONS[fmi_version]
     root = ET.fromstring(xml_bytes)
     variables = _variables(spec)
-    root.set("guid", instantiation_token(spec))
+    root.set(flavour.token, instantiation_token(spec, fmi_version))
     _stamp(root, tool_note)
-
-    model_vars = root.find("ModelVariables")
-    scalars = model_vars.findall("ScalarVariable")
-    by_name = {v.name: v for v in variables}
-    index = {sv.get("name"): i + 1 for i, sv in enumerate(scalars)}
-    for sv in scalars:
-        v = by_name[sv.get("name")]
-        _set_declared_attributes(sv.find(v.type), v)
-
-    # UnitDefinitions go first, DefaultExperiment after LogCategories (schema order).
-    used = sorted({v.unit for v in variables if v.unit})
-    units = ET.Element("UnitDefinitions")
-    for name in used:
-        unit = ET.SubElement(units, "Unit", name=name)
-        ET.SubElement(unit, "BaseUnit", {k: str(e) for k, e in UNITS[name].items()})
-    root.insert(list(root).index(root.find("CoSimulation")) + 1, units)
-    if root.find("DefaultExperiment") is None:
-        position = list(root).index(model_vars)
-        root.insert(position, ET.Element("DefaultExperiment", startTime="0.0", stopTime="20.0", stepSize="0.001"))
-
-    structure = root.find("ModelStructure")
-    for child in list(structure):
-        structure.remove(child)
-    inputs = " ".join(str(index[v.name]) for v in variables if v.causality == "input")
-    outputs_el = ET.SubElement(structure, "Outputs")
-    initial_el = ET.SubElement(structure, "InitialUnknowns")
-    for v in variables:
-        if v.causality != "output":
-            continue
-        deps = inputs if v.feedthrough else ""
-        attrs = {"index": str(index[v.name]), "dependencies": deps}
-        if deps:
-            attrs["dependenciesKind"] = " ".join("dependent" for _ in deps.split())
-        ET.SubElement(outputs_el, "Unknown", attrs)
-        ET.SubElement(initial_el, "Unknown", {"index": str(index[v.name])})
-    ET.indent(root)
-    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
-
-
-_FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
-
-
-def complete_model_description3(xml_bytes: bytes, spec: FmuSpec, tool_note: str = "") -> bytes:
-    """The FMI 3.0 modelDescription with units, ranges, dependencies, InitialUnknowns, a stable token."""
-    root = ET.fromstring(xml_bytes)
-    variables = _variables(spec)
-    root.set("instantiationToken", instantiation_token(spec, "3.0"))
-    _stamp(root, tool_note)
-    root.find("CoSimulation").set("canHandleVariableCommunicationStepSize", "true")
+    if fmi_version == "3.0":
+        root.find("CoSimulation").set("canHandleVariableCommunicationStepSize", "true")
     model_vars = root.find("ModelVariables")
     by_name = {v.name: v for v in variables}
-    vr_of = {}
-    for element in model_vars:
-        vr_of[element.get("name")] = element.get("valueReference")
-        v = by_name.get(element.get("name"))
+    reference = {}
+    for i, element in enumerate(model_vars.findall(flavour.variables)):
+        name = element.get("name")
+        reference[name] = str(i + 1) if flavour.reference == "index" else element.get("valueReference")
+        v = by_name.get(name)
         if v is None:
-            continue  # the independent variable "time"
-        _set_declared_attributes(element, v)
+            continue  # FMI 3.0: the independent variable "time"
+        _set_declared_attributes(element.find(v.type) if flavour.typed_child else element, v)
     time_var = model_vars.find("Float64[@name='time']")
     if time_var is not None:
         time_var.set("unit", "s")
         time_var.set("description", "simulation time")
-    used = sorted({v.unit for v in variables if v.unit} | {"s"})
+    # UnitDefinitions go right after CoSimulation, DefaultExperiment before ModelVariables (schema order).
+    used = sorted({v.unit for v in variables if v.unit} | ({"s"} if time_var is not None else set()))
     for old in root.findall("UnitDefinitions"):
         root.remove(old)
     units = ET.Element("UnitDefinitions")
@@ -315,16 +292,18 @@ def complete_model_description3(xml_bytes: bytes, spec: FmuSpec, tool_note: str 
         structure = ET.SubElement(root, "ModelStructure")
     for child in list(structure):
         structure.remove(child)
-    inputs = " ".join(vr_of[v.name] for v in variables if v.causality == "input")
+    outputs_parent = ET.SubElement(structure, flavour.outputs) if flavour.outputs else structure
+    initial_parent = ET.SubElement(structure, flavour.initial) if flavour.initial else structure
+    inputs = " ".join(reference[v.name] for v in variables if v.causality == "input")
     outputs = [v for v in variables if v.causality == "output"]
     for v in outputs:
         deps = inputs if v.feedthrough else ""
-        attrs = {"valueReference": vr_of[v.name], "dependencies": deps}
+        attrs = {flavour.reference: reference[v.name], "dependencies": deps}
         if deps:
             attrs["dependenciesKind"] = " ".join("dependent" for _ in deps.split())
-        ET.SubElement(structure, "Output", attrs)
+        ET.SubElement(outputs_parent, flavour.unknown[0], attrs)
     for v in outputs:
-        ET.SubElement(structure, "InitialUnknown", {"valueReference": vr_of[v.name]})
+        ET.SubElement(initial_parent, flavour.unknown[1], {flavour.reference: reference[v.name]})
     ET.indent(root)
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
 
@@ -374,11 +353,6 @@ def cached_fmu(name: str, fmi_version: str = "2.0") -> Path:
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return path
-
-
-def cached_fmus() -> dict[str, Path]:
-    """All three FMUs from the cache (built on first use)."""
-    return {name: cached_fmu(name) for name in FMUS}
 
 
 def main(argv=None) -> int:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib
 
 from .build import FMUS
+from .model.quantity import GREATER_THAN_ZERO
 
 
 def interface_table(name: str) -> str:
@@ -19,13 +20,19 @@ def interface_table(name: str) -> str:
              "|---|---|---|---|---|---|---|---|"]
     for v in variables:
         start = "" if v.start is None else (f'"{v.start}"' if isinstance(v.start, str) else repr(v.start))
-        low = "" if v.min is None else f"{v.min:g}"
-        high = "" if v.max is None else f"{v.max:g}"
-        span = f"[{low}, {high}]" if (low or high) else ""
+        span = _range(v.min, v.max)
         text = (v.description + (" (direct feedthrough)" if v.feedthrough else "")).replace("|", "\\|")
         lines.append(f"| `{v.name}` | {v.causality} | {v.variability} | {v.type} | {v.unit or ''} | {start} | "
                      f"{span} | {text} |")
     return "\n".join(lines)
+
+
+def _range(low, high) -> str:
+    """"> 0", ">= 0", "[-1e+06, 1e+06]", ...: the declared range as a reader says it."""
+    opening = None if low is None else "(0" if low == GREATER_THAN_ZERO else f"[{low:g}"
+    if high is None:
+        return "" if opening is None else "> 0" if opening == "(0" else f">= {low:g}"
+    return f"<= {high:g}" if opening is None else f"{opening}, {high:g}]"
 
 
 def all_tables() -> str:

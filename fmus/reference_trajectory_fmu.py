@@ -4,10 +4,8 @@ from __future__ import annotations
 import math
 
 from .fmi.slave import GuardedSlave
-from .fmi.variables import output, parameter
+from .fmi.variables import declared_parameters, output, parameter
 from .model.reference import REFERENCE_KINDS, ArcReference, FigureEightReference
-
-_ARC, _EIGHT = ArcReference(), FigureEightReference()
 
 
 class ReferenceTrajectorySlave(GuardedSlave):
@@ -26,16 +24,8 @@ class ReferenceTrajectorySlave(GuardedSlave):
         output("rho_r", "m", "reference distance from the origin (polar)"),
         output("phi_r", "rad", "reference polar angle"),
         parameter("trajectory", "arc", None, "trajectory kind: 'arc' (constant v, w) or 'figure_eight'"),
-        parameter("v", _ARC.v, "m/s", "arc: speed"),
-        parameter("w", _ARC.w, "rad/s", "arc: turn rate (0 gives a straight line)"),
-        parameter("x0", _ARC.x0, "m", "arc: initial x"),
-        parameter("y0", _ARC.y0, "m", "arc: initial y"),
-        parameter("theta0", _ARC.theta0, "rad", "arc: initial heading"),
-        parameter("center_x", _EIGHT.center_x, "m", "figure-eight: centre x"),
-        parameter("center_y", _EIGHT.center_y, "m", "figure-eight: centre y"),
-        parameter("amplitude_x", _EIGHT.amplitude_x, "m", "figure-eight: half width", min=0.0),
-        parameter("amplitude_y", _EIGHT.amplitude_y, "m", "figure-eight: half height", min=0.0),
-        parameter("omega", _EIGHT.omega, "rad/s", "figure-eight: angular frequency", min=0.0),
+        *declared_parameters(ArcReference),
+        *declared_parameters(FigureEightReference),
     )
 
     def build_model(self) -> None:

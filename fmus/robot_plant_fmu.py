@@ -9,10 +9,13 @@ from __future__ import annotations
 import math
 
 from .fmi.slave import GuardedSlave
-from .fmi.variables import output, parameter, real_input
+from .fmi.variables import declared_pairs, declared_parameters, output, parameter, real_input
 from .model.robot import Disturbance, PlantOptions, RobotParams, RobotPlant
 
 _TORQUE_RANGE = 1e6  # N m: anything beyond is a broken master, not a torque
+#: FMU parameter stems of the Disturbance fields (each a pair: stem_l, stem_r).
+DISTURBANCE_NAMES = {"constant": "tau_d_const", "amplitude": "tau_d_amp", "omega": "tau_d_omega",
+                     "phase": "tau_d_phase"}
 
 
 class RobotPlantSlave(GuardedSlave):
@@ -30,22 +33,11 @@ class RobotPlantSlave(GuardedSlave):
         output("w", "rad/s", "turn rate"),
         output("tau_d_l", "N.m", "disturbance torque applied on the left wheel at the current time"),
         output("tau_d_r", "N.m", "disturbance torque applied on the right wheel at the current time"),
-        parameter("m", RobotParams.m, "kg", "actual mass", min=0.0),
-        parameter("I", RobotParams.I, "kg.m2", "actual yaw inertia about the axle midpoint", min=0.0),
-        parameter("r", RobotParams.r, "m", "wheel radius", min=0.0),
-        parameter("R", RobotParams.R, "m", "half the track (axle midpoint to each wheel)", min=0.0),
-        parameter("d", RobotParams.d, "m", "centre of mass ahead of the axle midpoint"),
-        parameter("tau_d_const_l", 0.0, "N.m", "constant disturbance, left", tunable=True),
-        parameter("tau_d_const_r", 0.0, "N.m", "constant disturbance, right", tunable=True),
-        parameter("tau_d_amp_l", 0.0, "N.m", "sinusoidal disturbance amplitude, left", tunable=True),
-        parameter("tau_d_amp_r", 0.0, "N.m", "sinusoidal disturbance amplitude, right", tunable=True),
-        parameter("tau_d_omega_l", 0.0, "rad/s", "sinusoidal disturbance angular frequency, left", tunable=True),
-        parameter("tau_d_omega_r", 0.0, "rad/s", "sinusoidal disturbance angular frequency, right", tunable=True),
-        parameter("tau_d_phase_l", 0.0, "rad", "sinusoidal disturbance phase, left", tunable=True),
-        parameter("tau_d_phase_r", 0.0, "rad", "sinusoidal disturbance phase, right", tunable=True),
+        *declared_parameters(RobotParams),
+        *declared_pairs(Disturbance, DISTURBANCE_NAMES),
+        # The FMU encodes "no saturation" as 0 (PlantOptions: inf), a value a parameter dialog can show.
         parameter("torque_limit", 0.0, "N.m", "actuator saturation |tau_i| <= torque_limit; 0 means none", min=0.0),
-        parameter("wheel_friction", 0.0, "N.m.s/rad", "viscous friction per wheel (0: none)", min=0.0),
-        parameter("max_internal_step", 1e-3, "s", "longest RK4 sub-step", min=0.0),
+        *declared_parameters(PlantOptions, ("wheel_friction", "max_internal_step")),
         parameter("x0", 0.0, "m", "initial x"),
         parameter("y0", 0.0, "m", "initial y"),
         parameter("theta0", 0.0, "rad", "initial heading"),
@@ -66,10 +58,7 @@ class RobotPlantSlave(GuardedSlave):
 
     def _disturbance(self) -> Disturbance:
         v = self.value
-        return Disturbance(constant=(v("tau_d_const_l"), v("tau_d_const_r")),
-                           amplitude=(v("tau_d_amp_l"), v("tau_d_amp_r")),
-                           omega=(v("tau_d_omega_l"), v("tau_d_omega_r")),
-                           phase=(v("tau_d_phase_l"), v("tau_d_phase_r")))
+        return Disturbance(**{name: (v(f"{stem}_l"), v(f"{stem}_r")) for name, stem in DISTURBANCE_NAMES.items()})
 
     def tunable_changed(self, name: str) -> None:
         self.plant.disturbance = self._disturbance()

@@ -6,34 +6,18 @@
 """
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
 
 from .analysis import comparison_figure, run_figures, tracking_metrics_of
 from .execution import RunResult, SimulationFailed, run
-from .observers import CsvObserver, Observer, ParquetObserver
+from .observers import CsvObserver, Observer, ParquetObserver, write_json
 from .scenario import Scenario, ScenarioError, configure
 from .scenario_files import load_scenario, override_pairs
 
 
 def _scenario(scenario: Scenario | str | Path, step: Optional[float] = None) -> Scenario:
     return scenario if isinstance(scenario, Scenario) else load_scenario(scenario, step=step)
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None  # JSON has no NaN: a metric that does not exist (e.g. never settled) is null
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
-
-
-def write_json(path: Path, data: Any) -> None:
-    path.write_text(json.dumps(_json_safe(data), indent=2, sort_keys=False) + "\n")
 
 
 def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,

@@ -261,7 +261,7 @@ def _cmd_direct(args: argparse.Namespace) -> int:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        from .api import write_json
+        from .observers import write_json
         write_json(out / "metrics.json", table)
         print(f"metrics written to {out / 'metrics.json'}")
     return status
@@ -406,7 +406,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .supervisor import supervise
             return supervise(argv, args.timeout)
         if getattr(args, "in_process", False):
-            from .supervisor import HEARTBEAT_ENV, child_setup
+            from .heartbeat import HEARTBEAT_ENV
+            from .supervisor import child_setup
             if args.timeout and not os.environ.get(HEARTBEAT_ENV):
                 raise ValueError("--timeout needs the supervised mode: drop --in-process")
             child_setup()

@@ -14,6 +14,8 @@ value applied over the next step; Ecos re-reads it after the new inputs).
 """
 from __future__ import annotations
 
+import logging
+import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -161,9 +163,6 @@ def container_fmu(scenario: Scenario, folder: Path, signals) -> Path:
     inputs from the outputs read after the previous step, then steps them all:
     this master's Jacobi algorithm.
     """
-    import logging
-    import shutil
-
     from fmu_manipulation_toolbox.assembly import AssemblyNode
     logging.getLogger("fmu_manipulation_toolbox").setLevel(logging.ERROR)  # one line per unexposed output
     folder.mkdir(parents=True, exist_ok=True)

@@ -23,7 +23,7 @@ from .manipulators import InputFeeds
 from .provenance import run_metadata
 from .fmu import FmuError, Slave
 from .observers import CsvObserver, MemoryObserver, Observer
-from .supervisor import TERMINATE, activity, heartbeat
+from .heartbeat import TERMINATE, activity, heartbeat
 from .scenario import Scenario, configure
 
 MAX_WARNINGS_KEPT = 1000  # warnings listed in the metadata (all are counted in warning_count)
@@ -198,10 +198,10 @@ class CoSimulation:
                 last_time = t
                 if k < n:
                     loop.step(t, h)
-                if fmu_layer._PENDING_WARNINGS:
-                    for name, logged in fmu_layer._PENDING_WARNINGS:
+                if fmu_layer.PENDING_WARNINGS:
+                    for name, logged in fmu_layer.PENDING_WARNINGS:
                         loop.warnings.append((name, f"FMU {name!r} logged a Warning at t = {t:.9g} s: {logged.text}"))
-                    fmu_layer._PENDING_WARNINGS.clear()
+                    fmu_layer.PENDING_WARNINGS.clear()
                 if loop.warnings:
                     for name, text in loop.warnings:
                         warning_count += 1

@@ -13,7 +13,7 @@ import numpy as np
 from . import fmu as fmu_layer
 from .algorithms import ExchangePlan, Transfer
 from .fmu import FmuError, Slave
-from .supervisor import DO_STEP, GET, SET, activity
+from .heartbeat import DO_STEP, GET, SET, activity
 
 #: numpy type of each kind's buffer (FMI 2.0 Integer and Boolean are C ints; RawCalls3 adapts FMI 3.0).
 _DTYPE = {"Real": np.float64, "Integer": np.int32, "Boolean": np.int32}
@@ -58,7 +58,7 @@ class Executor:
         self._check_row = any(t.kind == "Real" for t in plan.record_after)
         self.steppers = [(slaves[n].raw.do_step, ctypes.c_void_p(slaves[n].raw.component), n,
                           activity(index[n], DO_STEP)) for n in plan.steps]
-        self._pending_errors = fmu_layer._PENDING_ERRORS
+        self._pending_errors = fmu_layer.PENDING_ERRORS
 
     def _call(self, transfer: Transfer, index: dict[str, int]) -> tuple:
         """(raw function, instance, value references, count, address, component, FMI call name, activity code)."""

@@ -52,13 +52,13 @@ class FmuError(RuntimeError):
 
 # --- one logger for the whole process -------------------------------------------------------
 _LOG_SINKS: dict[int, Callable[[int, str, str], None]] = {}
-_PENDING_ERRORS: set[int] = set()  # environments with an Error-status message not yet raised
-_PENDING_WARNINGS: list = []       # (instance name, Message) of Warning-status messages not yet reported
+PENDING_ERRORS: set[int] = set()  # environments with an Error-status message not yet raised
+PENDING_WARNINGS: list = []       # (instance name, Message) of Warning-status messages not yet reported
 
 
 def errors_logged() -> bool:
     """True when some instance logged an Error-status message that no call has raised yet (cheap)."""
-    return bool(_PENDING_ERRORS)
+    return bool(PENDING_ERRORS)
 _environments = itertools.count(1)
 
 
@@ -94,7 +94,7 @@ def logging_callbacks(sink: Callable[[int, str, str], None]) -> tuple[fmi2Callba
 
 def release_callbacks(environment: int) -> None:
     _LOG_SINKS.pop(environment, None)
-    _PENDING_ERRORS.discard(environment)
+    PENDING_ERRORS.discard(environment)
 
 
 #: What each kind of FMU binary means for the hosts that can load it (``info`` and ``validate`` say it).
@@ -296,14 +296,14 @@ class Slave:
         self.messages.append(message)
         if status >= ERROR and self.error_logged is None:
             self.error_logged = message
-            _PENDING_ERRORS.add(self._environment)
+            PENDING_ERRORS.add(self._environment)
         elif status == WARNING:
-            _PENDING_WARNINGS.append((self.name, message))  # an FMU may warn by logging while returning OK
+            PENDING_WARNINGS.append((self.name, message))  # an FMU may warn by logging while returning OK
 
     def take_logged_error(self) -> Optional[Message]:
         """The first Error-status message not yet raised (and forget it)."""
         message, self.error_logged = self.error_logged, None
-        _PENDING_ERRORS.discard(getattr(self, "_environment", -1))
+        PENDING_ERRORS.discard(getattr(self, "_environment", -1))
         return message
 
     def _raise_logged_error(self, call: str) -> None:

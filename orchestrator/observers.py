@@ -8,10 +8,12 @@ rows received so far are every completed step).
 from __future__ import annotations
 
 import csv
+import json
+import math
 import io
 import os
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -118,3 +120,17 @@ def read_csv(path: Path | str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     if data.size == 0:
         data = np.empty((0, len(header)))
     return data[:, 0], {name: data[:, i] for i, name in enumerate(header) if i > 0}
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None  # JSON has no NaN: a metric that does not exist (e.g. never settled) is null
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def write_json(path: Path, data: Any) -> None:
+    path.write_text(json.dumps(_json_safe(data), indent=2, sort_keys=False) + "\n")

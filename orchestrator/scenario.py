@@ -162,7 +162,8 @@ def check_start_value(component: Component, var: str, value: Any, where: str, wh
     if v.type in ("Real", "Integer"):
         low, high = _bound(v.min), _bound(v.max)
         if (low is not None and value < low) or (high is not None and value > high):
-            span = f"[{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}]"
+            opening = "(-inf" if low is None else "(0" if low == math.ulp(0.0) else f"[{low:g}"  # min 5e-324: > 0
+            span = f"{opening}, {'inf)' if high is None else f'{high:g}]'}"
             raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} = {value!r} is outside its declared "
                                 f"range {span}")
 

@@ -15,9 +15,9 @@ at the start of each run.
 """
 from __future__ import annotations
 
+import codecs
 import ctypes
 import json
-import mmap
 import os
 import shutil
 import signal
@@ -29,75 +29,13 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-import numpy as np
+from .heartbeat import CALLS, HEARTBEAT_ENV, SIZE, read_heartbeat
+from .observers import read_csv, write_json
 
-HEARTBEAT_ENV = "ASMC_COSIM_HEARTBEAT"
 TMP_ENV = "ASMC_COSIM_TMP"
 TTY_ENV = "ASMC_COSIM_TTY"
 FOLDER_PREFIX = "asmc_supervised_"
-_SIZE = 1 << 16
-_HEADER_AT = 64
-#: FMI call codes in the heartbeat.
-CALLS = {0: "no FMI call", 1: "fmi2GetReal", 2: "fmi2SetReal", 3: "fmi2DoStep", 4: "initialisation", 5: "termination"}
-GET, SET, DO_STEP, INIT, TERMINATE = 1, 2, 3, 4, 5
 GRACE_S = 3.0  # after the timeout: SIGINT (stop at the next step boundary), then SIGKILL
-
-
-def activity(component: int, call: int) -> int:
-    """One integer for (component index, call code): the loops store it with a single write."""
-    return (component + 1) * 8 + call
-
-
-class Heartbeat:
-    """The child's side.  ``ints`` = [steps completed, activity] with activity =
-    :func:`activity` (component, call); ``last_time`` = [time of the last completed step].
-    Without supervision it is plain memory."""
-
-    def __init__(self, path: Optional[str] = None) -> None:
-        self.path = path
-        if path:
-            fd = os.open(path, os.O_RDWR)
-            try:
-                self._map = mmap.mmap(fd, _SIZE)
-            finally:
-                os.close(fd)
-            buffer = self._map
-        else:
-            self._map = None
-            buffer = bytearray(_SIZE)
-        self.ints = np.frombuffer(buffer, dtype=np.int64, count=2, offset=0)
-        self.last_time = np.frombuffer(buffer, dtype=np.float64, count=1, offset=16)
-        self.where = self.ints[1:2]  # the loops write the activity code here
-        self._buffer = buffer
-
-    def begin(self, components: Sequence[str], metadata: dict, results: Optional[str]) -> None:
-        """At the start of a run: its components, metadata and partial results file."""
-        header = json.dumps({"components": list(components), "metadata": metadata, "results": results},
-                            default=str).encode()[:_SIZE - _HEADER_AT - 8]
-        self._buffer[_HEADER_AT:_HEADER_AT + 8] = len(header).to_bytes(8, "little")
-        self._buffer[_HEADER_AT + 8:_HEADER_AT + 8 + len(header)] = header
-        self.ints[:] = (0, activity(-1, INIT))
-        self.last_time[0] = np.nan
-
-
-_CURRENT: list[Heartbeat] = []
-
-
-def heartbeat() -> Heartbeat:
-    """This process's heartbeat: the supervisor's file when supervised, plain memory otherwise."""
-    if not _CURRENT:
-        _CURRENT.append(Heartbeat(os.environ.get(HEARTBEAT_ENV)))
-    return _CURRENT[0]
-
-
-def read_heartbeat(path: Path) -> dict:
-    data = Path(path).read_bytes()
-    ints = np.frombuffer(data, dtype=np.int64, count=2)
-    last_time = float(np.frombuffer(data, dtype=np.float64, count=1, offset=16)[0])
-    length = int.from_bytes(data[_HEADER_AT:_HEADER_AT + 8], "little")
-    header = json.loads(data[_HEADER_AT + 8:_HEADER_AT + 8 + length]) if length else {}
-    return {"steps": int(ints[0]), "component": int(ints[1]) // 8 - 1, "call": int(ints[1]) % 8,
-            "last_time": last_time, **header}
 
 
 def child_setup() -> None:
@@ -149,7 +87,6 @@ def _alive(pid: int) -> bool:
 
 def _relay(stream, sink) -> threading.Thread:
     """Copy the child's output as it comes (chunks, not lines: the progress bar has no newline)."""
-    import codecs
     decoder = codecs.getincrementaldecoder("utf-8")("replace")
     fd = stream.fileno()
 
@@ -179,7 +116,7 @@ def supervise(argv: Sequence[str], timeout: Optional[float] = None) -> int:
     try:
         beat = os.path.join(folder, "heartbeat")
         with open(beat, "wb") as f:
-            f.truncate(_SIZE)
+            f.truncate(SIZE)
         work = os.path.join(folder, "tmp")
         os.mkdir(work)
         env = {**os.environ, HEARTBEAT_ENV: beat, TMP_ENV: work, TTY_ENV: "1" if sys.stderr.isatty() else "0",
@@ -253,8 +190,6 @@ def _describe_exit(code: int) -> str:
 
 def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float]) -> int:
     """Name the FMU and call, finish the partial results on disk, write the metadata; return exit code 1."""
-    from .api import write_json
-    from .observers import read_csv
     components = state.get("components") or []
     index, call = state.get("component", -1), CALLS.get(state.get("call", 0), "an FMI call")
     who = f"FMU {components[index]!r}" if 0 <= index < len(components) else "the co-simulation"

@@ -25,6 +25,8 @@ from typing import Optional
 
 import numpy as np
 
+from fmus.build import cached_fmu
+
 from .builder import ScenarioBuilder
 from .execution import run
 from .scenario_files import load_scenario
@@ -102,7 +104,6 @@ def run_folder(folder: Path, master: str = "asmc-cosim") -> tuple[np.ndarray, di
 
 def export(out: Path, stop: float = 10.0, step: float = 0.01) -> list[Path]:
     """Write the cross-check folders of the three FMUs; returns them."""
-    from fmus.build import cached_fmu
     ratio = round(step / 1e-3)
     if abs(ratio * 1e-3 - step) > 1e-12:
         raise ValueError("the step must be a whole number of milliseconds (the inputs come from a 1 ms run)")

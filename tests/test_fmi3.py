@@ -39,7 +39,7 @@ def test_the_fmi3_fmus_pass_fmpy_validate_and_declare_units_ranges_and_dependenc
     assert "x" in deps["tau_l"] and deps["W_norm1"] == []
     plant = read_model_description(str(fmi3_paths["RobotPlant"]))
     m = next(v for v in plant.modelVariables if v.name == "m")
-    assert m.unit == "kg" and float(m.min) == 0.0
+    assert m.unit == "kg" and float(m.min) == 5e-324  # > 0, as the model needs (fmus.model.quantity)
 
 
 def test_the_fmi3_and_fmi2_builds_bundle_the_same_adapter_code(fmi3_paths, fmu_paths):

@@ -87,3 +87,21 @@ def test_controller_fmu_equals_the_core_for_the_same_inputs(fmu_paths, variant):
     for i, name in enumerate(("tau_l", "tau_r", "S1", "g_hat1", "W_norm1", "V")):
         assert np.abs(res[name] - expected[:, i]).max() <= 1e-12 * max(1.0, np.abs(expected[:, i]).max()), name
     assert ref.evaluate(1.0).vdot == 0.0
+
+
+def test_an_adapter_returning_the_wrong_number_of_outputs_is_fatal_not_shifted():
+    """compute_outputs is stored by one slice assignment: one value too few would shift every later variable."""
+    from fmus.robot_plant_fmu import RobotPlantSlave
+
+    class ShortPlant(RobotPlantSlave):
+        def compute_outputs(self):
+            return super().compute_outputs()[:-1]
+
+    slave = ShortPlant(instance_name="short", resources="/tmp", visible=False)
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    slave.exit_initialization_mode()
+    count = len(slave._values)
+    with pytest.raises(RuntimeError, match=r"returned 6 values for 7 outputs \(x, y, theta, v, w, tau_d_l, tau_d_r\)"):
+        slave.get_real([slave.vr["x"]])
+    assert len(slave._values) == count and slave._state == "Error"

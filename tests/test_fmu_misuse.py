@@ -232,7 +232,7 @@ def test_out_of_range_parameter_is_refused(plant):
     plant.fmu.setupExperiment(startTime=0.0)
     plant.fmu.enterInitializationMode()
     plant.set(m=-3.0)
-    assert "'m'" in last_error(plant) and "below the declared min 0.0" in last_error(plant)
+    assert "'m'" in last_error(plant) and "is not > 0" in last_error(plant)
 
 
 def test_invalid_parameter_combination_is_reported_at_exit_initialisation(fmu_paths, open_slaves):

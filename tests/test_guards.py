@@ -60,3 +60,4 @@ def test_rho_at_the_origin_is_clamped_and_nothing_divides_by_zero(robot_xy, ref_
         assert all(math.isfinite(v) for v in values)
         ctrl.advance(out, 1e-3)
         assert ctrl.network is None or ctrl.network.all_finite()
+

@@ -50,7 +50,7 @@ def test_gradients_stay_finite_where_a_factor_is_zero():
 
 def test_with_zero_error_weights_decay_as_exp_minus_lambda_sigma_t():
     lam, sigma, h, t_end = 0.8, 0.1, 1e-3, 5.0
-    net = WaveletNetwork(WnnParams(learning_rate=(lam, lam), sigma=sigma, seed=2))
+    net = WaveletNetwork(WnnParams(lambdas=(lam, lam), sigma=sigma, seed=2))
     rng = np.random.default_rng(1)
     start = net.theta0 + rng.uniform(-1, 1, net.theta.shape)
     net.theta[:] = start
@@ -68,7 +68,7 @@ def test_with_zero_error_weights_decay_as_exp_minus_lambda_sigma_t():
 
 
 def test_a_persistent_positive_error_raises_the_estimate():
-    net = WaveletNetwork(WnnParams(learning_rate=(1.0, 1.0)))
+    net = WaveletNetwork(WnnParams(lambdas=(1.0, 1.0)))
     inputs = (0.3, -0.2, 4.0, -0.1)
     history = []
     for _ in range(2000):
@@ -85,7 +85,7 @@ def test_a_persistent_positive_error_raises_the_estimate():
 
 
 def test_dilations_never_fall_below_the_floor():
-    net = WaveletNetwork(WnnParams(learning_rate=(200.0, 200.0), dilation_min=0.2))
+    net = WaveletNetwork(WnnParams(lambdas=(200.0, 200.0), dilation_min=0.2))
     rng = np.random.default_rng(9)
     for _ in range(3000):
         inputs = rng.uniform(-3, 3, 4)
@@ -118,7 +118,7 @@ def test_state_round_trip_and_reset():
 
 
 def test_lyapunov_weight_term_measures_deviation_from_initial_values():
-    net = WaveletNetwork(WnnParams(learning_rate=(0.5, 2.0)))
+    net = WaveletNetwork(WnnParams(lambdas=(0.5, 2.0)))
     assert net.lyapunov_weight_term() == 0.0
     net.weights[0, 0] = 1.0
     net.weights[1, 0] = 2.0

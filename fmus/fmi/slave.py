@@ -34,6 +34,7 @@ from typing import Any, ClassVar, Optional, Sequence
 
 from .flavour import PREFIX as _P
 from .flavour import TIME_VARIABLE, TYPES, Causality, SlaveBase, Status, Variability
+from ..model.quantity import GREATER_THAN_ZERO
 from .variables import Variable
 
 INSTANTIATED = "Instantiated"
@@ -109,7 +110,7 @@ class GuardedSlave(SlaveBase):
         """Create the model objects from the parameter values (``self.value(name)``)."""
 
     def compute_outputs(self) -> Sequence[Any]:
-        """Current outputs, in the order of the output variables of ``VARIABLES``."""
+        """Current outputs, in the order of the output variables of ``VARIABLES`` (one value each: checked)."""
         return ()
 
     def model_step(self, t: float, h: float) -> Optional[str]:
@@ -138,10 +139,6 @@ class GuardedSlave(SlaveBase):
     def value(self, name: str) -> Any:
         """Current value of a variable by name."""
         return self._values[self.vr[name]]
-
-    @property
-    def state_name(self) -> str:
-        return self._state
 
     # --- logging ----------------------------------------------------------------------
     def _error(self, message: str) -> None:
@@ -247,6 +244,13 @@ class GuardedSlave(SlaveBase):
             self._outputs_stale = True  # exitInitializationMode rebuilds with the final parameters
         else:
             values = self.compute_outputs()
+        if len(values) != len(self._output_vrs):  # a slice assignment of another length would shift every variable
+            names = ", ".join(self._spec[vr].name for vr in self._output_vrs)
+            message = (f"{type(self).__name__}.compute_outputs returned {len(values)} values for "
+                       f"{len(self._output_vrs)} outputs ({names})")
+            self._error(message)
+            self._state = ERROR
+            raise RuntimeError(message)  # -> fmi2Fatal: an adapter defect, no value can be trusted
         numeric = values if self._numeric_outputs else [
             v for vr, v in zip(self._output_vrs, values) if self._types[vr] != "String"]
         if not math.isfinite(sum(numeric)):
@@ -391,6 +395,8 @@ def _range_problem(spec: Variable, value: Any) -> str:
     if not math.isfinite(value):
         return "is not finite"
     if spec.min is not None and value < spec.min:
+        if spec.min == GREATER_THAN_ZERO:
+            return f"is not > 0 (declared min {spec.min!r}, the smallest positive double)"
         return f"is below the declared min {spec.min!r}"
     if spec.max is not None and value > spec.max:
         return f"is above the declared max {spec.max!r}"

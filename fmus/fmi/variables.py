@@ -7,7 +7,9 @@ units, ranges and dependencies from the same table into the modelDescription.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Union
+from typing import Any, Iterable, Optional, Union
+
+from ..model.quantity import Quantity, quantities
 
 Value = Union[float, int, bool, str]
 
@@ -61,6 +63,32 @@ def parameter(name: str, start: Value, unit: Optional[str] = None, description: 
     """A parameter; its type follows the start value (float, int, bool, str)."""
     return Variable(name, "parameter", "tunable" if tunable else "fixed", _type_of(start), start, unit,
                     min, max, description)
+
+
+def declared_parameter(name: str, default: Any, quantity: Quantity) -> Variable:
+    """The parameter a model declares (:mod:`fmus.model.quantity`): its unit, description, range, tunability."""
+    return parameter(name, int(default) if quantity.integer else default, quantity.unit, quantity.description,
+                     min=quantity.min, max=quantity.max, tunable=quantity.tunable)
+
+
+def declared_parameters(model_class: type, names: Optional[Iterable[str]] = None) -> tuple[Variable, ...]:
+    """One parameter per declared field of ``model_class`` (all, or ``names``), named as the field."""
+    table = quantities(model_class)
+    return tuple(declared_parameter(name, *table[name]) for name in (table if names is None else names))
+
+
+def declared_pairs(model_class: type, fmu_names: dict[str, str], sides: tuple[str, str] = ("l", "r"),
+                   words: tuple[str, str] = ("left", "right")) -> tuple[Variable, ...]:
+    """Two parameters per declared pair field (one per wheel): ``fmu_names[field]`` + "_l" / "_r"."""
+    table = quantities(model_class)
+    result = []
+    for field_name, stem in fmu_names.items():
+        default, quantity = table[field_name]
+        for i in (0, 1):
+            one = Quantity(quantity.unit, f"{quantity.description}, {words[i]}", quantity.min, quantity.max,
+                           quantity.tunable, quantity.integer)
+            result.append(declared_parameter(f"{stem}_{sides[i]}", default[i], one))
+    return tuple(result)
 
 
 def real_input(name: str, start: float, unit: Optional[str] = None, description: str = "", *,

@@ -5,7 +5,7 @@ from .metrics import METRIC_DESCRIPTIONS, result_metrics, tracking_metrics
 from .reference import ArcReference, FigureEightReference, ReferenceSample
 from .robot import Disturbance, PlantOptions, RobotParams, RobotPlant
 from .surface import SurfaceParams, sliding_surface
-from .wnn import PAPER_LEARNING_RATE, WaveletNetwork, WnnParams
+from .wnn import PAPER_LAMBDAS, WaveletNetwork, WnnParams
 
 __all__ = [
     "SIGNALS", "ClosedLoopResult", "SimulationDiverged", "simulate", "step_count",
@@ -14,5 +14,5 @@ __all__ = [
     "ArcReference", "FigureEightReference", "ReferenceSample",
     "Disturbance", "PlantOptions", "RobotParams", "RobotPlant",
     "SurfaceParams", "sliding_surface",
-    "PAPER_LEARNING_RATE", "WaveletNetwork", "WnnParams",
+    "PAPER_LAMBDAS", "WaveletNetwork", "WnnParams",
 ]

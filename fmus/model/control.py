@@ -23,9 +23,11 @@ from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
 from . import _checks
+from .quantity import GREATER_THAN_ZERO as _POS
+from .quantity import check_declared, declare
 from .robot import RobotParams
 from .surface import SurfaceParams, SurfaceTerms, saturation, sliding_surface
-from .wnn import PAPER_LEARNING_RATE, WaveletNetwork, WnnEvaluation, WnnParams
+from .wnn import PAPER_LAMBDAS, WaveletNetwork, WnnEvaluation, WnnParams
 
 ALGORITHMS = ("smc", "asmc")
 
@@ -51,44 +53,45 @@ class ControllerParams:
             :meth:`paper_literal` gives the paper's 0.003).
     """
 
-    algorithm: str = "asmc"
-    # Defaults come from the parts, so that each default has one source.
-    k0: float = SurfaceParams.k0
-    k1: float = SurfaceParams.k1
-    k2: float = SurfaceParams.k2
-    k3: float = SurfaceParams.k3
-    eps_e: float = SurfaceParams.eps_e
-    eps_t: float = SurfaceParams.eps_t
-    rho_min: float = SurfaceParams.rho_min
-    q1: float = 1.0
-    q2: float = 1.0
-    p1: float = 2.5
-    p2: float = 2.5
-    phi_b: float = 0.05
-    invert_A: bool = False
-    a22_min: float = 0.2
-    m0: float = 8.0
-    I0: float = 5.0
-    r0: float = RobotParams.r
-    R0: float = RobotParams.R
-    d0: float = RobotParams.d
-    nodes: int = WnnParams.nodes
-    seed: int = WnnParams.seed
-    lambda1: float = WnnParams.learning_rate[0]
-    lambda2: float = WnnParams.learning_rate[1]
-    sigma: float = WnnParams.sigma
-    s_scale: float = WnnParams.input_scale[0]
-    v_scale: float = WnnParams.input_scale[2]
-    w_scale: float = WnnParams.input_scale[3]
-    dilation_init: float = WnnParams.dilation_init
-    dilation_min: float = WnnParams.dilation_min
-    translation_range: float = WnnParams.translation_range
+    algorithm: str = declare("asmc", None, "'asmc' (adaptive, with the wavelet networks) or 'smc' (the baseline)")
+    # Defaults come from the parts, so that each default has one source; the declared ranges are
+    # those the parts accept (tests/model/test_declared_parameters.py probes every bound).
+    k0: float = declare(SurfaceParams.k0, "1", "coupling gain of |s_theta| in the surface (> 1)", min=_POS)
+    k1: float = declare(SurfaceParams.k1, "1/s", "rho error gain", min=_POS)
+    k2: float = declare(SurfaceParams.k2, "1/s", "phi error gain", min=_POS)
+    k3: float = declare(SurfaceParams.k3, "1/s", "theta error gain", min=_POS)
+    eps_e: float = declare(SurfaceParams.eps_e, None, "tanh width replacing sgn(rho_e), sgn(phi_e) (0: pure sign)",
+                           min=0.0)
+    eps_t: float = declare(SurfaceParams.eps_t, "rad/s", "smoothing of |s_theta| (0: pure |.|)", min=0.0)
+    rho_min: float = declare(SurfaceParams.rho_min, "m", "lower clamp of the robot's rho", min=_POS)
+    q1: float = declare(1.0, "1/s", "linear reaching gain, channel 1", min=0.0, tunable=True)
+    q2: float = declare(1.0, "1/s", "linear reaching gain, channel 2", min=0.0, tunable=True)
+    p1: float = declare(2.5, "m/s2", "switching gain, channel 1", min=0.0, tunable=True)
+    p2: float = declare(2.5, "rad/s2", "switching gain, channel 2", min=0.0, tunable=True)
+    phi_b: float = declare(0.05, None, "boundary layer of sat(S/phi_b) (0: pure sign)", min=0.0)
+    invert_A: bool = declare(False, None, "use the A^-1 law")
+    a22_min: float = declare(0.2, "1", "guard |A22| >= a22_min of the invert_A law", min=_POS)
+    m0: float = declare(8.0, "kg", "nominal mass", min=_POS)
+    I0: float = declare(5.0, "kg.m2", "nominal yaw inertia", min=_POS)
+    r0: float = declare(RobotParams.r, "m", "nominal wheel radius", min=_POS)
+    R0: float = declare(RobotParams.R, "m", "nominal half track", min=_POS)
+    d0: float = declare(RobotParams.d, "m", "nominal centre-of-mass offset")
+    nodes: int = declare(WnnParams.nodes, None, "wavelet nodes per network", min=1, integer=True)
+    seed: int = declare(WnnParams.seed, None, "seed of the initial translations", min=0, integer=True)
+    lambda1: float = declare(WnnParams.lambdas[0], None, "learning rate, channel 1 (paper: 0.003)", min=0.0)
+    lambda2: float = declare(WnnParams.lambdas[1], None, "learning rate, channel 2 (paper: 0.003)", min=0.0)
+    sigma: float = declare(WnnParams.sigma, None, "sigma-modification gain", min=0.0)
+    s_scale: float = declare(WnnParams.input_scale[0], None, "WNN input scale of S1, S2", min=_POS)
+    v_scale: float = declare(WnnParams.input_scale[2], "m/s", "WNN input scale of v", min=_POS)
+    w_scale: float = declare(WnnParams.input_scale[3], "rad/s", "WNN input scale of w", min=_POS)
+    dilation_init: float = declare(WnnParams.dilation_init, "1", "initial dilations (>= dilation_min)", min=_POS)
+    dilation_min: float = declare(WnnParams.dilation_min, "1", "lower bound of the dilations", min=_POS)
+    translation_range: float = declare(WnnParams.translation_range, "1",
+                                       "initial translations uniform in [-range, range]", min=0.0)
 
     def __post_init__(self) -> None:
         _checks.choice("algorithm", self.algorithm, ALGORITHMS)
-        for name in ("q1", "q2", "p1", "p2", "phi_b"):
-            object.__setattr__(self, name, _checks.nonnegative(name, getattr(self, name)))
-        object.__setattr__(self, "a22_min", _checks.positive("a22_min", self.a22_min))
+        check_declared(self)
         object.__setattr__(self, "invert_A", bool(self.invert_A))
         # Building the parts validates their fields with the parts' own names.
         self.surface_params(), self.nominal_model(), self.wnn_params()
@@ -99,7 +102,7 @@ class ControllerParams:
     @classmethod
     def paper_literal(cls, **overrides) -> "ControllerParams":
         """ASMC with the paper's learning rate lambda = 0.003 (too slow; see docs/control.md)."""
-        lam1, lam2 = PAPER_LEARNING_RATE
+        lam1, lam2 = PAPER_LAMBDAS
         return cls(**{"lambda1": lam1, "lambda2": lam2, **overrides})
 
     def surface_params(self) -> SurfaceParams:
@@ -110,7 +113,7 @@ class ControllerParams:
         return RobotParams(m=self.m0, I=self.I0, r=self.r0, R=self.R0, d=self.d0)
 
     def wnn_params(self) -> WnnParams:
-        return WnnParams(nodes=self.nodes, seed=self.seed, learning_rate=(self.lambda1, self.lambda2),
+        return WnnParams(nodes=self.nodes, seed=self.seed, lambdas=(self.lambda1, self.lambda2),
                          sigma=self.sigma, input_scale=(self.s_scale, self.s_scale, self.v_scale, self.w_scale),
                          dilation_init=self.dilation_init, dilation_min=self.dilation_min,
                          translation_range=self.translation_range)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from . import _checks
+from .quantity import GREATER_THAN_ZERO, check_declared, declare
 from .polar import from_polar
 
 
@@ -41,15 +42,14 @@ class ArcReference:
             polar start (rho, phi, theta) = (1, pi/4, 1.46).
     """
 
-    v: float = 5.0
-    w: float = -0.1
-    x0: float = math.cos(math.pi / 4)
-    y0: float = math.sin(math.pi / 4)
-    theta0: float = 1.46
+    v: float = declare(5.0, "m/s", "arc: speed")
+    w: float = declare(-0.1, "rad/s", "arc: turn rate (0 gives a straight line)")
+    x0: float = declare(math.cos(math.pi / 4), "m", "arc: initial x")
+    y0: float = declare(math.sin(math.pi / 4), "m", "arc: initial y")
+    theta0: float = declare(1.46, "rad", "arc: initial heading")
 
     def __post_init__(self) -> None:
-        for name in ("v", "w", "x0", "y0", "theta0"):
-            object.__setattr__(self, name, _checks.finite(name, getattr(self, name)))
+        check_declared(self)
 
     @classmethod
     def from_polar(cls, v: float, w: float, rho0: float, phi0: float, theta0: float) -> "ArcReference":
@@ -77,17 +77,14 @@ class FigureEightReference:
     with amplitudes (4, 2) m and omega = 0.2 rad/s.
     """
 
-    center_x: float = 10.0
-    center_y: float = 10.0
-    amplitude_x: float = 4.0
-    amplitude_y: float = 2.0
-    omega: float = 0.2
+    center_x: float = declare(10.0, "m", "figure-eight: centre x")
+    center_y: float = declare(10.0, "m", "figure-eight: centre y")
+    amplitude_x: float = declare(4.0, "m", "figure-eight: half width", min=GREATER_THAN_ZERO)
+    amplitude_y: float = declare(2.0, "m", "figure-eight: half height", min=GREATER_THAN_ZERO)
+    omega: float = declare(0.2, "rad/s", "figure-eight: angular frequency", min=GREATER_THAN_ZERO)
 
     def __post_init__(self) -> None:
-        for name in ("center_x", "center_y"):
-            object.__setattr__(self, name, _checks.finite(name, getattr(self, name)))
-        for name in ("amplitude_x", "amplitude_y", "omega"):
-            object.__setattr__(self, name, _checks.positive(name, getattr(self, name)))
+        check_declared(self)
 
     def evaluate(self, t: float) -> ReferenceSample:
         a, b, om = self.amplitude_x, self.amplitude_y, self.omega

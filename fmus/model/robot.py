@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass, field
 
 from . import _checks
+from .quantity import GREATER_THAN_ZERO, check_declared, declare
 
 #: Order of the plant state vector.
 STATE_NAMES = ("x", "y", "theta", "v", "w")
@@ -36,16 +37,14 @@ class RobotParams:
         d: centre of mass ahead of the axle midpoint [m], default 0.
     """
 
-    m: float = 12.0
-    I: float = 2.5
-    r: float = 0.05
-    R: float = 0.25
-    d: float = 0.0
+    m: float = declare(12.0, "kg", "actual mass", min=GREATER_THAN_ZERO)
+    I: float = declare(2.5, "kg.m2", "actual yaw inertia about the axle midpoint", min=GREATER_THAN_ZERO)
+    r: float = declare(0.05, "m", "wheel radius", min=GREATER_THAN_ZERO)
+    R: float = declare(0.25, "m", "half the track (axle midpoint to each wheel)", min=GREATER_THAN_ZERO)
+    d: float = declare(0.0, "m", "centre of mass ahead of the axle midpoint")
 
     def __post_init__(self) -> None:
-        for name in ("m", "I", "r", "R"):
-            object.__setattr__(self, name, _checks.positive(name, getattr(self, name)))
-        object.__setattr__(self, "d", _checks.finite("d", self.d))
+        check_declared(self)
 
     def inertia_matrix(self) -> tuple[tuple[float, float], tuple[float, float]]:
         """H = (r/2) [[m, -I/R], [m, I/R]] (maps zdot to wheel torques)."""
@@ -71,10 +70,11 @@ class Disturbance:
     :meth:`paper_sinusoidal` are the paper's two cases.
     """
 
-    constant: tuple[float, float] = (0.0, 0.0)
-    amplitude: tuple[float, float] = (0.0, 0.0)
-    omega: tuple[float, float] = (0.0, 0.0)
-    phase: tuple[float, float] = (0.0, 0.0)
+    constant: tuple[float, float] = declare((0.0, 0.0), "N.m", "constant disturbance", tunable=True)
+    amplitude: tuple[float, float] = declare((0.0, 0.0), "N.m", "sinusoidal disturbance amplitude", tunable=True)
+    omega: tuple[float, float] = declare((0.0, 0.0), "rad/s", "sinusoidal disturbance angular frequency",
+                                         tunable=True)
+    phase: tuple[float, float] = declare((0.0, 0.0), "rad", "sinusoidal disturbance phase", tunable=True)
 
     def __post_init__(self) -> None:
         for name in ("constant", "amplitude", "omega", "phase"):
@@ -111,14 +111,13 @@ class PlantOptions:
             equal sub-steps.
     """
 
-    torque_limit: float = math.inf
-    wheel_friction: float = 0.0
-    max_internal_step: float = 1e-3
+    torque_limit: float = math.inf  # the FMU's torque_limit encodes "none" as 0 (robot_plant_fmu.py)
+    wheel_friction: float = declare(0.0, "N.m.s/rad", "viscous friction per wheel (0: none)", min=0.0)
+    max_internal_step: float = declare(1e-3, "s", "longest RK4 sub-step", min=GREATER_THAN_ZERO)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "torque_limit", _checks.positive_or_inf("torque_limit", self.torque_limit))
-        object.__setattr__(self, "wheel_friction", _checks.nonnegative("wheel_friction", self.wheel_friction))
-        object.__setattr__(self, "max_internal_step", _checks.positive("max_internal_step", self.max_internal_step))
+        check_declared(self)
 
 
 @dataclass

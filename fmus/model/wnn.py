@@ -38,9 +38,10 @@ class WnnParams:
     Attributes:
         nodes: wavelet nodes N per network, default 16.
         seed: seed of the generator drawing the initial translations, default 0.
-        learning_rate: (lambda_1, lambda_2), default (1, 1).  The paper's value
+        lambdas: the learning rates (lambda_1, lambda_2), default (1, 1); the
+            FMU parameters lambda1, lambda2.  The paper's value
             0.003 is too slow for a 20 s run (docs/control.md); see
-            :data:`PAPER_LEARNING_RATE`.
+            :data:`PAPER_LAMBDAS`.
         sigma: sigma-modification gain [1/s... per unit lambda], default 0.1.
         input_scale: divisors of (S1, S2, v, w), default (2, 2, 5, 1).
         dilation_init: initial dilation d_ij, default 2.
@@ -50,7 +51,7 @@ class WnnParams:
 
     nodes: int = 16
     seed: int = 0
-    learning_rate: tuple[float, float] = (1.0, 1.0)
+    lambdas: tuple[float, float] = (1.0, 1.0)
     sigma: float = 0.1
     input_scale: tuple[float, float, float, float] = (2.0, 2.0, 5.0, 1.0)
     dilation_init: float = 2.0
@@ -64,7 +65,7 @@ class WnnParams:
         if seed != int(seed) or seed < 0:
             raise ValueError(f"parameter 'seed' must be an integer >= 0, got {self.seed!r}")
         set_(self, "seed", int(seed))
-        set_(self, "learning_rate", _checks.pair("learning_rate", self.learning_rate, _checks.nonnegative))
+        set_(self, "lambdas", _checks.pair("lambdas", self.lambdas, _checks.nonnegative))
         set_(self, "sigma", _checks.nonnegative("sigma", self.sigma))
         scale = tuple(self.input_scale)
         if len(scale) != N_INPUTS:
@@ -79,7 +80,7 @@ class WnnParams:
 
 
 #: The learning rate printed in the paper (lambda_1 = lambda_2 = 0.003).
-PAPER_LEARNING_RATE = (0.003, 0.003)
+PAPER_LAMBDAS = (0.003, 0.003)
 
 
 def mexican_hat(z: np.ndarray) -> np.ndarray:
@@ -122,8 +123,8 @@ class WaveletNetwork:
         self.theta = theta0.copy()
         self._grad = np.empty_like(theta0)
         self._inv_scale = 1.0 / np.asarray(p.input_scale)
-        self._lam = np.asarray(p.learning_rate).reshape(2, 1)
-        self._inv_2lam = tuple(1.0 / (2.0 * lam) if lam > 0.0 else 0.0 for lam in p.learning_rate)
+        self._lambdas = np.asarray(p.lambdas).reshape(2, 1)
+        self._inv_2lambdas = tuple(1.0 / (2.0 * lam) if lam > 0.0 else 0.0 for lam in p.lambdas)
         self._prefix = np.ones((2, N_INPUTS, n_nodes))
         self._suffix = np.ones((2, N_INPUTS, n_nodes))
         self._step_cached = None
@@ -209,7 +210,7 @@ class WaveletNetwork:
         if h != self._step_cached:
             self._cache_step(h)
         slope = self._activation_slope(ev)
-        lam_e = self._h_lam * np.array(error, dtype=float).reshape(2, 1)
+        lam_e = self._h_lambdas * np.array(error, dtype=float).reshape(2, 1)
         np.multiply(ev.phi, lam_e, out=self._grad_w)
         np.multiply(slope, ((-lam_e) * self.weights)[:, None, :], out=self._grad_m)
         np.multiply(self._grad_m, ev.z, out=self._grad_d)
@@ -223,9 +224,9 @@ class WaveletNetwork:
 
     def _cache_step(self, h: float) -> None:
         self._step_cached = h
-        self._h_lam = h * self._lam
-        self._decay = 1.0 - self._h_lam * self.params.sigma
-        self._pull = (self._h_lam * self.params.sigma) * self.theta0
+        self._h_lambdas = h * self._lambdas
+        self._decay = 1.0 - self._h_lambdas * self.params.sigma
+        self._pull = (self._h_lambdas * self.params.sigma) * self.theta0
 
     # --- diagnostics and state ------------------------------------------------------
     def weight_norms(self) -> tuple[float, float]:
@@ -241,7 +242,7 @@ class WaveletNetwork:
         with lambda_k = 0 do not adapt and contribute nothing.
         """
         dev1, dev2 = self.theta - self.theta0
-        c1, c2 = self._inv_2lam
+        c1, c2 = self._inv_2lambdas
         return float(np.dot(dev1, dev1) * c1 + np.dot(dev2, dev2) * c2)
 
     def all_finite(self) -> bool:

@@ -8,17 +8,22 @@ outlived ``case_timeout`` and the worker ended itself) is recorded as
 """
 from __future__ import annotations
 
+import json
 import logging
+import math
 import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-from .results import Journal, summary_columns, summary_rows, write_series, write_summary
 from ..analysis.tracking import TRACKING_SIGNALS
+from ..observers import write_json
+from ..provenance import versions
+from .report import write_report
+from .results import Journal, summary_columns, summary_rows, write_series, write_summary
 from .spec import Sweep, SweepError
-from .worker import TIMEOUT_EVENT, CaseJob, run_case
+from .worker import TIMEOUT_EVENT, CaseJob, SweepPayload, close_sessions, run_case, run_payload_case
 
 META = "sweep.json"
 ProgressCallback = Callable[[int, int, int, float], None]  # (finished, failed, total, cases per second)
@@ -88,7 +93,6 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
         raise SweepError(f"{folder} already holds results of a sweep ({len(previous)} cases); "
                          "pass --resume to continue it, or choose another --out")
     if resume and meta_path.is_file():
-        import json
         old = json.loads(meta_path.read_text())
         if old.get("fingerprint") != fingerprint:
             raise SweepError(f"{folder}: --resume with a different sweep (the sweep file, scenario or FMUs "
@@ -138,30 +142,25 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
                     wall_s=wall, jobs_per_s=finished / wall if wall > 0 else 0.0)
         _write_meta(meta_path, meta)
         if plots and all_rows:
-            from .report import write_report
             write_report(sweep, all_rows, folder)
     return SweepOutcome(folder, status, len(jobs), finished, len(done), failed, wall, all_rows, files)
 
 
 def _write_meta(path: Path, meta: dict) -> None:
-    from ..api import write_json
-    from ..provenance import versions
     tmp = path.with_suffix(".json.part")
     write_json(tmp, {**meta, "versions": versions()})
     os.replace(tmp, path)
 
 
 def _run_serial(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None]) -> None:
-    from . import worker
     try:
         for job in jobs:
             on_result(run_case(job, scenario))
     finally:
-        worker.close_sessions()
+        close_sessions()
 
 
 def _crash_row(job: CaseJob, status: str, message: str) -> dict:
-    import math
     row = {"case": job.case, "variant": job.variant, **{m: math.nan for m in job.metrics}}
     row.update(status=status, message=message, converged=False, wall_s=math.nan, pid=None)
     return row
@@ -175,7 +174,6 @@ def _run_dask(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None], 
     except ImportError:
         raise SweepError("a distributed sweep needs Dask: pip install 'asmc-cosim[sweep]' "
                          "(or --workers 0 to run serially)") from None
-    from .worker import SweepPayload, run_payload_case
     cluster = None
     # One task per worker thread at a time (no queued task shares a dying worker), and no retry
     # of a task whose worker died: a crashing case must not take other workers down with it.

@@ -8,7 +8,11 @@ worker on another machine needs only this package installed, not the files.
 """
 from __future__ import annotations
 
+import atexit
+import ctypes
+import gc
 import os
+import shutil
 import tempfile
 import threading
 import time
@@ -57,8 +61,6 @@ def _work_folder() -> str:
             _FOLDER.append(get_worker().local_directory)
         except (ImportError, ValueError):
             _FOLDER.append(tempfile.mkdtemp(prefix="asmc_sweep_worker_"))
-            import atexit
-            import shutil
             atexit.register(shutil.rmtree, _FOLDER[0], True)
     return _FOLDER[0]
 
@@ -191,10 +193,8 @@ def _release_memory() -> None:
     _CASES_RUN[0] += 1
     if _CASES_RUN[0] % RELEASE_EVERY:
         return
-    import gc
     gc.collect()
     try:
-        import ctypes
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):
         pass  # not glibc

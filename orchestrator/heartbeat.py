@@ -1,0 +1,81 @@
+"""The child's heartbeat: where a run is, for a supervising parent (:mod:`orchestrator.supervisor`).
+
+A small memory-mapped file holds the completed steps, the time of the last
+completed step, and the component and FMI call in progress as one integer
+(:func:`activity`), written by the step loop with single stores; and a JSON
+header with the run's components, metadata and partial results file, written
+at the start of each run.  Without supervision it is plain memory.
+"""
+from __future__ import annotations
+
+import json
+import mmap
+import os
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+HEARTBEAT_ENV = "ASMC_COSIM_HEARTBEAT"
+SIZE = 1 << 16
+HEADER_AT = 64
+#: FMI call codes in the heartbeat.
+CALLS = {0: "no FMI call", 1: "fmi2GetReal", 2: "fmi2SetReal", 3: "fmi2DoStep", 4: "initialisation", 5: "termination"}
+GET, SET, DO_STEP, INIT, TERMINATE = 1, 2, 3, 4, 5
+
+
+def activity(component: int, call: int) -> int:
+    """One integer for (component index, call code): the loops store it with a single write."""
+    return (component + 1) * 8 + call
+
+
+class Heartbeat:
+    """The child's side.  ``ints`` = [steps completed, activity] with activity =
+    :func:`activity` (component, call); ``last_time`` = [time of the last completed step].
+    Without supervision it is plain memory."""
+
+    def __init__(self, path: Optional[str] = None) -> None:
+        self.path = path
+        if path:
+            fd = os.open(path, os.O_RDWR)
+            try:
+                self._map = mmap.mmap(fd, SIZE)
+            finally:
+                os.close(fd)
+            buffer = self._map
+        else:
+            self._map = None
+            buffer = bytearray(SIZE)
+        self.ints = np.frombuffer(buffer, dtype=np.int64, count=2, offset=0)
+        self.last_time = np.frombuffer(buffer, dtype=np.float64, count=1, offset=16)
+        self.where = self.ints[1:2]  # the loops write the activity code here
+        self._buffer = buffer
+
+    def begin(self, components: Sequence[str], metadata: dict, results: Optional[str]) -> None:
+        """At the start of a run: its components, metadata and partial results file."""
+        header = json.dumps({"components": list(components), "metadata": metadata, "results": results},
+                            default=str).encode()[:SIZE - HEADER_AT - 8]
+        self._buffer[HEADER_AT:HEADER_AT + 8] = len(header).to_bytes(8, "little")
+        self._buffer[HEADER_AT + 8:HEADER_AT + 8 + len(header)] = header
+        self.ints[:] = (0, activity(-1, INIT))
+        self.last_time[0] = np.nan
+
+
+_CURRENT: list[Heartbeat] = []
+
+
+def heartbeat() -> Heartbeat:
+    """This process's heartbeat: the supervisor's file when supervised, plain memory otherwise."""
+    if not _CURRENT:
+        _CURRENT.append(Heartbeat(os.environ.get(HEARTBEAT_ENV)))
+    return _CURRENT[0]
+
+
+def read_heartbeat(path: Path) -> dict:
+    data = Path(path).read_bytes()
+    ints = np.frombuffer(data, dtype=np.int64, count=2)
+    last_time = float(np.frombuffer(data, dtype=np.float64, count=1, offset=16)[0])
+    length = int.from_bytes(data[HEADER_AT:HEADER_AT + 8], "little")
+    header = json.loads(data[HEADER_AT + 8:HEADER_AT + 8 + length]) if length else {}
+    return {"steps": int(ints[0]), "component": int(ints[1]) // 8 - 1, "call": int(ints[1]) % 8,
+            "last_time": last_time, **header}
