@@ -116,9 +116,8 @@ def read_csv(path: Path | str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Read a results CSV written by :class:`CsvObserver` (or its ``.part`` file): time and a dict of columns."""
     with open(path, newline="") as f:
         header = next(csv.reader(f))
-        data = np.loadtxt(f, delimiter=",", ndmin=2)
-    if data.size == 0:
-        data = np.empty((0, len(header)))
+        body = f.read()
+    data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2) if body.strip() else np.empty((0, len(header)))
     return data[:, 0], {name: data[:, i] for i, name in enumerate(header) if i > 0}
 
 

@@ -142,18 +142,6 @@ class WaveletNetwork:
         self._grad_m = self._grad[:, sm].reshape(shape)
         self._grad_d = self._grad[:, sd].reshape(shape)
 
-    @property
-    def weight0(self) -> np.ndarray:
-        return self.theta0[:, self._slices[0]]
-
-    @property
-    def translation0(self) -> np.ndarray:
-        return self.theta0[:, self._slices[1]].reshape(2, N_INPUTS, self.params.nodes)
-
-    @property
-    def dilation0(self) -> np.ndarray:
-        return self.theta0[:, self._slices[2]].reshape(2, N_INPUTS, self.params.nodes)
-
     def reset(self) -> None:
         """Weights back to their initial values (drawn from the seed)."""
         self.theta[:] = self.theta0

@@ -17,7 +17,7 @@ from orchestrator.sweep import load_sweep, run_sweep
 from orchestrator.sweep.report import rerun_command, worst_cases
 from orchestrator.sweep.results import read_summary
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
 
 def _sweep_file(tmp_path, body: str, name: str = "sweep.toml") -> Path:

@@ -16,7 +16,7 @@ from fmi_helpers import LoggedSlave
 from orchestrator.scenario import ScenarioError, configure
 from orchestrator.scenario_files import load_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 DECLARING = (RobotParams, PlantOptions, Disturbance, ControllerParams, ArcReference, FigureEightReference)
 

@@ -109,7 +109,7 @@ def test_readme_interface_tables_match_the_adapters():
     from pathlib import Path
 
     from fmus.interface_doc import all_tables
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     begin, end = "<!-- interface tables: begin -->\n", "\n<!-- interface tables: end -->"
     assert readme[readme.index(begin) + len(begin):readme.index(end)] == all_tables(), \
         "README interface tables are stale: paste the output of `python -m fmus.interface_doc`"

@@ -14,7 +14,7 @@ from orchestrator.execution import run
 from orchestrator.observers import read_csv
 from orchestrator.scenario_files import load_scenario
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
 
 @pytest.fixture(scope="module")

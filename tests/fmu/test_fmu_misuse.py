@@ -197,7 +197,7 @@ def test_plain_pythonfmu_crashes_without_resources_so_the_master_checks_too(plai
     code = ("import sys; sys.path.insert(0, sys.argv[3]); from fmi_helpers import LoggedSlave; "
             "LoggedSlave(sys.argv[1], unzip_dir=sys.argv[2])")
     proc = subprocess.run([sys.executable, "-c", code, str(plain_fmu_paths["RobotPlant"]), folder,
-                           str(__import__("pathlib").Path(__file__).parent)], capture_output=True, text=True)
+                           str(__import__("pathlib").Path(__file__).parents[1])], capture_output=True, text=True)
     assert proc.returncode == -signal.SIGSEGV, (proc.returncode, proc.stderr[-500:])
 
 

@@ -17,7 +17,7 @@ from orchestrator.execution import run
 from orchestrator.scenario_files import load_scenario
 from orchestrator.ssp import export_ssp
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 BINARIES = {"2.0": "binaries/linux64", "3.0": "binaries/x86_64-linux"}
 
 

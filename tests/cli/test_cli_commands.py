@@ -13,7 +13,7 @@ from orchestrator.observers import read_csv
 from orchestrator.scenario import ScenarioError
 from orchestrator.scenario_files import load_scenario
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def cli(capsys, *args):

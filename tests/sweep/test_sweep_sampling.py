@@ -9,7 +9,7 @@ from orchestrator.sweep import SweepError, load_sweep, parse_sweep
 from orchestrator.sweep.sampling import Dimension, sample_cases
 from pathlib import Path
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
 
 def test_latin_hypercube_puts_one_sample_in_every_stratum_of_every_axis():

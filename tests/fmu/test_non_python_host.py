@@ -18,7 +18,7 @@ from orchestrator.execution import run
 from orchestrator.scenario_files import load_scenario
 from orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 ECOS = Path(ecospy.__file__).parent / "binaries" / "ecos"
 STEPS, STEP = 50, 1e-3
 RUNS = ("a", "b", "a2", "c")  # two instances at once, a after reset, c after every instance was freed

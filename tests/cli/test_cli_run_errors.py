@@ -344,7 +344,7 @@ def test_soak_of_100k_steps_has_no_memory_growth_or_time_drift():
     """The shortened soak (the full 10^6-step figure: benchmarks/soak.py)."""
     import sys
     from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
     from soak import soak
     figures = soak(100_000)
     assert figures["last_time_is_stop"] and figures["stop"] == 100.0

@@ -12,7 +12,7 @@ from orchestrator.scenario import ScenarioError
 from orchestrator.scenario_files import load_scenario
 from orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "scenarios"
 
 

@@ -19,7 +19,7 @@ from c_host import build_c_host, host_environment, hosted, run_host
 
 from fmus.build import FMUS
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PROCESSES = 50
 SITE = str(Path(np.__file__).resolve().parent.parent)
 LIBPYTHON = str(Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("INSTSONAME"))

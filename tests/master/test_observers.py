@@ -1,0 +1,83 @@
+"""Result sinks: every observer holds exactly the blocks it was given, bit for bit, in every format,
+and a CSV being written always ends with a whole step."""
+import json
+import math
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from orchestrator.observers import CsvObserver, MemoryObserver, ParquetObserver, read_csv, write_json
+
+COLUMNS = ["plant.x", "controller.tau_l", "ref.k"]
+
+
+def _blocks():
+    rng = np.random.default_rng(7)
+    time = np.arange(7) * 0.1
+    data = np.column_stack([time, rng.standard_normal((7, 2)) * 1e3, np.arange(7)])
+    data[3, 1] = 1.0 / 3.0  # needs all 17 digits
+    return data, [data[:3], data[3:4], data[4:]]
+
+
+def _feed(observer, blocks):
+    observer.start(COLUMNS, {"scenario": "unit"})
+    for block in blocks:
+        observer.rows(block)
+    observer.finish({"status": "completed"})
+
+
+def test_memory_observer_concatenates_blocks_and_copies_them():
+    data, blocks = _blocks()
+    sink = MemoryObserver()
+    _feed(sink, blocks)
+    data = data.copy()
+    blocks[0][:] = -1.0  # the executor reuses its buffer: the observer must have copied
+    time, signals = sink.arrays()
+    assert np.array_equal(time, data[:, 0]) and list(signals) == COLUMNS
+    assert all(np.array_equal(signals[c], data[:, i + 1]) for i, c in enumerate(COLUMNS))
+
+
+def test_csv_observer_round_trips_bit_for_bit_in_the_cross_check_layout(tmp_path):
+    data, blocks = _blocks()
+    path = tmp_path / "results.csv"
+    _feed(CsvObserver(path), blocks)
+    assert path.read_text().splitlines()[0] == '"time","plant.x","controller.tau_l","ref.k"'
+    time, signals = read_csv(path)
+    assert np.array_equal(time, data[:, 0])
+    assert all(np.array_equal(signals[c], data[:, i + 1]) for i, c in enumerate(COLUMNS))
+    assert not (tmp_path / "results.csv.part").exists()
+
+
+def test_csv_observer_writes_whole_steps_to_the_part_file_while_running(tmp_path):
+    data, blocks = _blocks()
+    sink = CsvObserver(tmp_path / "results.csv")
+    sink.start(COLUMNS, {})
+    sink.rows(blocks[0])
+    partial = tmp_path / "results.csv.part"
+    assert partial.read_text().endswith("\n") and not (tmp_path / "results.csv").exists()
+    time, _ = read_csv(partial)
+    assert np.array_equal(time, data[:3, 0])
+    sink.finish({})
+    assert (tmp_path / "results.csv").exists() and not partial.exists()
+
+
+def test_an_empty_run_gives_a_header_only_csv(tmp_path):
+    sink = CsvObserver(tmp_path / "r.csv")
+    sink.start(COLUMNS, {})
+    sink.finish({"status": "failed"})
+    time, signals = read_csv(tmp_path / "r.csv")
+    assert len(time) == 0 and list(signals) == COLUMNS
+
+
+def test_parquet_observer_holds_every_block_as_a_row_group(tmp_path):
+    data, blocks = _blocks()
+    path = tmp_path / "results.parquet"
+    _feed(ParquetObserver(path), blocks)
+    table = pq.read_table(path)
+    assert table.column_names == ["time", *COLUMNS] and pq.ParquetFile(path).num_row_groups == 3
+    assert np.array_equal(np.column_stack([table[c].to_numpy() for c in table.column_names]), data)
+
+
+def test_write_json_turns_non_finite_numbers_into_null(tmp_path):
+    write_json(tmp_path / "m.json", {"rms": 0.5, "settling": math.nan, "nested": [math.inf, 1.0]})
+    assert json.loads((tmp_path / "m.json").read_text()) == {"rms": 0.5, "settling": None, "nested": [None, 1.0]}
