@@ -11,8 +11,8 @@ import statistics
 import time
 import timeit
 
-from fmus.model import simulate
-from fmus.model.paper import STEP, T_STOP, paper_controller, paper_plant, paper_reference
+from asmc_cosim.fmus.model import simulate
+from asmc_cosim.fmus.model.paper import STEP, T_STOP, paper_controller, paper_plant, paper_reference
 
 
 def per_call_us(func, number: int, repeat: int) -> float:

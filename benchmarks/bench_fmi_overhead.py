@@ -16,9 +16,9 @@ import timeit
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from fmus.build import build_all
-from fmus.model import ControllerParams, TrackingController
-from fmus.model.paper import paper_plant, paper_reference
+from asmc_cosim.fmus.build import build_all
+from asmc_cosim.fmus.model import ControllerParams, TrackingController
+from asmc_cosim.fmus.model.paper import paper_plant, paper_reference
 
 H = 1e-3
 TARGET_US = 5.0

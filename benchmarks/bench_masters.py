@@ -16,9 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from orchestrator.execution import run
-from orchestrator.scenario_files import load_scenario
-from orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.scenario_files import load_scenario
+from asmc_cosim.orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -66,7 +66,7 @@ def main() -> None:
         package = export_ssp(load_scenario(ROOT / "scenarios" / "paper-constant.toml"), Path(tmp) / "paper.ssp",
                              variant="asmc")
         cache = Path(tmp) / "cache"
-        from orchestrator.crosscheck import container_fmu
+        from asmc_cosim.orchestrator.crosscheck import container_fmu
         scenario = load_scenario(ROOT / "scenarios" / "paper-constant.toml").with_variant("asmc")
         fmu = container_fmu(scenario, Path(tmp) / "container", [("plant", "x")])
         times = {"asmc-cosim gauss-seidel": [], "asmc-cosim jacobi": [], "ecospy": [], "libcosimpy": [],

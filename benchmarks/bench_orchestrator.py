@@ -16,10 +16,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from fmus.model import simulate
-from fmus.model.paper import paper_controller, paper_plant, paper_reference
-from orchestrator.execution import run
-from orchestrator.scenario_files import load_scenario, parse_scenario
+from asmc_cosim.fmus.model import simulate
+from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.scenario_files import load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))

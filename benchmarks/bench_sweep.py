@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.sweep import parse_sweep, run_sweep  # noqa: E402
+from asmc_cosim.orchestrator.sweep import parse_sweep, run_sweep  # noqa: E402
 
 SWEEP = """
 [sweep]

@@ -12,9 +12,9 @@ import argparse
 import time
 from pathlib import Path
 
-from orchestrator.execution import run
-from orchestrator.observers import Observer
-from orchestrator.scenario_files import load_scenario
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.observers import Observer
+from asmc_cosim.orchestrator.scenario_files import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 

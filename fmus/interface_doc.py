@@ -1,6 +1,6 @@
 """Markdown tables of the FMU interfaces, generated from the adapters' variable tables.
 
-``python -m fmus.interface_doc`` prints them; the README carries the same text
+``python -m asmc_cosim.fmus.interface_doc`` prints them; the README carries the same text
 (a test keeps the two equal).
 """
 from __future__ import annotations

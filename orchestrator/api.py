@@ -1,6 +1,6 @@
 """The Python API: run a scenario file (or a loaded Scenario) like the CLI does.
 
-    from orchestrator.api import run_scenario
+    from asmc_cosim.orchestrator.api import run_scenario
     result = run_scenario("scenarios/paper-constant.toml", variant="smc", out="out/smc")
     result["plant.x"], result.metrics["rms_position_error_steady_m"]
 """

@@ -235,7 +235,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
-    from fmus.build import FMUS, build_all
+    from asmc_cosim.fmus.build import FMUS, build_all
     from .fmu import BINARY_KINDS, open_fmu
     for name, path in build_all(Path(args.out), args.names or FMUS, args.fmi, loader=not args.no_loader).items():
         print(f"{name}: {path} ({BINARY_KINDS[open_fmu(path).kind].split(':')[0]})")
@@ -244,8 +244,8 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 def _cmd_direct(args: argparse.Namespace) -> int:
     """The paper's experiment through the direct (non-FMI) simulator, all variants."""
-    from fmus.model import SimulationDiverged, result_metrics, simulate
-    from fmus.model.paper import paper_controller, paper_plant, paper_reference
+    from asmc_cosim.fmus.model import SimulationDiverged, result_metrics, simulate
+    from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
     disturbances = ["constant", "sinusoidal"] if args.disturbance == "both" else [args.disturbance]
     table, status = {}, EXIT_OK
     for dist in disturbances:

@@ -38,7 +38,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
 
-from fmus.build import FMUS, cached_fmu
+from asmc_cosim.fmus.build import FMUS, cached_fmu
 
 from .analysis.tracking import check_analysis
 from .builder import ScenarioBuilder

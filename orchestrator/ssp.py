@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Optional
 from xml.etree import ElementTree as ET
 
-from fmus.build import cache_root
+from asmc_cosim.fmus.build import cache_root
 
 from .analysis.tracking import check_analysis
 from .builder import ScenarioBuilder

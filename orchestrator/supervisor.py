@@ -121,7 +121,7 @@ def supervise(argv: Sequence[str], timeout: Optional[float] = None) -> int:
         os.mkdir(work)
         env = {**os.environ, HEARTBEAT_ENV: beat, TMP_ENV: work, TTY_ENV: "1" if sys.stderr.isatty() else "0",
                "PYTHONUNBUFFERED": "1"}
-        child = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *argv, "--in-process"], env=env,
+        child = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", *argv, "--in-process"], env=env,
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                  start_new_session=True, preexec_fn=_die_with_parent)
         relays = [_relay(child.stdout, sys.stdout), _relay(child.stderr, sys.stderr)]

@@ -25,7 +25,7 @@ from typing import Optional
 
 import numpy as np
 
-from fmus.build import cached_fmu
+from asmc_cosim.fmus.build import cached_fmu
 
 from .builder import ScenarioBuilder
 from .execution import run

@@ -5,8 +5,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the c_fmus helper package
 import pytest
 
-from fmus.model import simulate
-from fmus.model.paper import STEP, T_STOP, paper_controller, paper_plant, paper_reference
+from asmc_cosim.fmus.model import simulate
+from asmc_cosim.fmus.model.paper import STEP, T_STOP, paper_controller, paper_plant, paper_reference
 
 
 @pytest.fixture(scope="session")
@@ -19,21 +19,21 @@ def paper_runs():
 @pytest.fixture(scope="session")
 def fmu_paths(tmp_path_factory):
     """The three FMUs, freshly built from the working tree for this test session."""
-    from fmus.build import build_all
+    from asmc_cosim.fmus.build import build_all
     return build_all(tmp_path_factory.mktemp("fmus"))
 
 
 @pytest.fixture(scope="session")
 def fmi3_fmu_paths(tmp_path_factory):
     """The three FMUs built for FMI 3.0 (pythonfmu3) from the working tree for this test session."""
-    from fmus.build import build_all
+    from asmc_cosim.fmus.build import build_all
     return build_all(tmp_path_factory.mktemp("fmi3"), fmi_version="3.0")
 
 
 @pytest.fixture(scope="session")
 def plain_fmu_paths(tmp_path_factory):
     """The three FMUs as plain pythonfmu builds (no C loader): what pythonfmu alone exports."""
-    from fmus.build import build_all
+    from asmc_cosim.fmus.build import build_all
     return build_all(tmp_path_factory.mktemp("plain_fmus"), loader=False)
 
 

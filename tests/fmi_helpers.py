@@ -10,7 +10,7 @@ from fmpy.fmi2 import FMU2Slave
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 
 # One process-wide logger for every instance (see orchestrator.fmu.logging_callbacks).
-from orchestrator.fmu import logging_callbacks, release_callbacks  # noqa: E402
+from asmc_cosim.orchestrator.fmu import logging_callbacks, release_callbacks  # noqa: E402
 
 
 class LoggedSlave:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Mapping, Optional
 
-from fmus.model.metrics import tracking_metrics
+from asmc_cosim.fmus.model.metrics import tracking_metrics
 
 from .tracking import TRACKING_SIGNALS
 

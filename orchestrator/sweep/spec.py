@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from fmus.model.metrics import METRIC_DESCRIPTIONS
+from asmc_cosim.fmus.model.metrics import METRIC_DESCRIPTIONS
 
 from ..scenario import Scenario, ScenarioError, configure
 from ..scenario_files import Locator, load_scenario

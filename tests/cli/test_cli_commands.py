@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.api import run_scenario
-from orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, main
-from orchestrator.observers import read_csv
-from orchestrator.scenario import ScenarioError
-from orchestrator.scenario_files import load_scenario
+from asmc_cosim.orchestrator.api import run_scenario
+from asmc_cosim.orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, main
+from asmc_cosim.orchestrator.observers import read_csv
+from asmc_cosim.orchestrator.scenario import ScenarioError
+from asmc_cosim.orchestrator.scenario_files import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -94,7 +94,7 @@ def test_shipped_third_party_scenario_runs_with_the_c_plant(c_fmus):
         if reference.endswith("CUnicycle.fmu"):
             assert (base / reference).resolve() == (ROOT / "build" / "c-fmus" / "CUnicycle.fmu").resolve()
             return c_fmus["CUnicycle"]
-        from orchestrator.scenario_files import default_fmu_resolver
+        from asmc_cosim.orchestrator.scenario_files import default_fmu_resolver
         return default_fmu_resolver(reference, base)
     scenario = load_scenario(ROOT / "scenarios" / "c-unicycle.toml", fmu_resolver=resolver).with_experiment(stop=1.0)
     result = run_scenario(scenario, variant="asmc")

@@ -3,7 +3,7 @@ import json
 import subprocess
 import sys
 
-from orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, main
+from asmc_cosim.orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, main
 
 
 def test_direct_run_writes_metrics(tmp_path, capsys):
@@ -27,7 +27,7 @@ def test_bad_option_exits_2(capsys):
 
 
 def test_console_script_runs_as_a_module():
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "direct", "--variant", "smc",
+    proc = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "direct", "--variant", "smc",
                            "--disturbance", "sinusoidal", "--stop", "1"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert "sinusoidal" in proc.stdout

@@ -6,8 +6,8 @@ import zipfile
 import numpy as np
 import pytest
 
-from orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_SIMULATION_FAILED, main
-from orchestrator.observers import read_csv
+from asmc_cosim.orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_SIMULATION_FAILED, main
+from asmc_cosim.orchestrator.observers import read_csv
 
 
 @pytest.fixture
@@ -250,7 +250,7 @@ def test_ctrl_c_keeps_partial_results_and_metadata_and_frees_everything(c_fmus, 
     out_dir, scratch = tmp_path / "out", tmp_path / "scratch"
     scratch.mkdir()
     env = {**os.environ, "TMPDIR": str(scratch)}
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(write_scenario(text)), "--out",
+    proc = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "run", str(write_scenario(text)), "--out",
                              str(out_dir), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     part = out_dir / "results.csv.part"
     deadline = time.monotonic() + 120
@@ -306,7 +306,7 @@ def test_hostile_fmu_is_refused_naming_the_entry_and_nothing_is_written(c_fmus, 
 
 
 def test_decompression_bomb_is_refused(c_fmus, write_scenario, tmp_path, capsys, monkeypatch):
-    import orchestrator.fmu as layer
+    import asmc_cosim.orchestrator.fmu as layer
     monkeypatch.setattr(layer, "MAX_UNCOMPRESSED_BYTES", 10_000)  # the real limit is 2 GiB; the rule is the same
     text = lag_scenario(c_fmus)
     code, out, err = cli(capsys, "run", write_scenario(text))
@@ -321,7 +321,7 @@ def test_sigkill_leaves_a_readable_partial_file_ending_in_a_complete_step(c_fmus
     import time
     text = lag_scenario(c_fmus, stop=2000.0, step=0.001)
     out_dir = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(write_scenario(text)), "--out",
+    proc = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "run", str(write_scenario(text)), "--out",
                              str(out_dir), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     partial = out_dir / "results.csv.part"
     deadline = time.monotonic() + 120  # generous: a loaded machine starts slowly

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.observers import read_csv
+from asmc_cosim.orchestrator.observers import read_csv
 
 FAULT_AT = 0.3  # s; the runs stop at 0.6 s
 
@@ -36,7 +36,7 @@ def _tagged_processes(tag: str) -> list[int]:
 
 def _cli(args, scratch: Path, tag: str, timeout: float = 120):
     env = {**os.environ, "TMPDIR": str(scratch), "ASMC_TEST_TAG": tag}
-    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", *map(str, args)], capture_output=True,
                           text=True, env=env, timeout=timeout)
 
 
@@ -129,7 +129,7 @@ def test_killing_the_supervisor_kills_its_child_and_the_next_run_clears_the_fold
     tag = uuid.uuid4().hex
     out = tmp_path / "out"
     env = {**os.environ, "TMPDIR": str(scratch), "ASMC_TEST_TAG": tag}
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(faulty_scenario(stop=600.0)),
+    proc = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "run", str(faulty_scenario(stop=600.0)),
                              "--out", str(out), "--quiet", "--no-plots"], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     partial = out / "results.csv.part"

@@ -17,7 +17,7 @@ import pytest
 import numpy as np
 from c_host import build_c_host, host_environment, hosted, run_host
 
-from fmus.build import FMUS
+from asmc_cosim.fmus.build import FMUS
 
 ROOT = Path(__file__).resolve().parents[2]
 PROCESSES = 50
@@ -54,7 +54,7 @@ def test_fifty_python_processes_per_fmu_run_free_and_exit_without_an_abort(fmi_v
 def test_fifty_cli_runs_exit_without_an_abort(command, tmp_path):
     """The supervised child used to report "crashed (SIGABRT) in termination" after every step was done."""
     scenario = str(ROOT / "scenarios" / "paper-constant.toml")
-    cli = [sys.executable, "-m", "orchestrator.cli", command, scenario, "--stop", "0.02", "--no-plots", "--quiet"]
+    cli = [sys.executable, "-m", "asmc_cosim.orchestrator.cli", command, scenario, "--stop", "0.02", "--no-plots", "--quiet"]
     results = run_many([cli + ["--out", str(tmp_path / str(k))] for k in range(PROCESSES)])
     assert failures(results) == []
     assert all("crashed" not in (r.stdout + r.stderr) for r in results)

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmus.build import FMUS
-from orchestrator.cli import EXIT_OK, main
-from orchestrator.execution import run
-from orchestrator.observers import read_csv
-from orchestrator.scenario_files import load_scenario
+from asmc_cosim.fmus.build import FMUS
+from asmc_cosim.orchestrator.cli import EXIT_OK, main
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.observers import read_csv
+from asmc_cosim.orchestrator.scenario_files import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
@@ -70,7 +70,7 @@ def test_a_mixed_fmi2_fmi3_scenario_runs_through_the_cli_and_equals_the_fmi2_one
     versions = {n: c.archive.fmi_version for n, c in load_scenario(SCENARIOS / "mixed-fmi2-fmi3.toml").components.items()}
     assert versions == {"plant": "2.0", "controller": "3.0", "reference": "2.0"}
     for name in ("mixed-fmi2-fmi3", "paper-constant"):
-        proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", str(SCENARIOS / f"{name}.toml"),
+        proc = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "run", str(SCENARIOS / f"{name}.toml"),
                                "--variant", "asmc", "--stop", "3", "--out", str(tmp_path / name), "--quiet",
                                "--no-plots"], capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr

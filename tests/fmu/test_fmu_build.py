@@ -7,9 +7,9 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from fmus.asmc_controller_fmu import MIXED_UNITS
-from fmus.build import FMUS, build_all, cached_fmu, package_name
-from orchestrator.cli import main
+from asmc_cosim.fmus.asmc_controller_fmu import MIXED_UNITS
+from asmc_cosim.fmus.build import FMUS, build_all, cached_fmu, package_name
+from asmc_cosim.orchestrator.cli import main
 
 INPUTS = {"RobotPlant": ["tau_l", "tau_r"], "ReferenceTrajectory": [],
           "AsmcController": ["x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r", "v_r", "w_r", "vdot_r", "wdot_r"]}
@@ -108,8 +108,8 @@ def test_cli_build_rejects_an_unknown_fmu(tmp_path, capsys):
 def test_readme_interface_tables_match_the_adapters():
     from pathlib import Path
 
-    from fmus.interface_doc import all_tables
+    from asmc_cosim.fmus.interface_doc import all_tables
     readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     begin, end = "<!-- interface tables: begin -->\n", "\n<!-- interface tables: end -->"
     assert readme[readme.index(begin) + len(begin):readme.index(end)] == all_tables(), \
-        "README interface tables are stale: paste the output of `python -m fmus.interface_doc`"
+        "README interface tables are stale: paste the output of `python -m asmc_cosim.fmus.interface_doc`"

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from fmpy import simulate_fmu
 
-from fmus.model import ArcReference, ControllerParams, FigureEightReference, TrackingController, simulate
-from fmus.model.paper import paper_controller, paper_plant, paper_reference
+from asmc_cosim.fmus.model import ArcReference, ControllerParams, FigureEightReference, TrackingController, simulate
+from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
 
 H = 1e-3
 
@@ -91,7 +91,7 @@ def test_controller_fmu_equals_the_core_for_the_same_inputs(fmu_paths, variant):
 
 def test_an_adapter_returning_the_wrong_number_of_outputs_is_fatal_not_shifted():
     """compute_outputs is stored by one slice assignment: one value too few would shift every later variable."""
-    from fmus.robot_plant_fmu import RobotPlantSlave
+    from asmc_cosim.fmus.robot_plant_fmu import RobotPlantSlave
 
     class ShortPlant(RobotPlantSlave):
         def compute_outputs(self):

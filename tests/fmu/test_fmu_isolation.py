@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 from fmi_helpers import OK, LoggedSlave
 
-import fmus.model.control
-from fmus.build import FMUS, package_name
-from fmus.model.paper import paper_plant
+import asmc_cosim.fmus.model.control
+from asmc_cosim.fmus.build import FMUS, package_name
+from asmc_cosim.fmus.model.paper import paper_plant
 
 PIP = ["-m", "pip", "install", "--quiet", "--disable-pip-version-check"]
 
@@ -26,10 +26,10 @@ def test_three_fmus_and_the_master_share_one_process_each_with_its_own_code(fmu_
             assert slave.status("doStep", 0.0, 1e-3) == OK
         packages = {name: package_name(FMUS[name]) for name in slaves}
         assert len(set(packages.values())) == 3
-        host = Path(fmus.model.control.__file__).resolve()
+        host = Path(asmc_cosim.fmus.model.control.__file__).resolve()
         for name, package in packages.items():
             module = sys.modules[f"{package}.model.control"]
-            assert module is not fmus.model.control
+            assert module is not asmc_cosim.fmus.model.control
             assert f"/resources/{package}/model/control.py" in Path(module.__file__).as_posix(), name
             adapter = sys.modules[f"{package}.{FMUS[name].adapter_module}"]
             assert Path(adapter.__file__).resolve() != host.parent.parent / f"{FMUS[name].adapter_module}.py"
@@ -62,7 +62,7 @@ def bare_python(tmp_path_factory):
 
 RUNNER = r"""
 import importlib.util, json, sys
-assert importlib.util.find_spec("fmus") is None and importlib.util.find_spec("pythonfmu") is None
+assert all(importlib.util.find_spec(name) is None for name in ("asmc_cosim", "fmus", "pythonfmu"))
 from fmpy import simulate_fmu
 paths = json.loads(sys.argv[1])
 plant = simulate_fmu(paths["RobotPlant"], stop_time=1.0, step_size=1e-3,
@@ -80,7 +80,7 @@ def test_each_fmu_runs_in_an_environment_without_the_project(bare_python, fmu_pa
                           capture_output=True, text=True, cwd="/")
     assert proc.returncode == 0, proc.stderr[-2000:]
     got = json.loads(proc.stdout.strip().splitlines()[-1])
-    from fmus.model import ArcReference, Disturbance, RobotPlant
+    from asmc_cosim.fmus.model import ArcReference, Disturbance, RobotPlant
     plant = RobotPlant(disturbance=Disturbance(constant=(0.5, 0.0)), initial_state=(0, 0, 0, 1.0, 0.2))
     for k in range(1000):
         plant.step(k * 1e-3, 1e-3, 0.0, 0.0)

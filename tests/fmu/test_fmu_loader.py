@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from fmus.build import FMUS
-from orchestrator.cli import EXIT_OK, main
-from orchestrator.crosscheck import RUNNERS, compared_signals
-from orchestrator.execution import run
-from orchestrator.scenario_files import load_scenario
-from orchestrator.ssp import export_ssp
+from asmc_cosim.fmus.build import FMUS
+from asmc_cosim.orchestrator.cli import EXIT_OK, main
+from asmc_cosim.orchestrator.crosscheck import RUNNERS, compared_signals
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.scenario_files import load_scenario
+from asmc_cosim.orchestrator.ssp import export_ssp
 
 ROOT = Path(__file__).resolve().parents[2]
 BINARIES = {"2.0": "binaries/linux64", "3.0": "binaries/x86_64-linux"}
@@ -57,7 +57,7 @@ def test_the_loader_exports_every_fmi_function_and_nothing_else(fmu_paths, fmi3_
 
 def test_without_a_compiler_the_build_gives_the_plain_fmu_and_says_so_in_one_line(tmp_path):
     env = {**os.environ, "CC": "/nonexistent/cc"}
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "build", "--out", str(tmp_path), "RobotPlant"],
+    proc = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "build", "--out", str(tmp_path), "RobotPlant"],
                           capture_output=True, text=True, env=env)
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr.splitlines() == [
@@ -68,7 +68,7 @@ def test_without_a_compiler_the_build_gives_the_plain_fmu_and_says_so_in_one_lin
         "PythonFMU 0.7.0 (plain: no C loader, loads in Python hosts only)"
     with zipfile.ZipFile(path) as archive:
         assert "binaries/linux64/libpythonfmu-export.so" not in archive.namelist()
-    info = subprocess.run([sys.executable, "-m", "orchestrator.cli", "validate", str(path)], capture_output=True,
+    info = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "validate", str(path)], capture_output=True,
                           text=True)
     assert info.returncode == 0 and "binary: plain pythonfmu: loads only in a Python host" in info.stdout
 

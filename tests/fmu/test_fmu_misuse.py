@@ -144,7 +144,7 @@ def instantiate_logged(fmu_path, unzip_dir, guid):
     """fmi2Instantiate through fmpy; return (the instance or None, the messages logged)."""
     from fmpy import read_model_description
     from fmpy.fmi2 import FMU2Slave
-    from orchestrator.fmu import logging_callbacks, release_callbacks
+    from asmc_cosim.orchestrator.fmu import logging_callbacks, release_callbacks
     messages = []
     callbacks, environment = logging_callbacks(lambda status, category, text: messages.append((status, text)))
     md = read_model_description(str(fmu_path))
@@ -272,7 +272,7 @@ def test_a_non_finite_step_result_is_rolled_back_and_never_published(plant):
 
 # --- case 11: reset and rerun are bit-identical ----------------------------------------------------
 def _drive_controller(slave, steps=300):
-    from fmus.model.paper import paper_reference
+    from asmc_cosim.fmus.model.paper import paper_reference
     ref = paper_reference()
     inputs = ["x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r", "v_r", "w_r", "vdot_r", "wdot_r"]
     outputs = [slave.vr[n] for n in ("tau_l", "tau_r", "S1", "S2", "g_hat1", "g_hat2", "W_norm1", "V")]

@@ -4,7 +4,7 @@ import math
 import pytest
 from fmi_helpers import OK, LoggedSlave
 
-from fmus.model.paper import paper_reference
+from asmc_cosim.fmus.model.paper import paper_reference
 
 CONTROLLER_INPUTS = ["x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r", "v_r", "w_r", "vdot_r", "wdot_r"]
 

@@ -13,10 +13,10 @@ import pytest
 from c_host import build_c_host, host_environment, hosted, log_lines, rows, run_host
 
 import ecospy
-from fmus.build import FMUS
-from orchestrator.execution import run
-from orchestrator.scenario_files import load_scenario
-from orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
+from asmc_cosim.fmus.build import FMUS
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.scenario_files import load_scenario
+from asmc_cosim.orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
 
 ROOT = Path(__file__).resolve().parents[2]
 ECOS = Path(ecospy.__file__).parent / "binaries" / "ecos"
@@ -207,7 +207,7 @@ def test_the_ecos_cpp_program_runs_our_ssp_without_any_preload_like_our_master(s
 
 def test_an_fmucontainer_holding_our_fmus_runs_in_the_c_host_like_our_master(c_host, short_paper, tmp_path):
     """fmu-manipulation-toolbox's container is a C binary that loads our three FMUs inside it."""
-    from orchestrator.crosscheck import compared_signals, container_fmu, exposed_name
+    from asmc_cosim.orchestrator.crosscheck import compared_signals, container_fmu, exposed_name
     sc = short_paper.with_variant("asmc").with_experiment(algorithm="jacobi")
     signals, _ = compared_signals(sc)
     container = hosted(container_fmu(sc, tmp_path / "container", signals), tmp_path / "container_x")

@@ -6,11 +6,11 @@ import shutil
 import numpy as np
 import pytest
 
-from orchestrator import xcfiles
-from orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_SIMULATION_FAILED, main
-from orchestrator.execution import run
-from orchestrator.scenario import ScenarioError
-from orchestrator.scenario_files import load_scenario
+from asmc_cosim.orchestrator import xcfiles
+from asmc_cosim.orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_SIMULATION_FAILED, main
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.scenario import ScenarioError
+from asmc_cosim.orchestrator.scenario_files import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from ecospy import EcosSimulation, EcosSimulationStructure
 
-from fmus.model import simulate
-from fmus.model.paper import ROBOT_START_POLAR, paper_controller, paper_plant, paper_reference
-from fmus.model.polar import from_polar
+from asmc_cosim.fmus.model import simulate
+from asmc_cosim.fmus.model.paper import ROBOT_START_POLAR, paper_controller, paper_plant, paper_reference
+from asmc_cosim.fmus.model.polar import from_polar
 
 PLANT_OUTPUTS = ("x", "y", "theta", "v", "w")
 REFERENCE_OUTPUTS = ("x_r", "y_r", "theta_r", "v_r", "w_r", "vdot_r", "wdot_r")
@@ -26,7 +26,7 @@ def test_plant_alone_in_ecos_equals_the_core(fmu_paths):
     finally:
         sim.terminate()
         sim.free()
-    from fmus.model import Disturbance, RobotPlant
+    from asmc_cosim.fmus.model import Disturbance, RobotPlant
     plant = RobotPlant(disturbance=Disturbance(constant=(0.0, 1.0), amplitude=(2.0, 0.0), omega=(2.0, 0.0)),
                        initial_state=(0, 0, 0, 2.0, -0.3))
     for k in range(2000):

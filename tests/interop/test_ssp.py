@@ -6,11 +6,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, main
-from orchestrator.execution import run
-from orchestrator.scenario import ScenarioError
-from orchestrator.scenario_files import load_scenario
-from orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
+from asmc_cosim.orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, main
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.scenario import ScenarioError
+from asmc_cosim.orchestrator.scenario_files import load_scenario
+from asmc_cosim.orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "scenarios"
@@ -194,8 +194,8 @@ def test_crosscheck_reports_a_master_that_cannot_run(short_paper, capsys):
 def test_the_paper_experiment_in_an_fmucontainer_equals_our_jacobi_master(scenario):
     """The whole 20 s paper loop as one container FMU (fmu-manipulation-toolbox) run by fmpy: its parallel
     scheduling is our Jacobi algorithm, and the states agree bit for bit."""
-    from orchestrator.crosscheck import crosscheck
-    from orchestrator.scenario_files import load_scenario
+    from asmc_cosim.orchestrator.crosscheck import crosscheck
+    from asmc_cosim.orchestrator.scenario_files import load_scenario
     sc = load_scenario(SCENARIOS / f"{scenario}.toml")
     results, compared, _ = crosscheck(sc, variant="asmc", masters=["fmucontainer"])
     container = results[1]
@@ -204,7 +204,7 @@ def test_the_paper_experiment_in_an_fmucontainer_equals_our_jacobi_master(scenar
 
 
 def test_ecos_and_libcosim_built_through_their_apis_agree_with_our_jacobi_master(short_paper):
-    from orchestrator.crosscheck import crosscheck
+    from asmc_cosim.orchestrator.crosscheck import crosscheck
     results, compared, _ = crosscheck(short_paper.with_experiment(stop=1.0), variant="smc",
                                       masters=["ecospy-api", "libcosimpy-api"])
     for result in results[1:]:

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from orchestrator.algorithms import exchange_plan
-from orchestrator.execution import run
-from orchestrator.scenario_files import load_scenario
+from asmc_cosim.orchestrator.algorithms import exchange_plan
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.scenario_files import load_scenario
 
 
 def kinds(scenario):
@@ -141,6 +141,6 @@ parameters = {{ u = 1e308, k = 10.0 }}
 [components.b]
 fmu = "{c_fmus['CGain']}"
 '''
-    from orchestrator.execution import SimulationFailed
+    from asmc_cosim.orchestrator.execution import SimulationFailed
     with pytest.raises(SimulationFailed, match=r"FMU 'a' output 'y' is not finite \(inf\) at t = 0 s"):
         run(load_scenario(write_scenario(text)))

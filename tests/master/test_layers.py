@@ -6,9 +6,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("orchestrator", "fmus")
 #: The generic master: knows FMUs, variables and scenarios, nothing about robots.
-CORE = {"orchestrator.scenario", "orchestrator.builder", "orchestrator.fmu", "orchestrator.algorithms",
-        "orchestrator.executor", "orchestrator.observers", "orchestrator.execution", "orchestrator.manipulators",
-        "orchestrator.provenance", "orchestrator.heartbeat"}
+CORE = {f"asmc_cosim.orchestrator.{name}" for name in (
+    "scenario", "builder", "fmu", "algorithms", "executor", "observers", "execution", "manipulators", "provenance",
+    "heartbeat")}
 
 
 def _modules() -> dict[str, Path]:
@@ -16,7 +16,7 @@ def _modules() -> dict[str, Path]:
     for package in PACKAGES:
         for path in (ROOT / package).rglob("*.py"):
             parts = path.relative_to(ROOT).with_suffix("").parts
-            found[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+            found[".".join(("asmc_cosim", *(parts[:-1] if parts[-1] == "__init__" else parts)))] = path
     return found
 
 
@@ -51,8 +51,8 @@ GRAPH = {name: {t for t, _, _ in _imports(name) if t != name} for name in MODULE
 
 
 def test_the_import_graph_is_seen_whole():
-    assert len(MODULES) > 40 and "orchestrator.execution" in GRAPH
-    assert "orchestrator.executor" in GRAPH["orchestrator.execution"]  # the parser finds real edges
+    assert len(MODULES) > 40 and "asmc_cosim.orchestrator.execution" in GRAPH
+    assert "asmc_cosim.orchestrator.executor" in GRAPH["asmc_cosim.orchestrator.execution"]  # real edges are found
 
 
 def test_no_import_cycle_among_the_project_modules():
@@ -81,8 +81,8 @@ def test_the_master_core_imports_nothing_robot_specific():
 
 def test_the_fmus_never_import_the_master():
     for name in MODULES:
-        if name.startswith("fmus"):
-            assert not [t for t in GRAPH[name] if t.startswith("orchestrator")], name
+        if name.startswith("asmc_cosim.fmus"):
+            assert not [t for t in GRAPH[name] if t.startswith("asmc_cosim.orchestrator")], name
 
 
 def test_no_private_name_is_imported_across_modules():
@@ -98,6 +98,4 @@ def test_no_private_name_is_imported_across_modules():
             if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in bound
                     and node.attr.startswith("_") and not node.attr.startswith("__")):
                 crossings.append(f"{name}: {node.value.id}.{node.attr} ({bound[node.value.id]})")
-    # A package's private helper module (fmus.model._checks) serves that package alone.
-    crossings = [c for c in crossings if not c.startswith("fmus.model.") or "(fmus.model._checks)" not in c]
     assert not crossings, crossings

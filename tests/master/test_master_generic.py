@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator.execution import run
-from orchestrator.scenario import ScenarioError
-from orchestrator.scenario_files import load_scenario
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.scenario import ScenarioError
+from asmc_cosim.orchestrator.scenario_files import load_scenario
 
 
 def chain(c_fmus, algorithm="gauss-seidel", step=0.01, stop=2.0):

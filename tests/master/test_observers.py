@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pyarrow.parquet as pq
 
-from orchestrator.observers import CsvObserver, MemoryObserver, ParquetObserver, read_csv, write_json
+from asmc_cosim.orchestrator.observers import CsvObserver, MemoryObserver, ParquetObserver, read_csv, write_json
 
 COLUMNS = ["plant.x", "controller.tau_l", "ref.k"]
 

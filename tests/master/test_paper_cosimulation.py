@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from fmus.model import simulate
-from fmus.model.paper import paper_controller, paper_plant, paper_reference
-from orchestrator.api import compare_scenario
-from orchestrator.execution import run
-from orchestrator.scenario_files import load_scenario
+from asmc_cosim.fmus.model import simulate
+from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
+from asmc_cosim.orchestrator.api import compare_scenario
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.scenario_files import load_scenario
 
 SCENARIOS = {"constant": "scenarios/paper-constant.toml", "sinusoidal": "scenarios/paper-sinusoidal.toml"}
 SIGNALS = {"plant.x": "x", "plant.y": "y", "plant.theta": "theta", "plant.v": "v", "plant.w": "w",

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from fmus.model import RobotParams, simulate
-from fmus.model.paper import paper_controller, paper_plant, paper_reference
+from asmc_cosim.fmus.model import RobotParams, simulate
+from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
 
 EXACT = RobotParams(m=8.0, I=5.0)  # the plant equals the controller's nominal model
 

@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from fmus.asmc_controller_fmu import AsmcControllerSlave
-from fmus.model import ArcReference, ControllerParams, Disturbance, FigureEightReference, PlantOptions, RobotParams
-from fmus.model.quantity import GREATER_THAN_ZERO, quantities
-from fmus.reference_trajectory_fmu import ReferenceTrajectorySlave
-from fmus.robot_plant_fmu import DISTURBANCE_NAMES, RobotPlantSlave
+from asmc_cosim.fmus.asmc_controller_fmu import AsmcControllerSlave
+from asmc_cosim.fmus.model import ArcReference, ControllerParams, Disturbance, FigureEightReference, PlantOptions, RobotParams
+from asmc_cosim.fmus.model.quantity import GREATER_THAN_ZERO, quantities
+from asmc_cosim.fmus.reference_trajectory_fmu import ReferenceTrajectorySlave
+from asmc_cosim.fmus.robot_plant_fmu import DISTURBANCE_NAMES, RobotPlantSlave
 from fmi_helpers import LoggedSlave
-from orchestrator.scenario import ScenarioError, configure
-from orchestrator.scenario_files import load_scenario
+from asmc_cosim.orchestrator.scenario import ScenarioError, configure
+from asmc_cosim.orchestrator.scenario_files import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from fmus.model import ControllerParams, FigureEightReference, SurfaceParams, TrackingController, sliding_surface
+from asmc_cosim.fmus.model import ControllerParams, FigureEightReference, SurfaceParams, TrackingController, sliding_surface
 
 
 def _state_with_singular_A22(params: SurfaceParams):

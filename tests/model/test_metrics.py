@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from fmus.model import METRIC_DESCRIPTIONS, tracking_metrics
+from asmc_cosim.fmus.model import METRIC_DESCRIPTIONS, tracking_metrics
 
 
 def _metrics(time, ex=0.0, ey=0.0, eth=0.0, tau_l=None, tau_r=None, **kw):

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from fmus.model import ControllerParams, result_metrics, simulate
-from fmus.model.paper import paper_controller, paper_plant, paper_reference
+from asmc_cosim.fmus.model import ControllerParams, result_metrics, simulate
+from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
 
 RATIO_LIMIT = {"constant": 0.2, "sinusoidal": 0.5}
 SMC_EXPECTED = {"constant": 1.9, "sinusoidal": 0.54}  # spec section 9, independent implementation

@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from fmus.model import (ArcReference, ControllerParams, Disturbance, FigureEightReference, PlantOptions, RobotParams,
+from asmc_cosim.fmus.model import (ArcReference, ControllerParams, Disturbance, FigureEightReference, PlantOptions, RobotParams,
                         RobotPlant, SimulationDiverged, WnnParams, simulate, step_count)
-from fmus.model.paper import paper_controller, paper_plant, paper_reference
+from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
 
 
 @pytest.mark.parametrize("factory, name", [

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from fmus.model import Disturbance, PlantOptions, RobotParams, RobotPlant
+from asmc_cosim.fmus.model import Disturbance, PlantOptions, RobotParams, RobotPlant
 
 
 def full_model_accelerations(params: RobotParams, state, tau_net):

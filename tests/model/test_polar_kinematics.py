@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from fmus.model import FigureEightReference
-from fmus.model.polar import (from_polar, polar_curvature_terms, polar_jacobian, polar_rates, surface_map,
+from asmc_cosim.fmus.model import FigureEightReference
+from asmc_cosim.fmus.model.polar import (from_polar, polar_curvature_terms, polar_jacobian, polar_rates, surface_map,
                               to_polar, wrap_angle)
 
 

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from fmus.model import ArcReference, FigureEightReference
-from fmus.model.polar import wrap_angle
+from asmc_cosim.fmus.model import ArcReference, FigureEightReference
+from asmc_cosim.fmus.model.polar import wrap_angle
 
 
 def _finite_difference(traj, t, delta=1e-5):

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from fmus.model import ArcReference, FigureEightReference, SurfaceParams, sliding_surface
-from fmus.model.polar import polar_rates, surface_map, to_polar, wrap_angle
-from fmus.model.surface import saturation, smooth_abs, smooth_sign
+from asmc_cosim.fmus.model import ArcReference, FigureEightReference, SurfaceParams, sliding_surface
+from asmc_cosim.fmus.model.polar import polar_rates, surface_map, to_polar, wrap_angle
+from asmc_cosim.fmus.model.surface import saturation, smooth_abs, smooth_sign
 
 
 def random_robot_state(rng):

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from fmus.model import WaveletNetwork, WnnParams
-from fmus.model.wnn import mexican_hat
+from asmc_cosim.fmus.model import WaveletNetwork, WnnParams
+from asmc_cosim.fmus.model.wnn import mexican_hat
 
 
 def test_mexican_hat_values():

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.cli import main
-from orchestrator.sweep import load_sweep, run_sweep
-from orchestrator.sweep.report import rerun_command, worst_cases
-from orchestrator.sweep.results import read_summary
+from asmc_cosim.orchestrator.cli import main
+from asmc_cosim.orchestrator.sweep import load_sweep, run_sweep
+from asmc_cosim.orchestrator.sweep.report import rerun_command, worst_cases
+from asmc_cosim.orchestrator.sweep.results import read_summary
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
@@ -207,7 +207,7 @@ def _journal_lines(out: Path) -> list[dict]:
 def test_resume_after_a_kill_runs_only_the_missing_cases(tmp_path):
     path = _sweep_file(tmp_path, SMALL.replace("samples = 3", "samples = 8").replace("stop = 0.6", "stop = 1.5"))
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "sweep", str(path), "--out", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "sweep", str(path), "--out", str(out),
                              "--workers", "1", "--quiet", "--no-plots"], start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
@@ -248,8 +248,8 @@ def test_a_second_sweep_into_the_same_folder_needs_resume_and_the_same_sweep(tmp
 def test_a_worker_without_the_fmu_files_gets_them_shipped(tmp_path):
     from dataclasses import replace
 
-    from orchestrator.sweep import worker
-    from orchestrator.sweep.engine import case_jobs, case_scenario
+    from asmc_cosim.orchestrator.sweep import worker
+    from asmc_cosim.orchestrator.sweep.engine import case_jobs, case_scenario
     sweep = load_sweep(_sweep_file(tmp_path, SMALL))
     scenario = case_scenario(sweep)
     blobs = {c.archive.sha256: Path(c.archive.path).read_bytes() for c in scenario.components.values()}

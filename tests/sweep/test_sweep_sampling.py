@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator.cli import main
-from orchestrator.sweep import SweepError, load_sweep, parse_sweep
-from orchestrator.sweep.sampling import Dimension, sample_cases
+from asmc_cosim.orchestrator.cli import main
+from asmc_cosim.orchestrator.sweep import SweepError, load_sweep, parse_sweep
+from asmc_cosim.orchestrator.sweep.sampling import Dimension, sample_cases
 from pathlib import Path
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
