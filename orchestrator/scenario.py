@@ -20,8 +20,11 @@ import numpy as np
 from .fmu import FmuArchive
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
+EPSILON = 2.0 ** -52  # the double's machine epsilon
 #: Variable types a master can record or exchange (an Enumeration travels as an Integer).
 NUMERIC_TYPES = ("Real", "Integer", "Boolean")
+#: fmi2Integer and fmi3Int32 are 32-bit.
+INT32_MIN, INT32_MAX = -2 ** 31, 2 ** 31 - 1
 
 
 class ScenarioError(ValueError):
@@ -63,9 +66,11 @@ class Connection:
 def communication_steps(start: float, stop: float, step: float) -> int:
     """The number n of communication steps of ``step`` [s] from ``start`` to ``stop`` [s].
 
-    The horizon must hold a whole number of steps (within 1e-9 relative): the
-    master steps with an integer counter, t_k = start + k * step, and the last
-    point is ``stop`` exactly.  Raises ValueError otherwise.
+    The horizon must hold a whole number of steps: n * step may differ from
+    stop - start only by the rounding of the two (a few units in the last
+    place of the horizon, and 1e-9 of a step).  The master steps with an
+    integer counter, t_k = start + k * step, and the last point is ``stop``
+    exactly.  Raises ValueError otherwise.
     """
     for name, value in (("start", start), ("stop", stop), ("step", step)):
         if not math.isfinite(value):
@@ -76,7 +81,7 @@ def communication_steps(start: float, stop: float, step: float) -> int:
     if horizon <= 0.0:
         raise ValueError(f"stop ({stop!r}) must be greater than start ({start!r})")
     steps = round(horizon / step)
-    if steps < 1 or abs(steps * step - horizon) > 1e-9 * max(1.0, abs(horizon)):
+    if steps < 1 or abs(steps * step - horizon) > 8.0 * EPSILON * horizon + 1e-9 * step:
         raise ValueError(f"the horizon {horizon!r} s is not a whole number of steps of {step!r} s")
     return steps
 
@@ -159,6 +164,10 @@ def check_start_value(component: Component, var: str, value: Any, where: str, wh
         raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is {v.type}; got {value!r}")
     if v.type == "Real" and not math.isfinite(value):
         raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} must be finite, got {value!r}")
+    if v.type in ("Integer", "Enumeration") and not INT32_MIN <= value <= INT32_MAX:
+        # fmi2SetInteger takes a 32-bit int: a larger value would arrive wrapped, silently
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} = {value!r} does not fit FMI's 32-bit "
+                            f"Integer [{INT32_MIN}, {INT32_MAX}]")
     if v.type in ("Real", "Integer"):
         low, high = _bound(v.min), _bound(v.max)
         if (low is not None and value < low) or (high is not None and value > high):

@@ -64,7 +64,7 @@ def step_count(t_start: float, t_stop: float, step: float) -> int:
     if span <= 0.0:
         raise ValueError(f"t_stop ({t_stop!r}) must be greater than t_start ({t_start!r})")
     n = round(span / step)
-    if n < 1 or abs(n * step - span) > 1e-9 * max(1.0, abs(span)):
+    if n < 1 or abs(n * step - span) > 8.0 * 2.0 ** -52 * span + 1e-9 * step:  # rounding only, not a fraction of a step
         raise ValueError(f"the horizon {span!r} s is not a whole number of steps of {step!r} s")
     return n
 

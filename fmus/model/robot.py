@@ -106,14 +106,15 @@ class PlantOptions:
             ``inf`` (default) means none.
         wheel_friction: viscous friction per wheel, torque -b * wheel speed
             [N m s/rad]; 0 (default) means none.
-        max_internal_step: longest RK4 sub-step [s], default 1e-3; a
-            communication step h is split into ceil(h / max_internal_step)
-            equal sub-steps.
+        max_internal_step: longest RK4 sub-step [s], default 1e-3, at least
+            1e-6 (finer is no more accurate here, only slower: 1e-300 would
+            never finish a step); a communication step h is split into
+            ceil(h / max_internal_step) equal sub-steps.
     """
 
     torque_limit: float = math.inf  # the FMU's torque_limit encodes "none" as 0 (robot_plant_fmu.py)
     wheel_friction: float = declare(0.0, "N.m.s/rad", "viscous friction per wheel (0: none)", min=0.0)
-    max_internal_step: float = declare(1e-3, "s", "longest RK4 sub-step", min=GREATER_THAN_ZERO)
+    max_internal_step: float = declare(1e-3, "s", "longest RK4 sub-step (at least 1 us)", min=1e-6)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "torque_limit", _checks.positive_or_inf("torque_limit", self.torque_limit))

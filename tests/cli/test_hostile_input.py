@@ -1,0 +1,64 @@
+"""Issue 13, the silently-wrong cases of scenario settings, through the CLI as a subprocess: a value that
+cannot be honoured exactly is exit 2 naming it, before anything starts; a value that is honoured shows in
+the results and the metadata."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "scenarios" / "paper-constant.toml"
+
+
+def _cli(*args, cwd: Path):
+    return subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("controller.seed=4294967301", "'seed' of 'controller' = 4294967301 does not fit FMI's 32-bit Integer"),
+    ("controller.nodes=-4294967295", "'nodes' of 'controller' = -4294967295 does not fit FMI's 32-bit Integer"),
+    ("controller.nodes=0", "'nodes' of 'controller' = 0 is outside its declared range [1, inf)"),
+    ("plant.m=0", "'m' of 'plant' = 0 is outside its declared range (0, inf)"),
+    ("controller.m0=0.0", "'m0' of 'controller' = 0.0 is outside its declared range (0, inf)"),
+])
+def test_an_integer_or_range_violation_is_refused_before_anything_starts(tmp_path, setting, message):
+    proc = _cli("run", PAPER, "--set", setting, "--out", tmp_path / "out", cwd=tmp_path)
+    assert proc.returncode == 2 and message in proc.stderr and "--set" in proc.stderr, proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_integer_beyond_32_bits_in_a_scenario_file_names_the_file_and_line(tmp_path):
+    text = PAPER.read_text().replace("[components.controller]\n", "[components.controller]\n", 1)
+    text = text.replace('"controller.algorithm" = "smc"', '"controller.algorithm" = "smc"\n"controller.seed" = 2147483648', 1)
+    path = tmp_path / "big.toml"
+    path.write_text(text)
+    proc = _cli("run", path, "--variant", "smc", cwd=tmp_path)
+    assert proc.returncode == 2 and "big.toml:" in proc.stderr and "2147483648 does not fit" in proc.stderr, proc.stderr
+
+
+def test_stop_reaches_an_ssp_package_and_zero_is_a_value(tmp_path):
+    assert _cli("export-ssp", PAPER, "-o", tmp_path / "paper.ssp", "--variant", "asmc", cwd=tmp_path).returncode == 0
+    proc = _cli("run", tmp_path / "paper.ssp", "--stop", "0.25", "--out", tmp_path / "short", "--no-plots", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    meta = json.loads((tmp_path / "short" / "metadata.json").read_text())
+    assert meta["stop"] == 0.25 and meta["steps"] == 250 and meta["rows_recorded"] == 251
+    assert len((tmp_path / "short" / "results.csv").read_text().splitlines()) == 252
+    for args in (("run", PAPER, "--stop", "0"), ("run", tmp_path / "paper.ssp", "--stop", "0"),
+                 ("compare", PAPER, "--stop", "0")):
+        proc = _cli(*args, "--out", tmp_path / "zero", cwd=tmp_path)
+        assert proc.returncode == 2 and "stop (0.0) must be greater than start (0.0)" in proc.stderr, (args, proc.stderr)
+    assert not (tmp_path / "zero").exists()
+
+
+def test_a_step_that_does_not_divide_the_horizon_exactly_is_refused(tmp_path):
+    proc = _cli("run", PAPER, "--stop", "1e8", "--step", "0.03", cwd=tmp_path)
+    assert proc.returncode == 2 and "is not a whole number of steps of 0.03 s" in proc.stderr, proc.stderr
+
+
+def test_a_sub_step_too_fine_to_finish_is_refused_not_hung(tmp_path):
+    proc = _cli("run", PAPER, "--set", "plant.max_internal_step=1e-300", cwd=tmp_path)
+    assert proc.returncode == 2 and "'max_internal_step' of 'plant' = 1e-300 is outside its declared range [1e-06, inf)" \
+        in proc.stderr, proc.stderr
