@@ -12,6 +12,7 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 from .analysis import comparison_figure, run_figures, tracking_metrics_of
 from .execution import RunResult, SimulationFailed, run
 from .observers import CsvObserver, Observer, ParquetObserver, write_json
+from .results_folder import ResultsFolder
 from .scenario import Scenario, ScenarioError, configure
 from .scenario_files import load_scenario, override_pairs
 
@@ -35,10 +36,17 @@ def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
     """
     sc = _scenario(scenario, step)
     base = configure(sc, variant, override_pairs(overrides), stop=stop, step=step)
+    if out is None:
+        return _run_into(sc, base, None, observers, parquet, plots, strict, progress)
+    with ResultsFolder(out):  # locked for this run, and cleared of an earlier run's files
+        return _run_into(sc, base, Path(out), observers, parquet, plots, strict, progress)
+
+
+def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: Sequence[Observer], parquet: bool,
+              plots: bool, strict: bool, progress) -> RunResult:
     sinks = list(observers)
-    folder = Path(out) if out is not None else None
+    variant = base.variant
     if folder is not None:
-        folder.mkdir(parents=True, exist_ok=True)
         sinks.append(ParquetObserver(folder / "results.parquet") if parquet else CsvObserver(folder / "results.csv"))
     try:
         result = run(base, observers=sinks, strict=strict, progress=progress)
@@ -67,7 +75,18 @@ def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = N
     names = list(variants or sc.variants)
     if not names:
         raise ScenarioError(f"{sc.path or '<scenario>'}: the scenario defines no [variants.*] to compare")
-    folder = Path(out) if out is not None else None
+    for name in names:
+        if name in ("", ".", "..") or "/" in name or "\\" in name or "\0" in name or len(name) > 100:
+            raise ScenarioError(f"{sc.where()}: variant {name!r} cannot be a folder name under --out (no path "
+                                "separators, not '.' or '..', at most 100 characters)")
+    if out is None:
+        return _compare_into(sc, names, None, overrides, plots, progress_factory, stop, step)
+    with ResultsFolder(out, keep=names):
+        return _compare_into(sc, names, Path(out), overrides, plots, progress_factory, stop, step)
+
+
+def _compare_into(sc: Scenario, names: list[str], folder: Optional[Path], overrides, plots: bool, progress_factory,
+                  stop: Optional[float], step: Optional[float]) -> dict[str, RunResult]:
     results = {}
     for name in names:
         progress = progress_factory(name) if progress_factory else None

@@ -87,6 +87,9 @@ def _check_inputs(args: argparse.Namespace) -> None:
     pairs = override_pairs(args.set)
     for variant in variants or [None]:
         configure(scenario, variant, pairs)
+    if getattr(args, "out", None):
+        from .results_folder import check_available
+        check_available(args.out)  # another run writing there: exit 2 now, before a child starts
 
 
 def _load(args: argparse.Namespace):

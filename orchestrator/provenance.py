@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import platform
+import uuid
 from typing import Optional
 
 from .scenario import Scenario
@@ -23,7 +24,7 @@ def run_metadata(scenario: Scenario, extra: Optional[dict] = None) -> dict:
     """The metadata of one run before it starts: the start values set on top of the scenario (--set),
     scenario, variant, experiment, parameters, FMUs, inputs, versions (and the caller's ``extra`` keys)."""
     exp = scenario.experiment
-    return {"overrides": {f"{c}.{v}": value for (c, v), value in scenario.overrides.items()}, **(extra or {}),
+    return {"run_id": uuid.uuid4().hex, "overrides": {f"{c}.{v}": value for (c, v), value in scenario.overrides.items()}, **(extra or {}),
             "scenario": scenario.name, "scenario_file": str(scenario.path or ""), "variant": scenario.variant, "algorithm": exp.algorithm, "start": exp.start, "stop": exp.stop,
             "step": exp.step, "steps": exp.steps,
             "parameters": {n: dict(c.parameters) for n, c in scenario.components.items()},

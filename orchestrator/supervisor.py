@@ -214,11 +214,13 @@ def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float]) -
                 pass
         meta_path = final.parent / "metadata.json"
         base = state["metadata"]
-        if meta_path.exists():  # the child stopped cleanly after our SIGINT and wrote its own
+        if meta_path.exists():  # the child stopped cleanly after our SIGINT and wrote its own: this run's only
             try:
-                base = {**base, **json.loads(meta_path.read_text())}
+                written = json.loads(meta_path.read_text())
             except ValueError:
-                pass
+                written = {}
+            if isinstance(written, dict) and written.get("run_id") == base.get("run_id"):
+                base = {**base, **written}
         meta = {**base, "status": status, "message": message, "completed": False, "rows_recorded": rows,
                 "last_time": last_on_disk, "steps_completed": steps,
                 "exit": f"timeout after {timeout:g} s" if timed_out else _describe_exit(code)}
