@@ -157,7 +157,7 @@ class CoSimulation:
         started = wallclock.perf_counter()
         block = np.empty((BLOCK_ROWS, 1 + len(columns)))
         rows_in_block = 0
-        stop_requested = _StopOnSigint()
+        stop_requested = _StopOnSignal()
         beat = heartbeat()  # where the run is, for a supervising parent (supervisor.py)
         beat.begin(self.names, meta, next((str(s.path) for s in sinks if isinstance(s, CsvObserver)), None))
         beat_steps, beat_time = beat.ints[0:1], beat.last_time
@@ -193,9 +193,9 @@ class CoSimulation:
                     for sink in sinks:
                         sink.rows(block)
                     rows_in_block = 0
+                last_time = t  # the row at t is recorded: the metadata says so, whatever comes next
                 if stop_requested.flag:
                     raise KeyboardInterrupt  # at a step boundary: every sink holds whole steps
-                last_time = t
                 if k < n:
                     loop.step(t, h)
                 if fmu_layer.PENDING_WARNINGS:
@@ -227,7 +227,7 @@ class CoSimulation:
         except NonFinite as err:
             message = str(err)
         except KeyboardInterrupt:
-            status, message = "interrupted", f"interrupted (Ctrl-C) at t = {last_time} s"
+            status, message = "interrupted", f"interrupted ({stop_requested.received or 'Ctrl-C'}) at t = {last_time} s"
         finally:
             stop_requested.restore()
             self.runs += 1
@@ -248,21 +248,29 @@ class CoSimulation:
         return result
 
 
-class _StopOnSigint:
-    """During a run, the first Ctrl-C asks the loop to stop at the next step boundary; a second one interrupts."""
+#: Signals that ask a run to stop at the next step boundary, and how a message names them.
+STOP_SIGNALS = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
+
+
+class _StopOnSignal:
+    """During a run, the first Ctrl-C, SIGTERM or SIGHUP asks the loop to stop at the next step boundary
+    (``received`` names it); a second one interrupts at once."""
 
     def __init__(self) -> None:
         self.flag = False
-        self._previous = None
+        self.received = ""
+        self._previous: dict = {}
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handler)
+            for signum in STOP_SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._handler)
 
     def _handler(self, signum, frame) -> None:
         if self.flag:
             raise KeyboardInterrupt
         self.flag = True
+        self.received = STOP_SIGNALS.get(signum, f"signal {signum}")
 
     def restore(self) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
+        self._previous = {}

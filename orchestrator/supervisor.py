@@ -36,6 +36,7 @@ TMP_ENV = "ASMC_COSIM_TMP"
 TTY_ENV = "ASMC_COSIM_TTY"
 FOLDER_PREFIX = "asmc_supervised_"
 GRACE_S = 3.0  # after the timeout: SIGINT (stop at the next step boundary), then SIGKILL
+STOP_GRACE_S = 5.0  # after Ctrl-C, SIGTERM or SIGHUP: the child stops at a step boundary, or is killed
 
 
 def child_setup() -> None:
@@ -125,8 +126,9 @@ def supervise(argv: Sequence[str], timeout: Optional[float] = None) -> int:
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                  start_new_session=True, preexec_fn=_die_with_parent)
         relays = [_relay(child.stdout, sys.stdout), _relay(child.stderr, sys.stderr)]
-        timed_out = False
-        previous = _forward_signals(child)
+        timed_out, killed_after = False, ""
+        received: list = []  # (signal name, time) of each stop signal passed on to the child
+        previous = _forward_signals(child, received)
         try:
             started = time.monotonic()
             while True:
@@ -134,6 +136,12 @@ def supervise(argv: Sequence[str], timeout: Optional[float] = None) -> int:
                     child.wait(timeout=0.2)
                     break
                 except subprocess.TimeoutExpired:
+                    if received and time.monotonic() - received[0][1] > STOP_GRACE_S:
+                        # the child did not stop at a step boundary (a call that never returns): end it
+                        killed_after = received[0][0]
+                        _signal_group(child, signal.SIGKILL)
+                        child.wait()
+                        break
                     if timeout is not None and time.monotonic() - started > timeout and not timed_out:
                         timed_out = True
                         _signal_group(child, signal.SIGINT)
@@ -151,8 +159,8 @@ def supervise(argv: Sequence[str], timeout: Optional[float] = None) -> int:
             for relay in relays:
                 relay.join(timeout=5)
         code = child.returncode
-        if timed_out or code not in (0, 1, 2):
-            return _report(read_heartbeat(beat), code, timed_out, timeout)
+        if timed_out or killed_after or code not in (0, 1, 2):
+            return _report(read_heartbeat(beat), code, timed_out, timeout, killed_after)
         return code
     finally:
         shutil.rmtree(folder, ignore_errors=True)
@@ -165,12 +173,21 @@ def _signal_group(child: subprocess.Popen, sig: int) -> None:
         pass
 
 
-def _forward_signals(child: subprocess.Popen) -> dict:
+#: Stop signals passed on to the child as they came (it stops at the next step boundary and says which).
+FORWARDED = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
+
+
+def _forward_signals(child: subprocess.Popen, received: list) -> dict:
     previous = {}
     if threading.current_thread() is not threading.main_thread():
         return previous
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        previous[sig] = signal.signal(sig, lambda signum, frame: _signal_group(child, signal.SIGINT))
+
+    def forward(signum, frame) -> None:
+        received.append((FORWARDED.get(signum, str(signum)), time.monotonic()))
+        _signal_group(child, signum)
+
+    for sig in FORWARDED:
+        previous[sig] = signal.signal(sig, forward)
     return previous
 
 
@@ -188,14 +205,19 @@ def _describe_exit(code: int) -> str:
     return f"exit code {code}"
 
 
-def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float]) -> int:
-    """Name the FMU and call, finish the partial results on disk, write the metadata; return exit code 1."""
+def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], interrupted_by: str = "") -> int:
+    """Name the FMU and call, finish the partial results on disk, write the metadata; return exit code 1.
+
+    ``interrupted_by``: the stop signal after which the child did not end within the grace period."""
     components = state.get("components") or []
     index, call = state.get("component", -1), CALLS.get(state.get("call", 0), "an FMI call")
     who = f"FMU {components[index]!r}" if 0 <= index < len(components) else "the co-simulation"
     steps, last = state.get("steps", 0), state.get("last_time")
     where = f"in {call} after {steps} completed steps" + (f" (last t = {last:.9g} s)" if steps else "")
-    if timed_out:
+    if interrupted_by:
+        status, message = "interrupted", (f"interrupted ({interrupted_by}); {who} did not return within "
+                                          f"{STOP_GRACE_S:g} s and was killed, {where}")
+    elif timed_out:
         status, message = "timed out", f"{who} timed out: the run exceeded --timeout {timeout:g} s, {where}"
     else:
         status, message = "crashed", f"{who} crashed the run ({_describe_exit(code)}) {where}"
@@ -223,7 +245,8 @@ def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float]) -
                 base = {**base, **written}
         meta = {**base, "status": status, "message": message, "completed": False, "rows_recorded": rows,
                 "last_time": last_on_disk, "steps_completed": steps,
-                "exit": f"timeout after {timeout:g} s" if timed_out else _describe_exit(code)}
+                "exit": (f"killed {STOP_GRACE_S:g} s after {interrupted_by}" if interrupted_by else
+                         f"timeout after {timeout:g} s" if timed_out else _describe_exit(code))}
         write_json(meta_path, meta)
         print(f"asmc-cosim: {rows} completed steps kept in {final}", file=sys.stderr)
     return 1

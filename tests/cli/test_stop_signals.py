@@ -1,0 +1,67 @@
+"""Issue 13 items 7 (SIGTERM), 11 (SIGHUP) and 13: Ctrl-C, SIGTERM and SIGHUP end a run within seconds as
+"interrupted", naming the signal received, with the metadata describing the file exactly; a call that
+never returns is killed after the grace period and the completed steps are kept."""
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from asmc_cosim.orchestrator.observers import read_csv
+
+
+def _start(scenario, out, *extra):
+    return subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "run", str(scenario), "--out",
+                             str(out), "--quiet", "--no-plots", *extra], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _wait_stepping(proc, out, past: float = 0.0):
+    part, deadline = out / "results.csv.part", time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if part.is_file() and part.stat().st_size > 0:
+            if past <= 0.0:
+                return
+            lines = part.read_text().splitlines()
+            if len(lines) > 1 and float(lines[-1].split(",")[0]) >= past:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"the run never reached t = {past} s: {proc.poll()}")
+
+
+@pytest.mark.parametrize("signum, name, extra", [
+    (signal.SIGTERM, "SIGTERM", []), (signal.SIGHUP, "SIGHUP", []), (signal.SIGINT, "Ctrl-C", []),
+    (signal.SIGTERM, "SIGTERM", ["--in-process"]), (signal.SIGHUP, "SIGHUP", ["--in-process"]),
+], ids=["term", "hup", "int", "term-in-process", "hup-in-process"])
+def test_a_stop_signal_ends_the_run_as_interrupted_naming_it(faulty_scenario, tmp_path, signum, name, extra):
+    out = tmp_path / "out"
+    proc = _start(faulty_scenario(stop=600.0, fault_time=1e9), out, *extra)
+    _wait_stepping(proc, out)
+    sent = time.monotonic()
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=60)
+    assert time.monotonic() - sent < 10 and proc.returncode == 1, err
+    assert f"interrupted ({name}) at t = " in err
+    meta = json.loads((out / "metadata.json").read_text())
+    time_, _ = read_csv(out / "results.csv")
+    assert meta["status"] == "interrupted" and f"interrupted ({name})" in meta["message"]
+    assert meta["rows_recorded"] == len(time_) and meta["last_time"] == time_[-1]  # the file, exactly
+    assert np.array_equal(time_, np.arange(len(time_)) * 0.001)
+
+
+def test_a_call_that_never_returns_is_killed_after_the_grace_period(faulty_scenario, tmp_path):
+    out = tmp_path / "out"
+    proc = _start(faulty_scenario(stop=600.0, fault_time=0.3), out, "--set", "fault.mode=5")  # hangs at 0.3 s
+    _wait_stepping(proc, out)
+    time.sleep(1.0)  # well inside the hang (the steps before it take milliseconds)
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1 and 4.5 < time.monotonic() - sent < 20, err
+    assert "interrupted (SIGTERM); FMU 'fault' did not return within 5 s and was killed, in fmi2DoStep" in err
+    meta = json.loads((out / "metadata.json").read_text())
+    time_, _ = read_csv(out / "results.csv")
+    assert meta["status"] == "interrupted" and meta["rows_recorded"] == len(time_) > 0
