@@ -82,7 +82,7 @@ samples = 4
     ('"robot.m" = { uniform = [6.0, 18.0] }', "unknown component 'robot'"),
     ('"plant.m" = { gaussian = [6.0, 1.0] }', "needs exactly one of"),
     ('"plant.m" = { uniform = [18.0, 6.0] }', "needs low <= high"),
-    ('"plant.m" = { uniform = [-4.0, -1.0] }', "case 0 plant.m 'm' of 'plant' = "),
+    ('"plant.m" = { uniform = [-4.0, -1.0] }', "case 0 plant.m: parameter 'm' of 'plant' = "),
     ('"plant.m" = { uniform = [6.0] }', "must be a list of 2 numbers"),
 ])
 def test_a_bad_parameter_entry_is_named_with_file_and_line(tmp_path, body, expected):
