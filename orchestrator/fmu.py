@@ -23,6 +23,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
+from xml.parsers import expat
 
 from fmpy import calloc, free, read_model_description
 from fmpy.fmi1 import FMICallException
@@ -177,6 +178,33 @@ def _check_entries(path: Path, archive: zipfile.ZipFile) -> None:
                                f"(at entry {name!r})")
 
 
+class _DtdFound(Exception):
+    pass
+
+
+def declares_dtd(xml: bytes) -> bool:
+    """True when an XML document declares a DOCTYPE or an entity, in whatever encoding it is written.
+
+    Expat reads the document (honouring its BOM and encoding declaration) and
+    stops at the first declaration; a byte search would miss a UTF-16 file.
+    A document expat cannot read is left to the real parser to report.
+    """
+    parser = expat.ParserCreate()
+
+    def found(*args) -> None:
+        raise _DtdFound
+
+    parser.StartDoctypeDeclHandler = found
+    parser.EntityDeclHandler = found
+    try:
+        parser.Parse(xml, True)
+    except _DtdFound:
+        return True
+    except expat.ExpatError:
+        return False
+    return False
+
+
 def open_fmu(path: Path | str) -> FmuArchive:
     """Check an FMU archive and read its modelDescription; raise FmuLoadError naming path and reason."""
     path = Path(path)
@@ -197,7 +225,7 @@ def open_fmu(path: Path | str) -> FmuArchive:
                 raise FmuLoadError(f"not an FMU: {path} has no modelDescription.xml")
             has_resources = any(n.startswith("resources/") for n in names)
             xml = archive.read("modelDescription.xml")
-            if b"<!DOCTYPE" in xml or b"<!ENTITY" in xml:
+            if declares_dtd(xml):
                 # fmpy parses with lxml, which resolves entities: refuse before it sees the file.
                 raise FmuLoadError(f"{path}: modelDescription.xml declares a DOCTYPE or entities; refused")
     except zipfile.BadZipFile as err:

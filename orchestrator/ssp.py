@@ -28,6 +28,7 @@ from asmc_cosim.fmus.build import cache_root
 
 from .analysis.tracking import check_analysis
 from .builder import ScenarioBuilder
+from .fmu import declares_dtd
 from .scenario import Scenario, ScenarioError
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -135,7 +136,7 @@ def load_ssp(path: Path | str, step: Optional[float] = None, cache: Optional[Pat
             raise ScenarioError(f"{path}: no SystemStructure.ssd in the package")
         ssd = z.read("SystemStructure.ssd")
         folder = _extract_resources(path, z, cache)
-    if b"<!DOCTYPE" in ssd or b"<!ENTITY" in ssd:
+    if declares_dtd(ssd):
         raise ScenarioError(f"{path}: SystemStructure.ssd declares a DOCTYPE or entities; refused")
     try:
         root = ET.fromstring(ssd)

@@ -273,10 +273,13 @@ def _hostile(tmp_path, c_fmus, case):
     with zipfile.ZipFile(c_fmus["CLag"]) as src, zipfile.ZipFile(path, "w") as dst:
         for item in src.infolist():
             data = src.read(item)
-            if case == "xxe" and item.filename == "modelDescription.xml":
+            if case in ("xxe", "xxe-utf16") and item.filename == "modelDescription.xml":
                 data = data.replace(b'<?xml version="1.0" encoding="UTF-8"?>\n',
                                     b'<?xml version="1.0" encoding="UTF-8"?>\n<!DOCTYPE m [<!ENTITY x SYSTEM '
                                     b'"file:///etc/passwd">]>\n').replace(b'description="input"', b'description="&x;"')
+                if case == "xxe-utf16":  # the same document in UTF-16: no byte of it reads "<!DOCTYPE"
+                    data = data.decode().replace('encoding="UTF-8"', 'encoding="UTF-16"').encode("utf-16")
+                    assert b"<!DOCTYPE" not in data
             dst.writestr(item, data)
         if case == "dotdot":
             dst.writestr("../../escaped.txt", "outside")
@@ -294,6 +297,7 @@ def _hostile(tmp_path, c_fmus, case):
     ("absolute", "refused archive entry '/tmp/absolute.txt'"),
     ("link", "refused archive entry 'resources/link': a symbolic link"),
     ("xxe", "declares a DOCTYPE or entities"),
+    ("xxe-utf16", "declares a DOCTYPE or entities"),
 ])
 def test_hostile_fmu_is_refused_naming_the_entry_and_nothing_is_written(c_fmus, write_scenario, tmp_path,
                                                                         private_tmp, capsys, case, message):

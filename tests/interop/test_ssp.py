@@ -112,6 +112,7 @@ def test_a_hand_written_ssp_in_the_standards_form_runs(c_fmus, tmp_path):
 @pytest.mark.parametrize("case, message", [
     ("dotdot", "outside the package"),
     ("doctype", "DOCTYPE or entities"),
+    ("doctype-utf16", "DOCTYPE or entities"),
     ("no ssd", "no SystemStructure.ssd"),
     ("not a zip", "not a zip archive"),
 ])
@@ -120,6 +121,10 @@ def test_bad_packages_are_refused(c_fmus, tmp_path, capsys, case, message):
         package = _package(tmp_path, c_fmus, extra=[("../evil.txt", "x")])
     elif case == "doctype":
         package = _package(tmp_path, c_fmus, ssd='<?xml version="1.0"?>\n<!DOCTYPE x [<!ENTITY e "boom">]>\n<x>&e;</x>')
+    elif case == "doctype-utf16":  # no byte of it reads "<!DOCTYPE": the parser, not a byte search, refuses it
+        ssd = '<?xml version="1.0" encoding="UTF-16"?>\n<!DOCTYPE x [<!ENTITY e "boom">]>\n<x>&e;</x>'.encode("utf-16")
+        assert b"<!DOCTYPE" not in ssd
+        package = _package(tmp_path, c_fmus, ssd=ssd)
     elif case == "no ssd":
         package = tmp_path / "empty.ssp"
         with zipfile.ZipFile(package, "w") as z:
