@@ -277,6 +277,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 (0: serially in this process), got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .crosscheck import MASTERS
     parser = argparse.ArgumentParser(prog="asmc-cosim", description="FMI co-simulation of wheeled-robot tracking "
@@ -335,7 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sweep = sub.add_parser("sweep", help="Monte-Carlo or grid sweep of a scenario on Dask (local cluster by default)")
     sweep.add_argument("sweepfile", help="sweep file (TOML)")
-    sweep.add_argument("--workers", type=int, help="local Dask process workers (default: one per CPU; "
+    sweep.add_argument("--workers", type=_non_negative_int, help="local Dask process workers (default: one per CPU; "
                        "0: run serially in this process)")
     sweep.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
     sweep.add_argument("--out", help="results folder (default results/sweeps/<name>)")

@@ -78,7 +78,17 @@ def load_scenario(path: Path | str, fmu_resolver: Optional[FmuResolver] = None,
         return load_ssp(path, step=step)
     if not path.is_file():
         raise ScenarioError(f"scenario file not found: {path}")
-    return parse_scenario(path.read_text(), path, fmu_resolver)
+    return parse_scenario(read_text(path, "scenario file"), path, fmu_resolver)
+
+
+def read_text(path: Path, what: str) -> str:
+    """A UTF-8 text file; ScenarioError naming the file otherwise (TOML is UTF-8 by definition)."""
+    try:
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"{path}: the {what} is not UTF-8 text (byte {err.start}: {err.reason})") from None
+    except OSError as err:
+        raise ScenarioError(f"{path}: cannot read the {what} ({err.strerror})") from None
 
 
 def default_fmu_resolver(reference: str, base: Path) -> Path:

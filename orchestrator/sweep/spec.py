@@ -38,7 +38,7 @@ from typing import Any, Optional
 from asmc_cosim.fmus.model.metrics import METRIC_DESCRIPTIONS
 
 from ..scenario import Scenario, ScenarioError, configure
-from ..scenario_files import Locator, load_scenario
+from ..scenario_files import Locator, load_scenario, read_text
 from .sampling import KINDS, METHODS, Dimension, sample_cases
 
 _SWEEP_KEYS = {"name", "description", "scenario", "variants", "method", "samples", "seed", "metrics",
@@ -109,7 +109,10 @@ def load_sweep(path: Path | str) -> Sweep:
     path = Path(path)
     if not path.is_file():
         raise SweepError(f"sweep file not found: {path}")
-    text = path.read_text()
+    try:
+        text = read_text(path, "sweep file")
+    except ScenarioError as err:
+        raise SweepError(str(err)) from None
     return parse_sweep(text, path)
 
 

@@ -62,3 +62,20 @@ def test_a_sub_step_too_fine_to_finish_is_refused_not_hung(tmp_path):
     proc = _cli("run", PAPER, "--set", "plant.max_internal_step=1e-300", cwd=tmp_path)
     assert proc.returncode == 2 and "'max_internal_step' of 'plant' = 1e-300 is outside its declared range [1e-06, inf)" \
         in proc.stderr, proc.stderr
+
+
+def test_a_scenario_or_sweep_file_that_is_not_utf8_is_named(tmp_path):
+    scenario = tmp_path / "latin1.toml"
+    scenario.write_bytes(PAPER.read_text().replace("paper-constant", "papér").encode("latin-1"))
+    proc = _cli("run", scenario, cwd=tmp_path)
+    assert proc.returncode == 2 and f"{scenario}: the scenario file is not UTF-8 text" in proc.stderr, proc.stderr
+    sweep = tmp_path / "latin1-sweep.toml"
+    sweep.write_bytes(f'[sweep]\nscenario = "{PAPER}"\nname = "é"\n'.encode("latin-1"))
+    proc = _cli("sweep", sweep, "--workers", "0", cwd=tmp_path)
+    assert proc.returncode == 2 and "the sweep file is not UTF-8 text" in proc.stderr, proc.stderr
+
+
+def test_a_negative_worker_count_is_refused_not_hung(tmp_path):
+    sweep = ROOT / "scenarios" / "sweeps" / next(p.name for p in (ROOT / "scenarios" / "sweeps").glob("*.toml"))
+    proc = _cli("sweep", sweep, "--workers", "-1", "--out", tmp_path / "s", cwd=tmp_path)
+    assert proc.returncode == 2 and "--workers: must be >= 0" in proc.stderr, proc.stderr
