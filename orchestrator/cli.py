@@ -11,6 +11,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from .errors import InputError
+
 EXIT_OK, EXIT_SIMULATION_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 #: Metrics shown in tables (all are written to metrics.json).
@@ -174,7 +176,7 @@ def _cmd_verify_crosscheck(args: argparse.Namespace) -> int:
     for root in map(Path, args.folder):
         found = sorted(p.parent for p in root.rglob("*_ref.opt"))
         if not found:
-            raise ValueError(f"{root}: no cross-check folder (no *_ref.opt file) found")
+            raise InputError(f"{root}: no cross-check folder (no *_ref.opt file) found")
         folders += found
     return _verify_folders(folders, args.master or ["asmc-cosim", "fmpy"])
 
@@ -240,6 +242,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
 def _cmd_build(args: argparse.Namespace) -> int:
     from asmc_cosim.fmus.build import FMUS, build_all
     from .fmu import BINARY_KINDS, open_fmu
+    unknown = [name for name in args.names or () if name not in FMUS]
+    if unknown:
+        raise InputError(f"unknown FMU {', '.join(unknown)}; choose from {', '.join(FMUS)}")
     for name, path in build_all(Path(args.out), args.names or FMUS, args.fmi, loader=not args.no_loader).items():
         print(f"{name}: {path} ({BINARY_KINDS[open_fmu(path).kind].split(':')[0]})")
     return EXIT_OK
@@ -247,8 +252,12 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 def _cmd_direct(args: argparse.Namespace) -> int:
     """The paper's experiment through the direct (non-FMI) simulator, all variants."""
-    from asmc_cosim.fmus.model import SimulationDiverged, result_metrics, simulate
+    from asmc_cosim.fmus.model import SimulationDiverged, result_metrics, simulate, step_count
     from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
+    try:
+        step_count(0.0, args.stop, args.step)
+    except ValueError as err:  # the model's own check, as bad input (exit 2) before any run
+        raise InputError(f"--stop {args.stop!r}, --step {args.step!r}: {err}") from None
     disturbances = ["constant", "sinusoidal"] if args.disturbance == "both" else [args.disturbance]
     table, status = {}, EXIT_OK
     for dist in disturbances:
@@ -405,8 +414,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         pass  # stderr without a file descriptor (captured)
 
     from .execution import SimulationFailed
-    from .fmu import FmuLoadError
-    from .scenario import ScenarioError
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
@@ -422,7 +429,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .heartbeat import HEARTBEAT_ENV
             from .supervisor import child_setup
             if args.timeout and not os.environ.get(HEARTBEAT_ENV):
-                raise ValueError("--timeout needs the supervised mode: drop --in-process")
+                raise InputError("--timeout needs the supervised mode: drop --in-process")
             child_setup()
         return args.func(args)
     except SimulationFailed as err:
@@ -431,9 +438,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"asmc-cosim: {meta.get('rows_recorded', 0)} completed steps kept"
               + (f" in {args.out}/" if getattr(args, "out", None) else ""), file=sys.stderr)
         return EXIT_SIMULATION_FAILED
-    except (ScenarioError, FmuLoadError, ValueError) as err:
+    except InputError as err:
         print(f"asmc-cosim: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Exception as err:  # a defect, never the user's input: say so, with the traceback
+        import traceback
+        traceback.print_exc()
+        print(f"asmc-cosim: internal error ({type(err).__name__}: {err}); this is a defect of asmc-cosim or of an "
+              "FMU, not of your input: please report it with the traceback above", file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
 
 
 if __name__ == "__main__":

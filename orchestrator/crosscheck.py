@@ -25,6 +25,7 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from .algorithms import feedthrough_inputs
+from .errors import InputError
 from .execution import run
 from .scenario import Scenario, configure
 from .ssp import PARAMETER_SET, export_ssp, load_ssp
@@ -211,7 +212,7 @@ def crosscheck(scenario: Scenario, variant: Optional[str] = None, masters: Seque
         reference = np.column_stack([ours[f"{c}.{v}"][1:] for c, v in compared])
         for master in masters:
             if master not in RUNNERS:
-                raise ValueError(f"unknown master {master!r}; known: {', '.join(RUNNERS)}")
+                raise InputError(f"unknown master {master!r}; known: {', '.join(RUNNERS)}")
             start = time.perf_counter()
             result = MasterResult(master, 0.0)
             try:

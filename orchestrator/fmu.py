@@ -31,13 +31,15 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.logging import addLoggerProxy
 
+from .errors import InputError
+
 #: Largest total uncompressed size of an FMU archive that the master extracts (a decompression-bomb guard).
 MAX_UNCOMPRESSED_BYTES = 2 * 1024 ** 3
 STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 
 
-class FmuLoadError(ValueError):
+class FmuLoadError(InputError):
     """An FMU archive that cannot be used (missing, not a zip, bad modelDescription, ...)."""
 
 

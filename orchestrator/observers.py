@@ -17,6 +17,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .errors import InputError
+
 
 class Observer:
     def start(self, columns: Sequence[str], metadata: dict) -> None:
@@ -91,7 +93,7 @@ class ParquetObserver(Observer):
         try:
             import pyarrow  # noqa: F401
         except ImportError:
-            raise ValueError("Parquet output needs pyarrow: pip install 'asmc-cosim[parquet]'") from None
+            raise InputError("Parquet output needs pyarrow: pip install 'asmc-cosim[parquet]'") from None
         self.path = Path(path)
         self._writer = None
 

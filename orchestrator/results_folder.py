@@ -16,13 +16,15 @@ import sys
 from pathlib import Path
 from typing import Iterable, Optional
 
+from .errors import InputError
+
 #: What a run of ours writes into its folder, and what a compare writes at its top (variant folders below).
 RUN_FILES = ("results.csv", "results.csv.part", "results.parquet", "results.parquet.part", "metadata.json",
              "metrics.json", "figure.png", "figure.svg", "comparison.png", "comparison.svg")
 LOCK_NAME = ".asmc-cosim.lock"
 
 
-class ResultsFolderError(ValueError):
+class ResultsFolderError(InputError):
     """The folder cannot hold this run (busy with another run, or not a folder we can write)."""
 
 

@@ -17,6 +17,7 @@ from typing import Any, Mapping, Optional
 
 import numpy as np
 
+from .errors import InputError
 from .fmu import FmuArchive
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
@@ -27,7 +28,7 @@ NUMERIC_TYPES = ("Real", "Integer", "Boolean")
 INT32_MIN, INT32_MAX = -2 ** 31, 2 ** 31 - 1
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario that cannot run; the message names the item and where it is."""
 
 

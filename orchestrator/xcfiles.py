@@ -28,6 +28,7 @@ import numpy as np
 from asmc_cosim.fmus.build import cached_fmu
 
 from .builder import ScenarioBuilder
+from .errors import InputError
 from .execution import run
 from .scenario_files import load_scenario
 
@@ -97,7 +98,7 @@ def run_folder(folder: Path, master: str = "asmc-cosim") -> tuple[np.ndarray, di
                               output=outputs, fmi_type="CoSimulation")
         return result["time"], {name: result[name] for name in outputs}
     if master != "asmc-cosim":
-        raise ValueError(f"unknown master {master!r} (asmc-cosim or fmpy)")
+        raise InputError(f"unknown master {master!r} (asmc-cosim or fmpy)")
     result = run(_folder_scenario(model, fmu, inputs, opt["StartTime"], opt["StopTime"], opt["StepSize"]))
     return result.time, {name.split(".", 1)[1]: values for name, values in result.signals.items()}
 
@@ -106,7 +107,7 @@ def export(out: Path, stop: float = 10.0, step: float = 0.01) -> list[Path]:
     """Write the cross-check folders of the three FMUs; returns them."""
     ratio = round(step / 1e-3)
     if abs(ratio * 1e-3 - step) > 1e-12:
-        raise ValueError("the step must be a whole number of milliseconds (the inputs come from a 1 ms run)")
+        raise InputError("the step must be a whole number of milliseconds (the inputs come from a 1 ms run)")
     time_1ms, loop = _closed_loop_signals(stop)
     folders = []
     for model in MODELS:

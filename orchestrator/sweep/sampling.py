@@ -16,6 +16,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..errors import InputError
+
 METHODS = ("lhs", "random", "grid")
 KINDS = ("uniform", "loguniform", "normal", "integers", "values", "linspace", "ring")
 _U_EPS = 1e-12  # keeps the normal inverse CDF finite at u = 0
@@ -55,7 +57,7 @@ class Dimension:
         if self.kind == "integers":
             low, high = self.args
             return list(range(int(low), int(high) + 1))
-        raise ValueError(f"parameter {self.name!r}: a grid needs values, linspace or integers, not {self.kind}")
+        raise InputError(f"parameter {self.name!r}: a grid needs values, linspace or integers, not {self.kind}")
 
     def from_unit(self, u: Sequence[float]) -> dict[str, Any]:
         """Map unit-interval coordinates (``width`` of them) to this dimension's columns."""
@@ -82,7 +84,7 @@ class Dimension:
             out[f"{self.name}.radius"] = radius
             out[f"{self.name}.angle"] = angle
             return out
-        raise ValueError(f"unknown distribution {kind!r}")
+        raise InputError(f"unknown distribution {kind!r}")
 
 
 def unit_samples(width: int, samples: int, method: str, rng: np.random.Generator) -> np.ndarray:
@@ -94,7 +96,7 @@ def unit_samples(width: int, samples: int, method: str, rng: np.random.Generator
         for j in range(width):
             out[:, j] = (rng.permutation(samples) + rng.random(samples)) / samples
         return out
-    raise ValueError(f"unknown sampling method {method!r} (use {', '.join(METHODS)})")
+    raise InputError(f"unknown sampling method {method!r} (use {', '.join(METHODS)})")
 
 
 def sample_cases(dimensions: Sequence[Dimension], method: str, samples: int | None, seed: int) -> list[dict]:
@@ -103,7 +105,7 @@ def sample_cases(dimensions: Sequence[Dimension], method: str, samples: int | No
         axes = [d.grid_values() for d in dimensions]
         return [{d.targets[0]: v for d, v in zip(dimensions, combo)} for combo in itertools.product(*axes)]
     if samples is None or samples < 1:
-        raise ValueError("samples must be a positive integer")
+        raise InputError("samples must be a positive integer")
     rng = np.random.Generator(np.random.PCG64(seed))
     width = sum(d.width for d in dimensions)
     unit = unit_samples(width, samples, method, rng)

@@ -79,3 +79,19 @@ def test_a_negative_worker_count_is_refused_not_hung(tmp_path):
     sweep = ROOT / "scenarios" / "sweeps" / next(p.name for p in (ROOT / "scenarios" / "sweeps").glob("*.toml"))
     proc = _cli("sweep", sweep, "--workers", "-1", "--out", tmp_path / "s", cwd=tmp_path)
     assert proc.returncode == 2 and "--workers: must be >= 0" in proc.stderr, proc.stderr
+
+
+def test_an_internal_error_is_exit_1_with_the_traceback_never_bad_input(tmp_path, capsys, monkeypatch):
+    """A ValueError from a defect during a run is not the user's input (it was exit 2 before)."""
+    from asmc_cosim.orchestrator import executor
+    from asmc_cosim.orchestrator.cli import EXIT_SIMULATION_FAILED, main
+
+    def broken_step(self, t, h):
+        raise ValueError("a defect planted by the test")
+
+    monkeypatch.setattr(executor.Executor, "step", broken_step)
+    code = main(["run", str(PAPER), "--stop", "0.01", "--in-process", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == EXIT_SIMULATION_FAILED
+    assert "internal error (ValueError: a defect planted by the test)" in err and "Traceback" in err
+    assert "error: a defect" not in err  # not reported as bad input
