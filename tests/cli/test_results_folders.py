@@ -85,3 +85,13 @@ def test_a_folder_with_files_we_did_not_write_is_refused_untouched(tmp_path):
     assert proc.returncode == 2 and "not written by asmc-cosim" in proc.stderr, proc.stderr
     assert (out / "results.csv").read_text() == "mine\n" and sorted(p.name for p in out.iterdir()) == [
         "metadata.json", "results.csv"]
+
+
+def test_a_variant_name_cannot_place_output_outside_the_folder(tmp_path):
+    text = PAPER.read_text().replace('[variants.smc]', '[variants."../escaped"]')
+    scenario = tmp_path / "evil.toml"
+    scenario.write_text(text)
+    proc = _cli("compare", scenario, "--out", tmp_path / "cmp", "--stop", "0.1", "--no-plots", "--quiet")
+    assert proc.returncode == 2 and "variant '../escaped' cannot be a folder name under --out" in proc.stderr, \
+        proc.stderr
+    assert not (tmp_path / "escaped").exists()
