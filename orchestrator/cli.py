@@ -206,10 +206,15 @@ def _verify_folders(folders: list, masters: list[str]) -> int:
 def _cmd_validate(args: argparse.Namespace) -> int:
     from fmpy.validation import validate_fmu
 
-    from .fmu import BINARY_KINDS, open_fmu
+    from .fmu import BINARY_KINDS, FmuUnusableError, open_fmu
     status = EXIT_OK
     for path in args.fmu:
-        archive = open_fmu(path)  # FmuLoadError -> exit 2
+        try:
+            archive = open_fmu(path)  # not an FMU at all (missing, not a zip, ...): FmuLoadError, exit 2
+        except FmuUnusableError as err:  # an FMU the master cannot load here: a problem found, as fmpy's are
+            status = EXIT_SIMULATION_FAILED
+            print(f"{path}: 1 problem(s)\n  {str(err).removeprefix(f'{path}: ')}")
+            continue
         problems = validate_fmu(str(path))
         if problems:
             status = EXIT_SIMULATION_FAILED

@@ -17,7 +17,9 @@ import atexit
 import ctypes
 import hashlib
 import itertools
+import platform
 import shutil
+import sys
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -41,6 +43,11 @@ OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 
 class FmuLoadError(InputError):
     """An FMU archive that cannot be used (missing, not a zip, bad modelDescription, ...)."""
+
+
+class FmuUnusableError(FmuLoadError):
+    """A well-formed FMU this master cannot load here: no binary for this platform, a binary that is not a
+    shared library, no instantiation token.  ``validate`` reports it as a problem found."""
 
 
 class FmuError(RuntimeError):
@@ -207,6 +214,27 @@ def declares_dtd(xml: bytes) -> bool:
     return False
 
 
+#: Where FMI 2.0 and 3.0 put the binary for this machine (Linux on x86-64; elsewhere the check is skipped).
+BINARY_FOLDERS = {"2.0": "binaries/linux64", "3.0": "binaries/x86_64-linux"}
+
+
+def _check_binary(path: Path, names: list[str], fmi_version: str, model_identifier: str) -> None:
+    """The shared library the master will load: present, named after the modelIdentifier, an ELF file."""
+    if sys.platform != "linux" or platform.machine() not in ("x86_64", "AMD64"):
+        return
+    expected = f"{BINARY_FOLDERS[fmi_version]}/{model_identifier}.so"
+    if expected not in names:
+        present = sorted(n for n in names if n.startswith("binaries/") and not n.endswith("/"))
+        raise FmuUnusableError(f"{path}: no binary for this platform: {expected} is missing "
+                           f"(the archive has {', '.join(present) if present else 'no binaries'}); "
+                           "a wrong modelIdentifier or an FMU built for another platform")
+    with zipfile.ZipFile(path) as archive:
+        with archive.open(expected) as binary:
+            magic = binary.read(4)
+    if magic != b"\x7fELF":
+        raise FmuUnusableError(f"{path}: {expected} is not a loadable shared library (no ELF header)")
+
+
 def open_fmu(path: Path | str) -> FmuArchive:
     """Check an FMU archive and read its modelDescription; raise FmuLoadError naming path and reason."""
     path = Path(path)
@@ -245,6 +273,11 @@ def open_fmu(path: Path | str) -> FmuArchive:
                                f"(supported: {', '.join(FMI3_TYPES)})")
     if md.coSimulation is None:
         raise FmuLoadError(f"{path}: the FMU has no co-simulation interface")
+    token = md.guid if md.fmiVersion == "2.0" else getattr(md, "instantiationToken", None)
+    if not token:
+        raise FmuUnusableError(f"{path}: the modelDescription has no "
+                               f"{'guid' if md.fmiVersion == '2.0' else 'instantiationToken'}")
+    _check_binary(path, names, md.fmiVersion, md.coSimulation.modelIdentifier)
     if (md.generationTool or "").startswith("PythonFMU") and not has_resources:
         # pythonfmu's binary dereferences NULL without it (docs/fmi.md): refuse before instantiating.
         raise FmuLoadError(f"{path}: a pythonfmu FMU needs its resources folder, which is missing")

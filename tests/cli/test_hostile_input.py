@@ -95,3 +95,42 @@ def test_an_internal_error_is_exit_1_with_the_traceback_never_bad_input(tmp_path
     assert code == EXIT_SIMULATION_FAILED
     assert "internal error (ValueError: a defect planted by the test)" in err and "Traceback" in err
     assert "error: a defect" not in err  # not reported as bad input
+
+
+def _altered(source: Path, target: Path, drop=(), replace=None) -> Path:
+    """A copy of an FMU without the entries ``drop`` and with ``replace(name, data)`` applied to each entry."""
+    import zipfile
+    with zipfile.ZipFile(source) as src, zipfile.ZipFile(target, "w") as dst:
+        for name in src.namelist():
+            if not any(name.startswith(prefix) for prefix in drop):
+                data = src.read(name)
+                dst.writestr(name, replace(name, data) if replace else data)
+    return target
+
+
+@pytest.mark.parametrize("case, message", [
+    ("no binary", "no binary for this platform: binaries/linux64/CLag.so is missing (the archive has no binaries)"),
+    ("not ELF", "binaries/linux64/CLag.so is not a loadable shared library (no ELF header)"),
+    ("wrong identifier", "binaries/linux64/CLagX.so is missing (the archive has binaries/linux64/CLag.so)"),
+    ("no guid", "the modelDescription has no guid"),
+])
+def test_an_fmu_the_master_cannot_load_is_found_before_anything_starts(c_fmus, tmp_path, case, message):
+    fmu = tmp_path / "broken.fmu"
+    if case == "no binary":
+        _altered(c_fmus["CLag"], fmu, drop=("binaries/",))
+    elif case == "not ELF":
+        _altered(c_fmus["CLag"], fmu, replace=lambda n, d: b"not a library" if n.endswith(".so") else d)
+    elif case == "wrong identifier":
+        _altered(c_fmus["CLag"], fmu, replace=lambda n, d: d.replace(b'modelIdentifier="CLag"', b'modelIdentifier="CLagX"')
+                 if n == "modelDescription.xml" else d)
+    else:
+        import re
+        _altered(c_fmus["CLag"], fmu, replace=lambda n, d: re.sub(rb' guid="[^"]*"', b"", d)
+                 if n == "modelDescription.xml" else d)
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(f'[experiment]\nstop = 0.1\nstep = 0.01\n[components.lag]\nfmu = "{fmu}"\n')
+    run = _cli("run", scenario, "--out", tmp_path / "out", cwd=tmp_path)
+    assert run.returncode == 2 and message in run.stderr and "s.toml:4: component 'lag'" in run.stderr, run.stderr
+    assert not (tmp_path / "out").exists() and "Traceback" not in run.stderr
+    validate = _cli("validate", fmu, cwd=tmp_path)
+    assert validate.returncode == 1 and message in validate.stdout, (validate.stdout, validate.stderr)
