@@ -54,8 +54,10 @@ class CsvObserver(Observer):
     """Streaming CSV in the FMI cross-check layout: ``"time"`` first, quoted variable names, 17 digits.
 
     While the run goes, rows go to ``<path>.part``, each block of steps in one
-    ``os.write`` of whole lines, so the file always ends with a complete step,
-    even if the process is killed.  When the run ends (completed, failed or
+    ``os.write`` of whole lines.  A process killed during a write can leave a
+    cut last line (Linux stops a write at a page boundary when the writer gets
+    SIGKILL); :func:`read_csv` ignores such a line and
+    :func:`drop_cut_line` removes it, so only complete steps are ever read.  When the run ends (completed, failed or
     interrupted) the file is renamed to ``path``; a killed run leaves the
     ``.part`` file, readable with :func:`read_csv`.
     """
@@ -115,12 +117,28 @@ class ParquetObserver(Observer):
 
 
 def read_csv(path: Path | str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Read a results CSV written by :class:`CsvObserver` (or its ``.part`` file): time and a dict of columns."""
+    """Read a results CSV written by :class:`CsvObserver` (or its ``.part`` file): time and a dict of columns.
+
+    A last line without its newline (a write cut by a kill) is not a complete step and is ignored."""
     with open(path, newline="") as f:
         header = next(csv.reader(f))
         body = f.read()
+    body = body[:body.rfind("\n") + 1]
     data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2) if body.strip() else np.empty((0, len(header)))
     return data[:, 0], {name: data[:, i] for i, name in enumerate(header) if i > 0}
+
+
+def drop_cut_line(path: Path | str) -> int:
+    """Truncate a results file after its last newline (a write cut by a kill); return the bytes removed."""
+    with open(path, "r+b") as f:
+        size = f.seek(0, os.SEEK_END)
+        tail = min(size, 1 << 20)  # a cut is at most one block of rows long
+        f.seek(size - tail)
+        data = f.read(tail)
+        keep = size - tail + data.rfind(b"\n") + 1 if b"\n" in data else size
+        if keep < size:
+            f.truncate(keep)
+        return size - keep
 
 
 def _json_safe(value: Any) -> Any:

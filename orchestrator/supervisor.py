@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from .heartbeat import CALLS, HEARTBEAT_ENV, SIZE, read_heartbeat
-from .observers import read_csv, write_json
+from .observers import drop_cut_line, read_csv, write_json
 
 TMP_ENV = "ASMC_COSIM_TMP"
 TTY_ENV = "ASMC_COSIM_TTY"
@@ -226,7 +226,8 @@ def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], i
     if results and state.get("metadata") is not None:
         partial, final = Path(results + ".part"), Path(results)
         if partial.exists():
-            os.replace(partial, final)  # ends with a complete step (whole-line block writes)
+            drop_cut_line(partial)  # a block the crash cut short ends mid-line: only complete steps remain
+            os.replace(partial, final)
         rows, last_on_disk = 0, None
         if final.exists():
             try:

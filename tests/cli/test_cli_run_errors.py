@@ -317,6 +317,28 @@ def test_decompression_bomb_is_refused(c_fmus, write_scenario, tmp_path, capsys,
     assert code == EXIT_BAD_INPUT and "more than 10000 bytes uncompressed" in err
 
 
+def _wait_until_no_process_mentions(text: str, timeout: float = 30.0) -> None:
+    """Until no live process has ``text`` in its command line: a file it writes is then final.  (A reader
+    racing a live writer can see half of a write() in progress, which is not what this test is about.)"""
+    import os
+    import time
+    deadline = time.monotonic() + timeout
+    while True:
+        alive = []
+        for pid in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                cmdline = open(f"/proc/{pid}/cmdline", "rb").read().decode(errors="replace")
+                state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+            except OSError:
+                continue
+            if text in cmdline and state != "Z":
+                alive.append(pid)
+        if not alive:
+            return
+        assert time.monotonic() < deadline, f"processes still alive: {alive}"
+        time.sleep(0.05)
+
+
 def test_sigkill_leaves_a_readable_partial_file_ending_in_a_complete_step(c_fmus, write_scenario, tmp_path):
     import os
     import signal
@@ -335,12 +357,18 @@ def test_sigkill_leaves_a_readable_partial_file_ending_in_a_complete_step(c_fmus
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL
+    _wait_until_no_process_mentions(str(out_dir))  # the child dies by PR_SET_PDEATHSIG, a moment later
     assert not (out_dir / "results.csv").exists() and not (out_dir / "metadata.json").exists()
-    lines = partial.read_text().splitlines()
-    assert lines[0] == '"time","lag.y","integ.y"' and partial.read_text().endswith("\n")
-    assert all(len(line.split(",")) == 3 for line in lines[1:])
-    time_, columns = read_csv(partial)
+    text = partial.read_text()
+    complete = text[:text.rindex("\n") + 1]  # a write cut by the kill may leave a partial last line
+    assert len(text) - len(complete) < 64 * 1024  # at most part of one block of rows
+    lines = complete.splitlines()
+    assert lines[0] == '"time","lag.y","integ.y"' and all(len(line.split(",")) == 3 for line in lines[1:])
+    time_, columns = read_csv(partial)  # reads the complete steps only
     assert len(time_) == len(lines) - 1 > 256 and np.array_equal(time_, np.arange(len(time_)) * 0.001)
+    from asmc_cosim.orchestrator.observers import drop_cut_line
+    drop_cut_line(partial)
+    assert partial.read_text() == complete
 
 
 @pytest.mark.slow

@@ -81,3 +81,18 @@ def test_parquet_observer_holds_every_block_as_a_row_group(tmp_path):
 def test_write_json_turns_non_finite_numbers_into_null(tmp_path):
     write_json(tmp_path / "m.json", {"rms": 0.5, "settling": math.nan, "nested": [math.inf, 1.0]})
     assert json.loads((tmp_path / "m.json").read_text()) == {"rms": 0.5, "settling": None, "nested": [None, 1.0]}
+
+
+def test_a_line_cut_by_a_kill_is_never_read_as_a_step_and_can_be_dropped(tmp_path):
+    """Linux stops a write at a page boundary when the writer is killed: the file may end mid-line."""
+    from asmc_cosim.orchestrator.observers import drop_cut_line
+    data, blocks = _blocks()
+    path = tmp_path / "results.csv.part"
+    _feed(CsvObserver(tmp_path / "results.csv"), blocks)
+    (tmp_path / "results.csv").rename(path)
+    whole = path.read_text()
+    path.write_text(whole + "0.7000000000000000") # a step cut after its first characters
+    time, _ = read_csv(path)
+    assert np.array_equal(time, data[:, 0])
+    assert drop_cut_line(path) == len("0.7000000000000000") and path.read_text() == whole
+    assert drop_cut_line(path) == 0
