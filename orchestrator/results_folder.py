@@ -40,8 +40,9 @@ class ResultsFolder:
 
     def __enter__(self) -> "ResultsFolder":
         self.acquire()
+        earlier = self.earlier_variants()  # read before clear() removes the earlier compare's metrics.json
         self.clear()
-        self.clear_subfolders(self.keep)
+        self.clear_subfolders([name for name in earlier if name not in self.keep])
         return self
 
     def __exit__(self, *exc) -> None:
@@ -84,10 +85,23 @@ class ResultsFolder:
             print(f"asmc-cosim: cleared an earlier run's files in {self.path}/: {', '.join(removed)}", file=sys.stderr)
         return removed
 
-    def clear_subfolders(self, keep: Iterable[str]) -> list[str]:
-        """An earlier compare's variant folders (those holding our metadata.json) not named in ``keep``."""
+    def earlier_variants(self) -> list[str]:
+        """The variant folders an earlier compare into this folder wrote: the keys of its metrics.json
+        (a compare's holds one table per variant; a run's holds numbers)."""
+        try:
+            metrics = json.loads((self.path / "metrics.json").read_text())
+        except (OSError, ValueError, UnicodeDecodeError):
+            return []
+        if not isinstance(metrics, dict) or not all(v is None or isinstance(v, dict) for v in metrics.values()):
+            return []
+        return [name for name in metrics if isinstance(name, str) and "/" not in name and name not in ("", ".", "..")
+                and (self.path / name).is_dir()]
+
+    def clear_subfolders(self, names: Iterable[str]) -> list[str]:
+        """The variant folders ``names`` of an earlier compare, when a run of ours wrote them; nothing else:
+        other folders below --out (the user's, or other runs') are never touched."""
         gone = []
-        for sub in sorted(p for p in self.path.iterdir() if p.is_dir() and p.name not in set(keep)):
+        for sub in sorted(self.path / name for name in names):
             if not is_ours(sub):
                 continue  # not a run folder of ours: never touched
             with ResultsFolder(sub, quiet=True) as old:

@@ -95,3 +95,14 @@ def test_a_variant_name_cannot_place_output_outside_the_folder(tmp_path):
     assert proc.returncode == 2 and "variant '../escaped' cannot be a folder name under --out" in proc.stderr, \
         proc.stderr
     assert not (tmp_path / "escaped").exists()
+
+
+def test_other_run_folders_below_out_are_never_touched(tmp_path):
+    """Runs kept as results/<name> stay, whatever later runs into results/ itself do."""
+    results = tmp_path / "results"
+    assert _cli("run", PAPER, "--out", results / "kept", "--stop", "0.1", "--no-plots", "--quiet").returncode == 0
+    before = sorted(p.name for p in (results / "kept").iterdir())
+    assert _cli("run", PAPER, "--out", results, "--stop", "0.1", "--no-plots", "--quiet").returncode == 0
+    assert _cli("compare", PAPER, "--out", results, "--stop", "0.1", "--no-plots", "--quiet",
+                "--variant", "smc").returncode == 0
+    assert sorted(p.name for p in (results / "kept").iterdir()) == before
