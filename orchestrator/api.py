@@ -15,6 +15,7 @@ from .observers import CsvObserver, Observer, ParquetObserver, write_json
 from .results_folder import ResultsFolder
 from .scenario import Scenario, ScenarioError, configure
 from .scenario_files import load_scenario, override_pairs
+from .stop_signals import last_received
 
 
 def _scenario(scenario: Scenario | str | Path, step: Optional[float] = None) -> Scenario:
@@ -57,11 +58,17 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
     result.metrics = tracking_metrics_of(result.time, result.signals, base.analysis.get("tracking"))
     if folder is not None:
         write_json(folder / "metadata.json", result.metadata)
-        if result.metrics is not None:
-            write_json(folder / "metrics.json", result.metrics)
-            if plots:
-                title = f"{sc.name}" + (f" ({variant})" if variant else "")
-                run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title)
+        try:
+            if result.metrics is not None:
+                write_json(folder / "metrics.json", result.metrics)
+                if plots:
+                    title = f"{sc.name}" + (f" ({variant})" if variant else "")
+                    run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title)
+        except KeyboardInterrupt:  # the run is complete on disk; say what is missing rather than leave it unsaid
+            result.metadata["outputs"] = (f"interrupted ({last_received() or 'Ctrl-C'}) after the run completed: "
+                                          "metrics.json or figures may be missing")
+            write_json(folder / "metadata.json", result.metadata)
+            raise
     return result
 
 

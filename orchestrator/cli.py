@@ -145,7 +145,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         outcome = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
                             progress=_SweepProgress(args.quiet), plots=not args.no_plots)
     except KeyboardInterrupt:
-        print(f"asmc-cosim: sweep interrupted; the cases done are in {out}/ (rerun with --resume)", file=sys.stderr)
+        from .stop_signals import last_received
+        print(f"asmc-cosim: sweep interrupted ({last_received() or 'Ctrl-C'}); the cases done are in {out}/ "
+              "(rerun with --resume)", file=sys.stderr)
         return EXIT_SIMULATION_FAILED
     if not args.quiet:
         print(f"{outcome.jobs_run} runs in {outcome.wall_s:.1f} s ({outcome.cases_per_s:.2f} runs/s)"
@@ -419,6 +421,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         pass  # stderr without a file descriptor (captured)
 
     from .execution import SimulationFailed
+    from .stop_signals import interrupt_on_stop_signals, last_received
+    interrupt_on_stop_signals()  # Ctrl-C, SIGTERM, SIGHUP: "interrupted", exit 1, at any moment of any command
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
@@ -440,8 +444,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SimulationFailed as err:
         meta = err.result.metadata
         print(f"asmc-cosim: simulation failed: {err}", file=sys.stderr)
+        folder = getattr(args, "out", None)
+        if folder and args.command == "compare" and err.result.variant:
+            folder = os.path.join(folder, err.result.variant)
         print(f"asmc-cosim: {meta.get('rows_recorded', 0)} completed steps kept"
-              + (f" in {args.out}/" if getattr(args, "out", None) else ""), file=sys.stderr)
+              + (f" in {folder}/" if folder else ""), file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
+    except KeyboardInterrupt:  # outside a run (a run stops at a step boundary and raises SimulationFailed)
+        print(f"asmc-cosim: interrupted ({last_received() or 'Ctrl-C'})"
+              + (f"; the files written so far are in {args.out}/" if getattr(args, "out", None) else ""),
+              file=sys.stderr)
         return EXIT_SIMULATION_FAILED
     except InputError as err:
         print(f"asmc-cosim: error: {err}", file=sys.stderr)

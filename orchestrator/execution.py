@@ -8,8 +8,6 @@ counter (t_k = t0 + k h exactly), observers, warnings and teardown.
 """
 from __future__ import annotations
 
-import signal
-import threading
 import time as wallclock
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence
@@ -23,11 +21,16 @@ from .manipulators import InputFeeds
 from .provenance import run_metadata
 from .fmu import FmuError, Slave
 from .observers import CsvObserver, MemoryObserver, Observer
-from .heartbeat import TERMINATE, activity, heartbeat
+from .heartbeat import AFTER_RUN, TERMINATE, activity, heartbeat
 from .scenario import Scenario, configure
+from .stop_signals import StopAtStepBoundary, deferred
 
 MAX_WARNINGS_KEPT = 1000  # warnings listed in the metadata (all are counted in warning_count)
 BLOCK_ROWS = 256  # rows handed to the observers at a time (and on failure, the partial block)
+
+
+class _PastDeadline(Exception):
+    """The run's deadline passed (checked at step boundaries)."""
 
 
 class SimulationFailed(RuntimeError):
@@ -42,7 +45,7 @@ class SimulationFailed(RuntimeError):
 class RunResult:
     scenario: Scenario
     variant: Optional[str]
-    status: str                      # "completed" or "failed"
+    status: str                      # "completed", "failed", "interrupted" or "timed out"
     message: str
     time: np.ndarray
     signals: dict[str, np.ndarray]
@@ -118,19 +121,22 @@ class CoSimulation:
         self.close()
 
     def close(self) -> None:
-        """Terminate (where allowed) and free every instance; remove the extraction folders.  Never raises."""
-        for slave in self.slaves.values():
-            slave.free(terminate=True)
-        self.slaves.clear()
-        self.usable = False
+        """Terminate (where allowed) and free every instance; remove the extraction folders.  Never raises
+        (a stop signal received meanwhile takes effect after it)."""
+        with deferred():
+            for slave in self.slaves.values():
+                slave.free(terminate=True)
+            self.slaves.clear()
+            self.usable = False
 
     def _prepare(self, exp) -> None:
         """Fresh instances on the first run, fmi2Reset on later ones; then the experiment setup."""
         if not self.slaves:
-            for name in self.names:
-                self.slaves[name] = Slave(self.archives[name], name, self.folder_root)
-            for name in self.names:
-                self.slaves[name].instantiate()
+            with deferred():  # an instance is either made and known to close(), or not made
+                for name in self.names:
+                    self.slaves[name] = Slave(self.archives[name], name, self.folder_root)
+                for name in self.names:
+                    self.slaves[name].instantiate()
         else:
             for name in self.names:
                 self.slaves[name].call("reset")
@@ -139,8 +145,12 @@ class CoSimulation:
 
     def run(self, scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
             strict: bool = False, progress: Optional[Callable[[int, int], None]] = None,
-            metadata: Optional[dict] = None, keep_in_memory: bool = True) -> RunResult:
-        """One run of ``scenario`` on these instances; arguments and failures as :func:`run`."""
+            metadata: Optional[dict] = None, keep_in_memory: bool = True,
+            deadline: Optional[float] = None) -> RunResult:
+        """One run of ``scenario`` on these instances; arguments and failures as :func:`run`.
+
+        ``deadline``: a ``time.monotonic()`` instant; past it the run stops at the next step boundary
+        with status "timed out" (a sweep's case_timeout).  A call that does not return is not stopped."""
         if not self.usable:
             raise RuntimeError("this CoSimulation was closed or failed; create a new one")
         if component_key(scenario) != self.key:
@@ -157,7 +167,7 @@ class CoSimulation:
         started = wallclock.perf_counter()
         block = np.empty((BLOCK_ROWS, 1 + len(columns)))
         rows_in_block = 0
-        stop_requested = _StopOnSignal()
+        stop_requested = StopAtStepBoundary()
         beat = heartbeat()  # where the run is, for a supervising parent (supervisor.py)
         beat.begin(self.names, meta, next((str(s.path) for s in sinks if isinstance(s, CsvObserver)), None))
         beat_steps, beat_time = beat.ints[0:1], beat.last_time
@@ -196,6 +206,8 @@ class CoSimulation:
                 last_time = t  # the row at t is recorded: the metadata says so, whatever comes next
                 if stop_requested.flag:
                     raise KeyboardInterrupt  # at a step boundary: every sink holds whole steps
+                if deadline is not None and wallclock.monotonic() > deadline:
+                    raise _PastDeadline
                 if k < n:
                     loop.step(t, h)
                 if fmu_layer.PENDING_WARNINGS:
@@ -226,11 +238,16 @@ class CoSimulation:
                 failed.terminate_allowed = False
         except NonFinite as err:
             message = str(err)
+        except _PastDeadline:
+            status, message = "timed out", f"past its deadline at t = {last_time:.9g} s; stopped at a step boundary"
         except KeyboardInterrupt:
-            status, message = "interrupted", f"interrupted ({stop_requested.received or 'Ctrl-C'}) at t = {last_time} s"
+            status, message = "interrupted", (f"interrupted ({stop_requested.received or 'Ctrl-C'}) at t = {last_time:.9g} s"
+                                              if last_time is not None else
+                                              f"interrupted ({stop_requested.received or 'Ctrl-C'}) before the first step")
         finally:
             stop_requested.restore()
             self.runs += 1
+            beat.where[0] = activity(-1, AFTER_RUN)
             if rows_in_block:
                 for sink in sinks:
                     sink.rows(block[:rows_in_block])
@@ -246,31 +263,3 @@ class CoSimulation:
         if status != "completed":
             raise SimulationFailed(message, result)
         return result
-
-
-#: Signals that ask a run to stop at the next step boundary, and how a message names them.
-STOP_SIGNALS = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
-
-
-class _StopOnSignal:
-    """During a run, the first Ctrl-C, SIGTERM or SIGHUP asks the loop to stop at the next step boundary
-    (``received`` names it); a second one interrupts at once."""
-
-    def __init__(self) -> None:
-        self.flag = False
-        self.received = ""
-        self._previous: dict = {}
-        if threading.current_thread() is threading.main_thread():
-            for signum in STOP_SIGNALS:
-                self._previous[signum] = signal.signal(signum, self._handler)
-
-    def _handler(self, signum, frame) -> None:
-        if self.flag:
-            raise KeyboardInterrupt
-        self.flag = True
-        self.received = STOP_SIGNALS.get(signum, f"signal {signum}")
-
-    def restore(self) -> None:
-        for signum, previous in self._previous.items():
-            signal.signal(signum, previous)
-        self._previous = {}

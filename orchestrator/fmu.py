@@ -34,6 +34,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from fmpy.logging import addLoggerProxy
 
 from .errors import InputError
+from .stop_signals import deferred
 
 #: Largest total uncompressed size of an FMU archive that the master extracts (a decompression-bomb guard).
 MAX_UNCOMPRESSED_BYTES = 2 * 1024 ** 3
@@ -417,7 +418,12 @@ class Slave:
         self.raw = RawCalls3(self.fmu) if self.fmi3 else RawCalls(self.fmu)
 
     def free(self, terminate: bool) -> None:
-        """Terminate (if asked and allowed) and free the instance; never raises; removes the folder."""
+        """Terminate (if asked and allowed) and free the instance; never raises; removes the folder.
+        Never stops half-way: a stop signal received meanwhile takes effect after it."""
+        with deferred():
+            self._free(terminate)
+
+    def _free(self, terminate: bool) -> None:
         try:
             if self._instantiated and not self._dead:
                 if terminate and self.terminate_allowed and not self.terminated:

@@ -20,8 +20,9 @@ HEARTBEAT_ENV = "ASMC_COSIM_HEARTBEAT"
 SIZE = 1 << 16
 HEADER_AT = 64
 #: FMI call codes in the heartbeat.
-CALLS = {0: "no FMI call", 1: "fmi2GetReal", 2: "fmi2SetReal", 3: "fmi2DoStep", 4: "initialisation", 5: "termination"}
-GET, SET, DO_STEP, INIT, TERMINATE = 1, 2, 3, 4, 5
+CALLS = {0: "no FMI call", 1: "fmi2GetReal", 2: "fmi2SetReal", 3: "fmi2DoStep", 4: "initialisation", 5: "termination",
+         6: "the work after the run (metrics, figures)"}
+GET, SET, DO_STEP, INIT, TERMINATE, AFTER_RUN = 1, 2, 3, 4, 5, 6
 
 
 def activity(component: int, call: int) -> int:

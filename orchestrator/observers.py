@@ -7,6 +7,7 @@ rows received so far are every completed step).
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -152,4 +153,20 @@ def _json_safe(value: Any) -> Any:
 
 
 def write_json(path: Path, data: Any) -> None:
-    path.write_text(json.dumps(_json_safe(data), indent=2, sort_keys=False) + "\n")
+    """Write ``data`` as JSON, atomically: a reader (or an interrupted writer) never leaves half a file."""
+    path = Path(path)
+    text = json.dumps(_json_safe(data), indent=2, sort_keys=False) + "\n"
+    with replacing(path) as partial:
+        partial.write_text(text)
+
+
+@contextlib.contextmanager
+def replacing(path: Path):
+    """Yield a temporary name beside ``path``; on success it replaces ``path``, on any exception it is removed."""
+    partial = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        yield partial
+        os.replace(partial, path)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise

@@ -81,6 +81,9 @@ class ResultsFolder:
             if target.is_file() or target.is_symlink():
                 target.unlink()
                 removed.append(name)
+            for partial in self.path.glob(f".{name}.*.tmp"):  # a write cut by a kill (observers.replacing)
+                partial.unlink()
+                removed.append(partial.name)
         if removed and not self.quiet:
             print(f"asmc-cosim: cleared an earlier run's files in {self.path}/: {', '.join(removed)}", file=sys.stderr)
         return removed

@@ -31,6 +31,7 @@ from typing import Optional, Sequence
 
 from .heartbeat import CALLS, HEARTBEAT_ENV, SIZE, read_heartbeat
 from .observers import drop_cut_line, read_csv, write_json
+from .stop_signals import STOP_SIGNALS, deferred, signal_name
 
 TMP_ENV = "ASMC_COSIM_TMP"
 TTY_ENV = "ASMC_COSIM_TTY"
@@ -159,11 +160,23 @@ def supervise(argv: Sequence[str], timeout: Optional[float] = None) -> int:
             for relay in relays:
                 relay.join(timeout=5)
         code = child.returncode
-        if timed_out or killed_after or code not in (0, 1, 2):
-            return _report(read_heartbeat(beat), code, timed_out, timeout, killed_after)
-        return code
+        with deferred():  # a report half written would describe no run
+            return _outcome(beat, code, timed_out, timeout, killed_after, received)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
+
+
+def _outcome(beat: str, code: int, timed_out: bool, timeout: Optional[float], killed_after: str,
+             received: list) -> int:
+    """The exit code of a supervised run; a crash, timeout or kill is reported (:func:`_report`)."""
+    if not killed_after and code < 0 and any(name == signal_name(-code) for name, _ in received):
+        # ended by the default action of the very signal passed on (before its handlers were up): a stop
+        return _report(read_heartbeat(beat), code, False, timeout, signal_name(-code), killed=False)
+    if timed_out or killed_after or code not in (0, 1, 2):
+        return _report(read_heartbeat(beat), code, timed_out, timeout, killed_after)
+    return code
+
+
 
 
 def _signal_group(child: subprocess.Popen, sig: int) -> None:
@@ -173,20 +186,16 @@ def _signal_group(child: subprocess.Popen, sig: int) -> None:
         pass
 
 
-#: Stop signals passed on to the child as they came (it stops at the next step boundary and says which).
-FORWARDED = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
-
-
 def _forward_signals(child: subprocess.Popen, received: list) -> dict:
     previous = {}
     if threading.current_thread() is not threading.main_thread():
         return previous
 
-    def forward(signum, frame) -> None:
-        received.append((FORWARDED.get(signum, str(signum)), time.monotonic()))
+    def forward(signum, frame) -> None:  # passed on as it came: the child stops at a step boundary, says which
+        received.append((signal_name(signum), time.monotonic()))
         _signal_group(child, signum)
 
-    for sig in FORWARDED:
+    for sig in STOP_SIGNALS:
         previous[sig] = signal.signal(sig, forward)
     return previous
 
@@ -205,16 +214,20 @@ def _describe_exit(code: int) -> str:
     return f"exit code {code}"
 
 
-def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], interrupted_by: str = "") -> int:
+def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], interrupted_by: str = "",
+            killed: bool = True) -> int:
     """Name the FMU and call, finish the partial results on disk, write the metadata; return exit code 1.
 
-    ``interrupted_by``: the stop signal after which the child did not end within the grace period."""
+    ``interrupted_by``: the stop signal after which the child did not end within the grace period and was
+    killed, or (``killed`` False) that ended the child itself."""
     components = state.get("components") or []
     index, call = state.get("component", -1), CALLS.get(state.get("call", 0), "an FMI call")
     who = f"FMU {components[index]!r}" if 0 <= index < len(components) else "the co-simulation"
     steps, last = state.get("steps", 0), state.get("last_time")
     where = f"in {call} after {steps} completed steps" + (f" (last t = {last:.9g} s)" if steps else "")
-    if interrupted_by:
+    if interrupted_by and not killed:
+        status, message = "interrupted", f"interrupted ({interrupted_by}) {where}"
+    elif interrupted_by:
         status, message = "interrupted", (f"interrupted ({interrupted_by}); {who} did not return within "
                                           f"{STOP_GRACE_S:g} s and was killed, {where}")
     elif timed_out:
@@ -244,10 +257,13 @@ def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], i
                 written = {}
             if isinstance(written, dict) and written.get("run_id") == base.get("run_id"):
                 base = {**base, **written}
-        meta = {**base, "status": status, "message": message, "completed": False, "rows_recorded": rows,
-                "last_time": last_on_disk, "steps_completed": steps,
-                "exit": (f"killed {STOP_GRACE_S:g} s after {interrupted_by}" if interrupted_by else
-                         f"timeout after {timeout:g} s" if timed_out else _describe_exit(code))}
+        exit_ = (f"killed {STOP_GRACE_S:g} s after {interrupted_by}" if interrupted_by and killed else
+                 f"timeout after {timeout:g} s" if timed_out else _describe_exit(code))
+        if base.get("status") == "completed":  # the run itself was complete on disk: only the work after it stopped
+            meta = {**base, "outputs": f"{status} after the run completed: {message}", "exit": exit_}
+        else:
+            meta = {**base, "status": status, "message": message, "completed": False, "rows_recorded": rows,
+                    "last_time": last_on_disk, "steps_completed": steps, "exit": exit_}
         write_json(meta_path, meta)
         print(f"asmc-cosim: {rows} completed steps kept in {final}", file=sys.stderr)
     return 1

@@ -6,6 +6,8 @@ from typing import Mapping
 
 import numpy as np
 
+from ..observers import replacing
+
 DIAGNOSTICS = (("controller.S1", "S1 [m/s]"), ("controller.S2", "S2 [rad/s]"),
                ("controller.W_norm1", "|W1|"), ("controller.W_norm2", "|W2|"), ("controller.V", "V"))
 
@@ -20,7 +22,8 @@ def pyplot():
 def save_figure(fig, stem: Path) -> list[Path]:
     paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
     for path in paths:
-        fig.savefig(path, dpi=130, bbox_inches="tight")
+        with replacing(path) as partial:  # an interrupted drawing leaves no half-written image
+            fig.savefig(partial, dpi=130, bbox_inches="tight", format=path.suffix[1:])
     return paths
 
 

@@ -20,10 +20,11 @@ from typing import Callable, Optional
 from ..analysis.tracking import TRACKING_SIGNALS
 from ..observers import write_json
 from ..provenance import versions
+from ..stop_signals import deferred
 from .report import write_report
 from .results import Journal, summary_columns, summary_rows, write_series, write_summary
 from .spec import Sweep, SweepError
-from .worker import TIMEOUT_EVENT, CaseJob, SweepPayload, close_sessions, run_case, run_payload_case
+from .worker import HANG_GRACE_S, TIMEOUT_EVENT, CaseJob, SweepPayload, close_sessions, run_case, run_payload_case
 
 META = "sweep.json"
 ProgressCallback = Callable[[int, int, int, float], None]  # (finished, failed, total, cases per second)
@@ -133,23 +134,22 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
                 _run_dask(todo, scenario, on_result, workers, scheduler)
         status = "completed"
     finally:
-        journal.close()
-        wall = time.perf_counter() - started
-        all_rows = summary_rows(journal.read(), sweep.variants)
-        files = write_summary(folder, all_rows, summary_columns(sweep.columns, sweep.metrics))
-        failed = sum(r["status"] != "completed" for r in all_rows)
-        meta.update(status=status, jobs_done=len(all_rows), jobs_failed=failed, jobs_run=finished,
-                    wall_s=wall, jobs_per_s=finished / wall if wall > 0 else 0.0)
-        _write_meta(meta_path, meta)
+        with deferred():  # however the sweep ended (Ctrl-C, SIGTERM included): sweep.json never stays "running"
+            journal.close()
+            wall = time.perf_counter() - started
+            all_rows = summary_rows(journal.read(), sweep.variants)
+            files = write_summary(folder, all_rows, summary_columns(sweep.columns, sweep.metrics))
+            failed = sum(r["status"] != "completed" for r in all_rows)
+            meta.update(status=status, jobs_done=len(all_rows), jobs_failed=failed, jobs_run=finished,
+                        wall_s=wall, jobs_per_s=finished / wall if wall > 0 else 0.0)
+            _write_meta(meta_path, meta)
         if plots and all_rows:
             write_report(sweep, all_rows, folder)
     return SweepOutcome(folder, status, len(jobs), finished, len(done), failed, wall, all_rows, files)
 
 
 def _write_meta(path: Path, meta: dict) -> None:
-    tmp = path.with_suffix(".json.part")
-    write_json(tmp, {**meta, "versions": versions()})
-    os.replace(tmp, path)
+    write_json(path, {**meta, "versions": versions()})  # atomic
 
 
 def _run_serial(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None]) -> None:
@@ -224,8 +224,9 @@ def _classify(client, job: CaseJob, error: BaseException) -> tuple[str, str]:
     if name == "KilledWorker":
         for _, event in client.get_events(TIMEOUT_EVENT):
             if event.get("case") == job.case and event.get("variant") == job.variant:
-                return "timed out", (f"case {job.case} ({job.variant}) exceeded case_timeout = {event['timeout']} s; "
-                                     "its worker process was ended")
+                return "timed out", (f"case {job.case} ({job.variant}) exceeded case_timeout = {event['timeout']:g} s "
+                                     f"in a call that did not return within {HANG_GRACE_S:g} s more; its worker "
+                                     "process was ended")
         return "crashed", (f"the worker process died while running case {job.case} ({job.variant}): an FMU "
                            "crashed it (segfault or hard exit)")
     return "failed", f"{name}: {error}"

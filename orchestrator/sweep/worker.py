@@ -101,35 +101,50 @@ def close_sessions() -> None:
     _SESSIONS.clear()
 
 
-class _Watchdog:
-    """Ends the worker process if a case outlives its timeout: a hung FMU cannot be interrupted otherwise.
+#: After its case_timeout a case stops at the next step boundary; a call that has not returned this
+#: much later is taken as hung, and the watchdog ends the worker process.
+HANG_GRACE_S = 5.0
 
-    Before exiting it reports the case on a Dask event topic, so the client can
-    tell a timeout from a crash.
+
+class _Watchdog:
+    """Ends the worker process if a case's call hangs past its timeout (plus :data:`HANG_GRACE_S`): a hung
+    FMU cannot be interrupted otherwise.  A case that is merely slow stops at a step boundary first
+    (the run's deadline) and is reported "timed out" without it.
+
+    It ends the process only while its own case runs: :meth:`cancel` and the expiry take one lock, so a
+    case that returned in the meantime goes on, and a case the watchdog is ending never returns (the
+    next case on this worker cannot be the one that dies).  Before exiting it reports the case on a
+    Dask event topic, so the client can tell a timeout from a crash.
     """
 
     def __init__(self, job: CaseJob) -> None:
         self._timer = None
+        self._lock = threading.Lock()
+        self._running = True
         if job.timeout:
             try:
                 from distributed import get_worker
                 worker = get_worker()  # only from the task's own thread
             except (ImportError, ValueError):
                 return  # a serial (debugging) sweep in the user's process: never end that process
-            self._timer = threading.Timer(job.timeout, self._expire, args=(job, worker))
+            self._timer = threading.Timer(job.timeout + HANG_GRACE_S, self._expire, args=(job, worker))
             self._timer.daemon = True
             self._timer.start()
 
-    @staticmethod
-    def _expire(job: CaseJob, worker) -> None:
-        try:
-            worker.loop.add_callback(worker.log_event, TIMEOUT_EVENT,
-                                     {"case": job.case, "variant": job.variant, "timeout": job.timeout})
-            time.sleep(1.0)  # let the event reach the scheduler
-        finally:
-            os._exit(TIMEOUT_EXIT_CODE)
+    def _expire(self, job: CaseJob, worker) -> None:
+        with self._lock:  # held until the process ends: the case's thread blocks in cancel()
+            if not self._running:
+                return
+            try:
+                worker.loop.add_callback(worker.log_event, TIMEOUT_EVENT,
+                                         {"case": job.case, "variant": job.variant, "timeout": job.timeout})
+                time.sleep(1.0)  # let the event reach the scheduler
+            finally:
+                os._exit(TIMEOUT_EXIT_CODE)
 
     def cancel(self) -> None:
+        with self._lock:
+            self._running = False
         if self._timer is not None:
             self._timer.cancel()
 
@@ -140,9 +155,11 @@ def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]
     Returns ``{"case", "variant", "status", "message", "converged", <metrics>,
     "wall_s", "cosim_s", "rss_mib", "pid"}`` (the last four only go to the journal) plus ``"series"`` (time and the selected signals as
     arrays) when the job asks for it.  ``status`` is "completed", "failed"
-    (an FMU refused or errored) or "diverged" (a non-finite value).
+    (an FMU refused or errored), "diverged" (a non-finite value) or "timed out" (longer than the job's
+    timeout: the run stops at the next step boundary; a hung call ends the worker, see :class:`_Watchdog`).
     """
     started = time.perf_counter()
+    deadline = time.monotonic() + job.timeout if job.timeout else None
     row: dict[str, Any] = {"case": job.case, "variant": job.variant}
     watchdog = _Watchdog(job)
     try:
@@ -151,18 +168,26 @@ def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]
                                   origin=f"case {job.case}")
         session = _session(case_scenario)
         try:
-            result = session.run(case_scenario)
+            result = session.run(case_scenario, deadline=deadline)
             status, message = "completed", ""
         except SimulationFailed as failure:
             result = failure.result
             if result.status == "interrupted":
                 raise KeyboardInterrupt  # Ctrl-C in a serial sweep: not a result, nothing journaled
-            status = "diverged" if "not finite" in str(failure) else "failed"
+            status = ("timed out" if result.status == "timed out" else
+                      "diverged" if "not finite" in str(failure) else "failed")
             message = str(failure)
     except (FmuError, FmuLoadError, ScenarioError) as err:
         result, status, message = None, "failed", str(err)
     finally:
         watchdog.cancel()
+    if deadline is not None and (status == "timed out" or (status == "completed" and time.monotonic() > deadline)):
+        # one rule whatever the moment it passed: a case longer than case_timeout is "timed out", never completed
+        stopped = status == "timed out"
+        status = "timed out"
+        message = f"case {job.case} ({job.variant}) exceeded case_timeout = {job.timeout:g} s"
+        if stopped:
+            message += f"; stopped at a step boundary after t = {result.metadata['last_time']:.9g} s"
     metrics = {}
     if result is not None and status == "completed":
         metrics = tracking_metrics_of(result.time, result.signals, case_scenario.analysis.get("tracking")) or {}

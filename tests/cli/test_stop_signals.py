@@ -2,15 +2,19 @@
 "interrupted", naming the signal received, with the metadata describing the file exactly; a call that
 never returns is killed after the grace period and the completed steps are kept."""
 import json
+import os
 import signal
 import subprocess
 import sys
 import time
+import uuid
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from asmc_cosim.orchestrator.observers import read_csv
+from process_helpers import assert_nothing_left
 
 
 def _start(scenario, out, *extra):
@@ -65,3 +69,54 @@ def test_a_call_that_never_returns_is_killed_after_the_grace_period(faulty_scena
     meta = json.loads((out / "metadata.json").read_text())
     time_, _ = read_csv(out / "results.csv")
     assert meta["status"] == "interrupted" and meta["rows_recorded"] == len(time_) > 0
+
+
+def _compare_folder_problems(out) -> list[str]:
+    """What makes a compare folder inconsistent: a partial or temporary file, a variant folder whose
+    metadata does not describe its results exactly, a cut image."""
+    problems = [f"left {p}" for p in out.rglob("*") if p.name.endswith((".part", ".tmp"))]
+    for meta_path in out.glob("*/metadata.json"):
+        meta = json.loads(meta_path.read_text())
+        time_, _ = read_csv(meta_path.parent / "results.csv")
+        if meta["status"] not in ("completed", "interrupted"):
+            problems.append(f"{meta_path}: status {meta['status']}")
+        if meta["rows_recorded"] != len(time_) or (len(time_) and meta["last_time"] != time_[-1]):
+            problems.append(f"{meta_path}: {meta['rows_recorded']} rows recorded, {len(time_)} in the file")
+    for png in out.rglob("*.png"):
+        if png.read_bytes()[-8:-4] != b"IEND":
+            problems.append(f"cut image {png}")
+    return problems
+
+
+#: Moments of a compare of three variants (smc, asmc, asmc-literal) and the file that marks each.
+MOMENTS = {
+    "1st variant stepping": "smc/results.csv.part",
+    "1st variant's metrics and figures": "smc/metadata.json",
+    "2nd variant stepping": "asmc/results.csv.part",
+    "3rd variant's figures or the comparison": "asmc-literal/metadata.json",
+}
+
+
+@pytest.mark.parametrize("moment", MOMENTS)
+@pytest.mark.parametrize("signum, name", [(signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM")],
+                         ids=["int", "term"])
+def test_interrupting_compare_at_any_moment_is_interrupted_with_consistent_files(tmp_path, moment, signum, name):
+    """Issue 13 item 6: a stop signal while a variant steps, while figures are drawn or between variants
+    gives "interrupted", exit 1, no "crashed" and no traceback; every variant folder describes its file."""
+    root = Path(__file__).resolve().parents[2]
+    out, scratch, tag = tmp_path / "out", tmp_path / "scratch", f"compare-{uuid.uuid4().hex}"
+    scratch.mkdir()
+    env = {**os.environ, "TMPDIR": str(scratch), "ASMC_TEST_TAG": tag}
+    proc = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "compare",
+                             str(root / "scenarios" / "paper-constant.toml"), "--out", str(out), "--stop", "1.5"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    marker, deadline = out / MOMENTS[moment], time.monotonic() + 300
+    while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert proc.poll() is None, f"compare ended before {moment}: {proc.communicate()}"
+    proc.send_signal(signum)
+    stdout, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1, (stdout, err)
+    assert f"interrupted ({name})" in err and "crashed" not in err and "Traceback" not in err, err
+    assert _compare_folder_problems(out) == []
+    assert_nothing_left(scratch, tag)

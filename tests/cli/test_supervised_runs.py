@@ -14,24 +14,9 @@ import numpy as np
 import pytest
 
 from asmc_cosim.orchestrator.observers import read_csv
+from process_helpers import assert_nothing_left, tagged_processes
 
 FAULT_AT = 0.3  # s; the runs stop at 0.6 s
-
-
-def _tagged_processes(tag: str) -> list[int]:
-    """PIDs of live processes whose environment carries ``tag`` (the CLI, its child, anything they started)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            if tag.encode() in (entry / "environ").read_bytes():
-                status = (entry / "status").read_text()
-                if "State:\tZ" not in status:
-                    found.append(int(entry.name))
-        except OSError:
-            continue
-    return found
 
 
 def _cli(args, scratch: Path, tag: str, timeout: float = 120):
@@ -45,14 +30,6 @@ def scratch(tmp_path):
     folder = tmp_path / "scratch"
     folder.mkdir()
     return folder
-
-
-def _assert_nothing_left(scratch: Path, tag: str) -> None:
-    deadline = time.monotonic() + 10  # a killed child may take a moment to be reaped by init
-    while _tagged_processes(tag) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert _tagged_processes(tag) == [], "a process was left behind"
-    assert sorted(p.name for p in scratch.iterdir()) == [], "a temporary folder was left behind"
 
 
 @pytest.mark.parametrize("mode, extra, status, messages, on_disk", [
@@ -88,7 +65,7 @@ def test_each_failure_mode_exits_1_names_the_fmu_and_keeps_the_steps_on_disk(
     assert not (out / "results.csv.part").exists()
     if status == "timed out":
         assert time.monotonic() - started < 6 + 15  # SIGINT, then SIGKILL after the grace period
-    _assert_nothing_left(scratch, tag)
+    assert_nothing_left(scratch, tag)
 
 
 def test_a_completed_supervised_run_equals_an_in_process_run_and_leaves_nothing(faulty_scenario, tmp_path, scratch):
@@ -101,7 +78,7 @@ def test_a_completed_supervised_run_equals_an_in_process_run_and_leaves_nothing(
     assert (tmp_path / "supervised" / "results.csv").read_bytes() == (tmp_path / "in-process" / "results.csv").read_bytes()
     meta = json.loads((tmp_path / "supervised" / "metadata.json").read_text())
     assert meta["status"] == "completed" and meta["last_time"] == 0.6
-    _assert_nothing_left(scratch, tag)
+    assert_nothing_left(scratch, tag)
 
 
 def test_in_process_mode_is_not_protected_from_a_crashing_fmu(faulty_scenario, tmp_path, scratch):
@@ -121,7 +98,7 @@ def test_bad_input_is_rejected_before_any_child_process(faulty_scenario, tmp_pat
     tag = uuid.uuid4().hex
     proc = _cli(["run", faulty_scenario(), "--set", "fault.mode=1.5"], scratch, tag)
     assert proc.returncode == 2 and "'mode' of 'fault' is Integer; got 1.5" in proc.stderr
-    _assert_nothing_left(scratch, tag)
+    assert_nothing_left(scratch, tag)
 
 
 def test_killing_the_supervisor_kills_its_child_and_the_next_run_clears_the_folder(faulty_scenario, tmp_path,
@@ -140,9 +117,9 @@ def test_killing_the_supervisor_kills_its_child_and_the_next_run_clears_the_fold
     proc.kill()
     proc.wait()
     deadline = time.monotonic() + 10
-    while _tagged_processes(tag) and time.monotonic() < deadline:
+    while tagged_processes(tag) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert _tagged_processes(tag) == []  # the child died with its parent (no orphan)
+    assert tagged_processes(tag) == []  # the child died with its parent (no orphan)
     time_, _ = read_csv(partial)
     assert len(time_) % 256 == 0 and np.array_equal(time_, np.arange(len(time_)) * 0.001)
     stale = [p.name for p in scratch.iterdir()]

@@ -6,7 +6,7 @@ fmi2Fatal.  From ``fault_time`` [s] on, doStep does what ``mode`` says:
 
     0 nothing   1 return Discard   2 raise an exception   3 output NaN
     4 output +Inf   5 hang (sleep forever)   6 os._exit(3)   7 segfault
-    8 log a Warning and go on
+    8 log a Warning and go on   9 slow: 20 ms of wall time per step
 """
 import ctypes
 import math
@@ -19,7 +19,7 @@ from pythonfmu.enums import Fmi2Status
 _GLOBALS_PINS = [globals()] * (1 << 17)  # pythonfmu 0.7.0 over-releases this dict (docs/fmi.md)
 
 MODES = {"none": 0, "discard": 1, "raise": 2, "nan": 3, "inf": 4, "hang": 5, "exit": 6, "segfault": 7,
-         "warning": 8}
+         "warning": 8, "slow": 9}
 
 
 class FaultInjector(Fmi2Slave):
@@ -68,4 +68,6 @@ class FaultInjector(Fmi2Slave):
             ctypes.string_at(0)
         elif self.mode == 8:
             self.log(f"injected warning at t = {current_time}", status=Fmi2Status.warning)
+        elif self.mode == 9:
+            time.sleep(0.02)
         return True

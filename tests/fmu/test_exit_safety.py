@@ -6,6 +6,7 @@ empties the pointer from an exit handler that runs first; the master does the sa
 pythonfmu binaries.  Each check starts many fresh processes, because the corruption shows only
 at exit and only sometimes.  The deterministic evidence is valgrind's: the invalid read in
 pythonfmu's own binary (the control), none in ours."""
+import os
 import shutil
 import subprocess
 import sys
@@ -135,3 +136,40 @@ def test_the_loader_keeps_sys_path_from_growing_per_instance_in_a_python_host(fm
                                        text=True, check=True).stdout)
               for kind, paths in (("loader", fmu_paths), ("plain", plain_fmu_paths))}
     assert growth == {"loader": 1, "plain": 20}
+
+
+#: compare in this process; a SIGINT to itself half-way through the 2nd variant (delivered during a
+#: sleep, so valgrind's deferred signal delivery lands it inside the run), then exit.
+INTERRUPTED_COMPARE = """
+import os, signal, sys, time
+from asmc_cosim.orchestrator.api import compare_scenario
+from asmc_cosim.orchestrator.execution import SimulationFailed
+sent = []
+def factory(variant):
+    def progress(k, n):
+        if variant == "asmc" and k >= n // 2 and not sent:
+            sent.append(os.kill(os.getpid(), signal.SIGINT))
+            time.sleep(0.2)
+    return progress
+try:
+    compare_scenario(sys.argv[1], out=sys.argv[2], plots=False, progress_factory=factory, stop=0.05)
+except SimulationFailed as err:
+    print(err.result.variant, err.result.status)
+"""
+
+
+@pytest.mark.slow
+def test_valgrind_finds_no_invalid_access_after_ctrl_c_in_the_second_variant_of_compare(tmp_path):
+    """Issue 13 item 6: Ctrl-C in the 2nd variant of compare once made the process abort with
+    "corrupted double-linked list".  Under valgrind, the interrupted compare (instances of the 1st
+    variant freed, the 2nd's freed after the interrupt, exit) shows no invalid access in an FMU binary."""
+    if shutil.which("valgrind") is None:
+        pytest.fail("valgrind is missing (.ci/run installs it)")
+    log = tmp_path / "valgrind.log"
+    done = subprocess.run(["valgrind", f"--log-file={log}", sys.executable, "-c", INTERRUPTED_COMPARE,
+                           str(ROOT / "scenarios" / "paper-constant.toml"), str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=1800, env={**os.environ, "PYTHONMALLOC": "malloc"})
+    assert done.returncode == 0 and done.stdout.strip() == "asmc interrupted", done.stdout + done.stderr[-2000:]
+    text = log.read_text()
+    assert "ERROR SUMMARY" in text
+    assert valgrind_errors_in(text, "/binaries/") == []

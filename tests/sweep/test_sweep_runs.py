@@ -197,6 +197,25 @@ def test_a_crashing_or_hanging_fmu_costs_its_case_only(tmp_path, faulty_scenario
         assert status[(5, m)]["status"] == "timed out" and "case_timeout = 4" in status[(5, m)]["message"]
 
 
+def test_a_case_over_its_timeout_is_timed_out_and_only_that_case(tmp_path, faulty_scenario):
+    """Issue 13 item 16: a slow case (20 ms per step from 0.3 s: 6 s) stops at a step boundary as
+    "timed out" without ending its worker; a hung one is ended after the grace; every other case on
+    the same two workers completes, and no completed case took longer than the timeout."""
+    path = _fault_sweep(tmp_path, faulty_scenario, [9, 0, 5, 0], timeout=2)
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "2", "--quiet", "--no-plots"]) == 0
+    _, rows = read_summary(out / "summary.csv")
+    status = {(r["fault.mode"], r["plant.m"]): r for r in rows}
+    journal = {(r["case"], r["variant"]): r for r in _journal_lines(out)}
+    for m in (8.0, 12.0):
+        slow, hung = status[(9, m)], status[(5, m)]
+        assert slow["status"] == "timed out" and "stopped at a step boundary after t = 0.3" in slow["message"]
+        assert hung["status"] == "timed out" and "did not return" in hung["message"]
+        assert status[(0, m)]["status"] == "completed"
+    assert [r["status"] for r in rows].count("completed") == 4 and len(rows) == 8
+    assert all(r["wall_s"] <= 2.0 for r in journal.values() if r["status"] == "completed")
+
+
 def _journal_lines(out: Path) -> list[dict]:
     path = out / "cases.jsonl"
     if not path.is_file():
@@ -229,6 +248,28 @@ def test_resume_after_a_kill_runs_only_the_missing_cases(tmp_path):
     fresh = tmp_path / "fresh"
     assert main(["sweep", str(path), "--out", str(fresh), "--workers", "0", "--quiet", "--no-plots"]) == 0
     assert (fresh / "summary.csv").read_bytes() == (out / "summary.csv").read_bytes()
+
+
+@pytest.mark.parametrize("signum, name, workers", [(signal.SIGTERM, "SIGTERM", "1"), (signal.SIGINT, "Ctrl-C", "1"),
+                                                   (signal.SIGHUP, "SIGHUP", "0")], ids=["term", "int", "hup-serial"])
+def test_a_stop_signal_ends_a_sweep_as_interrupted_and_sweep_json_says_so(tmp_path, signum, name, workers):
+    """Issue 13 item 11: sweep.json never stays "running" after the sweep ended, whatever signal ended it;
+    the summary holds the cases done, and --resume finishes the rest."""
+    path = _sweep_file(tmp_path, SMALL.replace("samples = 3", "samples = 8").replace("stop = 0.6", "stop = 1.5"))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "sweep", str(path), "--out", str(out),
+                             "--workers", workers, "--quiet", "--no-plots"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while len(_journal_lines(out)) < 2:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.1)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1 and f"sweep interrupted ({name})" in err and "Traceback" not in err, err
+    meta = json.loads((out / "sweep.json").read_text())
+    _, rows = read_summary(out / "summary.csv")
+    assert meta["status"] == "interrupted" and meta["jobs_done"] == len(rows) == len(_journal_lines(out)) >= 2
 
 
 def test_a_second_sweep_into_the_same_folder_needs_resume_and_the_same_sweep(tmp_path, capsys):
