@@ -20,7 +20,7 @@ from .executor import Executor, NonFinite
 from .manipulators import InputFeeds
 from .provenance import run_metadata
 from .fmu import FmuError, Slave
-from .observers import CsvObserver, MemoryObserver, Observer
+from .observers import CsvObserver, MemoryObserver, Observer, ParquetObserver
 from .heartbeat import AFTER_RUN, TERMINATE, activity, heartbeat
 from .scenario import Scenario, configure
 from .stop_signals import StopAtStepBoundary, deferred
@@ -169,7 +169,8 @@ class CoSimulation:
         rows_in_block = 0
         stop_requested = StopAtStepBoundary()
         beat = heartbeat()  # where the run is, for a supervising parent (supervisor.py)
-        beat.begin(self.names, meta, next((str(s.path) for s in sinks if isinstance(s, CsvObserver)), None))
+        beat.begin(self.names, meta, next((str(s.path) for s in sinks if isinstance(s, (CsvObserver, ParquetObserver))),
+                                          None))
         beat_steps, beat_time = beat.ints[0:1], beat.last_time
         for sink in sinks:
             sink.start(columns, meta)

@@ -90,7 +90,13 @@ class CsvObserver(Observer):
 
 
 class ParquetObserver(Observer):
-    """Parquet for long runs (needs pyarrow: ``pip install 'asmc-cosim[parquet]'``); one row group per block."""
+    """Parquet for long runs (needs pyarrow: ``pip install 'asmc-cosim[parquet]'``); one row group per block.
+
+    A Parquet file is readable only once its footer is written, so while the run goes the blocks go to
+    ``<path>.part`` as an Arrow IPC stream (readable up to its last complete block, whatever cut it).
+    When the run ends the stream becomes ``path``; after a crash :func:`finish_partial` makes ``path``
+    from the blocks the stream holds.  An unreadable file never has the final name.
+    """
 
     def __init__(self, path: Path | str) -> None:
         try:
@@ -98,23 +104,77 @@ class ParquetObserver(Observer):
         except ImportError:
             raise InputError("Parquet output needs pyarrow: pip install 'asmc-cosim[parquet]'") from None
         self.path = Path(path)
-        self._writer = None
+        self.partial_path = self.path.with_name(self.path.name + ".part")
+        self._sink = self._writer = None
 
     def start(self, columns, metadata) -> None:
         import pyarrow as pa
-        import pyarrow.parquet as pq
         self._names = ["time", *columns]
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._writer = pq.ParquetWriter(self.path, pa.schema([(n, pa.float64()) for n in self._names]))
+        self._sink = pa.OSFile(str(self.partial_path), "wb")
+        self._writer = pa.ipc.new_stream(self._sink, pa.schema([(n, pa.float64()) for n in self._names]))
 
     def rows(self, block) -> None:
         import pyarrow as pa
-        self._writer.write_table(pa.table({n: block[:, i] for i, n in enumerate(self._names)}))
+        self._writer.write_batch(pa.record_batch([block[:, i] for i in range(len(self._names))], names=self._names))
+        self._sink.flush()  # each block reaches the file as it comes (a crash loses at most the one in progress)
 
     def finish(self, metadata) -> None:
         if self._writer is not None:
             self._writer.close()
-            self._writer = None
+            self._sink.close()
+            self._writer = self._sink = None
+            parquet_from_stream(self.partial_path, self.path)
+            self.partial_path.unlink()
+
+
+def parquet_from_stream(stream: Path, path: Path) -> int:
+    """Write the complete blocks of an Arrow IPC stream (``results.parquet.part``) as the Parquet file
+    ``path``, one row group per block, atomically; return the rows written.  A block cut short ends it."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    rows = 0
+    with pa.OSFile(str(stream), "rb") as source, replacing(Path(path)) as partial:
+        reader = pa.ipc.open_stream(source)
+        with pq.ParquetWriter(str(partial), reader.schema) as writer:
+            while True:
+                try:
+                    batch = reader.read_next_batch()
+                except StopIteration:
+                    break
+                except (pa.ArrowInvalid, OSError):
+                    break  # the block a kill cut short: not a complete step
+                writer.write_table(pa.Table.from_batches([batch]))
+                rows += batch.num_rows
+    return rows
+
+
+def read_results(path: Path | str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Time and the columns of ``results.csv`` or ``results.parquet``."""
+    path = Path(path)
+    if path.suffix != ".parquet":
+        return read_csv(path)
+    import pyarrow.parquet as pq
+    table = pq.read_table(path)
+    return table["time"].to_numpy(), {n: table[n].to_numpy() for n in table.column_names if n != "time"}
+
+
+def finish_partial(path: Path | str) -> None:
+    """After a crash or kill, make the final results file from its ``.part`` (CSV: drop a line a kill
+    cut short, then rename; Parquet: the complete blocks of the stream); nothing when there is none."""
+    path = Path(path)
+    partial = path.with_name(path.name + ".part")
+    if not partial.exists():
+        return
+    if path.suffix == ".parquet":
+        try:
+            parquet_from_stream(partial, path)
+        except Exception:
+            return  # not even the stream's header was written: only the .part stays
+        partial.unlink()
+    else:
+        drop_cut_line(partial)
+        os.replace(partial, path)
 
 
 def read_csv(path: Path | str) -> tuple[np.ndarray, dict[str, np.ndarray]]:

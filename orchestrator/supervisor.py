@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from .heartbeat import CALLS, HEARTBEAT_ENV, SIZE, read_heartbeat
-from .observers import drop_cut_line, read_csv, write_json
+from .observers import finish_partial, read_results, write_json
 from .stop_signals import STOP_SIGNALS, deferred, signal_name
 
 TMP_ENV = "ASMC_COSIM_TMP"
@@ -237,14 +237,12 @@ def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], i
     print(f"asmc-cosim: {message}", file=sys.stderr)
     results = state.get("results")
     if results and state.get("metadata") is not None:
-        partial, final = Path(results + ".part"), Path(results)
-        if partial.exists():
-            drop_cut_line(partial)  # a block the crash cut short ends mid-line: only complete steps remain
-            os.replace(partial, final)
+        final = Path(results)
+        finish_partial(final)  # only complete steps: a block the crash cut short is dropped
         rows, last_on_disk = 0, None
         if final.exists():
             try:
-                time_, _ = read_csv(final)
+                time_, _ = read_results(final)
                 rows, last_on_disk = len(time_), (float(time_[-1]) if len(time_) else None)
             except Exception:
                 pass

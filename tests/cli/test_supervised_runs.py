@@ -68,6 +68,27 @@ def test_each_failure_mode_exits_1_names_the_fmu_and_keeps_the_steps_on_disk(
     assert_nothing_left(scratch, tag)
 
 
+@pytest.mark.parametrize("mode, status, on_disk", [(7, "crashed", 256), (6, "crashed", 256), (1, "failed", 301)],
+                         ids=["segfault", "hard-exit", "discard"])
+def test_parquet_after_a_crash_is_readable_and_described_like_csv(faulty_scenario, tmp_path, scratch, mode, status,
+                                                                  on_disk):
+    """Issue 13 item 12: never an unreadable results.parquet; the complete blocks are kept and the metadata
+    describes them exactly, as for CSV."""
+    import pyarrow.parquet as pq
+    tag = uuid.uuid4().hex
+    out = tmp_path / "out"
+    proc = _cli(["run", faulty_scenario(stop=0.6, fault_time=FAULT_AT), "--out", out, "--quiet", "--no-plots",
+                 "--parquet", "--set", f"fault.mode={mode}"], scratch, tag)
+    assert proc.returncode == 1, proc.stderr
+    meta = json.loads((out / "metadata.json").read_text())
+    table = pq.read_table(out / "results.parquet")
+    assert meta["status"] == status and table.num_rows == meta["rows_recorded"] == on_disk
+    assert np.array_equal(table["time"].to_numpy(), np.arange(on_disk) * 0.001)
+    assert meta["last_time"] == table["time"].to_numpy()[-1]
+    assert sorted(p.name for p in out.iterdir()) == [".asmc-cosim.lock", "metadata.json", "results.parquet"]
+    assert_nothing_left(scratch, tag)
+
+
 def test_a_completed_supervised_run_equals_an_in_process_run_and_leaves_nothing(faulty_scenario, tmp_path, scratch):
     tag = uuid.uuid4().hex
     scenario = faulty_scenario(stop=0.6)

@@ -78,6 +78,24 @@ def test_parquet_observer_holds_every_block_as_a_row_group(tmp_path):
     assert np.array_equal(np.column_stack([table[c].to_numpy() for c in table.column_names]), data)
 
 
+def test_a_parquet_stream_cut_by_a_kill_gives_the_complete_blocks_and_never_the_final_name(tmp_path):
+    """While a run goes, Parquet rows go to an Arrow stream (.part); a kill mid-block loses that block only."""
+    from asmc_cosim.orchestrator.observers import finish_partial
+    data, blocks = _blocks()
+    path = tmp_path / "results.parquet"
+    sink = ParquetObserver(path)
+    sink.start(COLUMNS, {})
+    for block in blocks:
+        sink.rows(block)
+    assert not path.exists()  # no footer yet: nothing under the final name
+    whole = sink.partial_path.read_bytes()
+    sink.partial_path.write_bytes(whole[:-20])  # the last block cut short, as by SIGKILL
+    finish_partial(path)
+    table = pq.read_table(path)
+    assert not sink.partial_path.exists() and table.num_rows == 4  # blocks of 3 and 1 rows: the cut one is gone
+    assert np.array_equal(np.column_stack([table[c].to_numpy() for c in table.column_names]), data[:4])
+
+
 def test_write_json_turns_non_finite_numbers_into_null(tmp_path):
     write_json(tmp_path / "m.json", {"rms": 0.5, "settling": math.nan, "nested": [math.inf, 1.0]})
     assert json.loads((tmp_path / "m.json").read_text()) == {"rms": 0.5, "settling": None, "nested": [None, 1.0]}
