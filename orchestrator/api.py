@@ -6,6 +6,7 @@
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
 
@@ -43,6 +44,15 @@ def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
         return _run_into(sc, base, Path(out), observers, parquet, plots, strict, progress)
 
 
+def _write_failed_metadata(path: Path, metadata: dict) -> None:
+    """The metadata of a failed run; when even it cannot be written (the disk is full), say so."""
+    try:
+        write_json(path, metadata)
+    except OSError as err:
+        print(f"asmc-cosim: {path} could not be written either ({err.strerror}); the run's status is only in "
+              "this message", file=sys.stderr)
+
+
 def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: Sequence[Observer], parquet: bool,
               plots: bool, strict: bool, progress) -> RunResult:
     sinks = list(observers)
@@ -53,7 +63,7 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
         result = run(base, observers=sinks, strict=strict, progress=progress)
     except SimulationFailed as failure:
         if folder is not None:
-            write_json(folder / "metadata.json", failure.result.metadata)
+            _write_failed_metadata(folder / "metadata.json", failure.result.metadata)
         raise
     result.metrics = tracking_metrics_of(result.time, result.signals, base.analysis.get("tracking"))
     if folder is not None:

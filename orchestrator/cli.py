@@ -6,6 +6,7 @@ Exit codes: 0 success, 1 simulation failure (or validation problems found),
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from pathlib import Path
@@ -412,6 +413,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Errors of a file system that cannot take more (not defects): exit 1 with one line naming the file.
+WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import faulthandler
     import io
@@ -421,6 +426,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         pass  # stderr without a file descriptor (captured)
 
     from .execution import SimulationFailed
+    from .observers import WriteFailed
     from .stop_signals import interrupt_on_stop_signals, last_received
     interrupt_on_stop_signals()  # Ctrl-C, SIGTERM, SIGHUP: "interrupted", exit 1, at any moment of any command
     parser = build_parser()
@@ -458,7 +464,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as err:
         print(f"asmc-cosim: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except WriteFailed as err:
+        print(f"asmc-cosim: {err}", file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
     except Exception as err:  # a defect, never the user's input: say so, with the traceback
+        if isinstance(err, OSError) and err.errno in WRITE_ERRNOS:  # not a defect: the disk is full (or read-only)
+            print(f"asmc-cosim: cannot write {err.filename}: {err.strerror}", file=sys.stderr)
+            return EXIT_SIMULATION_FAILED
         import traceback
         traceback.print_exc()
         print(f"asmc-cosim: internal error ({type(err).__name__}: {err}); this is a defect of asmc-cosim or of an "

@@ -20,7 +20,7 @@ from .executor import Executor, NonFinite
 from .manipulators import InputFeeds
 from .provenance import run_metadata
 from .fmu import FmuError, Slave
-from .observers import CsvObserver, MemoryObserver, Observer, ParquetObserver
+from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver, WriteFailed
 from .heartbeat import AFTER_RUN, TERMINATE, activity, heartbeat
 from .scenario import Scenario, configure
 from .stop_signals import StopAtStepBoundary, deferred
@@ -158,7 +158,9 @@ class CoSimulation:
         scenario = configure(scenario, variant=variant)
         exp = scenario.experiment
         memory = MemoryObserver()
-        sinks = [memory, *observers] if keep_in_memory else list(observers)
+        files = [s for s in observers if isinstance(s, (CsvObserver, ParquetObserver))]
+        # memory last: it holds exactly the blocks the files took, even when a write fails
+        sinks = Observers([*observers, memory] if keep_in_memory else list(observers))
         columns = [f"{c}.{v}" for c, v in scenario.record]
         meta = run_metadata(scenario, metadata)
         slaves = self.slaves
@@ -169,11 +171,9 @@ class CoSimulation:
         rows_in_block = 0
         stop_requested = StopAtStepBoundary()
         beat = heartbeat()  # where the run is, for a supervising parent (supervisor.py)
-        beat.begin(self.names, meta, next((str(s.path) for s in sinks if isinstance(s, (CsvObserver, ParquetObserver))),
-                                          None))
+        beat.begin(self.names, meta, str(files[0].path) if files else None)
         beat_steps, beat_time = beat.ints[0:1], beat.last_time
-        for sink in sinks:
-            sink.start(columns, meta)
+        sinks.start(columns, meta)
         try:
             self._prepare(exp)
             for name in self.names:
@@ -201,9 +201,8 @@ class CoSimulation:
                 beat_steps[0] = rows_recorded
                 beat_time[0] = t
                 if rows_in_block == BLOCK_ROWS:
-                    for sink in sinks:
-                        sink.rows(block)
                     rows_in_block = 0
+                    sinks.rows(block)
                 last_time = t  # the row at t is recorded: the metadata says so, whatever comes next
                 if stop_requested.flag:
                     raise KeyboardInterrupt  # at a step boundary: every sink holds whole steps
@@ -239,6 +238,8 @@ class CoSimulation:
                 failed.terminate_allowed = False
         except NonFinite as err:
             message = str(err)
+        except WriteFailed as err:
+            message = f"{err}; the run stopped at t = {last_time:.9g} s"
         except _PastDeadline:
             status, message = "timed out", f"past its deadline at t = {last_time:.9g} s; stopped at a step boundary"
         except KeyboardInterrupt:
@@ -249,16 +250,24 @@ class CoSimulation:
             stop_requested.restore()
             self.runs += 1
             beat.where[0] = activity(-1, AFTER_RUN)
-            if rows_in_block:
-                for sink in sinks:
-                    sink.rows(block[:rows_in_block])
+            if rows_in_block:  # the steps since the last full block (0 after a failed block write)
+                try:
+                    sinks.rows(block[:rows_in_block])
+                except WriteFailed as err:
+                    status, message = "failed", f"{err}; the run stopped at t = {last_time:.9g} s"
             if status != "completed":
                 self.close()
             meta.update(status=status, message=message or "failed", completed=status == "completed",
-                        warnings=warnings, warning_count=warning_count, rows_recorded=rows_recorded, last_time=last_time,
-                        wall_time_s=wallclock.perf_counter() - started)
-            for sink in sinks:
-                sink.finish(meta)
+                        warnings=warnings, warning_count=warning_count, rows_recorded=sinks.rows_written,
+                        last_time=sinks.last_time, wall_time_s=wallclock.perf_counter() - started)
+            try:
+                sinks.finish(meta)
+            except WriteFailed as err:
+                kept = next((f.partial_path for f in files if f.partial_path.exists()), None)
+                finishing = f"{err} (finishing the results file" + (f"; the steps written are in {kept})"
+                                                                      if kept else ")")
+                status, message = "failed", f"{message}; then {finishing}" if status == "failed" else finishing
+                meta.update(status=status, message=message, completed=False)
         time_, signals = memory.arrays()
         result = RunResult(scenario, scenario.variant, status, message, time_, signals, meta, warnings)
         if status != "completed":

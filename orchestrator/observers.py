@@ -32,6 +32,50 @@ class Observer:
         """Called once at the end of the run, completed or not."""
 
 
+class WriteFailed(Exception):
+    """An observer could not write its file (disk full, quota, read-only): the run stops there."""
+
+    def __init__(self, path: Any, error: OSError) -> None:
+        super().__init__(f"cannot write {path}: {error.strerror or error}")
+        self.path, self.error = path, error
+
+
+class Observers:
+    """The run's observers as one: each block goes to every one, and ``rows_written`` and ``last_time``
+    count only the blocks every one of them took (what the files hold).  An ``OSError`` of any becomes
+    :class:`WriteFailed` naming its file."""
+
+    def __init__(self, observers: Sequence[Observer]) -> None:
+        self.observers = list(observers)
+        self.rows_written, self.last_time = 0, None
+
+    def _each(self, method: str, *args) -> None:
+        for observer in self.observers:
+            try:
+                getattr(observer, method)(*args)
+            except OSError as err:
+                raise WriteFailed(getattr(observer, "path", err.filename), err) from None
+
+    def start(self, columns: Sequence[str], metadata: dict) -> None:
+        self._each("start", columns, metadata)
+
+    def rows(self, block: np.ndarray) -> None:
+        self._each("rows", block)
+        self.rows_written += len(block)
+        self.last_time = float(block[-1, 0])
+
+    def finish(self, metadata: dict) -> None:
+        """Every observer's finish, even after one failed; the first failure is raised at the end."""
+        failed = None
+        for observer in self.observers:
+            try:
+                observer.finish(metadata)
+            except OSError as err:
+                failed = failed or WriteFailed(getattr(observer, "path", err.filename), err)
+        if failed is not None:
+            raise failed
+
+
 class MemoryObserver(Observer):
     """Keeps everything in memory; :meth:`arrays` gives time and one array per column."""
 
@@ -67,20 +111,32 @@ class CsvObserver(Observer):
         self.path = Path(path)
         self.partial_path = self.path.with_name(self.path.name + ".part")
         self._fd = None
+        self._size = 0  # bytes of whole lines in the file
 
     def start(self, columns, metadata) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fd = os.open(self.partial_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._size = 0
         header = io.StringIO()
         csv.writer(header, quoting=csv.QUOTE_ALL, lineterminator="\n").writerow(["time", *columns])
-        os.write(self._fd, header.getvalue().encode())
+        self._write(header.getvalue().encode())
 
     def rows(self, block) -> None:
         text = io.StringIO()
         np.savetxt(text, block, fmt="%.17g", delimiter=",")
-        data = text.getvalue().encode()
-        while data:  # one write of whole lines (repeated only if the kernel writes less)
-            data = data[os.write(self._fd, data):]
+        self._write(text.getvalue().encode())
+
+    def _write(self, data: bytes) -> None:
+        """One write of whole lines (repeated only if the kernel writes less); a write that fails (disk
+        full) is taken back to the last whole block, so the file holds whole steps only."""
+        try:
+            while data:
+                data = data[os.write(self._fd, data):]
+        except OSError:
+            os.ftruncate(self._fd, self._size)
+            os.lseek(self._fd, self._size, os.SEEK_SET)
+            raise
+        self._size = os.lseek(self._fd, 0, os.SEEK_CUR)
 
     def finish(self, metadata) -> None:
         if self._fd is not None:
@@ -106,6 +162,7 @@ class ParquetObserver(Observer):
         self.path = Path(path)
         self.partial_path = self.path.with_name(self.path.name + ".part")
         self._sink = self._writer = None
+        self._size, self._broken = 0, False  # bytes of whole blocks in the stream; a write failed
 
     def start(self, columns, metadata) -> None:
         import pyarrow as pa
@@ -113,19 +170,39 @@ class ParquetObserver(Observer):
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._sink = pa.OSFile(str(self.partial_path), "wb")
         self._writer = pa.ipc.new_stream(self._sink, pa.schema([(n, pa.float64()) for n in self._names]))
+        self._sink.flush()
+        self._size, self._broken = self._sink.tell(), False
 
     def rows(self, block) -> None:
         import pyarrow as pa
-        self._writer.write_batch(pa.record_batch([block[:, i] for i in range(len(self._names))], names=self._names))
-        self._sink.flush()  # each block reaches the file as it comes (a crash loses at most the one in progress)
+        try:
+            self._writer.write_batch(pa.record_batch([block[:, i] for i in range(len(self._names))],
+                                                     names=self._names))
+            self._sink.flush()  # each block reaches the file as it comes (a crash loses at most the one in progress)
+        except OSError:  # disk full: the stream is taken back to its last whole block
+            self._broken = True
+            os.truncate(self.partial_path, self._size)
+            raise
+        self._size = self._sink.tell()
 
     def finish(self, metadata) -> None:
-        if self._writer is not None:
-            self._writer.close()
-            self._sink.close()
+        """Close the stream and make ``path`` from it; if that fails (disk full) the stream stays as
+        ``.part``, readable, and the error is raised."""
+        if self._writer is None:
+            return
+        try:
+            if not self._broken:
+                self._writer.close()
+        finally:
+            try:
+                self._sink.close()
+            except OSError:
+                pass
             self._writer = self._sink = None
-            parquet_from_stream(self.partial_path, self.path)
-            self.partial_path.unlink()
+        if self._broken:
+            os.truncate(self.partial_path, self._size)
+        parquet_from_stream(self.partial_path, self.path)
+        self.partial_path.unlink()
 
 
 def parquet_from_stream(stream: Path, path: Path) -> int:

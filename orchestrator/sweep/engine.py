@@ -12,13 +12,14 @@ import json
 import logging
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
 from ..analysis.tracking import TRACKING_SIGNALS
-from ..observers import write_json
+from ..observers import WriteFailed, write_json
 from ..provenance import versions
 from ..stop_signals import deferred
 from .report import write_report
@@ -34,7 +35,7 @@ ProgressCallback = Callable[[int, int, int, float], None]  # (finished, failed, 
 class SweepOutcome:
     """What a sweep did; ``rows`` is the summary (every case done so far, including earlier runs)."""
     folder: Path
-    status: str                  # "completed" or "interrupted"
+    status: str                  # "completed", "interrupted" or "failed" (a file could not be written)
     jobs_total: int
     jobs_run: int                # in this invocation
     jobs_skipped: int            # already in the journal (--resume)
@@ -110,7 +111,7 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
     _write_meta(meta_path, meta)
     started = time.perf_counter()
     failed_now, finished = 0, 0
-    status = "interrupted"
+    status = "failed"
 
     def on_result(row: dict) -> None:
         nonlocal failed_now, finished
@@ -133,17 +134,34 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
             else:
                 _run_dask(todo, scenario, on_result, workers, scheduler)
         status = "completed"
+    except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP
+        status = "interrupted"
+        raise
+    except WriteFailed as err:  # the disk is full: the sweep stops, the journal holds whole lines
+        meta["message"] = str(err)
+        raise
+    except Exception as err:
+        meta["message"] = f"{type(err).__name__}: {err}"
+        raise
     finally:
-        with deferred():  # however the sweep ended (Ctrl-C, SIGTERM included): sweep.json never stays "running"
+        with deferred():  # however the sweep ended (Ctrl-C, SIGTERM, a full disk): sweep.json never stays "running"
             journal.close()
             wall = time.perf_counter() - started
             all_rows = summary_rows(journal.read(), sweep.variants)
-            files = write_summary(folder, all_rows, summary_columns(sweep.columns, sweep.metrics))
+            try:
+                files = write_summary(folder, all_rows, summary_columns(sweep.columns, sweep.metrics))
+            except OSError as err:
+                files, status = [], "failed"
+                meta["message"] = meta.get("message") or f"cannot write the summary in {folder}: {err.strerror}"
             failed = sum(r["status"] != "completed" for r in all_rows)
             meta.update(status=status, jobs_done=len(all_rows), jobs_failed=failed, jobs_run=finished,
                         wall_s=wall, jobs_per_s=finished / wall if wall > 0 else 0.0)
-            _write_meta(meta_path, meta)
-        if plots and all_rows:
+            try:
+                _write_meta(meta_path, meta)
+            except OSError as err:
+                print(f"asmc-cosim: {meta_path} could not be written ({err.strerror}): it may still say "
+                      f"\"running\"; the sweep ended {status} after {len(all_rows)} runs", file=sys.stderr)
+        if plots and all_rows and status != "failed":
             write_report(sweep, all_rows, folder)
     return SweepOutcome(folder, status, len(jobs), finished, len(done), failed, wall, all_rows, files)
 

@@ -19,6 +19,8 @@ from typing import Any, Iterable, Optional
 
 import numpy as np
 
+from ..observers import WriteFailed, replacing
+
 JOURNAL = "cases.jsonl"
 SUMMARY_CSV = "summary.csv"
 SUMMARY_PARQUET = "summary.parquet"
@@ -47,11 +49,19 @@ class Journal:
         return rows
 
     def append(self, row: dict) -> None:
+        """One whole line per row, in one write; a write that fails (disk full) is taken back, so the
+        journal holds whole lines only, and :class:`WriteFailed` names it."""
         if self._file is None:
             self._truncate_torn_tail()
-            self._file = open(self.path, "a")
-        self._file.write(json.dumps(row, allow_nan=True) + "\n")
-        self._file.flush()
+            self._file = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        data = (json.dumps(row, allow_nan=True) + "\n").encode()
+        size = os.lseek(self._file, 0, os.SEEK_END)
+        try:
+            while data:
+                data = data[os.write(self._file, data):]
+        except OSError as err:
+            os.ftruncate(self._file, size)
+            raise WriteFailed(self.path, err) from None
 
     def _truncate_torn_tail(self) -> None:
         """Drop a partial last line left by a kill, so appended lines stay whole."""
@@ -65,7 +75,7 @@ class Journal:
 
     def close(self) -> None:
         if self._file is not None:
-            self._file.close()
+            os.close(self._file)
             self._file = None
 
 
@@ -94,13 +104,11 @@ def write_summary(folder: Path, rows: list[dict], columns: list[str]) -> list[Pa
     """summary.csv (exact floats) and summary.parquet (needs pyarrow); both written via a temporary file."""
     folder = Path(folder)
     paths = []
-    tmp = folder / (SUMMARY_CSV + ".part")
-    with open(tmp, "w", newline="") as f:
+    with replacing(folder / SUMMARY_CSV) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(columns)
         for row in rows:
             writer.writerow([_cell(row.get(c)) for c in columns])
-    os.replace(tmp, folder / SUMMARY_CSV)
     paths.append(folder / SUMMARY_CSV)
     try:
         import pyarrow as pa
@@ -108,9 +116,8 @@ def write_summary(folder: Path, rows: list[dict], columns: list[str]) -> list[Pa
     except ImportError:
         return paths
     table = pa.table({c: _column(rows, c) for c in columns})
-    tmp = folder / (SUMMARY_PARQUET + ".part")
-    pq.write_table(table, tmp)
-    os.replace(tmp, folder / SUMMARY_PARQUET)
+    with replacing(folder / SUMMARY_PARQUET) as tmp:
+        pq.write_table(table, tmp)
     paths.append(folder / SUMMARY_PARQUET)
     return paths
 
@@ -158,5 +165,9 @@ def write_series(folder: Path, case: int, variant: Optional[str], series: dict[s
     path = out / f"case-{case:06d}-{variant or 'base'}.csv"
     names = list(series)
     data = np.column_stack([np.asarray(series[n], dtype=float) for n in names])
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+    try:
+        with replacing(path) as tmp:
+            np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+    except OSError as err:
+        raise WriteFailed(path, err) from None
     return path
