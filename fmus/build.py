@@ -335,6 +335,39 @@ def cache_root() -> Path:
     return Path(base) / "asmc-cosim" / "fmus"
 
 
+#: Entries kept in each cache (built FMUs per source version and kind; extracted SSP packages).
+CACHE_ENTRIES_KEPT = 24
+STALE_STAGING_S = 3600.0  # a staging folder this old belongs to a process that was killed
+
+
+def prune_cache(root: Path, in_use: Path, keep: int = CACHE_ENTRIES_KEPT) -> None:
+    """Keep a cache from growing without bound: mark ``in_use`` as just used, remove all but the ``keep``
+    most recently used entries (never ``in_use``), and staging folders left by killed processes."""
+    import time
+    now = time.time()
+    try:
+        os.utime(in_use)
+        entries = [e for e in Path(root).iterdir() if e.is_dir()]
+    except OSError:
+        return
+    for entry in entries:
+        if entry.name.startswith(".staging_"):
+            try:
+                if now - entry.stat().st_mtime > STALE_STAGING_S:
+                    shutil.rmtree(entry, ignore_errors=True)
+            except OSError:
+                pass
+    def last_used(entry: Path) -> float:
+        try:
+            return entry.stat().st_mtime
+        except OSError:
+            return 0.0
+    kept = sorted((e for e in entries if not e.name.startswith(".")), key=last_used, reverse=True)
+    for entry in kept[keep:]:
+        if entry.resolve() != Path(in_use).resolve():
+            shutil.rmtree(entry, ignore_errors=True)
+
+
 def cached_fmu(name: str, fmi_version: str = "2.0") -> Path:
     """Path of the named FMU built from the current source, building it on first use."""
     spec = FMUS[name]
@@ -344,6 +377,7 @@ def cached_fmu(name: str, fmi_version: str = "2.0") -> Path:
     folder = cache_root() / f"{source_hash(spec, fmi_version)[:16]}-{kind}"
     path = folder / f"{spec.model_identifier}.fmu"
     if path.is_file():
+        prune_cache(cache_root(), folder)
         return path
     folder.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".staging_", dir=folder))
@@ -352,6 +386,7 @@ def cached_fmu(name: str, fmi_version: str = "2.0") -> Path:
         os.replace(built, path)  # atomic: concurrent builders both end with a complete file
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+    prune_cache(cache_root(), folder)
     return path
 
 

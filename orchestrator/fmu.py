@@ -36,8 +36,10 @@ from fmpy.logging import addLoggerProxy
 from .errors import InputError
 from .stop_signals import deferred
 
-#: Largest total uncompressed size of an FMU archive that the master extracts (a decompression-bomb guard).
+#: Limits for every archive the master opens, FMU or SSP: total uncompressed size (a decompression-bomb
+#: guard) and number of entries.
 MAX_UNCOMPRESSED_BYTES = 2 * 1024 ** 3
+MAX_ENTRIES = 20_000
 STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 
@@ -173,19 +175,25 @@ class Fmi3Variable:
         return getattr(self._variable, name)
 
 
-def _check_entries(path: Path, archive: zipfile.ZipFile) -> None:
-    """Refuse entries that would land outside the extraction folder, links, and decompression bombs."""
+def check_archive_entries(path: Path, archive: zipfile.ZipFile, error: type = None) -> None:
+    """Every archive, FMU or SSP, gets the same checks: no entry that would land outside the extraction
+    folder, no link, at most :data:`MAX_ENTRIES` entries and :data:`MAX_UNCOMPRESSED_BYTES` bytes.
+    Raises ``error`` (default :class:`FmuLoadError`) naming the archive and the entry."""
+    error = error or FmuLoadError
+    infos = archive.infolist()
+    if len(infos) > MAX_ENTRIES:
+        raise error(f"{path}: refused archive: {len(infos)} entries (at most {MAX_ENTRIES})")
     total = 0
-    for info in archive.infolist():
+    for info in infos:
         name = info.filename
         if name.startswith(("/", "\\")) or ".." in name.replace("\\", "/").split("/") or ":" in name.split("/")[0]:
-            raise FmuLoadError(f"{path}: refused archive entry {name!r}: absolute or outside the extraction folder")
+            raise error(f"{path}: refused archive entry {name!r}: absolute or outside the extraction folder")
         if (info.external_attr >> 16) & 0o170000 == 0o120000:
-            raise FmuLoadError(f"{path}: refused archive entry {name!r}: a symbolic link")
+            raise error(f"{path}: refused archive entry {name!r}: a symbolic link")
         total += info.file_size
         if total > MAX_UNCOMPRESSED_BYTES:
-            raise FmuLoadError(f"{path}: refused archive: more than {MAX_UNCOMPRESSED_BYTES} bytes uncompressed "
-                               f"(at entry {name!r})")
+            raise error(f"{path}: refused archive: more than {MAX_UNCOMPRESSED_BYTES} bytes uncompressed "
+                        f"(at entry {name!r})")
 
 
 class _DtdFound(Exception):
@@ -251,7 +259,7 @@ def open_fmu(path: Path | str) -> FmuArchive:
             if bad is not None:
                 raise FmuLoadError(f"corrupt FMU archive {path}: entry {bad!r} fails its CRC check")
             names = archive.namelist()
-            _check_entries(path, archive)
+            check_archive_entries(path, archive)
             if "modelDescription.xml" not in names:
                 raise FmuLoadError(f"not an FMU: {path} has no modelDescription.xml")
             has_resources = any(n.startswith("resources/") for n in names)

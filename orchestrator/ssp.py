@@ -24,11 +24,11 @@ from pathlib import Path
 from typing import Any, Optional
 from xml.etree import ElementTree as ET
 
-from asmc_cosim.fmus.build import cache_root
+from asmc_cosim.fmus.build import cache_root, prune_cache
 
 from .analysis.tracking import check_analysis
 from .builder import ScenarioBuilder
-from .fmu import declares_dtd
+from .fmu import check_archive_entries, declares_dtd
 from .scenario import Scenario, ScenarioError
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -128,10 +128,8 @@ def load_ssp(path: Path | str, step: Optional[float] = None, cache: Optional[Pat
     if not zipfile.is_zipfile(path):
         raise ScenarioError(f"not an SSP (not a zip archive): {path}")
     with zipfile.ZipFile(path) as z:
+        check_archive_entries(path, z, ScenarioError)  # the limits and path checks every archive gets
         names = z.namelist()
-        for name in names:
-            if name.startswith("/") or ".." in Path(name).parts or "\\" in name:
-                raise ScenarioError(f"{path}: refused archive entry {name!r} (absolute or outside the package)")
         if "SystemStructure.ssd" not in names:
             raise ScenarioError(f"{path}: no SystemStructure.ssd in the package")
         ssd = z.read("SystemStructure.ssd")
@@ -165,7 +163,20 @@ def _extract_resources(path: Path, z: zipfile.ZipFile, cache: Optional[Path]) ->
             shutil.rmtree(staging, ignore_errors=True)
             if not folder.is_dir():
                 raise
+    prune_cache(folder.parent, folder)  # the cache keeps the most recently used packages only
     return folder
+
+
+def _inside_package(folder: Path, source: str) -> Optional[Path]:
+    """The extracted file a component's ``source`` names, only if it resolves inside the package's folder
+    (no absolute path, URI, ``..`` or link may reach a file elsewhere on disk)."""
+    if not source or "://" in source or source.startswith(("/", "\\")) or "\0" in source:
+        return None
+    root = folder.resolve()
+    local = (root / source).resolve()
+    if not local.is_relative_to(root) or not local.is_file():
+        return None
+    return local
 
 
 def _parameter_value(element: ET.Element, where: str) -> Any:
@@ -217,9 +228,10 @@ def _scenario(root: ET.Element, path: Path, folder: Path, step: Optional[float],
             raise ScenarioError(f"{path}: element {component.tag!r} is not supported (components only)")
         name = component.get("name")
         source = component.get("source", "")
-        local = folder / source
-        if not source or not local.is_file():
-            raise ScenarioError(f"{path}: component {name!r}: source {source!r} is not in the package")
+        local = _inside_package(folder, source)
+        if local is None:
+            raise ScenarioError(f"{path}: component {name!r}: source {source!r} is not an FMU inside the package "
+                                "(a relative path under resources/)")
         builder.add_component(name, local, str(local), where)
         for parameter in component.iter(_q(SSV, "Parameter")):
             var = parameter.get("name")

@@ -110,15 +110,37 @@ def test_a_hand_written_ssp_in_the_standards_form_runs(c_fmus, tmp_path):
 
 
 @pytest.mark.parametrize("case, message", [
-    ("dotdot", "outside the package"),
+    ("dotdot", "outside the extraction folder"),
     ("doctype", "DOCTYPE or entities"),
     ("doctype-utf16", "DOCTYPE or entities"),
     ("no ssd", "no SystemStructure.ssd"),
     ("not a zip", "not a zip archive"),
+    ("source-dotdot", "is not an FMU inside the package"),
+    ("source-absolute", "is not an FMU inside the package"),
+    ("source-uri", "is not an FMU inside the package"),
+    ("symlink", "a symbolic link"),
+    ("too many entries", "entries (at most 20000)"),
 ])
 def test_bad_packages_are_refused(c_fmus, tmp_path, capsys, case, message):
+    """Issue 13 items 8 and 9: every path inside an SSP resolves inside the package (a component's source
+    too: an FMU elsewhere on disk is refused even though it exists), and every archive gets the FMU's limits."""
+    lag = 'source="resources/CLag.fmu"'
     if case == "dotdot":
         package = _package(tmp_path, c_fmus, extra=[("../evil.txt", "x")])
+    elif case == "source-dotdot":
+        package = _package(tmp_path, c_fmus, ssd=HAND_WRITTEN.replace(lag, 'source="resources/../../../CLag.fmu"'))
+    elif case == "source-absolute":  # an FMU that exists, outside the package
+        package = _package(tmp_path, c_fmus, ssd=HAND_WRITTEN.replace(lag, f'source="{c_fmus["CLag"]}"'))
+    elif case == "source-uri":
+        package = _package(tmp_path, c_fmus, ssd=HAND_WRITTEN.replace(lag, f'source="file://{c_fmus["CLag"]}"'))
+    elif case == "symlink":
+        link = zipfile.ZipInfo("resources/link.fmu")
+        link.external_attr = (0o120777 << 16)
+        package = _package(tmp_path, c_fmus)
+        with zipfile.ZipFile(package, "a") as z:
+            z.writestr(link, str(c_fmus["CLag"]))
+    elif case == "too many entries":
+        package = _package(tmp_path, c_fmus, extra=[(f"documentation/{k}.txt", "") for k in range(20_000)])
     elif case == "doctype":
         package = _package(tmp_path, c_fmus, ssd='<?xml version="1.0"?>\n<!DOCTYPE x [<!ENTITY e "boom">]>\n<x>&e;</x>')
     elif case == "doctype-utf16":  # no byte of it reads "<!DOCTYPE": the parser, not a byte search, refuses it
@@ -134,6 +156,20 @@ def test_bad_packages_are_refused(c_fmus, tmp_path, capsys, case, message):
         package.write_text("not a zip")
     assert main(["run", str(package), "--step", "0.1"]) == EXIT_BAD_INPUT
     assert message in capsys.readouterr().err
+
+
+def test_the_ssp_cache_keeps_the_most_recently_used_packages_only(tmp_path):
+    """Issue 13 item 8: caches do not grow without bound (one extraction folder per package seen)."""
+    from asmc_cosim.fmus.build import CACHE_ENTRIES_KEPT
+    cache = tmp_path / "cache"
+    for k in range(CACHE_ENTRIES_KEPT + 6):
+        package = tmp_path / f"p{k}.ssp"
+        with zipfile.ZipFile(package, "w") as z:
+            z.writestr("SystemStructure.ssd", "<x/>")
+            z.writestr("resources/data.txt", str(k))
+        with pytest.raises(ScenarioError):
+            load_ssp(package, cache=cache)
+    assert len([e for e in cache.iterdir() if not e.name.startswith(".")]) == CACHE_ENTRIES_KEPT
 
 
 def test_ecos_runs_our_ssp_and_agrees_with_our_jacobi_master(short_paper, tmp_path):
