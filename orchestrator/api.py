@@ -14,7 +14,7 @@ from .analysis import comparison_figure, run_figures, tracking_metrics_of
 from .execution import RunResult, SimulationFailed, run
 from .observers import CsvObserver, Observer, ParquetObserver, write_json
 from .results_folder import ResultsFolder
-from .scenario import Scenario, ScenarioError, configure
+from .scenario import Scenario, ScenarioError, check_name, configure
 from .scenario_files import load_scenario, override_pairs
 from .stop_signals import last_received
 
@@ -92,10 +92,8 @@ def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = N
     names = list(variants or sc.variants)
     if not names:
         raise ScenarioError(f"{sc.path or '<scenario>'}: the scenario defines no [variants.*] to compare")
-    for name in names:
-        if name in ("", ".", "..") or "/" in name or "\\" in name or "\0" in name or len(name) > 100:
-            raise ScenarioError(f"{sc.where()}: variant {name!r} cannot be a folder name under --out (no path "
-                                "separators, not '.' or '..', at most 100 characters)")
+    for name in names:  # the scenario's variant names are checked when it is built; these come from the caller
+        check_name(name, "variant", sc.where())
     if out is None:
         return _compare_into(sc, names, None, overrides, plots, progress_factory, stop, step)
     with ResultsFolder(out, keep=names):

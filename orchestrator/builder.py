@@ -23,7 +23,7 @@ import numpy as np
 from .algorithms import exchange_order
 from .fmu import FmuLoadError, open_fmu
 from .scenario import (NUMERIC_TYPES, Component, Connection, Experiment, FrozenMap, InputSignals, Scenario,
-                       ScenarioError, frozen)
+                       ScenarioError, check_name, frozen)
 
 
 class ScenarioBuilder:
@@ -50,6 +50,7 @@ class ScenarioBuilder:
                       where: Optional[str] = None) -> None:
         """Add the FMU at ``fmu`` as ``name`` (``reference``: the FMU as the user wrote it)."""
         here = where or self.where
+        check_name(name, "component name", here, dots=False)  # "component.variable" must split at its dot
         if name in self.components:
             raise ScenarioError(f"{here}: component {name!r} is defined twice")
         try:
@@ -104,6 +105,7 @@ class ScenarioBuilder:
 
     def add_variant(self, name: str, overrides: Mapping[tuple[str, str], Any], where: Optional[str] = None) -> None:
         """A named set of start values; checked when :meth:`build` applies it."""
+        check_name(name, "variant name", where or self.where)  # compare writes it as a folder name
         self.variants[name] = dict(overrides)
         self.variant_where[name] = where or self.where
 

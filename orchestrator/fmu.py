@@ -18,6 +18,7 @@ import ctypes
 import hashlib
 import itertools
 import platform
+import re
 import shutil
 import sys
 import tempfile
@@ -336,7 +337,8 @@ class Slave:
         self._dead = False  # after Fatal: no further call
         self.terminate_allowed = True  # False after Error (FMI: no fmi2Terminate then)
         self.terminated = False
-        self._folder = tempfile.mkdtemp(prefix=f"asmc_{instance_name}_", dir=folder_root)
+        safe = re.sub(r"[^A-Za-z0-9_-]", "_", instance_name)[:40]  # any instance name (API users) gives a safe prefix
+        self._folder = tempfile.mkdtemp(prefix=f"asmc_{safe}_", dir=folder_root)
         try:
             with zipfile.ZipFile(archive.path) as z:
                 z.extractall(self._folder)

@@ -32,6 +32,24 @@ class ScenarioError(InputError):
     """A scenario that cannot run; the message names the item and where it is."""
 
 
+MAX_NAME_LENGTH = 100  # characters of a component, variant or sweep name (it becomes a file or folder name)
+
+
+def check_name(name: Any, what: str, where: str, dots: bool = True) -> None:
+    """A name from a user's file that becomes part of a file or folder name (a variant's folder under
+    --out, a sweep's default folder, a temporary folder, a column "component.variable"): refused, never
+    mapped, unless it is one plain path component: no separator, not "." or "..", no control character,
+    at most :data:`MAX_NAME_LENGTH` characters (and no "." at all where ``dots`` is False)."""
+    text = name if isinstance(name, str) else ""
+    bad = (not text.strip() or text in (".", "..") or any(c in text for c in "/\\") or len(text) > MAX_NAME_LENGTH
+           or any(ord(c) < 32 or ord(c) == 127 for c in text) or (not dots and "." in text))
+    if bad:
+        rule = "no '/', '\\' or control characters, not '.' or '..', " + ("no '.', " if not dots else "") + \
+               f"at most {MAX_NAME_LENGTH} characters"
+        shown = repr(name) if len(repr(name)) <= 60 else repr(name)[:57] + "..."
+        raise ScenarioError(f"{where}: {what} {shown} cannot be used as a file or folder name ({rule})")
+
+
 class FrozenMap(dict):
     """A read-only dict (picklable for Dask workers, unlike ``types.MappingProxyType``)."""
 

@@ -37,7 +37,7 @@ from typing import Any, Optional
 
 from asmc_cosim.fmus.model.metrics import METRIC_DESCRIPTIONS
 
-from ..scenario import Scenario, ScenarioError, configure
+from ..scenario import Scenario, ScenarioError, check_name, configure
 from ..scenario_files import Locator, load_scenario, read_text
 from .sampling import KINDS, METHODS, Dimension, sample_cases
 
@@ -187,7 +187,9 @@ def parse_sweep(text: str, path: Optional[Path] = None) -> Sweep:
     for s in ts_signals:
         if s not in record:
             raise SweepError(f"{locate.at(s)}: time series signal {s!r} is not recorded by the scenario")
-    sweep = Sweep(name=str(table.get("name", path.stem if path else "sweep")), path=path,
+    name = table.get("name", path.stem if path else "sweep")
+    check_name(name, "sweep name", locate.at("name"))  # the default output folder is results/sweeps/<name>
+    sweep = Sweep(name=name, path=path,
                   description=str(table.get("description", "")), scenario=scenario,
                   variants=list(variants) or [None], method=method, samples=samples, seed=seed,
                   dimensions=dimensions, metrics=list(metrics), converged_metric=converged_metric,

@@ -7,6 +7,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "scenarios" / "paper-constant.toml"
 
@@ -87,14 +89,40 @@ def test_a_folder_with_files_we_did_not_write_is_refused_untouched(tmp_path):
         "metadata.json", "results.csv"]
 
 
-def test_a_variant_name_cannot_place_output_outside_the_folder(tmp_path):
-    text = PAPER.read_text().replace('[variants.smc]', '[variants."../escaped"]')
+@pytest.mark.parametrize("command", ["run", "compare"])
+@pytest.mark.parametrize("old, new, message", [
+    ("[variants.smc]", '[variants."../escaped"]', "variant name '../escaped' cannot be used as a file or folder name"),
+    ("[variants.smc]", '[variants."a\\u0007b"]', "variant name 'a\\x07b' cannot be used as a file or folder name"),
+    ("[components.plant]", '[components."pl.ant"]', "component name 'pl.ant' cannot be used"),
+    ("[components.plant]", f'[components.{"p" * 250}]', "component name 'ppppp"),
+], ids=["variant-dotdot", "variant-control", "component-dot", "component-250"])
+def test_a_name_from_a_scenario_cannot_place_output_outside_the_folder(tmp_path, command, old, new, message):
+    """Issue 13 items 10 and 15: names that become file or folder names are refused (exit 2, naming the
+    file and line), never mapped; nothing is written."""
     scenario = tmp_path / "evil.toml"
-    scenario.write_text(text)
-    proc = _cli("compare", scenario, "--out", tmp_path / "cmp", "--stop", "0.1", "--no-plots", "--quiet")
-    assert proc.returncode == 2 and "variant '../escaped' cannot be a folder name under --out" in proc.stderr, \
-        proc.stderr
-    assert not (tmp_path / "escaped").exists()
+    scenario.write_text(PAPER.read_text().replace(old, new, 1))
+    proc = _cli(command, scenario, "--out", tmp_path / "out", "--stop", "0.1", "--no-plots", "--quiet")
+    assert proc.returncode == 2 and message in proc.stderr and f"{scenario}:" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["evil.toml"]
+
+
+def test_a_sweep_name_cannot_place_its_default_folder_outside_results(tmp_path):
+    sweep = tmp_path / "evil.toml"
+    sweep.write_text(f"""
+[sweep]
+name = "../../escaped"
+scenario = "{PAPER}"
+method = "lhs"
+samples = 2
+
+[parameters]
+"plant.m" = {{ uniform = [6.0, 18.0] }}
+""")
+    proc = _cli("sweep", sweep, "--workers", "0", "--quiet", "--no-plots", cwd=tmp_path)
+    assert proc.returncode == 2 and "sweep name '../../escaped' cannot be used as a file or folder name" in proc.stderr
+    assert f"{sweep}:3" in proc.stderr, proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["evil.toml"] and not (tmp_path.parent / "escaped").exists()
 
 
 def test_other_run_folders_below_out_are_never_touched(tmp_path):
