@@ -14,7 +14,7 @@ import math
 import io
 import os
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
@@ -295,6 +295,24 @@ def write_json(path: Path, data: Any) -> None:
     text = json.dumps(_json_safe(data), indent=2, sort_keys=False) + "\n"
     with replacing(path) as partial:
         partial.write_text(text)
+
+
+def folder_problem(folder: Path | str) -> Optional[str]:
+    """Why ``folder`` cannot be created or written ("X is a file", "X is read-only"), or None; nothing is
+    created.  Checked before a run starts, so a bad --out is refused at once."""
+    folder = Path(folder).absolute()
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        return f"{existing} is a file, not a folder"
+    try:
+        read_only = bool(os.statvfs(existing).f_flag & os.ST_RDONLY)
+    except OSError:
+        read_only = False
+    if read_only or not os.access(existing, os.W_OK | os.X_OK):
+        return f"{existing} is read-only" + (" (a read-only file system)" if read_only else "")
+    return None
 
 
 @contextlib.contextmanager

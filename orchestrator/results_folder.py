@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Iterable, Optional
 
 from .errors import InputError
+from .observers import folder_problem
 
 #: What a run of ours writes into its folder, and what a compare writes at its top (variant folders below).
 RUN_FILES = ("results.csv", "results.csv.part", "results.parquet", "results.parquet.part", "metadata.json",
@@ -141,8 +142,9 @@ def check_available(path: Path | str) -> None:
     """Refuse now (exit 2) a folder another run is writing; nothing is created or changed."""
     folder = Path(path)
     lock = folder / LOCK_NAME
-    if folder.exists() and not folder.is_dir():
-        raise ResultsFolderError(f"--out {folder}: exists and is not a folder")
+    problem = folder_problem(folder)
+    if problem:
+        raise ResultsFolderError(f"--out {folder}: cannot write there: {problem}")
     if not lock.exists():
         return
     fd = os.open(lock, os.O_RDONLY)

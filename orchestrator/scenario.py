@@ -32,6 +32,26 @@ class ScenarioError(InputError):
     """A scenario that cannot run; the message names the item and where it is."""
 
 
+MAX_STEPS = 2 ** 53  # t_k = t0 + k h is exact while k is; beyond it a double cannot count the steps
+
+
+def is_finite_number(value: Any) -> bool:
+    """A finite int or float that a double can hold (a TOML integer of 400 digits cannot: False, not
+    OverflowError)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
+def shown(value: Any, limit: int = 40) -> str:
+    """``repr(value)`` cut to ``limit`` characters for a message (a 400-digit integer is not read in full)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 3]}... ({len(text)} characters)"
+
+
 MAX_NAME_LENGTH = 100  # characters of a component, variant or sweep name (it becomes a file or folder name)
 
 
@@ -99,7 +119,11 @@ def communication_steps(start: float, stop: float, step: float) -> int:
     horizon = stop - start
     if horizon <= 0.0:
         raise ValueError(f"stop ({stop!r}) must be greater than start ({start!r})")
-    steps = round(horizon / step)
+    ratio = horizon / step
+    if not math.isfinite(ratio) or ratio > MAX_STEPS:
+        raise ValueError(f"the horizon {horizon!r} s holds {ratio:.3g} steps of {step!r} s; at most 2**53 "
+                         "can be counted exactly")
+    steps = round(ratio)
     if steps < 1 or abs(steps * step - horizon) > 8.0 * EPSILON * horizon + 1e-9 * step:
         raise ValueError(f"the horizon {horizon!r} s is not a whole number of steps of {step!r} s")
     return steps
@@ -180,13 +204,14 @@ def check_start_value(component: Component, var: str, value: Any, where: str, wh
           "Enumeration": lambda x: isinstance(x, int) and not isinstance(x, bool),
           "Boolean": lambda x: isinstance(x, bool), "String": lambda x: isinstance(x, str)}[v.type]
     if not ok(value):
-        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is {v.type}; got {value!r}")
-    if v.type == "Real" and not math.isfinite(value):
-        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} must be finite, got {value!r}")
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is {v.type}; got {shown(value)}")
+    if v.type == "Real" and not is_finite_number(value):
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} must be a finite number a double can "
+                            f"hold, got {shown(value)}")
     if v.type in ("Integer", "Enumeration") and not INT32_MIN <= value <= INT32_MAX:
         # fmi2SetInteger takes a 32-bit int: a larger value would arrive wrapped, silently
-        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} = {value!r} does not fit FMI's 32-bit "
-                            f"Integer [{INT32_MIN}, {INT32_MAX}]")
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} = {shown(value)} does not fit FMI's "
+                            f"32-bit Integer [{INT32_MIN}, {INT32_MAX}]")
     if v.type in ("Real", "Integer"):
         low, high = _bound(v.min), _bound(v.max)
         if (low is not None and value < low) or (high is not None and value > high):
@@ -247,7 +272,8 @@ class Scenario:
             value = table[key]
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ScenarioError(f"{origin}: {key} must be a number, got {value!r}")
-        where = f"{origin} " + ", ".join(f"{k}={v!r}" for k, v in changes.items())
+        where = (", ".join(f"--{k} {shown(v)}" for k, v in changes.items()) if origin == OPTIONS else
+                 f"{origin} " + ", ".join(f"{k}={shown(v)}" for k, v in changes.items()))
         return replace(self, experiment=Experiment.make(table["start"], table["stop"], table["step"],
                                                         table["algorithm"], where))
 
@@ -291,6 +317,10 @@ class Scenario:
         return str(self.path) if self.path else "<scenario>"
 
 
+#: The origin of experiment settings given to :func:`configure`: messages name them as the CLI's options.
+OPTIONS = "options"
+
+
 def configure(scenario: Scenario, variant: Optional[str] = None,
               overrides: Optional[Mapping[tuple[str, str], Any]] = None, origin: str = "--set",
               **experiment: Any) -> Scenario:
@@ -306,5 +336,5 @@ def configure(scenario: Scenario, variant: Optional[str] = None,
         configured = replace(configured, overrides=FrozenMap({**configured.overrides, **overrides}))
     changes = {key: value for key, value in experiment.items() if value is not None}
     if changes:
-        configured = configured.with_experiment(origin="run setting", **changes)
+        configured = configured.with_experiment(origin=OPTIONS, **changes)
     return configured

@@ -42,7 +42,7 @@ from asmc_cosim.fmus.build import FMUS, cached_fmu
 
 from .analysis.tracking import check_analysis
 from .builder import ScenarioBuilder
-from .scenario import ALGORITHMS, Scenario, ScenarioError
+from .scenario import ALGORITHMS, Scenario, ScenarioError, is_finite_number, shown
 from .ssp import load_ssp
 
 _TOP_LEVEL = {"scenario", "experiment", "components", "connections", "record", "variants", "analysis", "inputs"}
@@ -151,8 +151,9 @@ def _number(table: dict, key: str, locate: Locator, section: str) -> float:
     if key not in table:
         raise ScenarioError(f"{locate.at(f'[{section}]')}: [{section}] needs {key!r}")
     value = table[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{locate.at(key + ' =', key)}: [{section}] {key} must be a finite number, got {value!r}")
+    if not is_finite_number(value):
+        raise ScenarioError(f"{locate.at(key + ' =', key)}: [{section}] {key} must be a finite number a double "
+                            f"can hold, got {shown(value)}")
     return float(value)
 
 
@@ -216,6 +217,12 @@ def _inputs(builder: ScenarioBuilder, table: dict, base: Path, locate: Locator) 
         unknown = set(spec) - {"file", "connect"}
         if unknown:
             raise ScenarioError(f"{here}: unknown key {sorted(unknown)[0]!r} in [inputs.{name}] (allowed: file, connect)")
+        if not isinstance(spec["file"], str) or not spec["file"]:
+            raise ScenarioError(f"{here}: [inputs.{name}] file must be the name of a CSV file, got "
+                                f"{shown(spec['file'])}")
+        if "connect" in spec and not isinstance(spec["connect"], list):
+            raise ScenarioError(f"{here}: [inputs.{name}] connect must be a list of \"column -> component.input\" "
+                                f"strings, got {shown(spec['connect'])}")
         path = Path(spec["file"])
         path = path if path.is_absolute() else base / path
         pairs = None

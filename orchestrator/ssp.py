@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Optional
 from xml.etree import ElementTree as ET
@@ -29,7 +31,8 @@ from asmc_cosim.fmus.build import cache_root, prune_cache
 from .analysis.tracking import check_analysis
 from .builder import ScenarioBuilder
 from .fmu import check_archive_entries, declares_dtd
-from .scenario import Scenario, ScenarioError
+from .observers import folder_problem, replacing
+from .scenario import Scenario, ScenarioError, is_finite_number, shown
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -90,13 +93,17 @@ def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = No
                              "record": [f"{c}.{v}" for c, v in sc.record], "analysis": sc.analysis,
                              "variant": sc.variant})
     ET.indent(root)
+    if path.is_dir():
+        raise ScenarioError(f"-o {path}: is a folder; give the name of the .ssp file to write")
+    problem = folder_problem(path.parent)
+    if problem:
+        raise ScenarioError(f"-o {path}: cannot write there: {problem}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_suffix(path.suffix + ".part")
-    with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr("SystemStructure.ssd", b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, "utf-8"))
-        for source, fmu in sources.items():
-            z.write(fmu, source)
-    os.replace(partial, path)
+    with replacing(path) as partial:  # a package is complete under its name, or absent (no partial file left)
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("SystemStructure.ssd", b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, "utf-8"))
+            for source, fmu in sources.items():
+                z.write(fmu, source)
     return path
 
 
@@ -167,6 +174,21 @@ def _extract_resources(path: Path, z: zipfile.ZipFile, cache: Optional[Path]) ->
     return folder
 
 
+def _time_attribute(element: ET.Element, name: str, path: Path) -> Optional[float]:
+    """A time attribute of ssd:DefaultExperiment [s]: absent (None, or 0 for startTime) or a finite number."""
+    raw = element.get(name)
+    if raw is None:
+        return 0.0 if name == "startTime" else None
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise ScenarioError(f"{path}: SystemStructure.ssd: DefaultExperiment {name}={shown(raw)} is not a finite "
+                            "number of seconds")
+    return value
+
+
 def _inside_package(folder: Path, source: str) -> Optional[Path]:
     """The extracted file a component's ``source`` names, only if it resolves inside the package's folder
     (no absolute path, URI, ``..`` or link may reach a file elsewhere on disk)."""
@@ -208,10 +230,17 @@ def _scenario(root: ET.Element, path: Path, folder: Path, step: Optional[float],
     for annotation in root.iter(_q(SSC, "Annotation")):
         if annotation.get("type") == ANNOTATION_TYPE:
             extra = annotation.find("{urn:asmc-cosim}Scenario")
-            meta = json.loads(extra.text or "{}") if extra is not None else {}
+            try:
+                meta = json.loads(extra.text or "{}") if extra is not None else {}
+            except ValueError as err:
+                raise ScenarioError(f"{path}: SystemStructure.ssd: the {ANNOTATION_TYPE} annotation is not JSON "
+                                    f"({err})") from None
+            if not isinstance(meta, dict):
+                raise ScenarioError(f"{path}: SystemStructure.ssd: the {ANNOTATION_TYPE} annotation is not a JSON "
+                                    "object")
     experiment = root.find(_q(SSD, "DefaultExperiment"))
-    start = float(experiment.get("startTime", 0.0)) if experiment is not None else 0.0
-    stop = experiment.get("stopTime") if experiment is not None else None
+    start = _time_attribute(experiment, "startTime", path) if experiment is not None else 0.0
+    stop = _time_attribute(experiment, "stopTime", path) if experiment is not None else None
     if stop is None:
         raise ScenarioError(f"{path}: the SSP has no DefaultExperiment stopTime")
     chosen_step = step if step is not None else meta.get("step")
@@ -221,7 +250,10 @@ def _scenario(root: ET.Element, path: Path, folder: Path, step: Optional[float],
     where = str(path)
     builder = ScenarioBuilder(system.get("name") or root.get("name") or path.stem, path,
                               str(meta.get("description", "")), source)
-    builder.set_experiment(start, float(stop), float(chosen_step), meta.get("algorithm", "gauss-seidel"), where)
+    if not is_finite_number(chosen_step):
+        raise ScenarioError(f"{path}: the communication step in the package's annotation is not a number: "
+                            f"{shown(chosen_step)}")
+    builder.set_experiment(start, stop, float(chosen_step), meta.get("algorithm", "gauss-seidel"), where)
     elements = system.find(_q(SSD, "Elements"))
     for component in (elements if elements is not None else []):
         if component.tag != _q(SSD, "Component"):
@@ -248,4 +280,5 @@ def _scenario(root: ET.Element, path: Path, folder: Path, step: Optional[float],
     builder.set_analysis(analysis)
     scenario = builder.build()
     check_analysis(analysis, scenario, lambda *needles: where, window=False)
-    return scenario
+    variant = meta.get("variant")  # the variant applied when it was exported: its values are the bindings
+    return replace(scenario, variant=variant) if isinstance(variant, str) else scenario

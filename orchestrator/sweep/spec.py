@@ -37,7 +37,7 @@ from typing import Any, Optional
 
 from asmc_cosim.fmus.model.metrics import METRIC_DESCRIPTIONS
 
-from ..scenario import Scenario, ScenarioError, check_name, configure
+from ..scenario import Scenario, ScenarioError, check_name, configure, is_finite_number, shown
 from ..scenario_files import Locator, load_scenario, read_text
 from .sampling import KINDS, METHODS, Dimension, sample_cases
 
@@ -204,8 +204,8 @@ def parse_sweep(text: str, path: Optional[Path] = None) -> Sweep:
 
 
 def _positive(value: Any, key: str, locate: Locator) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise SweepError(f"{locate.at(key)}: {key} must be a positive number (got {value!r})")
+    if not is_finite_number(value) or not value > 0:
+        raise SweepError(f"{locate.at(key)}: {key} must be a positive finite number (got {shown(value)})")
     return float(value)
 
 
@@ -258,9 +258,9 @@ def _dimensions(table: Any, scenario: Scenario, method: str, locate: Locator, wh
 
 
 def _numbers(args: Any, count: int, name: str, kind: str, at: str) -> tuple:
-    if (not isinstance(args, list) or len(args) != count
-            or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args)):
-        raise SweepError(f"{at}: {kind} of {name!r} must be a list of {count} numbers (got {args!r})")
+    if not isinstance(args, list) or len(args) != count or not all(is_finite_number(a) for a in args):
+        raise SweepError(f"{at}: {kind} of {name!r} must be a list of {count} finite numbers a double can hold "
+                         f"(got {shown(args, 80)})")
     return tuple(args)
 
 

@@ -134,3 +134,97 @@ def test_an_fmu_the_master_cannot_load_is_found_before_anything_starts(c_fmus, t
     assert not (tmp_path / "out").exists() and "Traceback" not in run.stderr
     validate = _cli("validate", fmu, cwd=tmp_path)
     assert validate.returncode == 1 and message in validate.stdout, (validate.stdout, validate.stderr)
+
+
+HUGE = "1" + "0" * 400  # an integer no double can hold
+
+
+def _write_sweep(tmp_path, line: str, parameters: str = '"plant.m" = { uniform = [6.0, 18.0] }') -> Path:
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'[sweep]\nname = "s"\nscenario = "{PAPER}"\nmethod = "lhs"\n{line}\n\n[parameters]\n{parameters}\n')
+    return path
+
+
+@pytest.mark.parametrize("case, message", [
+    ("--set", "--set plant.m: parameter 'm' of 'plant' must be a finite number a double can hold, got 1000"),
+    ("--stop", "--stop 1e+300: [experiment] the horizon 1e+300 s holds 1e+303 steps of 0.001 s; at most 2**53"),
+    ("scenario stop", "stop must be a finite number a double can hold, got 1000"),
+    ("sweep bound", "uniform of 'plant.m' must be a list of 2 finite numbers a double can hold"),
+    ("sweep samples", "samples must be"),
+    ("sweep variants", "variants must be a list of variant names"),
+    ("inputs file", "[inputs.drive] file must be the name of a CSV file, got 5"),
+    ("inputs connect", "[inputs.drive] connect must be a list"),
+], ids=lambda v: v if " " not in v or v.startswith(("-", "s", "i")) else None)
+def test_numbers_and_types_no_double_or_table_can_hold_are_exit_2_naming_the_item(tmp_path, case, message):
+    """Issue 13 item 15: integers too large for a float anywhere, and wrong TOML types, are bad input
+    (exit 2, naming the item and, from a file, the file and line), never an internal error."""
+    if case == "--set":
+        args = ["run", PAPER, "--set", f"plant.m={HUGE}"]
+    elif case == "--stop":
+        args = ["run", PAPER, "--stop", "1" + "0" * 300]
+    elif case == "scenario stop":
+        path = tmp_path / "s.toml"
+        path.write_text(PAPER.read_text().replace("stop = 20.0", f"stop = {HUGE}", 1))
+        args = ["run", path]
+    elif case.startswith("sweep"):
+        line, parameters = {"sweep bound": ("samples = 2", f'"plant.m" = {{ uniform = [6.0, {HUGE}] }}'),
+                            "sweep samples": ('samples = "ten"', None),
+                            "sweep variants": ('variants = "smc"', None)}[case]
+        args = ["sweep", _write_sweep(tmp_path, line, *([parameters] if parameters else [])), "--workers", "0"]
+    else:
+        spec = 'file = 5' if case == "inputs file" else 'file = "drive.csv"\nconnect = "u -> plant.x0"'
+        path = tmp_path / "s.toml"
+        path.write_text(PAPER.read_text() + f"\n[inputs.drive]\n{spec}\n")
+        args = ["run", path]
+    proc = _cli(*args, "--out", tmp_path / "out", cwd=tmp_path)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    if case not in ("--set", "--stop"):
+        assert f"{args[1]}:" in proc.stderr  # the file (and line)
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_out_folder_that_cannot_be_written_is_refused_before_anything_starts(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    proc = _cli("run", PAPER, "--out", tmp_path / "afile" / "sub", cwd=tmp_path)
+    assert proc.returncode == 2 and f"{tmp_path / 'afile'} is a file" in proc.stderr, proc.stderr
+    proc = _cli("export-ssp", PAPER, "-o", tmp_path / "afile" / "x.ssp", cwd=tmp_path)
+    assert proc.returncode == 2 and f"{tmp_path / 'afile'} is a file" in proc.stderr, proc.stderr
+    (tmp_path / "adir").mkdir()
+    proc = _cli("export-ssp", PAPER, "-o", tmp_path / "adir", cwd=tmp_path)
+    assert proc.returncode == 2 and "is a folder; give the name of the .ssp file" in proc.stderr, proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"]  # no adir.part, nothing else
+
+
+def test_an_out_folder_on_a_read_only_file_system_is_refused_before_anything_starts(tmp_path):
+    import os
+    mount = tmp_path / "ro"
+    mount.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a read-only tmpfs needs root (CI runs as root)")
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(mount)], capture_output=True,
+                          text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+    try:
+        for command in ("run", "compare"):
+            proc = _cli(command, PAPER, "--out", mount / "out", cwd=tmp_path)
+            assert proc.returncode == 2 and f"{mount} is read-only (a read-only file system)" in proc.stderr, \
+                proc.stderr
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def test_an_ssp_attribute_error_names_the_file_once(tmp_path):
+    import zipfile
+    package = tmp_path / "p.ssp"
+    assert _cli("export-ssp", PAPER, "-o", package, cwd=tmp_path).returncode == 0
+    with zipfile.ZipFile(package) as z:
+        entries = {name: z.read(name) for name in z.namelist()}
+    entries["SystemStructure.ssd"] = entries["SystemStructure.ssd"].replace(b'stopTime="20.0"', b'stopTime="abc"')
+    with zipfile.ZipFile(package, "w") as z:
+        for name, data in entries.items():
+            z.writestr(name, data)
+    proc = _cli("run", package, cwd=tmp_path)
+    assert proc.returncode == 2 and "DefaultExperiment stopTime='abc' is not a finite number" in proc.stderr, \
+        proc.stderr
+    assert proc.stderr.count(str(package)) == 1
