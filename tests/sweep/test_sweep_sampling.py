@@ -83,7 +83,7 @@ samples = 4
     ('"plant.m" = { gaussian = [6.0, 1.0] }', "needs exactly one of"),
     ('"plant.m" = { uniform = [18.0, 6.0] }', "needs low <= high"),
     ('"plant.m" = { uniform = [-4.0, -1.0] }', "case 0 plant.m: parameter 'm' of 'plant' = "),
-    ('"plant.m" = { uniform = [6.0] }', "must be a list of 2 numbers"),
+    ('"plant.m" = { uniform = [6.0] }', "must be a list of 2 finite numbers"),
 ])
 def test_a_bad_parameter_entry_is_named_with_file_and_line(tmp_path, body, expected):
     path = tmp_path / "bad.toml"
