@@ -6,11 +6,18 @@ because the machine is shared.  Targets: co-simulation at most 1.3x the
 direct simulator; the 20 s paper scenario at least 10x faster than real time.
 The master's own cost per step is measured with trivial C FMUs (a gain fed by
 an integrator), whose model work is negligible.
+
+End to end (what a user waits for, issue 14), each command a fresh process as
+typed: ``asmc-cosim run`` with figures against the bare direct simulator of the
+same variant (in this process; target <= 2.0); ``asmc-cosim compare`` of the three paper variants
+against the slowest variant's ``run`` (target <= 1.5); the CLI's start-up,
+import to the first step (a one-step run, target < 0.5 s).
 """
 from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -63,12 +70,15 @@ fmu = "{gain}"
             run(trivial)
             per_step.append((time.perf_counter() - start) / 20000 * 1e6)
 
+    end_to_end = _end_to_end(args.repeat)
+
     print(f"{'figure':<62} {'median':>10} {'target':>10}  verdict")
     rows = [("paper scenario 20 s @ 1 ms, three FMUs, Gauss-Seidel [s]", c, None),
             ("direct simulator, same scenario [s]", d, None),
             ("co-simulation / direct (per interleaved pair)", statistics.median(ratios), 1.3),
             ("real-time factor of the co-simulation (20 s / wall time)", 20.0 / c, -10.0),
-            ("master cost per step, 2 trivial C FMUs [us]", statistics.median(per_step), None)]
+            ("master cost per step, 2 trivial C FMUs [us]", statistics.median(per_step), None),
+            *end_to_end]
     for name, value, target in rows:
         if target is None:
             print(f"{name:<62} {value:>10.3f}")
@@ -76,6 +86,40 @@ fmu = "{gain}"
             print(f"{name:<62} {value:>10.3f} {'<= ' + str(target):>10}  {'meets' if value <= target else 'MISSES'}")
         else:
             print(f"{name:<62} {value:>10.2f} {'>= ' + str(-target):>10}  {'meets' if value >= -target else 'MISSES'}")
+
+
+def _wall(argv: list[str]) -> float:
+    """Wall time [s] of one command in a fresh process, as a user types it."""
+    start = time.perf_counter()
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def _end_to_end(repeat: int) -> list[tuple]:
+    """(name, median, target) rows of the commands' wall times, interleaved run by run."""
+    cli = [sys.executable, "-m", "asmc_cosim.orchestrator.cli"]
+    paper = str(ROOT / "scenarios" / "paper-constant.toml")
+    variants = ("smc", "asmc", "asmc-literal")
+    times: dict[str, list[float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeat):
+            for v in variants:
+                times.setdefault(f"run {v}", []).append(_wall([*cli, "run", paper, "--variant", v, "--quiet", "--out",
+                                                               f"{tmp}/run-{v}"]))
+                start = time.perf_counter()  # the bare direct simulator, in this process
+                simulate(paper_plant("constant"), paper_controller(v), paper_reference(), 20.0, 1e-3)
+                times.setdefault(f"direct {v}", []).append(time.perf_counter() - start)
+            times.setdefault("compare", []).append(_wall([*cli, "compare", paper, "--quiet", "--out", f"{tmp}/cmp"]))
+            times.setdefault("start-up", []).append(_wall([*cli, "run", paper, "--stop", "0.001", "--no-plots",
+                                                           "--quiet", "--in-process"]))
+    med = {k: statistics.median(v) for k, v in times.items()}
+    slowest = max(variants, key=lambda v: med[f"run {v}"])
+    return [("asmc-cosim run asmc with figures [s]", med["run asmc"], None),
+            ("bare direct simulator of asmc [s]", med["direct asmc"], None),
+            ("run with figures / direct simulator (asmc)", med["run asmc"] / med["direct asmc"], 2.0),
+            ("asmc-cosim compare, three variants [s]", med["compare"], None),
+            (f"compare / slowest single run ({slowest})", med["compare"] / med[f"run {slowest}"], 1.5),
+            ("CLI start-up, import to the first step (one-step run) [s]", med["start-up"], 0.5)]
 
 
 if __name__ == "__main__":

@@ -11,12 +11,12 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
 
 from .analysis import comparison_figure, run_figures, tracking_metrics_of
-from .execution import RunResult, SimulationFailed, run
+from .execution import RunResult, SimulationFailed, TimeLimit, run
 from .observers import CsvObserver, Observer, ParquetObserver, write_json
 from .results_folder import ResultsFolder
 from .scenario import Scenario, ScenarioError, check_name, configure
 from .scenario_files import load_scenario, override_pairs
-from .stop_signals import last_received
+from .stop_signals import INTERRUPTS, last_received
 
 
 def _scenario(scenario: Scenario | str | Path, step: Optional[float] = None) -> Scenario:
@@ -28,20 +28,21 @@ def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
                  parquet: bool = False, plots: bool = True, strict: bool = False,
                  progress: Optional[Callable[[int, int], None]] = None,
                  observers: Sequence[Observer] = (), stop: Optional[float] = None,
-                 step: Optional[float] = None) -> RunResult:
+                 step: Optional[float] = None, time_limit: Optional[TimeLimit] = None) -> RunResult:
     """Run one variant; with ``out``, write results.csv (or .parquet), metadata.json, metrics.json and figures.
 
     ``overrides``: {"comp.var": value} or ["comp.var=value", ...] (the CLI's --set).
     ``stop``, ``step`` [s]: replace the scenario's (the CLI's --stop and --step).
+    ``time_limit``: past it the run stops at a step boundary, "timed out" (:class:`TimeLimit`).
     The metadata is written whatever happens; on failure the partial results
     are on disk and :class:`SimulationFailed` is raised.
     """
     sc = _scenario(scenario, step)
     base = configure(sc, variant, override_pairs(overrides), stop=stop, step=step)
     if out is None:
-        return _run_into(sc, base, None, observers, parquet, plots, strict, progress)
+        return _run_into(sc, base, None, observers, parquet, plots, strict, progress, time_limit)
     with ResultsFolder(out):  # locked for this run, and cleared of an earlier run's files
-        return _run_into(sc, base, Path(out), observers, parquet, plots, strict, progress)
+        return _run_into(sc, base, Path(out), observers, parquet, plots, strict, progress, time_limit)
 
 
 def _write_failed_metadata(path: Path, metadata: dict) -> None:
@@ -54,13 +55,13 @@ def _write_failed_metadata(path: Path, metadata: dict) -> None:
 
 
 def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: Sequence[Observer], parquet: bool,
-              plots: bool, strict: bool, progress) -> RunResult:
+              plots: bool, strict: bool, progress, time_limit: Optional[TimeLimit]) -> RunResult:
     sinks = list(observers)
     variant = base.variant
     if folder is not None:
         sinks.append(ParquetObserver(folder / "results.parquet") if parquet else CsvObserver(folder / "results.csv"))
     try:
-        result = run(base, observers=sinks, strict=strict, progress=progress)
+        result = run(base, observers=sinks, strict=strict, progress=progress, time_limit=time_limit)
     except SimulationFailed as failure:
         if folder is not None:
             _write_failed_metadata(folder / "metadata.json", failure.result.metadata)
@@ -74,7 +75,7 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
                 if plots:
                     title = f"{sc.name}" + (f" ({variant})" if variant else "")
                     run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title)
-        except KeyboardInterrupt:  # the run is complete on disk; say what is missing rather than leave it unsaid
+        except INTERRUPTS:  # the run is complete on disk; say what is missing rather than leave it unsaid
             result.metadata["outputs"] = (f"interrupted ({last_received() or 'Ctrl-C'}) after the run completed: "
                                           "metrics.json or figures may be missing")
             write_json(folder / "metadata.json", result.metadata)
@@ -85,34 +86,47 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
 def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = None,
                      variants: Optional[Sequence[str]] = None, overrides=None, plots: bool = True,
                      progress_factory: Optional[Callable[[str], Callable[[int, int], None]]] = None,
-                     stop: Optional[float] = None, step: Optional[float] = None) -> dict[str, RunResult]:
+                     stop: Optional[float] = None, step: Optional[float] = None,
+                     time_limit: Optional[TimeLimit] = None) -> dict[str, RunResult]:
     """Run every variant (or the named ones); with ``out``, one folder per variant plus the overlay figure
     ``comparison.png/.svg`` and ``metrics.json`` keyed by variant.  Other arguments as :func:`run_scenario`."""
     sc = _scenario(scenario, step)
-    names = list(variants or sc.variants)
-    if not names:
-        raise ScenarioError(f"{sc.path or '<scenario>'}: the scenario defines no [variants.*] to compare")
-    for name in names:  # the scenario's variant names are checked when it is built; these come from the caller
-        check_name(name, "variant", sc.where())
+    names = compare_names(sc, variants)
     if out is None:
-        return _compare_into(sc, names, None, overrides, plots, progress_factory, stop, step)
+        return _compare_into(sc, names, None, overrides, plots, progress_factory, stop, step, time_limit)
     with ResultsFolder(out, keep=names):
-        return _compare_into(sc, names, Path(out), overrides, plots, progress_factory, stop, step)
+        return _compare_into(sc, names, Path(out), overrides, plots, progress_factory, stop, step, time_limit)
 
 
 def _compare_into(sc: Scenario, names: list[str], folder: Optional[Path], overrides, plots: bool, progress_factory,
-                  stop: Optional[float], step: Optional[float]) -> dict[str, RunResult]:
+                  stop: Optional[float], step: Optional[float], time_limit: Optional[TimeLimit]) -> dict[str, RunResult]:
     results = {}
     for name in names:
         progress = progress_factory(name) if progress_factory else None
         results[name] = run_scenario(sc, variant=name, overrides=overrides,
                                      out=folder / name if folder is not None else None, plots=plots, progress=progress,
-                                     stop=stop, step=step)
-    tracking = sc.analysis.get("tracking")
+                                     stop=stop, step=step, time_limit=time_limit)
     if folder is not None:
-        write_json(folder / "metrics.json", {name: r.metrics for name, r in results.items()})
-        if plots and tracking:
-            comparison_figure({name: (r.time, r.signals) for name, r in results.items()}, tracking,
-                              folder / "comparison", title=sc.name)
+        write_comparison(sc, {name: (r.time, r.signals, r.metrics) for name, r in results.items()}, folder, plots)
     return results
+
+
+def compare_names(sc: Scenario, variants: Optional[Sequence[str]]) -> list[str]:
+    """The variants a compare runs: the named ones (checked as folder names) or all of the scenario's."""
+    names = list(variants or sc.variants)
+    if not names:
+        raise ScenarioError(f"{sc.path or '<scenario>'}: the scenario defines no [variants.*] to compare")
+    for name in names:  # the scenario's variant names are checked when it is built; these come from the caller
+        check_name(name, "variant", sc.where())
+    return names
+
+
+def write_comparison(sc: Scenario, runs: Mapping[str, tuple], folder: Path, plots: bool) -> None:
+    """A compare's own files: ``metrics.json`` keyed by variant and the overlay figure ``comparison``.
+    ``runs`` maps each variant to (time, signals, metrics)."""
+    write_json(folder / "metrics.json", {name: metrics for name, (_, _, metrics) in runs.items()})
+    tracking = sc.analysis.get("tracking")
+    if plots and tracking:
+        comparison_figure({name: (time, signals) for name, (time, signals, _) in runs.items()}, tracking,
+                          folder / "comparison", title=sc.name)
 

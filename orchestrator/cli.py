@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Sequence
 
 from .errors import InputError
+from .stop_signals import INTERRUPTS, last_received
 
 EXIT_OK, EXIT_SIMULATION_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -21,15 +22,40 @@ TABLE_METRICS = ("rms_position_error_steady_m", "final_position_error_m", "rms_h
                  "peak_torque_Nm", "torque_variation_rate_steady_Nm_per_s")
 
 
+#: Seconds between progress lines when stderr is not a terminal (a log file, CI): one line each time.
+PROGRESS_INTERVAL_S = 5.0
+
+
+class _Lines:
+    """Progress for a log: a line at most every PROGRESS_INTERVAL_S seconds (and the last one)."""
+
+    def __init__(self) -> None:
+        import time
+        self._clock, self._next = time.monotonic, time.monotonic() + PROGRESS_INTERVAL_S
+
+    def due(self, last: bool) -> bool:
+        if last or self._clock() >= self._next:
+            self._next = self._clock() + PROGRESS_INTERVAL_S
+            return True
+        return False
+
+
 class _Progress:
-    """A one-line progress bar on stderr (only on a terminal, and not with --quiet)."""
+    """A one-line progress bar on stderr on a terminal; elsewhere a progress line every few seconds
+    (none with --quiet)."""
 
     def __init__(self, label: str, quiet: bool) -> None:
         from .supervisor import stderr_is_terminal
-        self.label, self.enabled = label, (not quiet) and stderr_is_terminal()
+        self.label, self.enabled = label, not quiet
+        self.lines = None if stderr_is_terminal() else _Lines()
 
     def __call__(self, k: int, n: int) -> None:
         if not self.enabled:
+            return
+        if self.lines is not None:
+            if self.lines.due(k == n):
+                print(f"progress: {self.label} {100 * k / max(n, 1):5.1f}% ({k} of {n} steps)", file=sys.stderr,
+                      flush=True)
             return
         done = int(30 * k / max(n, 1))
         sys.stderr.write(f"\r{self.label:<14} [{'#' * done}{' ' * (30 - done)}] {100 * k / max(n, 1):5.1f}%")
@@ -39,22 +65,41 @@ class _Progress:
 
 
 def _print_table(rows: dict[str, dict], first: str = "variant") -> None:
-    header = f"{first:<16}" + "".join(f" {m:>24}" for m in TABLE_METRICS)
+    width = max([16, len(first) + 1, *(len(label) + 1 for label in rows)])
+    header = f"{first:<{width}}" + "".join(f" {m:>24}" for m in TABLE_METRICS)
     print(header)
     print("-" * len(header))
     for label, metrics in rows.items():
         if metrics is None:
-            print(f"{label:<16} (no [analysis.tracking] in the scenario)")
+            print(f"{label:<{width}} (no [analysis.tracking] in the scenario)")
             continue
         cells = "".join(f" {metrics[m]:>24.4g}" if metrics[m] is not None else f" {'n/a':>24}" for m in TABLE_METRICS)
-        print(f"{label:<16}{cells}")
+        print(f"{label:<{width}}{cells}")
+
+
+def _steady_window_note(scenario, metrics: dict) -> None:
+    """Say so when the steady window is not the scenario's (a --stop before its steady_start)."""
+    wanted = (scenario.analysis.get("tracking") or {}).get("steady_start")
+    start = metrics.get("steady_window_start_s") if metrics else None
+    if wanted is not None and start is not None and start != wanted:
+        print(f"note: the metrics' steady window is [{start:g}, {metrics['steady_window_end_s']:g}] s, the second "
+              f"half of this run: the scenario's steady_start = {wanted:g} s is not inside it", file=sys.stderr)
+
+
+def _time_limit(args: argparse.Namespace):
+    """--timeout in the supervised child: the supervisor's deadline, so a slow run stops at a step boundary
+    as "timed out" (the supervisor kills only a call that does not return)."""
+    from .execution import TimeLimit
+    from .supervisor import DEADLINE_ENV
+    deadline = os.environ.get(DEADLINE_ENV)
+    return TimeLimit(float(deadline), args.timeout, "--timeout") if args.timeout and deadline else None
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from .api import run_scenario
     result = run_scenario(_load(args), variant=args.variant, overrides=args.set, out=args.out,
                           parquet=args.parquet, plots=not args.no_plots, strict=args.strict,
-                          progress=_Progress(args.variant or "run", args.quiet))
+                          progress=_Progress(args.variant or "run", args.quiet), time_limit=_time_limit(args))
     if not args.quiet:
         print(f"{result.metadata['message']} in {result.metadata['wall_time_s']:.2f} s "
               f"({result.scenario.experiment.stop - result.scenario.experiment.start:g} s simulated)")
@@ -65,6 +110,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"warning: ... and {more} more (listed in metadata.json)", file=sys.stderr)
         if result.metrics is not None:
             _print_table({args.variant or result.scenario.name: result.metrics})
+            _steady_window_note(result.scenario, result.metrics)
         if args.out:
             print(f"results in {args.out}/")
     return EXIT_OK
@@ -73,12 +119,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from .api import compare_scenario
     results = compare_scenario(_load(args), out=args.out, variants=args.variant, overrides=args.set,
-                               plots=not args.no_plots, progress_factory=lambda name: _Progress(name, args.quiet))
+                               plots=not args.no_plots, progress_factory=lambda name: _Progress(name, args.quiet),
+                               time_limit=_time_limit(args))
     if not args.quiet:
-        _print_table({name: r.metrics for name, r in results.items()})
-        if args.out:
-            print(f"results in {args.out}/ (comparison.png, metrics.json, one folder per variant)")
+        first = next(iter(results.values()), None)
+        print_comparison(first.scenario if first else None, {name: r.metrics for name, r in results.items()},
+                         args.out)
     return EXIT_OK
+
+
+def print_comparison(scenario, metrics: dict, out) -> None:
+    """The end of a compare: the metrics table, a note on the steady window, where the files are."""
+    _print_table(metrics)
+    first = next(iter(metrics.values()), None)
+    if scenario is not None and first is not None:
+        _steady_window_note(scenario, first)
+    if out:
+        print(f"results in {out}/ (comparison.png, metrics.json, one folder per variant)")
 
 
 def _check_inputs(args: argparse.Namespace) -> None:
@@ -111,26 +168,43 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
 
 
 def _cmd_crosscheck(args: argparse.Namespace) -> int:
-    from .crosscheck import crosscheck, report
-    scenario = _load(args)
+    from .crosscheck import MASTER_MODULES, crosscheck, report
+    from .extras import require
     masters = [m.strip() for m in args.masters.split(",") if m.strip()]
+    for master in masters:
+        if master in MASTER_MODULES:
+            require(f"crosscheck with master {master!r}", [MASTER_MODULES[master]], "interop")
+    scenario = _load(args)
     results, compared, skipped = crosscheck(scenario, variant=args.variant, masters=masters,
-                                            tolerance=args.tolerance)
+                                            tolerance=args.tolerance,
+                                            progress=lambda master: print(f"progress: crosscheck running {master}",
+                                                                          file=sys.stderr, flush=True))
     print(report(results, compared, skipped, args.tolerance))
-    return EXIT_OK if all(r.passed for r in results) else EXIT_SIMULATION_FAILED
+    passed = sum(r.passed for r in results[1:])
+    verdict = "PASS" if passed == len(results) - 1 else "FAIL"
+    print(f"crosscheck: {verdict}: {passed} of {len(results) - 1} masters agree with asmc-cosim within "
+          f"{args.tolerance:g}")
+    return EXIT_OK if verdict == "PASS" else EXIT_SIMULATION_FAILED
 
 
 class _SweepProgress:
-    """cases done / total, failed, throughput and ETA on one line of stderr (terminal only)."""
+    """cases done / total, failed, throughput and ETA on one line of stderr on a terminal; elsewhere a line
+    every few seconds (none with --quiet)."""
 
     def __init__(self, quiet: bool) -> None:
         from .supervisor import stderr_is_terminal
-        self.enabled = (not quiet) and stderr_is_terminal()
+        self.enabled = not quiet
+        self.lines = None if stderr_is_terminal() else _Lines()
 
     def __call__(self, finished: int, failed: int, total: int, rate: float) -> None:
         if not self.enabled:
             return
         eta = (total - finished) / rate if rate > 0 else float("nan")
+        if self.lines is not None:
+            if self.lines.due(finished == total):
+                print(f"progress: sweep {finished}/{total} runs, {failed} failed, {rate:.2f} runs/s, ETA {eta:.0f} s",
+                      file=sys.stderr, flush=True)
+            return
         sys.stderr.write(f"\rsweep {finished:>6}/{total} runs  failed {failed:<5} {rate:6.2f} runs/s  ETA {eta:6.0f} s")
         if finished == total:
             sys.stderr.write("\n")
@@ -144,9 +218,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     out = Path(args.out or Path("results") / "sweeps" / sweep.name)
     try:
         outcome = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                            limit=args.limit, scheduler_timeout_s=args.scheduler_timeout,
                             progress=_SweepProgress(args.quiet), plots=not args.no_plots)
-    except KeyboardInterrupt:
-        from .stop_signals import last_received
+    except INTERRUPTS:
         print(f"asmc-cosim: sweep interrupted ({last_received() or 'Ctrl-C'}); the cases done are in {out}/ "
               "(rerun with --resume)", file=sys.stderr)
         return EXIT_SIMULATION_FAILED
@@ -168,6 +242,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 def _cmd_export_crosscheck(args: argparse.Namespace) -> int:
     from . import xcfiles
+    from .extras import require
+    require("export-crosscheck (fmpy's cross-check validation)", ["scipy"], "interop")
     folders = xcfiles.export(Path(args.out), stop=args.stop, step=args.step)
     for folder in folders:
         print(f"written {folder}/")
@@ -175,6 +251,8 @@ def _cmd_export_crosscheck(args: argparse.Namespace) -> int:
 
 
 def _cmd_verify_crosscheck(args: argparse.Namespace) -> int:
+    from .extras import require
+    require("verify-crosscheck (fmpy's cross-check validation)", ["scipy"], "interop")
     folders = []
     for root in map(Path, args.folder):
         found = sorted(p.parent for p in root.rglob("*_ref.opt"))
@@ -294,6 +372,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
 def _non_negative_int(text: str) -> int:
     try:
         value = int(text)
@@ -339,6 +427,9 @@ def build_parser() -> argparse.ArgumentParser:
     compare = sub.add_parser("compare", help="co-simulate every variant; one overlay figure and one metrics table")
     scenario_args(compare, {"action": "append", "help": "variant to include (repeatable; default: all)"})
     supervision_args(compare)
+    compare.add_argument("--jobs", type=_positive_int, metavar="N",
+                         help="variants run at once, each a supervised run of its own (default: one per core; "
+                              "needs --out; 1: one after the other in one child process)")
     compare.set_defaults(func=_cmd_compare)
 
     ssp = sub.add_parser("export-ssp", help="write a scenario (one variant) as an SSP 1.0 package")
@@ -365,6 +456,11 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--workers", type=_non_negative_int, help="local Dask process workers (default: one per CPU; "
                        "0: run serially in this process)")
     sweep.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    sweep.add_argument("--scheduler-timeout", type=_positive_float, default=10.0, metavar="SECONDS",
+                       help="how long to wait for --scheduler to answer (default 10)")
+    sweep.add_argument("--limit", type=_positive_int, metavar="N",
+                       help="run only the first N cases (each with every variant), for a quick look; "
+                       "--resume later runs the rest")
     sweep.add_argument("--out", help="results folder (default results/sweeps/<name>)")
     sweep.add_argument("--resume", action="store_true", help="continue a sweep in --out: run only missing cases")
     sweep.add_argument("--no-plots", action="store_true", help="skip the report figures")
@@ -403,7 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
     build.set_defaults(func=_cmd_build)
 
     direct = sub.add_parser("direct", help="the paper's experiment through the direct (non-FMI) simulator")
-    direct.add_argument("--disturbance", choices=["none", "constant", "sinusoidal", "both"], default="both")
+    direct.add_argument("--disturbance", choices=["none", "constant", "sinusoidal", "both"], default="both",
+                        help="the wheel torque disturbances (default both: the paper's constant (0.5, 2) N m, then its "
+                        "sinusoidal (2 cos 2t, 2 sin 2t) N m)")
     direct.add_argument("--variant", action="append", choices=["smc", "asmc", "asmc-literal"],
                         help="controller variant (repeatable; default: all)")
     direct.add_argument("--stop", type=_positive_float, default=20.0, help="stop time [s] (default 20)")
@@ -417,7 +515,47 @@ def build_parser() -> argparse.ArgumentParser:
 WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG}
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def entry() -> None:
+    """The program (console script and ``python -m``): :func:`main`, then exit with its code.  Once the
+    command is done a stop signal is ignored: interrupting the exit would skip the FMU exit guards among
+    the atexit callbacks (measured: "Fatal Python error ... finalizing", 1 run in 60 with SIGTERM)."""
+    sys.exit(main(standalone=True))
+
+
+def main(argv: Sequence[str] | None = None, standalone: bool = False) -> int:
+    """The command line; the exit code (0 done, 1 failed or interrupted, 2 bad input).  ``standalone``:
+    this process ends when it returns (:func:`entry`), so stop signals are ignored from then on."""
+    try:
+        return _command(argv)
+    finally:
+        while standalone:
+            try:
+                from .stop_signals import ignore_stop_signals
+                ignore_stop_signals()
+                break
+            except INTERRUPTS:
+                continue  # a signal while they were being ignored: the command has its exit code already
+
+
+def _command(argv: Sequence[str] | None) -> int:
+    from .stop_signals import interrupt_on_stop_signals, last_received, unblock_stop_signals
+    interrupt_on_stop_signals()  # Ctrl-C, SIGTERM, SIGHUP: "interrupted", exit 1, at any moment of any command
+    unblock_stop_signals()  # a supervised child starts with them blocked: one that came meanwhile arrives now
+    try:
+        code = _main(argv)
+    except INTERRUPTS:  # while the command set itself up, or already reporting
+        print(f"asmc-cosim: interrupted ({last_received() or 'Ctrl-C'})", file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
+    if code == EXIT_OK and last_received():
+        # the exception a stop signal raised was swallowed where Python ignores exceptions (a weakref
+        # callback, a finaliser): the command was still asked to stop, and says so
+        print(f"asmc-cosim: interrupted ({last_received()}) as it ended; its files are complete",
+              file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
+    return code
+
+
+def _main(argv: Sequence[str] | None) -> int:
     import faulthandler
     import io
     try:
@@ -427,8 +565,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from .execution import SimulationFailed
     from .observers import WriteFailed
-    from .stop_signals import interrupt_on_stop_signals, last_received
-    interrupt_on_stop_signals()  # Ctrl-C, SIGTERM, SIGHUP: "interrupted", exit 1, at any moment of any command
+    from .stop_signals import last_received
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
@@ -438,6 +575,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if getattr(args, "in_process", None) is False:
             _check_inputs(args)  # bad input: exit 2 here, before any child process
+            if args.command == "compare" and args.out:
+                from .parallel_compare import compare_in_parallel, jobs_for
+                scenario = _load(args)
+                if jobs_for(args, len(args.variant or scenario.variants)) > 1:  # each variant a supervised run
+                    code, metrics = compare_in_parallel(args, scenario)
+                    if metrics is not None and not args.quiet:
+                        print_comparison(scenario, metrics, args.out)
+                    return code
             from .supervisor import supervise
             return supervise(argv, args.timeout)
         if getattr(args, "in_process", False):
@@ -449,14 +594,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args.func(args)
     except SimulationFailed as err:
         meta = err.result.metadata
-        print(f"asmc-cosim: simulation failed: {err}", file=sys.stderr)
+        failed = "simulation failed: " if err.result.status == "failed" else ""  # not for interrupted, timed out
+        print(f"asmc-cosim: {failed}{err}", file=sys.stderr)
         folder = getattr(args, "out", None)
         if folder and args.command == "compare" and err.result.variant:
             folder = os.path.join(folder, err.result.variant)
         print(f"asmc-cosim: {meta.get('rows_recorded', 0)} completed steps kept"
               + (f" in {folder}/" if folder else ""), file=sys.stderr)
         return EXIT_SIMULATION_FAILED
-    except KeyboardInterrupt:  # outside a run (a run stops at a step boundary and raises SimulationFailed)
+    except INTERRUPTS:  # outside a run (a run stops at a step boundary and raises SimulationFailed)
         print(f"asmc-cosim: interrupted ({last_received() or 'Ctrl-C'})"
               + (f"; the files written so far are in {args.out}/" if getattr(args, "out", None) else ""),
               file=sys.stderr)
@@ -479,4 +625,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

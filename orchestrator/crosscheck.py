@@ -194,13 +194,19 @@ def _fmucontainer(scenario: Scenario, package: Path, steps: int, step: float, si
     return np.column_stack([result[exposed_name(c, v)] for c, v in signals])[1:steps + 1]
 
 
+#: The module each master needs (the interop extra).
+MASTER_MODULES = {"ecospy": "ecospy", "ecospy-api": "ecospy", "libcosimpy": "libcosimpy",
+                  "libcosimpy-api": "libcosimpy", "fmucontainer": "fmu_manipulation_toolbox"}
+
 RUNNERS: dict[str, Callable] = {"ecospy": _ecospy, "libcosimpy": _libcosimpy, "ecospy-api": _ecospy_api,
                                 "libcosimpy-api": _libcosimpy_api, "fmucontainer": _fmucontainer}
 
 
 def crosscheck(scenario: Scenario, variant: Optional[str] = None, masters: Sequence[str] = MASTERS,
-               tolerance: float = 1e-9) -> tuple[list[MasterResult], list[str], list[str]]:
-    """Run ``scenario`` here (Jacobi) and in each master; return per-master differences and the signal lists."""
+               tolerance: float = 1e-9, progress: Optional[Callable[[str], None]] = None,
+               ) -> tuple[list[MasterResult], list[str], list[str]]:
+    """Run ``scenario`` here (Jacobi) and in each master; return per-master differences and the signal lists.
+    ``progress`` is called with each master's name as it starts."""
     sc = configure(scenario, variant, algorithm="jacobi")
     compared, skipped = compared_signals(sc)
     exp = sc.experiment
@@ -213,6 +219,8 @@ def crosscheck(scenario: Scenario, variant: Optional[str] = None, masters: Seque
         for master in masters:
             if master not in RUNNERS:
                 raise InputError(f"unknown master {master!r}; known: {', '.join(RUNNERS)}")
+            if progress is not None:
+                progress(master)
             start = time.perf_counter()
             result = MasterResult(master, 0.0)
             try:

@@ -23,14 +23,35 @@ from .fmu import FmuError, Slave
 from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver, WriteFailed
 from .heartbeat import AFTER_RUN, TERMINATE, activity, heartbeat
 from .scenario import Scenario, configure
-from .stop_signals import StopAtStepBoundary, deferred
+from .stop_signals import INTERRUPTS, StopAtStepBoundary, StopRequested, deferred
 
 MAX_WARNINGS_KEPT = 1000  # warnings listed in the metadata (all are counted in warning_count)
 BLOCK_ROWS = 256  # rows handed to the observers at a time (and on failure, the partial block)
 
 
 class _PastDeadline(Exception):
-    """The run's deadline passed (checked at step boundaries)."""
+    """The run's time limit passed (checked at step boundaries)."""
+
+
+@dataclass(frozen=True)
+class TimeLimit:
+    """A wall-clock limit on runs: past ``deadline`` (a ``time.monotonic()`` instant, the same clock in
+    every process of the machine) a run stops at the next step boundary with status "timed out".
+    ``seconds`` and ``name`` ("--timeout", "case_timeout") are for the message."""
+
+    deadline: float
+    seconds: float
+    name: str = "its time limit"
+
+    @classmethod
+    def starting_now(cls, seconds: float, name: str = "its time limit") -> "TimeLimit":
+        return cls(wallclock.monotonic() + seconds, seconds, name)
+
+    def passed(self) -> bool:
+        return wallclock.monotonic() > self.deadline
+
+    def message(self, t: float) -> str:
+        return f"timed out: the run exceeded {self.name} {self.seconds:g} s at t = {t:.9g} s; stopped at a step boundary"
 
 
 class SimulationFailed(RuntimeError):
@@ -74,7 +95,8 @@ def _setter(slave: Slave, var: str) -> str:
 
 def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
         strict: bool = False, progress: Optional[Callable[[int, int], None]] = None,
-        metadata: Optional[dict] = None, keep_in_memory: bool = True) -> RunResult:
+        metadata: Optional[dict] = None, keep_in_memory: bool = True,
+        time_limit: Optional[TimeLimit] = None) -> RunResult:
     """Co-simulate ``scenario`` (with ``variant`` applied); return the recorded results.
 
     ``keep_in_memory=False`` streams to the observers only (long runs): the
@@ -86,7 +108,7 @@ def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[O
     freed and every extraction folder removed on every path.
     """
     with CoSimulation(scenario) as simulation:
-        return simulation.run(scenario, variant, observers, strict, progress, metadata, keep_in_memory)
+        return simulation.run(scenario, variant, observers, strict, progress, metadata, keep_in_memory, time_limit)
 
 
 def component_key(scenario: Scenario) -> tuple:
@@ -146,11 +168,11 @@ class CoSimulation:
     def run(self, scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
             strict: bool = False, progress: Optional[Callable[[int, int], None]] = None,
             metadata: Optional[dict] = None, keep_in_memory: bool = True,
-            deadline: Optional[float] = None) -> RunResult:
+            time_limit: Optional[TimeLimit] = None) -> RunResult:
         """One run of ``scenario`` on these instances; arguments and failures as :func:`run`.
 
-        ``deadline``: a ``time.monotonic()`` instant; past it the run stops at the next step boundary
-        with status "timed out" (a sweep's case_timeout).  A call that does not return is not stopped."""
+        ``time_limit``: past it the run stops at the next step boundary with status "timed out" (the CLI's
+        --timeout, a sweep's case_timeout).  A call that does not return is not stopped."""
         if not self.usable:
             raise RuntimeError("this CoSimulation was closed or failed; create a new one")
         if component_key(scenario) != self.key:
@@ -170,6 +192,7 @@ class CoSimulation:
         block = np.empty((BLOCK_ROWS, 1 + len(columns)))
         rows_in_block = 0
         stop_requested = StopAtStepBoundary()
+        deadline = time_limit.deadline if time_limit is not None else None
         beat = heartbeat()  # where the run is, for a supervising parent (supervisor.py)
         beat.begin(self.names, meta, str(files[0].path) if files else None)
         beat_steps, beat_time = beat.ints[0:1], beat.last_time
@@ -205,9 +228,9 @@ class CoSimulation:
                     sinks.rows(block)
                 last_time = t  # the row at t is recorded: the metadata says so, whatever comes next
                 if stop_requested.flag:
-                    raise KeyboardInterrupt  # at a step boundary: every sink holds whole steps
+                    raise StopRequested  # at a step boundary: every sink holds whole steps
                 if deadline is not None and wallclock.monotonic() > deadline:
-                    raise _PastDeadline
+                    raise _PastDeadline  # a time limit: at a step boundary, like a stop signal
                 if k < n:
                     loop.step(t, h)
                 if fmu_layer.PENDING_WARNINGS:
@@ -241,8 +264,8 @@ class CoSimulation:
         except WriteFailed as err:
             message = f"{err}; the run stopped at t = {last_time:.9g} s"
         except _PastDeadline:
-            status, message = "timed out", f"past its deadline at t = {last_time:.9g} s; stopped at a step boundary"
-        except KeyboardInterrupt:
+            status, message = "timed out", time_limit.message(last_time)
+        except INTERRUPTS:
             status, message = "interrupted", (f"interrupted ({stop_requested.received or 'Ctrl-C'}) at t = {last_time:.9g} s"
                                               if last_time is not None else
                                               f"interrupted ({stop_requested.received or 'Ctrl-C'}) before the first step")

@@ -18,7 +18,6 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from .errors import InputError
 
 
 class Observer:
@@ -155,10 +154,8 @@ class ParquetObserver(Observer):
     """
 
     def __init__(self, path: Path | str) -> None:
-        try:
-            import pyarrow  # noqa: F401
-        except ImportError:
-            raise InputError("Parquet output needs pyarrow: pip install 'asmc-cosim[parquet]'") from None
+        from .extras import require
+        require("Parquet output (--parquet)", ["pyarrow"], "parquet")
         self.path = Path(path)
         self.partial_path = self.path.with_name(self.path.name + ".part")
         self._sink = self._writer = None

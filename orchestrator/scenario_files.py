@@ -32,7 +32,6 @@ Format (see README, "Scenario format")::
 """
 from __future__ import annotations
 
-import math
 import re
 import tomllib
 from pathlib import Path

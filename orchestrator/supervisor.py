@@ -31,12 +31,13 @@ from typing import Optional, Sequence
 
 from .heartbeat import CALLS, HEARTBEAT_ENV, SIZE, read_heartbeat
 from .observers import finish_partial, read_results, write_json
-from .stop_signals import STOP_SIGNALS, deferred, signal_name
+from .stop_signals import STOP_SIGNALS, block_stop_signals, deferred, signal_name
 
 TMP_ENV = "ASMC_COSIM_TMP"
 TTY_ENV = "ASMC_COSIM_TTY"
 FOLDER_PREFIX = "asmc_supervised_"
-GRACE_S = 3.0  # after the timeout: SIGINT (stop at the next step boundary), then SIGKILL
+DEADLINE_ENV = "ASMC_COSIM_DEADLINE"  # --timeout's deadline (time.monotonic()) for the child's runs
+GRACE_S = 3.0  # after the timeout the child stops at a step boundary; a call that has not returned by then: SIGKILL
 STOP_GRACE_S = 5.0  # after Ctrl-C, SIGTERM or SIGHUP: the child stops at a step boundary, or is killed
 
 
@@ -52,11 +53,13 @@ def stderr_is_terminal() -> bool:
 
 
 def _die_with_parent() -> None:
-    """preexec_fn: the child gets SIGKILL if the parent dies (Linux), so nothing is orphaned."""
+    """preexec_fn: the child gets SIGKILL if the parent dies (Linux), so nothing is orphaned; and its stop
+    signals wait, blocked, until its handlers are up."""
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (AttributeError, OSError):
         pass
+    block_stop_signals()
 
 
 def remove_stale_folders(root: Optional[str] = None) -> None:
@@ -105,65 +108,125 @@ def _relay(stream, sink) -> threading.Thread:
     return thread
 
 
+class SupervisedChild:
+    """One ``asmc-cosim ARGV --in-process`` child process, watched: its own temporary folder, heartbeat
+    and output relays.  :meth:`check` ends it when it outlives a stop signal or its timeout; :meth:`finish`
+    reports a crash, timeout or kill and returns the exit code."""
+
+    def __init__(self, argv: Sequence[str], timeout: Optional[float] = None, stated: Optional[float] = None) -> None:
+        self.timeout = timeout  # seconds this child may take; ``stated``: the --timeout messages name
+        self.stated = stated if stated is not None else timeout
+        self.folder = tempfile.mkdtemp(prefix=f"{FOLDER_PREFIX}{os.getpid()}_")
+        self.beat = os.path.join(self.folder, "heartbeat")
+        with open(self.beat, "wb") as f:
+            f.truncate(SIZE)
+        work = os.path.join(self.folder, "tmp")
+        os.mkdir(work)
+        self.started = time.monotonic()
+        env = {**os.environ, HEARTBEAT_ENV: self.beat, TMP_ENV: work,
+               TTY_ENV: "1" if sys.stderr.isatty() else "0", "PYTHONUNBUFFERED": "1"}
+        if timeout is not None:
+            env[DEADLINE_ENV] = repr(self.started + timeout)  # CLOCK_MONOTONIC is one clock for the whole machine
+        self.process = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", *argv, "--in-process"],
+                                        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                        start_new_session=True, preexec_fn=_die_with_parent)
+        self.relays = [_relay(self.process.stdout, sys.stdout), _relay(self.process.stderr, sys.stderr)]
+        self.timed_out, self.killed_after = False, ""
+        self.received: list = []  # (signal name, time) of each stop signal passed on to the child
+
+    def forward(self, signum: int) -> None:
+        """Pass a stop signal on (the child stops at a step boundary and says which)."""
+        self.received.append((signal_name(signum), time.monotonic()))
+        _signal_group(self.process, signum)
+
+    def check(self) -> bool:
+        """True once the child has ended; a child that did not stop STOP_GRACE_S after a stop signal, or
+        that is still running GRACE_S after its timeout (a call that never returns), is killed."""
+        if self.process.poll() is not None:
+            return True
+        now = time.monotonic()
+        if self.received and now - self.received[0][1] > STOP_GRACE_S:
+            self.killed_after = self.received[0][0]
+        elif self.timeout is not None and now - self.started > self.timeout + GRACE_S:
+            self.timed_out = True  # past its deadline the child stops at a step boundary by itself
+        else:
+            return False
+        _signal_group(self.process, signal.SIGKILL)
+        self.process.wait()
+        return True
+
+    def finish(self) -> int:
+        """After :meth:`check` is True (or to end it now): kill what the child started, report, clean up."""
+        try:
+            _signal_group(self.process, signal.SIGKILL)  # anything the child started
+            if self.process.poll() is None:
+                self.process.wait()
+            for relay in self.relays:
+                relay.join(timeout=5)
+            with deferred():  # a report half written would describe no run
+                return _outcome(self.beat, self.process.returncode, self.timed_out, self.stated, self.killed_after,
+                                self.received)
+        finally:
+            shutil.rmtree(self.folder, ignore_errors=True)
+
+
 def supervise(argv: Sequence[str], timeout: Optional[float] = None) -> int:
     """Run ``asmc-cosim ARGV --in-process`` in a child process and watch it; return the exit code.
 
     The child's output is relayed line by line.  Ctrl-C is passed on (the
     child stops at the next step boundary).  Past ``timeout`` seconds the
-    child gets SIGINT, then SIGKILL after a grace period.  A child killed by a
-    signal or ending with an unexpected code is reported as a crash.
+    child's run stops at the next step boundary by itself ("timed out", the
+    deadline is passed in the environment); a call that has not returned
+    :data:`GRACE_S` later is killed.  A child killed by a signal or ending
+    with an unexpected code is reported as a crash.
     """
+    return supervise_all([argv], timeout, parallel=1)[0]
+
+
+def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = None, parallel: int = 1) -> list[int]:
+    """Run each command as :func:`supervise` does, ``parallel`` at a time; return their exit codes in order.
+    A stop signal goes to every running child, and no further one is started."""
     remove_stale_folders()
-    folder = tempfile.mkdtemp(prefix=f"{FOLDER_PREFIX}{os.getpid()}_")
+    command_started = time.monotonic()  # the timeout is the whole command's: a later child gets what is left
+    pending = list(enumerate(argvs))
+    running: dict[int, SupervisedChild] = {}
+    codes: list[Optional[int]] = [None] * len(argvs)
+    stopped: list[int] = []
+
+    def forward(signum, frame) -> None:
+        stopped.append(signum)
+        for child in running.values():
+            child.forward(signum)
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, forward) for sig in STOP_SIGNALS}
     try:
-        beat = os.path.join(folder, "heartbeat")
-        with open(beat, "wb") as f:
-            f.truncate(SIZE)
-        work = os.path.join(folder, "tmp")
-        os.mkdir(work)
-        env = {**os.environ, HEARTBEAT_ENV: beat, TMP_ENV: work, TTY_ENV: "1" if sys.stderr.isatty() else "0",
-               "PYTHONUNBUFFERED": "1"}
-        child = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", *argv, "--in-process"], env=env,
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                 start_new_session=True, preexec_fn=_die_with_parent)
-        relays = [_relay(child.stdout, sys.stdout), _relay(child.stderr, sys.stderr)]
-        timed_out, killed_after = False, ""
-        received: list = []  # (signal name, time) of each stop signal passed on to the child
-        previous = _forward_signals(child, received)
-        try:
-            started = time.monotonic()
-            while True:
-                try:
-                    child.wait(timeout=0.2)
-                    break
-                except subprocess.TimeoutExpired:
-                    if received and time.monotonic() - received[0][1] > STOP_GRACE_S:
-                        # the child did not stop at a step boundary (a call that never returns): end it
-                        killed_after = received[0][0]
-                        _signal_group(child, signal.SIGKILL)
-                        child.wait()
-                        break
-                    if timeout is not None and time.monotonic() - started > timeout and not timed_out:
-                        timed_out = True
-                        _signal_group(child, signal.SIGINT)
-                        try:
-                            child.wait(timeout=GRACE_S)
-                        except subprocess.TimeoutExpired:
-                            _signal_group(child, signal.SIGKILL)
-                        child.wait()
-                        break
-        finally:
-            _restore_signals(previous)
-            _signal_group(child, signal.SIGKILL)  # anything the child started
-            if child.poll() is None:
-                child.wait()
-            for relay in relays:
-                relay.join(timeout=5)
-        code = child.returncode
-        with deferred():  # a report half written would describe no run
-            return _outcome(beat, code, timed_out, timeout, killed_after, received)
+        while pending or running:
+            while pending and len(running) < parallel and not stopped:
+                index, argv = pending.pop(0)
+                left = None if timeout is None else max(timeout - (time.monotonic() - command_started), 0.0)
+                running[index] = SupervisedChild(argv, left, timeout)
+            if stopped and not running:
+                break
+            time.sleep(0.1)
+            for index, child in list(running.items()):
+                if child.check():
+                    codes[index] = child.finish()
+                    del running[index]
     finally:
-        shutil.rmtree(folder, ignore_errors=True)
+        _restore_signals(previous)
+        for index, child in running.items():  # an exception in this loop: nothing may be left running
+            child.check()
+            codes[index] = child.finish()
+    if stopped and pending:
+        print(f"asmc-cosim: interrupted ({signal_name(stopped[0])}); not started: "
+              f"{', '.join(' '.join(argv) for _, argv in pending)}", file=sys.stderr)
+    return [code if code is not None else EXIT_NOT_RUN for code in codes]
+
+
+#: The exit code :func:`supervise_all` gives a command never started (a stop signal came first).
+EXIT_NOT_RUN = 1
 
 
 def _outcome(beat: str, code: int, timed_out: bool, timeout: Optional[float], killed_after: str,
@@ -184,20 +247,6 @@ def _signal_group(child: subprocess.Popen, sig: int) -> None:
         os.killpg(child.pid, sig)
     except (ProcessLookupError, PermissionError):
         pass
-
-
-def _forward_signals(child: subprocess.Popen, received: list) -> dict:
-    previous = {}
-    if threading.current_thread() is not threading.main_thread():
-        return previous
-
-    def forward(signum, frame) -> None:  # passed on as it came: the child stops at a step boundary, says which
-        received.append((signal_name(signum), time.monotonic()))
-        _signal_group(child, signum)
-
-    for sig in STOP_SIGNALS:
-        previous[sig] = signal.signal(sig, forward)
-    return previous
 
 
 def _restore_signals(previous: dict) -> None:
@@ -226,12 +275,14 @@ def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], i
     steps, last = state.get("steps", 0), state.get("last_time")
     where = f"in {call} after {steps} completed steps" + (f" (last t = {last:.9g} s)" if steps else "")
     if interrupted_by and not killed:
-        status, message = "interrupted", f"interrupted ({interrupted_by}) {where}"
+        status, message = "interrupted", (f"interrupted ({interrupted_by}) {where}" if steps else
+                                          f"interrupted ({interrupted_by}) before the first step")
     elif interrupted_by:
         status, message = "interrupted", (f"interrupted ({interrupted_by}); {who} did not return within "
                                           f"{STOP_GRACE_S:g} s and was killed, {where}")
     elif timed_out:
-        status, message = "timed out", f"{who} timed out: the run exceeded --timeout {timeout:g} s, {where}"
+        status, message = "timed out", (f"timed out: the run exceeded --timeout {timeout:g} s and was killed "
+                                        f"{GRACE_S:g} s later, {where}: {who} had not returned")
     else:
         status, message = "crashed", f"{who} crashed the run ({_describe_exit(code)}) {where}"
     print(f"asmc-cosim: {message}", file=sys.stderr)

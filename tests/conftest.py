@@ -138,3 +138,28 @@ def faulty_scenario(tmp_path, fault_fmu):
                         .replace("FAULT_TIME", repr(float(fault_time))))
         return path
     return write
+
+
+@pytest.fixture
+def mount_tmpfs(tmp_path):
+    """mount_tmpfs(options) mounts a tmpfs ("size=400k", "ro,size=64k") in tmp_path and returns its path;
+    unmounted at the end.  Needs root (CI runs as root); skipped, with the reason, otherwise."""
+    import os
+    import subprocess
+    mounted = []
+
+    def mount(options: str) -> Path:
+        point = tmp_path / f"tmpfs{len(mounted)}"
+        point.mkdir()
+        if os.geteuid() != 0:
+            pytest.skip("mounting a tmpfs needs root (CI runs as root)")
+        done = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(point)], capture_output=True,
+                              text=True)
+        if done.returncode != 0:
+            pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+        mounted.append(point)
+        return point
+
+    yield mount
+    for point in mounted:
+        subprocess.run(["umount", "-l", str(point)], check=False)

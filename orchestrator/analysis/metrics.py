@@ -17,7 +17,13 @@ def tracking_metrics_of(time, signals: Mapping, tracking: Optional[Mapping]) -> 
     if not tracking or len(time) < 2:
         return None
     columns = [signals[tracking[name]] for name in TRACKING_SIGNALS]
+    return tracking_metrics(time, *columns, steady_start=steady_window_start(time, tracking))
+
+
+def steady_window_start(time, tracking: Mapping) -> float:
+    """Start of the steady window [s]: the scenario's steady_start when it lies inside the run, else the
+    run's midpoint (the window is then the second half of the run)."""
     steady_start = tracking.get("steady_start")
-    if steady_start is not None and not time[0] <= steady_start < time[-1]:
-        steady_start = None
-    return tracking_metrics(time, *columns, steady_start=steady_start)
+    if steady_start is not None and time[0] <= steady_start < time[-1]:
+        return float(steady_start)
+    return 0.5 * (float(time[0]) + float(time[-1]))

@@ -1,15 +1,27 @@
-"""Figures (PNG and SVG) of recorded runs; plotting stays apart from the math."""
+"""Figures (PNG and SVG) of recorded runs; plotting stays apart from the math.
+
+Lines are drawn at screen resolution: a series longer than :data:`SCREEN_POINTS`
+is reduced to the minimum and maximum of each of that many buckets (every
+spike stays visible), so a 20 s run at 1 ms draws as fast as a short one.
+"""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
 
 from ..observers import replacing
+from .metrics import steady_window_start
 
+#: Controller diagnostics drawn when recorded, with their labels and units.
 DIAGNOSTICS = (("controller.S1", "S1 [m/s]"), ("controller.S2", "S2 [rad/s]"),
-               ("controller.W_norm1", "|W1|"), ("controller.W_norm2", "|W2|"), ("controller.V", "V"))
+               ("controller.W_norm1", "|W1| [m/s²]"), ("controller.W_norm2", "|W2| [rad/s²]"),
+               ("controller.V", "V (S·S/2 + weight terms; mixed units)"))
+SCREEN_POINTS = 1500  # buckets per drawn series (two points each)
+#: Line styles of the variants of a comparison, so that curves which coincide stay distinguishable.
+STYLES = ("-", "--", ":", "-.")
 
 
 def pyplot():
@@ -27,30 +39,88 @@ def save_figure(fig, stem: Path) -> list[Path]:
     return paths
 
 
+def screen(time: np.ndarray, values: np.ndarray, points: int = SCREEN_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """``(time, values)`` reduced to the minimum and maximum of each of ``points`` buckets, in time order."""
+    n = len(time)
+    if n <= 2 * points:
+        return time, values
+    edges = np.linspace(0, n, points + 1).astype(int)
+    keep = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        chunk = values[a:b]
+        i, j = a + int(np.argmin(chunk)), a + int(np.argmax(chunk))
+        keep += [min(i, j), max(i, j)]
+    keep = np.unique(np.array(keep + [n - 1]))
+    return time[keep], values[keep]
+
+
+def _path(x: np.ndarray, y: np.ndarray, points: int = 4 * SCREEN_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """An x-y path by stride (a path has no time axis to bucket), its last point kept."""
+    if len(x) <= points:
+        return x, y
+    keep = np.unique(np.r_[np.arange(0, len(x), len(x) // points), len(x) - 1])
+    return x[keep], y[keep]
+
+
 def _position_error(signals, tracking):
     return np.hypot(signals[tracking["x"]] - signals[tracking["x_r"]], signals[tracking["y"]] - signals[tracking["y_r"]])
 
 
-def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, title: str = "") -> list[Path]:
-    """The paper's Fig. 1 style: x-y paths of the reference and of each variant, plus errors and torques.
+def _heading_error(signals, tracking):
+    return np.angle(np.exp(1j * (signals[tracking["theta"]] - signals[tracking["theta_r"]])))
 
-    ``runs`` maps a label to (time, signals).
+
+def _coinciding(runs: Mapping[str, tuple], tracking: Mapping) -> dict[str, str]:
+    """For each variant whose position error equals an earlier one's to 1e-9: that earlier variant."""
+    seen: list[tuple[str, np.ndarray]] = []
+    same = {}
+    for label, (_, signals) in runs.items():
+        error = _position_error(signals, tracking)
+        for other, other_error in seen:
+            if len(other_error) == len(error) and np.allclose(error, other_error, rtol=1e-9, atol=1e-12):
+                same[label] = other
+                break
+        seen.append((label, error))
+    return same
+
+
+def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, title: str = "") -> list[Path]:
+    """The paper's Fig. 1 style for several variants: x-y paths, position and heading errors, both wheel
+    torques over the run and, at the scale of the steady behaviour, in the steady window.
+
+    ``runs`` maps a label to (time, signals).  Each variant has its own colour and line style; a variant
+    whose curves coincide with another's says so in the legend.
     """
     plt = pyplot()
-    fig, (ax_xy, ax_err, ax_tau) = plt.subplots(1, 3, figsize=(16, 5))
+    fig, axes = plt.subplots(2, 3, figsize=(16, 9))
+    (ax_xy, ax_err, ax_head), (ax_tl, ax_tr, ax_steady) = axes
     first_time, first = next(iter(runs.values()))
-    ax_xy.plot(first[tracking["x_r"]], first[tracking["y_r"]], "k--", lw=2, label="reference")
-    for label, (time, signals) in runs.items():
-        ax_xy.plot(signals[tracking["x"]], signals[tracking["y"]], lw=1.3, label=label)
-        ax_err.plot(time, _position_error(signals, tracking), lw=1.1, label=label)
-        ax_tau.plot(time, signals[tracking["tau_r"]], lw=0.9, label=f"{label} tau_r")
+    same = _coinciding(runs, tracking)
+    ax_xy.plot(*_path(first[tracking["x_r"]], first[tracking["y_r"]]), "k--", lw=2, label="reference")
+    start = steady_window_start(first_time, tracking)
+    for k, (label, (time, signals)) in enumerate(runs.items()):
+        style = dict(color=f"C{k}", ls=STYLES[k % len(STYLES)], lw=max(2.2 - 0.5 * k, 0.8))
+        name = f"{label} (coincides with {same[label]})" if label in same else label
+        ax_xy.plot(*_path(signals[tracking["x"]], signals[tracking["y"]]), label=name, **style)
+        ax_err.plot(*screen(time, _position_error(signals, tracking)), label=name, **style)
+        ax_head.plot(*screen(time, _heading_error(signals, tracking)), label=name, **style)
+        ax_tl.plot(*screen(time, signals[tracking["tau_l"]]), label=name, **style)
+        ax_tr.plot(*screen(time, signals[tracking["tau_r"]]), label=name, **style)
+        steady = time >= start
+        ax_steady.plot(*screen(time[steady], signals[tracking["tau_l"]][steady]), label=f"{label} tau_l", **style)
+        ax_steady.plot(*screen(time[steady], signals[tracking["tau_r"]][steady]), alpha=0.6,
+                       label=f"{label} tau_r (faint)", **style)
     ax_xy.plot(first[tracking["x"]][0], first[tracking["y"]][0], "ko", label="robot start")
     ax_xy.set(xlabel="x [m]", ylabel="y [m]", title=title or "x-y plot", aspect="equal")
-    ax_err.set(xlabel="t [s]", ylabel="position error [m]", yscale="log", title="tracking error")
-    ax_tau.set(xlabel="t [s]", ylabel="tau_r [N m]", title="right wheel torque")
-    for ax in (ax_xy, ax_err, ax_tau):
+    ax_err.set(xlabel="t [s]", ylabel="position error [m]", yscale="log", title="position error")
+    ax_head.set(xlabel="t [s]", ylabel="heading error [rad]", title="heading error")
+    ax_tl.set(xlabel="t [s]", ylabel="tau_l [N m]", title="left wheel torque")
+    ax_tr.set(xlabel="t [s]", ylabel="tau_r [N m]", title="right wheel torque")
+    ax_steady.set(xlabel="t [s]", ylabel="torque [N m]",
+                  title=f"both wheels in the steady window [{start:g}, {first_time[-1]:g}] s")
+    for ax in axes.ravel():
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     paths = save_figure(fig, Path(stem))
     plt.close(fig)
@@ -58,32 +128,33 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
 
 
 def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: str = "") -> list[Path]:
-    """One run: x-y path, errors, torques and (when recorded) sliding variables, weight norms and V."""
+    """One run: x-y path, errors, torques and (when recorded) sliding variables, weight norms and V;
+    one panel each, three to a row, no empty row."""
     plt = pyplot()
     extra = [(name, label) for name, label in DIAGNOSTICS if name in signals]
-    rows = 2 + (len(extra) + 2) // 3
+    panels = 4 + len(extra)
+    rows = math.ceil(panels / 3)
     fig, axes = plt.subplots(rows, 3, figsize=(15, 4 * rows))
     axes = axes.ravel()
     ax = axes[0]
-    ax.plot(signals[tracking["x_r"]], signals[tracking["y_r"]], "k--", label="reference")
-    ax.plot(signals[tracking["x"]], signals[tracking["y"]], label="robot")
+    ax.plot(*_path(signals[tracking["x_r"]], signals[tracking["y_r"]]), "k--", label="reference")
+    ax.plot(*_path(signals[tracking["x"]], signals[tracking["y"]]), label="robot")
     ax.set(xlabel="x [m]", ylabel="y [m]", title=title or "x-y plot", aspect="equal")
     ax.legend(fontsize=8)
-    axes[1].plot(time, _position_error(signals, tracking))
+    axes[1].plot(*screen(time, _position_error(signals, tracking)))
     axes[1].set(xlabel="t [s]", ylabel="position error [m]", yscale="log")
-    heading = np.angle(np.exp(1j * (signals[tracking["theta"]] - signals[tracking["theta_r"]])))
-    axes[2].plot(time, heading)
+    axes[2].plot(*screen(time, _heading_error(signals, tracking)))
     axes[2].set(xlabel="t [s]", ylabel="heading error [rad]")
-    axes[3].plot(time, signals[tracking["tau_l"]], label="tau_l")
-    axes[3].plot(time, signals[tracking["tau_r"]], label="tau_r")
+    axes[3].plot(*screen(time, signals[tracking["tau_l"]]), label="tau_l")
+    axes[3].plot(*screen(time, signals[tracking["tau_r"]]), label="tau_r")
     axes[3].set(xlabel="t [s]", ylabel="torque [N m]")
     axes[3].legend(fontsize=8)
     for ax, (name, label) in zip(axes[4:], extra):
-        ax.plot(time, signals[name])
+        ax.plot(*screen(time, signals[name]))
         ax.set(xlabel="t [s]", ylabel=label)
-    for ax in axes[4 + len(extra):]:
-        ax.axis("off")
-    for ax in axes:
+    for ax in axes[panels:]:
+        fig.delaxes(ax)  # the last row's unused places (none are left blank in between)
+    for ax in axes[:panels]:
         ax.grid(True, alpha=0.3)
     fig.tight_layout()
     paths = save_figure(fig, Path(stem))

@@ -21,7 +21,7 @@ from typing import Callable, Optional
 from ..analysis.tracking import TRACKING_SIGNALS
 from ..observers import WriteFailed, write_json
 from ..provenance import versions
-from ..stop_signals import deferred
+from ..stop_signals import INTERRUPTS, deferred
 from .report import write_report
 from .results import Journal, summary_columns, summary_rows, write_series, write_summary
 from .spec import Sweep, SweepError
@@ -76,13 +76,16 @@ def case_scenario(sweep: Sweep):
 
 
 def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, scheduler: Optional[str] = None,
-              resume: bool = False, progress: Optional[ProgressCallback] = None, plots: bool = True) -> SweepOutcome:
+              resume: bool = False, progress: Optional[ProgressCallback] = None, plots: bool = True,
+              limit: Optional[int] = None, scheduler_timeout_s: float = 10.0) -> SweepOutcome:
     """Run every job of ``sweep`` not yet in ``out``'s journal; write the summary (and report) at the end.
 
     ``workers=0`` runs serially in this process (debugging, and the reference
     the distributed runs are tested against); ``workers=N`` starts a local
     Dask cluster of N single-threaded process workers (default: the number
-    of CPUs); ``scheduler="tcp://host:8786"`` uses an existing cluster.
+    of CPUs); ``scheduler="tcp://host:8786"`` uses an existing cluster (refused after
+    ``scheduler_timeout_s`` seconds without an answer).  ``limit``: only the first ``limit`` cases (each
+    with every variant), for a quick look; ``resume`` later runs the rest.
     Ctrl-C stops after saving the summary of the cases done.
     """
     folder = Path(out)
@@ -99,7 +102,8 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
         if old.get("fingerprint") != fingerprint:
             raise SweepError(f"{folder}: --resume with a different sweep (the sweep file, scenario or FMUs "
                              "changed since it started); choose another --out")
-    jobs = case_jobs(sweep)
+    all_jobs = case_jobs(sweep)
+    jobs = [job for job in all_jobs if job.case < limit] if limit is not None else all_jobs
     values = {case.index: case.values for case in sweep.cases()}
     done = {(r["case"], r["variant"]) for r in previous}
     todo = [j for j in jobs if (j.case, j.variant) not in done]
@@ -107,7 +111,7 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
             "scenario_file": str(sweep.scenario.path or ""), "fingerprint": fingerprint, "method": sweep.method,
             "samples": sweep.samples, "seed": sweep.seed, "variants": sweep.variants, "jobs_total": len(jobs),
             "engine": "serial" if workers == 0 and not scheduler else ("dask " + (scheduler or "local")),
-            "workers": workers, "status": "running"}
+            "workers": workers, "limit": limit, "jobs_in_sweep": len(all_jobs), "status": "running"}
     _write_meta(meta_path, meta)
     started = time.perf_counter()
     failed_now, finished = 0, 0
@@ -132,9 +136,9 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
             if workers == 0 and not scheduler:
                 _run_serial(todo, scenario, on_result)
             else:
-                _run_dask(todo, scenario, on_result, workers, scheduler)
+                _run_dask(todo, scenario, on_result, workers, scheduler, scheduler_timeout_s)
         status = "completed"
-    except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP
+    except INTERRUPTS:  # Ctrl-C, SIGTERM, SIGHUP
         status = "interrupted"
         raise
     except WriteFailed as err:  # the disk is full: the sweep stops, the journal holds whole lines
@@ -162,7 +166,11 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
                 print(f"asmc-cosim: {meta_path} could not be written ({err.strerror}): it may still say "
                       f"\"running\"; the sweep ended {status} after {len(all_rows)} runs", file=sys.stderr)
         if plots and all_rows and status != "failed":
-            write_report(sweep, all_rows, folder)
+            partial = (f"the sweep was {status} after {len(all_rows)} of its {len(all_jobs)} runs"
+                       if status != "completed" else
+                       f"--limit {limit}: {len(all_rows)} of the sweep's {len(all_jobs)} runs"
+                       if len(all_rows) < len(all_jobs) else "")
+            write_report(sweep, all_rows, folder, partial)
     return SweepOutcome(folder, status, len(jobs), finished, len(done), failed, wall, all_rows, files)
 
 
@@ -185,7 +193,7 @@ def _crash_row(job: CaseJob, status: str, message: str) -> dict:
 
 
 def _run_dask(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None], workers: Optional[int],
-              scheduler: Optional[str]) -> None:
+              scheduler: Optional[str], scheduler_timeout_s: float = 10.0) -> None:
     try:
         import dask
         from distributed import Client, LocalCluster, as_completed
@@ -201,7 +209,12 @@ def _run_dask(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None], 
                 "distributed.admin.low-level-log-length": 100, "distributed.admin.log-length": 1000}
     with dask.config.set(settings):
         if scheduler:
-            client = Client(scheduler, timeout="30s")
+            try:
+                client = Client(scheduler, timeout=f"{scheduler_timeout_s}s")
+            except (OSError, TimeoutError) as err:
+                raise SweepError(f"--scheduler {scheduler}: no Dask scheduler answered within "
+                                 f"{scheduler_timeout_s:g} s ({type(err).__name__}); check the address, or raise "
+                                 "--scheduler-timeout") from None
         else:
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                    processes=True, dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
@@ -224,6 +237,9 @@ def _run_dask(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None], 
                 on_result(_crash_row(job, *_classify(client, job, future.exception())))
             future.release()
     finally:
+        if isinstance(sys.exc_info()[1], INTERRUPTS):  # Ctrl-C: the tasks being cancelled are not errors to print
+            for name in ("distributed", "tornado", "asyncio"):
+                logging.getLogger(name).setLevel(logging.CRITICAL)
         try:
             if scheduler:
                 client.unregister_worker_plugin(plugin)  # frees the instances on a cluster that lives on
@@ -242,7 +258,7 @@ def _classify(client, job: CaseJob, error: BaseException) -> tuple[str, str]:
     if name == "KilledWorker":
         for _, event in client.get_events(TIMEOUT_EVENT):
             if event.get("case") == job.case and event.get("variant") == job.variant:
-                return "timed out", (f"case {job.case} ({job.variant}) exceeded case_timeout = {event['timeout']:g} s "
+                return "timed out", (f"case {job.case} ({job.variant}) exceeded case_timeout {event['timeout']:g} s "
                                      f"in a call that did not return within {HANG_GRACE_S:g} s more; its worker "
                                      "process was ended")
         return "crashed", (f"the worker process died while running case {job.case} ({job.variant}): an FMU "

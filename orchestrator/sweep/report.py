@@ -14,10 +14,12 @@ from __future__ import annotations
 import math
 import shlex
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
 from ..analysis.plots import pyplot, save_figure
+from ..observers import replacing
 
 #: Metrics shown in the box plots and histograms (when collected).
 REPORT_METRICS = ("rms_position_error_steady_m", "final_position_error_m", "max_position_error_steady_m",
@@ -70,7 +72,22 @@ def rerun_command(sweep, row: dict) -> str:
     return " ".join(shlex.quote(p) for p in parts)
 
 
-def write_report(sweep, rows: list[dict], folder: Path) -> list[Path]:
+def histogram_edges(data: list[np.ndarray]) -> Optional[np.ndarray]:
+    """Bin edges shared by every variant of a panel (so bars compare); a panel whose values are all equal
+    gets one bin of visible width around them, never a zero-width one."""
+    values = np.concatenate([d for d in data if len(d)]) if any(len(d) for d in data) else np.empty(0)
+    if not len(values):
+        return None
+    low, high = float(values.min()), float(values.max())
+    if high - low <= 1e-12 * max(abs(low), abs(high), 1e-300):
+        half = max(abs(low) * 0.05, 1e-12)
+        return np.array([low - half, high + half])
+    return np.histogram_bin_edges(values, bins=min(30, max(5, len(values) // (4 * max(1, len(data))))))
+
+
+def write_report(sweep, rows: list[dict], folder: Path, partial: str = "") -> list[Path]:
+    """report/: box plots, histograms, scatter plots and report.md; ``partial`` (why the sweep ended early,
+    with how many of its runs) is said at the top of report.md."""
     out = Path(folder) / "report"
     out.mkdir(parents=True, exist_ok=True)
     plt = pyplot()
@@ -83,6 +100,7 @@ def write_report(sweep, rows: list[dict], folder: Path) -> list[Path]:
         data = [_values(rows, v, metric) for v in sweep.variants]
         ax.boxplot([d if len(d) else [math.nan] for d in data], tick_labels=labels)
         ax.set_title(metric, fontsize=8)
+        ax.set(xlabel="variant", ylabel=metric)
         ax.grid(alpha=0.3)
     fig.suptitle(f"{sweep.name}: metric distributions per variant ({len(rows)} runs)")
     fig.tight_layout()
@@ -91,11 +109,13 @@ def write_report(sweep, rows: list[dict], folder: Path) -> list[Path]:
 
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 3.2), squeeze=False)
     for ax, metric in zip(axes[0], metrics):
-        for variant, label in zip(sweep.variants, labels):
-            values = _values(rows, variant, metric)
-            if len(values):
-                ax.hist(values, bins=min(30, max(5, len(values) // 4)), alpha=0.55, label=label)
+        data = [_values(rows, v, metric) for v in sweep.variants]
+        edges = histogram_edges(data)
+        for k, (values, label) in enumerate(zip(data, labels)):
+            if len(values) and edges is not None:  # one colour per variant in every panel, one set of bins
+                ax.hist(values, bins=edges, alpha=0.55, color=f"C{k}", label=label, edgecolor=f"C{k}")
         ax.set_title(metric, fontsize=8)
+        ax.set(xlabel=metric, ylabel="runs")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     fig.tight_layout()
@@ -106,10 +126,10 @@ def write_report(sweep, rows: list[dict], folder: Path) -> list[Path]:
     if columns:
         fig, axes = plt.subplots(1, len(columns), figsize=(3.2 * len(columns), 3.2), squeeze=False, sharey=True)
         for ax, column in zip(axes[0], columns):
-            for variant, label in zip(sweep.variants, labels):
+            for k, (variant, label) in enumerate(zip(sweep.variants, labels)):
                 mine = [r for r in rows if r["variant"] == variant and _finite(r.get(column))]
                 ax.scatter([r[column] for r in mine], [r.get(sweep.converged_metric, math.nan) for r in mine],
-                           s=8, alpha=0.6, label=label)
+                           s=8, alpha=0.6, color=f"C{k}", label=label)
             ax.set_xlabel(column)
             ax.grid(alpha=0.3)
         axes[0][0].set_ylabel(sweep.converged_metric)
@@ -121,15 +141,17 @@ def write_report(sweep, rows: list[dict], folder: Path) -> list[Path]:
         plt.close(fig)
 
     report = out / "report.md"
-    report.write_text(markdown_report(sweep, rows))
+    with replacing(report) as written:
+        written.write_text(markdown_report(sweep, rows, partial))
     paths.append(report)
     return paths
 
 
-def markdown_report(sweep, rows: list[dict]) -> str:
+def markdown_report(sweep, rows: list[dict], partial: str = "") -> str:
     metric = sweep.converged_metric
     stats = variant_statistics(rows, sweep.variants, metric)
-    lines = [f"# Sweep {sweep.name}", "", sweep.description, "",
+    warning = [f"**Partial report: {partial}.** Rerun the sweep with `--resume` to complete it.", ""] if partial else []
+    lines = [f"# Sweep {sweep.name}", "", *warning, sweep.description, "",
              f"Scenario `{sweep.scenario.name}`, {sweep.method} sampling, seed {sweep.seed}, "
              f"{len({r['case'] for r in rows})} cases. A case converges when `{metric}` < {sweep.converged_below:g}.",
              "", "![metrics](metrics.png)", "", "![scatter](scatter.png)", "",

@@ -23,9 +23,11 @@ from typing import Any, Optional
 import numpy as np
 
 from ..analysis.metrics import tracking_metrics_of
-from ..execution import CoSimulation, SimulationFailed, component_key
+from ..execution import CoSimulation, SimulationFailed, TimeLimit, component_key
 from ..fmu import FmuArchive, FmuError, FmuLoadError, open_fmu
+from ..observers import replacing
 from ..scenario import Scenario, ScenarioError, configure
+from ..stop_signals import StopRequested
 
 TIMEOUT_EVENT = "asmc-cosim-case-timeout"  # Dask event topic a timed-out worker reports on before it exits
 TIMEOUT_EXIT_CODE = 70
@@ -79,7 +81,8 @@ def _local_scenario(scenario: Scenario, blobs: Optional[dict[str, bytes]]) -> Sc
                     raise FmuLoadError(f"FMU of component {name!r} not found on this worker: {path}")
                 path = Path(_work_folder()) / f"{archive.sha256}.fmu"
                 if not path.is_file():
-                    path.write_bytes(blobs[archive.sha256])
+                    with replacing(path) as partial:  # a worker killed mid-write leaves no truncated FMU
+                        partial.write_bytes(blobs[archive.sha256])
                 local = open_fmu(path)
             _LOCAL[archive.sha256] = local
         components[name] = local
@@ -159,7 +162,7 @@ def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]
     timeout: the run stops at the next step boundary; a hung call ends the worker, see :class:`_Watchdog`).
     """
     started = time.perf_counter()
-    deadline = time.monotonic() + job.timeout if job.timeout else None
+    limit = TimeLimit.starting_now(job.timeout, "case_timeout") if job.timeout else None
     row: dict[str, Any] = {"case": job.case, "variant": job.variant}
     watchdog = _Watchdog(job)
     try:
@@ -168,12 +171,12 @@ def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]
                                   origin=f"case {job.case}")
         session = _session(case_scenario)
         try:
-            result = session.run(case_scenario, deadline=deadline)
+            result = session.run(case_scenario, time_limit=limit)
             status, message = "completed", ""
         except SimulationFailed as failure:
             result = failure.result
             if result.status == "interrupted":
-                raise KeyboardInterrupt  # Ctrl-C in a serial sweep: not a result, nothing journaled
+                raise StopRequested  # Ctrl-C in a serial sweep: not a result, nothing journaled
             status = ("timed out" if result.status == "timed out" else
                       "diverged" if "not finite" in str(failure) else "failed")
             message = str(failure)
@@ -181,13 +184,11 @@ def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]
         result, status, message = None, "failed", str(err)
     finally:
         watchdog.cancel()
-    if deadline is not None and (status == "timed out" or (status == "completed" and time.monotonic() > deadline)):
+    if limit is not None and (status == "timed out" or (status == "completed" and limit.passed())):
         # one rule whatever the moment it passed: a case longer than case_timeout is "timed out", never completed
-        stopped = status == "timed out"
+        message = f"case {job.case} ({job.variant}) " + (message if status == "timed out" else
+                                                         f"exceeded case_timeout {job.timeout:g} s")
         status = "timed out"
-        message = f"case {job.case} ({job.variant}) exceeded case_timeout = {job.timeout:g} s"
-        if stopped:
-            message += f"; stopped at a step boundary after t = {result.metadata['last_time']:.9g} s"
     metrics = {}
     if result is not None and status == "completed":
         metrics = tracking_metrics_of(result.time, result.signals, case_scenario.analysis.get("tracking")) or {}

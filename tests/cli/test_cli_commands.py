@@ -118,3 +118,33 @@ def test_api_override_forms(write_scenario):
     assert np.array_equal(a["plant.x"], b["plant.x"])
     with pytest.raises(ScenarioError, match="expected component.variable"):
         run_scenario(path, overrides={"m": 9.0})
+
+
+def test_a_parallel_compare_is_bit_identical_to_a_serial_one(tmp_path):
+    """Issue 14: compare runs its variants in parallel processes (one per core) when it writes --out; each
+    variant's files are those of a serial compare, byte for byte, and so are the compare's metrics."""
+    scenario = ROOT / "scenarios" / "paper-constant.toml"
+    outs = {}
+    for label, jobs in (("serial", "1"), ("parallel", "3")):
+        outs[label] = tmp_path / label
+        done = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "compare", str(scenario), "--stop",
+                               "1", "--out", str(outs[label]), "--jobs", jobs], capture_output=True, text=True,
+                              timeout=600)
+        assert done.returncode == 0, done.stderr
+        assert "asmc-literal" in done.stdout and "rms_position_error_steady_m" in done.stdout
+    for variant in ("smc", "asmc", "asmc-literal"):
+        assert (outs["serial"] / variant / "results.csv").read_bytes() == \
+            (outs["parallel"] / variant / "results.csv").read_bytes()
+        assert (outs["serial"] / variant / "metrics.json").read_bytes() == \
+            (outs["parallel"] / variant / "metrics.json").read_bytes()
+    assert (outs["serial"] / "metrics.json").read_bytes() == (outs["parallel"] / "metrics.json").read_bytes()
+    assert (outs["parallel"] / "comparison.png").is_file()
+
+
+def test_progress_lines_reach_a_log_when_stderr_is_not_a_terminal(tmp_path):
+    """Issue 14: long commands say where they are in a log (a line every few seconds and at the end)."""
+    done = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "run",
+                           str(ROOT / "scenarios" / "paper-constant.toml"), "--stop", "0.5", "--no-plots"],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "progress: run 100.0% (500 of 500 steps)" in done.stderr

@@ -2,7 +2,6 @@
 test mounts; CI runs as root).  Exit 1 with one line naming the file, whole steps only in the results,
 and metadata saying what happened; nothing half written, no traceback."""
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -18,20 +17,9 @@ SIZE = "400k"  # a 20 s paper run writes about 9 MB of CSV: the disk fills at ab
 
 
 @pytest.fixture
-def full_disk(tmp_path):
-    """A tmpfs of SIZE mounted in tmp_path (root only; skipped with the reason otherwise)."""
-    mount = tmp_path / "disk"
-    mount.mkdir()
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root (CI runs as root)")
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={SIZE}", "tmpfs", str(mount)], capture_output=True,
-                          text=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
-    try:
-        yield mount
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], check=False)
+def full_disk(mount_tmpfs):
+    """A tmpfs of SIZE (root only; skipped with the reason otherwise)."""
+    return mount_tmpfs(f"size={SIZE}")
 
 
 def _cli(*args):

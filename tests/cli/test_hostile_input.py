@@ -195,23 +195,11 @@ def test_an_out_folder_that_cannot_be_written_is_refused_before_anything_starts(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile"]  # no adir.part, nothing else
 
 
-def test_an_out_folder_on_a_read_only_file_system_is_refused_before_anything_starts(tmp_path):
-    import os
-    mount = tmp_path / "ro"
-    mount.mkdir()
-    if os.geteuid() != 0:
-        pytest.skip("mounting a read-only tmpfs needs root (CI runs as root)")
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(mount)], capture_output=True,
-                          text=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
-    try:
-        for command in ("run", "compare"):
-            proc = _cli(command, PAPER, "--out", mount / "out", cwd=tmp_path)
-            assert proc.returncode == 2 and f"{mount} is read-only (a read-only file system)" in proc.stderr, \
-                proc.stderr
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], check=False)
+def test_an_out_folder_on_a_read_only_file_system_is_refused_before_anything_starts(tmp_path, mount_tmpfs):
+    mount = mount_tmpfs("ro,size=64k")
+    for command in ("run", "compare"):
+        proc = _cli(command, PAPER, "--out", mount / "out", cwd=tmp_path)
+        assert proc.returncode == 2 and f"{mount} is read-only (a read-only file system)" in proc.stderr, proc.stderr
 
 
 def test_an_ssp_attribute_error_names_the_file_once(tmp_path):

@@ -39,8 +39,8 @@ def scratch(tmp_path):
     (4, [], "failed", ["FMU 'fault' output 'y1' is not finite (inf) at t = 0.301 s"], 301),
     (8, ["--strict"], "failed", ["FMU 'fault' logged a Warning at t = 0.3 s: injected warning at t = 0.3"], 301),
     (5, ["--timeout", "6"], "timed out",
-     ["FMU 'fault' timed out: the run exceeded --timeout 6 s, in fmi2DoStep after 301 completed steps "
-      "(last t = 0.3 s)"], 256),
+     ["timed out: the run exceeded --timeout 6 s and was killed 3 s later, in fmi2DoStep after 301 completed "
+      "steps (last t = 0.3 s): FMU 'fault' had not returned"], 256),
     (6, [], "crashed", ["FMU 'fault' crashed the run (exit code 3) in fmi2DoStep after 301 completed steps"], 256),
     (7, [], "crashed", ["FMU 'fault' crashed the run (signal SIGSEGV) in fmi2DoStep after 301 completed steps"],
      256),
@@ -86,6 +86,25 @@ def test_parquet_after_a_crash_is_readable_and_described_like_csv(faulty_scenari
     assert np.array_equal(table["time"].to_numpy(), np.arange(on_disk) * 0.001)
     assert meta["last_time"] == table["time"].to_numpy()[-1]
     assert sorted(p.name for p in out.iterdir()) == [".asmc-cosim.lock", "metadata.json", "results.parquet"]
+    assert_nothing_left(scratch, tag)
+
+
+def test_a_slow_run_past_its_timeout_stops_at_a_step_boundary_as_timed_out_with_nothing_lost(
+        faulty_scenario, tmp_path, scratch):
+    """Issue 14: --timeout on a slow run (20 ms per step from 0.3 s) is "timed out after --timeout", said
+    once, blaming no FMU call; the steps are all on disk (none lost to a kill)."""
+    tag = uuid.uuid4().hex
+    out = tmp_path / "out"
+    proc = _cli(["run", faulty_scenario(stop=600.0, fault_time=FAULT_AT), "--out", out, "--quiet", "--no-plots",
+                 "--set", "fault.mode=9", "--timeout", "3"], scratch, tag)
+    assert proc.returncode == 1, proc.stderr
+    assert "timed out: the run exceeded --timeout 3 s at t = " in proc.stderr
+    assert "stopped at a step boundary" in proc.stderr and "Ctrl-C" not in proc.stderr and "fmi2" not in proc.stderr
+    assert proc.stderr.count("completed steps kept") == 1
+    meta = json.loads((out / "metadata.json").read_text())
+    time_, _ = read_csv(out / "results.csv")
+    assert meta["status"] == "timed out" and meta["rows_recorded"] == len(time_) > 301
+    assert meta["last_time"] == time_[-1]
     assert_nothing_left(scratch, tag)
 
 

@@ -224,6 +224,7 @@ def test_crosscheck_command_agrees_with_every_third_party_master(short_paper, ca
         assert f"{master}: PASS" in out
     assert "plant.x" in out and "controller.W_norm1" in out
     assert "not compared (direct feedthrough" in out and "controller.tau_l" in out
+    assert out.rstrip().splitlines()[-1] == "crosscheck: PASS: 5 of 5 masters agree with asmc-cosim within 1e-09"
 
 
 def test_crosscheck_reports_a_master_that_cannot_run(short_paper, capsys):

@@ -194,7 +194,7 @@ def test_a_crashing_or_hanging_fmu_costs_its_case_only(tmp_path, faulty_scenario
         assert status[(0, m)]["status"] == "completed"
         assert status[(7, m)]["status"] == "crashed" and "worker process died" in status[(7, m)]["message"]
         assert status[(6, m)]["status"] == "crashed"
-        assert status[(5, m)]["status"] == "timed out" and "case_timeout = 4" in status[(5, m)]["message"]
+        assert status[(5, m)]["status"] == "timed out" and "case_timeout 4 s" in status[(5, m)]["message"]
 
 
 def test_a_case_over_its_timeout_is_timed_out_and_only_that_case(tmp_path, faulty_scenario):
@@ -209,7 +209,8 @@ def test_a_case_over_its_timeout_is_timed_out_and_only_that_case(tmp_path, fault
     journal = {(r["case"], r["variant"]): r for r in _journal_lines(out)}
     for m in (8.0, 12.0):
         slow, hung = status[(9, m)], status[(5, m)]
-        assert slow["status"] == "timed out" and "stopped at a step boundary after t = 0.3" in slow["message"]
+        assert slow["status"] == "timed out" and "exceeded case_timeout 2 s at t = 0.3" in slow["message"]
+        assert "stopped at a step boundary" in slow["message"]
         assert hung["status"] == "timed out" and "did not return" in hung["message"]
         assert status[(0, m)]["status"] == "completed"
     assert [r["status"] for r in rows].count("completed") == 4 and len(rows) == 8
@@ -312,3 +313,31 @@ def test_a_worker_without_the_fmu_files_gets_them_shipped(tmp_path):
     missing = worker.run_case(job, elsewhere, None)
     worker._LOCAL.clear()
     assert missing["status"] == "failed" and "not found on this worker" in missing["message"]
+
+
+def test_an_unreachable_scheduler_is_one_line_naming_the_address_after_the_timeout(tmp_path):
+    """Issue 14: not 30 s of silence and a Dask traceback."""
+    path = _sweep_file(tmp_path, SMALL)
+    address = f"tcp://127.0.0.1:{_free_port()}"  # nothing listens there
+    started = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "sweep", str(path), "--out",
+                           str(tmp_path / "out"), "--scheduler", address, "--scheduler-timeout", "2", "--quiet"],
+                          capture_output=True, text=True, timeout=120)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert f"--scheduler {address}: no Dask scheduler answered within 2 s" in lines[0]
+    assert time.monotonic() - started < 30
+
+
+def test_limit_runs_the_first_cases_only_and_the_report_says_it_is_partial(tmp_path):
+    path = _sweep_file(tmp_path, SMALL.replace("samples = 3", "samples = 8"))
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "0", "--limit", "2", "--quiet"]) == 0
+    _, rows = read_summary(out / "summary.csv")
+    assert [(r["case"], r["variant"]) for r in rows] == [(0, "smc"), (0, "asmc"), (1, "smc"), (1, "asmc")]
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["limit"] == 2 and meta["jobs_total"] == 4 and meta["status"] == "completed"
+    assert "**Partial report: --limit 2: 4 of the sweep's 16 runs.**" in (out / "report" / "report.md").read_text()
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "0", "--resume", "--quiet", "--no-plots"]) == 0
+    _, rows = read_summary(out / "summary.csv")
+    assert len(rows) == 16  # --resume runs the rest

@@ -1,0 +1,101 @@
+"""Issue 14: every figure has one panel per quantity drawn (no empty row), axes labelled with units,
+variants told apart in every panel, both wheels' torques, and lines drawn at screen resolution."""
+import matplotlib.colors as mc
+import numpy as np
+import pytest
+
+from asmc_cosim.orchestrator.analysis import plots
+from asmc_cosim.orchestrator.sweep import report
+
+TRACKING = {"x": "plant.x", "y": "plant.y", "theta": "plant.theta", "x_r": "reference.x_r", "y_r": "reference.y_r",
+            "theta_r": "reference.theta_r", "tau_l": "controller.tau_l", "tau_r": "controller.tau_r",
+            "steady_start": 10.0}
+UNITLESS = ("V (",)  # V mixes units (S.S/2 + weight terms): its label says so
+
+
+def _run(seed: int, diagnostics: bool = True):
+    time = np.linspace(0.0, 20.0, 20001)
+    rng = np.random.default_rng(seed)
+    signals = {"plant.x": np.cos(time), "plant.y": np.sin(time), "plant.theta": time,
+               "reference.x_r": np.cos(time) + 0.01, "reference.y_r": np.sin(time), "reference.theta_r": time + 0.01,
+               "controller.tau_l": 50 * np.exp(-time) + rng.normal(0, 0.1, len(time)),
+               "controller.tau_r": 60 * np.exp(-time) + rng.normal(0, 0.1, len(time))}
+    if diagnostics:
+        for name, _ in plots.DIAGNOSTICS:
+            signals[name] = rng.normal(size=len(time))
+    return time, signals
+
+
+@pytest.fixture
+def figures(monkeypatch):
+    """The matplotlib figures the functions draw (saving skipped)."""
+    drawn = []
+    monkeypatch.setattr(plots, "save_figure", lambda fig, stem: drawn.append(fig) or [])
+    monkeypatch.setattr(report, "save_figure", lambda fig, stem: drawn.append(fig) or [])
+    return drawn
+
+
+def _labelled_with_units(ax) -> bool:
+    y = ax.get_ylabel()
+    return bool(ax.get_xlabel()) and bool(y) and ("[" in y or y.startswith(UNITLESS))
+
+
+@pytest.mark.parametrize("diagnostics, panels", [(True, 9), (False, 4)])
+def test_a_run_figure_has_one_labelled_panel_per_quantity_and_no_empty_row(figures, tmp_path, diagnostics, panels):
+    time, signals = _run(1, diagnostics)
+    plots.run_figures(time, signals, TRACKING, tmp_path / "figure")
+    fig, = figures
+    assert len(fig.axes) == panels and all(ax.lines for ax in fig.axes)
+    assert all(_labelled_with_units(ax) for ax in fig.axes), [ax.get_ylabel() for ax in fig.axes]
+    rows = {round(ax.get_position().y0, 3) for ax in fig.axes}
+    assert len(rows) == -(-panels // 3)  # every row holds a panel
+
+
+def test_the_comparison_shows_both_wheels_tells_coinciding_variants_apart_and_zooms_on_the_steady_window(
+        figures, tmp_path):
+    runs = {"smc": _run(1), "asmc": _run(2), "asmc-literal": _run(1)}  # asmc-literal coincides with smc
+    plots.comparison_figure(runs, TRACKING, tmp_path / "comparison")
+    fig, = figures
+    assert len(fig.axes) == 6 and all(_labelled_with_units(ax) for ax in fig.axes)
+    titles = [ax.get_title() for ax in fig.axes]
+    assert "left wheel torque" in titles and "right wheel torque" in titles
+    error = fig.axes[1]
+    styles = {(line.get_color(), line.get_linestyle()) for line in error.lines}
+    assert len(styles) == 3  # three variants, three colour-and-style pairs
+    assert "asmc-literal (coincides with smc)" in [t.get_text() for t in error.get_legend().get_texts()]
+    steady = fig.axes[5]
+    assert "steady window [10, 20] s" in steady.get_title()
+    low, high = steady.get_ylim()
+    assert high - low < 5.0  # the steady torques' scale (noise of 0.1 N m), not the start-up peak of 60 N m
+
+
+def test_screen_resolution_keeps_every_extreme_and_few_points():
+    time = np.linspace(0.0, 20.0, 200001)
+    values = np.sin(time)
+    values[123457] = 40.0  # a spike of one sample
+    values[99] = -7.0
+    t, v = plots.screen(time, values)
+    assert len(t) <= 2 * plots.SCREEN_POINTS + 1 and np.all(np.diff(t) > 0)
+    assert v.max() == 40.0 and v.min() == -7.0 and t[-1] == 20.0
+
+
+def test_sweep_histograms_share_bins_keep_each_variants_colour_and_never_have_zero_width(figures, tmp_path,
+                                                                                       monkeypatch):
+    class Sweep:
+        name, variants, metrics = "s", ["smc", "asmc"], ["rms_position_error_steady_m", "final_position_error_m"]
+        converged_metric, converged_below, columns = "rms_position_error_steady_m", 0.25, []
+        scenario, targets = None, []
+
+    rows = [{"case": k, "variant": v, "status": "completed", "converged": True,
+             "rms_position_error_steady_m": 0.3 if v == "smc" else 0.05 + 0.01 * k,
+             "final_position_error_m": float("nan") if v == "smc" else 0.1 + 0.01 * k}
+            for k in range(10) for v in ("smc", "asmc")]
+    monkeypatch.setattr(report, "markdown_report", lambda sweep, rows, partial="": "")
+    report.write_report(Sweep, rows, tmp_path)
+    hist = figures[1]
+    first, second = hist.axes
+    assert all(ax.get_xlabel() and ax.get_ylabel() == "runs" for ax in hist.axes)
+    smc_bars = [p for p in first.patches if p.get_facecolor()[:3] == first.patches[0].get_facecolor()[:3]]
+    assert all(p.get_width() > 0 for p in first.patches) and smc_bars
+    colours = {tuple(round(c, 3) for c in p.get_facecolor()[:3]) for p in second.patches}
+    assert colours == {tuple(round(c, 3) for c in mc.to_rgb("C1"))}  # asmc alone keeps asmc's colour
