@@ -70,17 +70,23 @@ def _heading_error(signals, tracking):
     return np.angle(np.exp(1j * (signals[tracking["theta"]] - signals[tracking["theta_r"]])))
 
 
+COINCIDE = 1e-2  # curves closer than this fraction of their span (a few pixels) are one line on screen
+
+
 def _coinciding(runs: Mapping[str, tuple], tracking: Mapping) -> dict[str, str]:
-    """For each variant whose position error equals an earlier one's to 1e-9: that earlier variant."""
-    seen: list[tuple[str, np.ndarray]] = []
+    """For each variant whose position error and torques cannot be told from an earlier variant's on
+    screen (everywhere within COINCIDE of their span): that earlier variant."""
+    keys = (tracking["tau_l"], tracking["tau_r"])
+    seen: list[tuple[str, list[np.ndarray]]] = []
     same = {}
     for label, (_, signals) in runs.items():
-        error = _position_error(signals, tracking)
-        for other, other_error in seen:
-            if len(other_error) == len(error) and np.allclose(error, other_error, rtol=1e-9, atol=1e-12):
+        curves = [_position_error(signals, tracking), *(signals[k] for k in keys)]
+        for other, other_curves in seen:
+            if all(len(a) == len(b) and np.max(np.abs(a - b)) <= COINCIDE * max(np.ptp(b), 1e-12)
+                   for a, b in zip(curves, other_curves)):
                 same[label] = other
                 break
-        seen.append((label, error))
+        seen.append((label, curves))
     return same
 
 
@@ -89,7 +95,7 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
     torques over the run and, at the scale of the steady behaviour, in the steady window.
 
     ``runs`` maps a label to (time, signals).  Each variant has its own colour and line style; a variant
-    whose curves coincide with another's says so in the legend.
+    whose curves lie on another's line (within COINCIDE of their span) says so in the legend.
     """
     plt = pyplot()
     fig, axes = plt.subplots(2, 3, figsize=(16, 9))
@@ -100,7 +106,7 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
     start = steady_window_start(first_time, tracking)
     for k, (label, (time, signals)) in enumerate(runs.items()):
         style = dict(color=f"C{k}", ls=STYLES[k % len(STYLES)], lw=max(2.2 - 0.5 * k, 0.8))
-        name = f"{label} (coincides with {same[label]})" if label in same else label
+        name = f"{label} (on {same[label]}'s line: within {COINCIDE:.0%})" if label in same else label
         ax_xy.plot(*_path(signals[tracking["x"]], signals[tracking["y"]]), label=name, **style)
         ax_err.plot(*screen(time, _position_error(signals, tracking)), label=name, **style)
         ax_head.plot(*screen(time, _heading_error(signals, tracking)), label=name, **style)

@@ -62,7 +62,7 @@ def test_the_comparison_shows_both_wheels_tells_coinciding_variants_apart_and_zo
     error = fig.axes[1]
     styles = {(line.get_color(), line.get_linestyle()) for line in error.lines}
     assert len(styles) == 3  # three variants, three colour-and-style pairs
-    assert "asmc-literal (coincides with smc)" in [t.get_text() for t in error.get_legend().get_texts()]
+    assert "asmc-literal (on smc's line: within 1%)" in [t.get_text() for t in error.get_legend().get_texts()]
     steady = fig.axes[5]
     assert "steady window [10, 20] s" in steady.get_title()
     low, high = steady.get_ylim()
