@@ -372,24 +372,21 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    return value
+def _whole_number_from(minimum: int, meaning: str = ""):
+    """An argparse type: a whole number >= ``minimum`` (``meaning`` says what the minimum does)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number, got {text}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}{meaning}, got {text}")
+        return value
+    return parse
 
 
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 (0: serially in this process), got {text}")
-    return value
+_positive_int = _whole_number_from(1)
+_non_negative_int = _whole_number_from(0, " (0: serially in this process)")
 
 
 def build_parser() -> argparse.ArgumentParser:
