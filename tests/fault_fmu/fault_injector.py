@@ -6,7 +6,7 @@ fmi2Fatal.  From ``fault_time`` [s] on, doStep does what ``mode`` says:
 
     0 nothing   1 return Discard   2 raise an exception   3 output NaN
     4 output +Inf   5 hang (sleep forever)   6 os._exit(3)   7 segfault
-    8 log a Warning and go on   9 slow: 20 ms of wall time per step
+    8 log a Warning and go on   9 slow: 50 ms of wall time per step
 """
 import ctypes
 import math
@@ -69,5 +69,5 @@ class FaultInjector(Fmi2Slave):
         elif self.mode == 8:
             self.log(f"injected warning at t = {current_time}", status=Fmi2Status.warning)
         elif self.mode == 9:
-            time.sleep(0.02)
+            time.sleep(0.05)
         return True

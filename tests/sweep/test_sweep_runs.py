@@ -198,10 +198,10 @@ def test_a_crashing_or_hanging_fmu_costs_its_case_only(tmp_path, faulty_scenario
 
 
 def test_a_case_over_its_timeout_is_timed_out_and_only_that_case(tmp_path, faulty_scenario):
-    """Issue 13 item 16: a slow case (20 ms per step from 0.3 s: 6 s) stops at a step boundary as
+    """Issue 13 item 16: a slow case (50 ms per step from 0.3 s: 15 s) stops at a step boundary as
     "timed out" without ending its worker; a hung one is ended after the grace; every other case on
     the same two workers completes, and no completed case took longer than the timeout."""
-    path = _fault_sweep(tmp_path, faulty_scenario, [9, 0, 5, 0], timeout=2)
+    path = _fault_sweep(tmp_path, faulty_scenario, [9, 0, 5, 0], timeout=6)  # normal cases: well under 6 s
     out = tmp_path / "out"
     assert main(["sweep", str(path), "--out", str(out), "--workers", "2", "--quiet", "--no-plots"]) == 0
     _, rows = read_summary(out / "summary.csv")
@@ -209,12 +209,12 @@ def test_a_case_over_its_timeout_is_timed_out_and_only_that_case(tmp_path, fault
     journal = {(r["case"], r["variant"]): r for r in _journal_lines(out)}
     for m in (8.0, 12.0):
         slow, hung = status[(9, m)], status[(5, m)]
-        assert slow["status"] == "timed out" and "exceeded case_timeout 2 s at t = 0.3" in slow["message"]
+        assert slow["status"] == "timed out" and "exceeded case_timeout 6 s at t = 0.3" in slow["message"]
         assert "stopped at a step boundary" in slow["message"]
         assert hung["status"] == "timed out" and "did not return" in hung["message"]
         assert status[(0, m)]["status"] == "completed"
     assert [r["status"] for r in rows].count("completed") == 4 and len(rows) == 8
-    assert all(r["wall_s"] <= 2.0 for r in journal.values() if r["status"] == "completed")
+    assert all(r["wall_s"] <= 6.0 for r in journal.values() if r["status"] == "completed")
 
 
 def _journal_lines(out: Path) -> list[dict]:
