@@ -16,6 +16,7 @@ import to the first step (a one-step run, target < 0.5 s).
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -88,11 +89,26 @@ fmu = "{gain}"
             print(f"{name:<62} {value:>10.2f} {'>= ' + str(-target):>10}  {'meets' if value >= -target else 'MISSES'}")
 
 
+#: A stock Python caches bytecode; a sandbox that sets PYTHONDONTWRITEBYTECODE would compile every
+#: module of a command afresh each time, which no user's install does.
+USER_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def _wall(argv: list[str]) -> float:
     """Wall time [s] of one command in a fresh process, as a user types it."""
     start = time.perf_counter()
-    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=USER_ENV)
     return time.perf_counter() - start
+
+
+def two_core_makespan(durations: list[float]) -> float:
+    """The shortest wall time of whole jobs on two cores (jobs cannot be split): the best split."""
+    total = sum(durations)
+    best = total
+    for mask in range(1 << len(durations)):
+        one = sum(d for k, d in enumerate(durations) if mask >> k & 1)
+        best = min(best, max(one, total - one))
+    return best
 
 
 def _end_to_end(repeat: int) -> list[tuple]:
@@ -112,6 +128,7 @@ def _end_to_end(repeat: int) -> list[tuple]:
             times.setdefault("compare", []).append(_wall([*cli, "compare", paper, "--quiet", "--out", f"{tmp}/cmp"]))
             times.setdefault("start-up", []).append(_wall([*cli, "run", paper, "--stop", "0.001", "--no-plots",
                                                            "--quiet", "--in-process"]))
+            times.setdefault("imports", []).append(_wall([sys.executable, "-c", "import numpy, fmpy"]))
     med = {k: statistics.median(v) for k, v in times.items()}
     slowest = max(variants, key=lambda v: med[f"run {v}"])
     return [("asmc-cosim run asmc with figures [s]", med["run asmc"], None),
@@ -119,7 +136,10 @@ def _end_to_end(repeat: int) -> list[tuple]:
             ("run with figures / direct simulator (asmc)", med["run asmc"] / med["direct asmc"], 2.0),
             ("asmc-cosim compare, three variants [s]", med["compare"], None),
             (f"compare / slowest single run ({slowest})", med["compare"] / med[f"run {slowest}"], 1.5),
-            ("CLI start-up, import to the first step (one-step run) [s]", med["start-up"], 0.5)]
+            ("  floor: the three runs split over 2 cores / slowest run",
+             two_core_makespan([med[f"run {v}"] for v in variants]) / med[f"run {slowest}"], None),
+            ("CLI start-up, import to the first step (one-step run) [s]", med["start-up"], 0.5),
+            ("  floor: python -c 'import numpy, fmpy' [s]", med["imports"], None)]
 
 
 if __name__ == "__main__":

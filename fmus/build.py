@@ -23,6 +23,7 @@ import argparse
 import hashlib
 import importlib
 import os
+import py_compile
 import shutil
 import subprocess
 import sys
@@ -201,6 +202,7 @@ def _finish(built: Path, target: Path, spec: FmuSpec, fmi_version: str = "2.0", 
     note = _put_loader(entries, spec, fmi_version) if loader else PLAIN_NOTE
     entries["modelDescription.xml"] = complete_model_description(entries["modelDescription.xml"], spec, note,
                                                                  fmi_version)
+    entries.update(_bytecode(entries))
     tmp_target = target.with_suffix(".fmu.part")
     with zipfile.ZipFile(tmp_target, "w", zipfile.ZIP_DEFLATED) as zout:
         for name in sorted(entries):
@@ -209,6 +211,28 @@ def _finish(built: Path, target: Path, spec: FmuSpec, fmi_version: str = "2.0", 
             info.external_attr = (0o755 if name.startswith("binaries/") else 0o644) << 16
             zout.writestr(info, entries[name])
     os.replace(tmp_target, target)
+
+
+def _bytecode(entries: dict[str, bytes]) -> dict[str, bytes]:
+    """The compiled ``__pycache__`` entries of every bundled Python source, for this interpreter.
+
+    A host extracts the FMU afresh for each instantiation, so without them every load compiles the
+    bundled package again (a third of the FMU's load time).  They are hash-checked pycs: valid after
+    extraction whatever the files' times, ignored by a Python of another version or for an edited source."""
+    compiled = {}
+    with tempfile.TemporaryDirectory(prefix="asmc_pyc_") as tmp:
+        for name, data in entries.items():
+            if not (name.startswith("resources/") and name.endswith(".py")):
+                continue
+            folder, _, file = name.rpartition("/")
+            source = Path(tmp) / "source.py"
+            source.write_bytes(data)
+            cfile = Path(tmp) / "compiled.pyc"
+            py_compile.compile(str(source), str(cfile), dfile=name, doraise=True,
+                               invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH)
+            tag = sys.implementation.cache_tag
+            compiled[f"{folder}/__pycache__/{file[:-3]}.{tag}.pyc"] = cfile.read_bytes()
+    return compiled
 
 
 def _set_declared_attributes(element: ET.Element, v) -> None:

@@ -168,7 +168,8 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
 
 
 def _cmd_crosscheck(args: argparse.Namespace) -> int:
-    from .crosscheck import MASTER_MODULES, crosscheck, report
+    from .crosscheck import crosscheck, report
+    from .extras import MASTER_MODULES
     from .extras import require
     masters = [m.strip() for m in args.masters.split(",") if m.strip()]
     for master in masters:
@@ -390,7 +391,7 @@ _non_negative_int = _whole_number_from(0, " (0: serially in this process)")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .crosscheck import MASTERS
+    from .extras import MASTERS
     parser = argparse.ArgumentParser(prog="asmc-cosim", description="FMI co-simulation of wheeled-robot tracking "
                                      "control (ASMC-WNN vs SMC). Exit codes: 0 ok, 1 simulation failure, 2 bad input.")
     sub = parser.add_subparsers(dest="command", required=True)

@@ -26,11 +26,11 @@ import numpy as np
 
 from .algorithms import feedthrough_inputs
 from .errors import InputError
+from .extras import MASTERS
 from .execution import run
 from .scenario import Scenario, configure
 from .ssp import PARAMETER_SET, export_ssp, load_ssp
 
-MASTERS = ("ecospy", "libcosimpy", "ecospy-api", "libcosimpy-api", "fmucontainer")
 
 
 @dataclass
@@ -193,10 +193,6 @@ def _fmucontainer(scenario: Scenario, package: Path, steps: int, step: float, si
                           output_interval=step, output=[exposed_name(c, v) for c, v in signals], fmi_type="CoSimulation")
     return np.column_stack([result[exposed_name(c, v)] for c, v in signals])[1:steps + 1]
 
-
-#: The module each master needs (the interop extra).
-MASTER_MODULES = {"ecospy": "ecospy", "ecospy-api": "ecospy", "libcosimpy": "libcosimpy",
-                  "libcosimpy-api": "libcosimpy", "fmucontainer": "fmu_manipulation_toolbox"}
 
 RUNNERS: dict[str, Callable] = {"ecospy": _ecospy, "libcosimpy": _libcosimpy, "ecospy-api": _ecospy_api,
                                 "libcosimpy-api": _libcosimpy_api, "fmucontainer": _fmucontainer}

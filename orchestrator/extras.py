@@ -10,6 +10,10 @@ from typing import Sequence
 
 from .errors import InputError
 
+#: The third-party masters ``crosscheck`` drives, and the module each needs (the interop extra).
+MASTERS = ("ecospy", "libcosimpy", "ecospy-api", "libcosimpy-api", "fmucontainer")
+MASTER_MODULES = {"ecospy": "ecospy", "ecospy-api": "ecospy", "libcosimpy": "libcosimpy",
+                  "libcosimpy-api": "libcosimpy", "fmucontainer": "fmu_manipulation_toolbox"}
 #: What each extra installs (the import names), as pyproject.toml declares it.
 EXTRAS = {"interop": ("scipy", "ecospy", "libcosimpy", "fmu_manipulation_toolbox"), "parquet": ("pyarrow",)}
 

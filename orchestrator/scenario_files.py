@@ -42,7 +42,6 @@ from asmc_cosim.fmus.build import FMUS, cached_fmu
 from .analysis.tracking import check_analysis
 from .builder import ScenarioBuilder
 from .scenario import ALGORITHMS, Scenario, ScenarioError, is_finite_number, shown
-from .ssp import load_ssp
 
 _TOP_LEVEL = {"scenario", "experiment", "components", "connections", "record", "variants", "analysis", "inputs"}
 _INPUT_CONNECTION = re.compile(r"^\s*(\S+)\s*->\s*([A-Za-z_][\w]*)\.(\S+)\s*$")
@@ -74,6 +73,7 @@ def load_scenario(path: Path | str, fmu_resolver: Optional[FmuResolver] = None,
     """
     path = Path(path)
     if path.suffix.lower() == ".ssp":
+        from .ssp import load_ssp  # only for packages: it costs a TOML run's start-up
         return load_ssp(path, step=step)
     if not path.is_file():
         raise ScenarioError(f"scenario file not found: {path}")

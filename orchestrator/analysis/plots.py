@@ -35,7 +35,7 @@ def save_figure(fig, stem: Path) -> list[Path]:
     paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
     for path in paths:
         with replacing(path) as partial:  # an interrupted drawing leaves no half-written image
-            fig.savefig(partial, dpi=130, bbox_inches="tight", format=path.suffix[1:])
+            fig.savefig(partial, dpi=130, format=path.suffix[1:])  # tight_layout has set the margins
     return paths
 
 
@@ -44,13 +44,11 @@ def screen(time: np.ndarray, values: np.ndarray, points: int = SCREEN_POINTS) ->
     n = len(time)
     if n <= 2 * points:
         return time, values
-    edges = np.linspace(0, n, points + 1).astype(int)
-    keep = []
-    for a, b in zip(edges[:-1], edges[1:]):
-        chunk = values[a:b]
-        i, j = a + int(np.argmin(chunk)), a + int(np.argmax(chunk))
-        keep += [min(i, j), max(i, j)]
-    keep = np.unique(np.array(keep + [n - 1]))
+    size = -(-n // points)  # equal buckets, the last one padded with the last value
+    padded = np.concatenate([values, np.full(size * points - n, values[-1])]).reshape(points, size)
+    starts = np.arange(points) * size
+    low, high = starts + np.argmin(padded, axis=1), starts + np.argmax(padded, axis=1)
+    keep = np.unique(np.minimum(np.r_[low, high, n - 1], n - 1))
     return time[keep], values[keep]
 
 

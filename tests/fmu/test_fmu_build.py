@@ -1,6 +1,8 @@
 """FMU build: fmpy validate, declared interface, reproducibility, bundling, cache, CLI."""
 import hashlib
+import importlib.util
 import os
+import sys
 import zipfile
 
 import pytest
@@ -81,6 +83,22 @@ def test_each_fmu_bundles_a_uniquely_named_package_and_requirements(fmu_paths):
             assert not any(n.startswith("resources/fmus/") for n in names)
         packages.add(package)
     assert len(packages) == 3
+
+
+def test_every_bundled_source_has_a_hash_checked_pyc_that_python_accepts_after_extraction(fmu_paths):
+    """Extraction gives the files new times, so only a hash-checked pyc is used: its flags say so
+    and its hash is the source's (what the import system compares)."""
+    tag = sys.implementation.cache_tag
+    for name, path in fmu_paths.items():
+        with zipfile.ZipFile(path) as z:
+            sources = [n for n in z.namelist() if n.startswith("resources/") and n.endswith(".py")]
+            assert len(sources) > 10, name
+            for source in sources:
+                folder, _, file = source.rpartition("/")
+                pyc = z.read(f"{folder}/__pycache__/{file[:-3]}.{tag}.pyc")
+                assert pyc[:4] == importlib.util.MAGIC_NUMBER, source
+                assert int.from_bytes(pyc[4:8], "little") == 0b11, source  # hash-based, checked
+                assert pyc[8:16] == importlib.util.source_hash(z.read(source)), source
 
 
 def test_cache_builds_on_first_use_only(tmp_path, monkeypatch):
