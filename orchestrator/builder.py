@@ -22,8 +22,8 @@ import numpy as np
 
 from .algorithms import exchange_order
 from .fmu import FmuLoadError, open_fmu
-from .scenario import (NUMERIC_TYPES, Component, Connection, Experiment, FrozenMap, InputSignals, Scenario,
-                       ScenarioError, check_name, frozen)
+from .scenario import (INT32_MAX, INT32_MIN, NUMERIC_NAMES, NUMERIC_TYPES, Component, Connection, Experiment,
+                       FrozenMap, InputSignals, Scenario, ScenarioError, check_name, frozen)
 
 
 class ScenarioBuilder:
@@ -84,8 +84,9 @@ class ScenarioBuilder:
         if out.type != inp.type:
             raise ScenarioError(f"{here}: connection {connection}: type mismatch, {src}.{src_var} is {out.type} and "
                                 f"{dst}.{dst_var} is {inp.type}")
-        if out.type == "String":
-            raise ScenarioError(f"{here}: connection {connection}: String connections are not supported")
+        if out.type not in NUMERIC_TYPES:
+            raise ScenarioError(f"{here}: connection {connection}: {out.type} connections are not supported "
+                                f"({NUMERIC_NAMES} are)")
         if out.unit and inp.unit and out.unit != inp.unit:
             raise ScenarioError(f"{here}: connection {connection}: unit mismatch, {src}.{src_var} is in {out.unit!r} "
                                 f"and {dst}.{dst_var} in {inp.unit!r}")
@@ -96,8 +97,10 @@ class ScenarioBuilder:
         """Record ``component.var`` (numbers only); without any call, :meth:`build` records every numeric output."""
         here = where or self.where
         self.reference(component, var, here, "recorded variable")
-        if self.components[component].archive.variables[var].type not in NUMERIC_TYPES:
-            raise ScenarioError(f"{here}: recorded variable {f'{component}.{var}'!r} is a String; record numbers only")
+        kind = self.components[component].archive.variables[var].type
+        if kind not in NUMERIC_TYPES:
+            raise ScenarioError(f"{here}: recorded variable {f'{component}.{var}'!r} is of type {kind}, which cannot "
+                                f"be recorded (record {NUMERIC_NAMES} variables)")
         self.record_list = self.record_list or []
         if (component, var) in self.record_list:
             raise ScenarioError(f"{here}: a variable is recorded twice")
@@ -111,11 +114,12 @@ class ScenarioBuilder:
 
     def add_input_signals(self, name: str, path: Path, pairs: Optional[Sequence[tuple[str, str, str, str]]] = None,
                           where: Optional[str] = None) -> None:
-        """Feed columns of a CSV file (see :func:`read_signals`) to Real inputs.
+        """Feed columns of a CSV file (see :func:`read_signals`) to Real, Integer, Boolean or Enumeration inputs.
 
         ``pairs``: (column, component, variable, where) for each fed input;
         None feeds every column to the input of that name of the one component
         that has it (or to the input a "component.variable" column names).
+        A continuous Real input is interpolated, any other is held (:class:`InputSignals`).
         """
         here = where or self.where
         time_, columns = self.read(path, here)
@@ -127,11 +131,12 @@ class ScenarioBuilder:
                 raise ScenarioError(f"{item}: {path.name} has no column {column!r} (columns: {', '.join(columns)})")
             self.reference(comp, var, item, f"input signal {column!r}")
             v = self.components[comp].archive.variables[var]
-            if v.causality != "input" or v.type != "Real":
+            if v.causality != "input" or v.type not in NUMERIC_TYPES:
                 raise ScenarioError(f"{item}: input signal {column!r} -> {comp}.{var}: the target must be "
-                                    f"a Real input (it is a {v.type} {v.causality})")
+                                    f"a {NUMERIC_NAMES} input (it is a {v.type} {v.causality})")
+            _check_signal_values(v, time_, columns[column], f"{item}: input signal {column!r} of {path.name}")
             self._feed(comp, var, f"column {column!r} of {path.name}", f"by column {column!r} of {path.name}", item)
-            targets.append((column, comp, var))
+            targets.append((column, comp, var, v.type, v.type != "Real" or v.variability == "discrete"))
         self.inputs.append(InputSignals(name, path, time_, FrozenMap(columns), tuple(targets),
                                         hashlib.sha256(path.read_bytes()).hexdigest()))
 
@@ -202,6 +207,27 @@ class ScenarioBuilder:
         if (comp, var) in self._fed:
             raise ScenarioError(f"{where}: input {comp}.{var} is fed twice: by {self._fed[(comp, var)]} and {by}")
         self._fed[(comp, var)] = feeder
+
+
+def _check_signal_values(variable, row_times: np.ndarray, values: np.ndarray, where: str) -> None:
+    """An Integer or Enumeration column holds whole numbers of FMI's 32-bit range (an Enumeration one of
+    its items), a Boolean column 0 or 1; the first bad row is named (row 2 is the first after the header)."""
+    kind = variable.type
+    if kind == "Real":
+        return
+    if kind == "Boolean":
+        bad, wanted = ~np.isin(values, (0.0, 1.0)), "0 or 1 (a Boolean)"
+    else:
+        bad, wanted = (values != np.round(values)) | (values < INT32_MIN) | (values > INT32_MAX), \
+            f"a whole number in [{INT32_MIN}, {INT32_MAX}] (an {kind})"
+        items = getattr(getattr(variable, "declaredType", None), "items", None)
+        if kind == "Enumeration" and items and not bad.any():
+            allowed = sorted(int(item.value) for item in items)
+            bad, wanted = ~np.isin(values, allowed), f"one of the items {allowed} of {variable.declaredType.name}"
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise ScenarioError(f"{where}: row {row + 2} (t = {row_times[row]:g}) holds {values[row]:g}; the input "
+                            f"{variable.name!r} takes {wanted}")
 
 
 def read_signals(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:

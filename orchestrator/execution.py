@@ -19,9 +19,9 @@ from .algorithms import exchange_plan
 from .executor import Executor, NonFinite
 from .manipulators import InputFeeds
 from .provenance import run_metadata
-from .fmu import FmuError, Slave
+from .fmu import FmuError, Slave, TerminatedByFmu
 from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver, WriteFailed
-from .heartbeat import AFTER_RUN, TERMINATE, activity, heartbeat
+from .heartbeat import AFTER_RUN, FINISHED, TERMINATE, activity, heartbeat
 from .scenario import Scenario, configure
 from .stop_signals import INTERRUPTS, StopAtStepBoundary, StopRequested, deferred
 
@@ -213,6 +213,7 @@ class CoSimulation:
             loop = Executor(plan, slaves, block, beat.where, columns)
             report_every = max(1, n // 200)
             stop = exp.stop
+            ended = None
             for k in range(n + 1):
                 t = t0 + k * h if k < n else stop  # integer step counter; the last time is the stop time exactly
                 if feeds:
@@ -232,7 +233,17 @@ class CoSimulation:
                 if deadline is not None and wallclock.monotonic() > deadline:
                     raise _PastDeadline  # a time limit: at a step boundary, like a stop signal
                 if k < n:
-                    loop.step(t, h)
+                    try:
+                        loop.step(t, h)
+                    except TerminatedByFmu as request:
+                        ended = request
+                        if request.time > t:  # the outputs at its last successful time, as fmpy records them
+                            loop.read_outputs(request.time)
+                            loop.record(request.time, rows_in_block)
+                            rows_in_block += 1
+                            rows_recorded = k + 2
+                            beat_steps[0], beat_time[0], last_time = rows_recorded, request.time, request.time
+                        break
                 if fmu_layer.PENDING_WARNINGS:
                     for name, logged in fmu_layer.PENDING_WARNINGS:
                         loop.warnings.append((name, f"FMU {name!r} logged a Warning at t = {t:.9g} s: {logged.text}"))
@@ -251,7 +262,11 @@ class CoSimulation:
             beat.where[0] = activity(-1, TERMINATE)
             for name in self.names:
                 slaves[name].call("terminate")
-            status, message = "completed", f"completed {n} steps"
+            if ended is not None:
+                status, message = "terminated", str(ended)
+                meta["terminated_by"] = {"component": ended.component, "time": ended.time}
+            else:
+                status, message = "completed", f"completed {n} steps"
         except FmuError as err:
             message = str(err)
             failed = slaves.get(err.component)
@@ -293,6 +308,6 @@ class CoSimulation:
                 meta.update(status=status, message=message, completed=False)
         time_, signals = memory.arrays()
         result = RunResult(scenario, scenario.variant, status, message, time_, signals, meta, warnings)
-        if status != "completed":
+        if status not in FINISHED:
             raise SimulationFailed(message, result)
         return result

@@ -12,7 +12,7 @@ import numpy as np
 
 from . import fmu as fmu_layer
 from .algorithms import ExchangePlan, Transfer
-from .fmu import FmuError, Slave
+from .fmu import FmuError, Slave, TerminatedByFmu
 from .heartbeat import DO_STEP, GET, SET, activity
 
 #: numpy type of each kind's buffer (FMI 2.0 Integer and Boolean are C ints; RawCalls3 adapts FMI 3.0).
@@ -45,6 +45,7 @@ class Executor:
         self._first = [self._call(t, index) for t in plan.first]
         self._later = [self._call(t, index) for t in plan.later]
         self._record_after = [self._call(t, index) for t in plan.record_after]
+        self._gets = [call for call in self._later if call[6].startswith("fmi2Get")]
         self._started = False
         real = [(col + 1, slot) for col, (kind, slot) in enumerate(plan.record) if kind == "Real"]
         self._real_cols = np.array([c for c, _ in real], dtype=np.intp)
@@ -126,12 +127,20 @@ class Executor:
                 raise FmuError(name, "an FMI call", fmu_layer.ERROR, t,
                                "the FMU logged an error: " + slave.take_logged_error().text)
 
+    def read_outputs(self, t: float) -> None:
+        """The plan's gets only, no set: what a master may still call after an FMU ended the simulation."""
+        self._run(self._gets, t)
+
     def step(self, t: float, h: float) -> None:
-        """Every component steps over [t, t + h]."""
+        """Every component steps over [t, t + h]; :class:`TerminatedByFmu` when one ends the simulation."""
         where = self.where
         for do_step, component, name, code in self.steppers:
             where[0] = code
             status = do_step(component, t, h, 1)
             if status:
+                if status in (fmu_layer.DISCARD, fmu_layer.TERMINATION_REQUESTED):
+                    ended = self.slaves[name].raw.termination()
+                    if ended is not None:
+                        raise TerminatedByFmu(name, ended)
                 self._status(status, name, "fmi2DoStep", t)
 

@@ -17,6 +17,7 @@ import atexit
 import ctypes
 import hashlib
 import itertools
+import math
 import platform
 import re
 import shutil
@@ -43,6 +44,10 @@ MAX_UNCOMPRESSED_BYTES = 2 * 1024 ** 3
 MAX_ENTRIES = 20_000
 STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
+#: What an FMI 3.0 doStep's wrapper returns for an OK step whose terminateSimulation output is true
+#: (FMI 2.0 says the same with Discard and fmi2Terminated); not an FMI status.
+TERMINATION_REQUESTED = -1
+_FMI2_LAST_SUCCESSFUL_TIME, _FMI2_TERMINATED = 2, 3  # fmi2StatusKind
 
 
 class FmuLoadError(InputError):
@@ -52,6 +57,16 @@ class FmuLoadError(InputError):
 class FmuUnusableError(FmuLoadError):
     """A well-formed FMU this master cannot load here: no binary for this platform, a binary that is not a
     shared library, no instantiation token.  ``validate`` reports it as a problem found."""
+
+
+class TerminatedByFmu(Exception):
+    """An FMU requested the end of the simulation (FMI 2.0: doStep Discard with fmi2Terminated true;
+    FMI 3.0: doStep's terminateSimulation); ``time`` [s] is its last successful time."""
+
+    def __init__(self, component: str, time: float) -> None:
+        super().__init__(f"terminated by FMU {component!r} at t = {time:.9g} s (the FMU requested the end of the "
+                         "simulation)")
+        self.component, self.time = component, time
 
 
 class FmuError(RuntimeError):
@@ -169,7 +184,9 @@ class Fmi3Variable:
 
     def __init__(self, variable) -> None:
         self._variable = variable
-        self.type = FMI3_TYPES.get(variable.type, variable.type)
+        # An FMI 3.0 Enumeration is an Int64, not the FMI 2.0 Integer the master moves: named apart.
+        self.type = FMI3_TYPES.get(variable.type, "Enumeration (Int64)" if variable.type == "Enumeration"
+                                   else variable.type)
         self.fmi3_type = variable.type
 
     def __getattr__(self, name: str):
@@ -476,6 +493,21 @@ class RawCalls:
                   self.set_boolean):
             f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
             f.restype = ctypes.c_int
+        self._dll = dll
+
+    def termination(self) -> Optional[float]:
+        """After a Discard from doStep: the FMU's last successful time [s] when it asks to end the
+        simulation (fmi2Terminated), else None (a status query that fails counts as no)."""
+        terminated, last = ctypes.c_int(0), ctypes.c_double(math.nan)
+        query = self._dll.fmi2GetBooleanStatus
+        query.argtypes, query.restype = [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p], ctypes.c_int
+        if query(self.component, _FMI2_TERMINATED, ctypes.byref(terminated)) != OK or not terminated.value:
+            return None
+        real = self._dll.fmi2GetRealStatus
+        real.argtypes, real.restype = [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p], ctypes.c_int
+        if real(self.component, _FMI2_LAST_SUCCESSFUL_TIME, ctypes.byref(last)) != OK or not math.isfinite(last.value):
+            return None
+        return last.value
 
 
 _FMI3_METHODS = {"setReal": "setFloat64", "getReal": "getFloat64", "setInteger": "setInt32",
@@ -497,9 +529,13 @@ class RawCalls3:
         do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_bool] + [ctypes.c_void_p] * 4
         do_step.restype = ctypes.c_int
         # The FMU writes these four outputs at every doStep: they must live as long as the instance.
-        self._step_outputs = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double())
-        refs = tuple(ctypes.addressof(x) for x in self._step_outputs)
-        self.do_step = lambda c, t, h, flag: do_step(c, t, h, True, *refs)
+        self._step_outputs = outputs = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double())
+        refs = tuple(ctypes.addressof(x) for x in outputs)
+
+        def step(c, t, h, flag):
+            status = do_step(c, t, h, True, *refs)
+            return TERMINATION_REQUESTED if status == OK and outputs[1].value else status
+        self.do_step = step
         typed = {}
         for name in ("fmi3GetFloat64", "fmi3SetFloat64", "fmi3GetInt32", "fmi3SetInt32", "fmi3GetBoolean",
                      "fmi3SetBoolean"):
@@ -513,6 +549,11 @@ class RawCalls3:
         self.set_integer = lambda c, v, n, a, f=typed["fmi3SetInt32"]: f(c, v, n, a, n)
         self.get_boolean = lambda c, v, n, a: self._booleans(typed["fmi3GetBoolean"], c, v, n, a, read=True)
         self.set_boolean = lambda c, v, n, a: self._booleans(typed["fmi3SetBoolean"], c, v, n, a, read=False)
+
+    def termination(self) -> Optional[float]:
+        """After doStep: lastSuccessfulTime [s] when its terminateSimulation output is true, else None."""
+        _, terminate, _, last = self._step_outputs
+        return last.value if terminate.value and math.isfinite(last.value) else None
 
     @staticmethod
     def _booleans(f, component, vrs, n, address, read: bool) -> int:

@@ -24,6 +24,9 @@ CALLS = {0: "no FMI call", 1: "fmi2GetReal", 2: "fmi2SetReal", 3: "fmi2DoStep", 
          6: "the work after the run (metrics, figures)"}
 GET, SET, DO_STEP, INIT, TERMINATE, AFTER_RUN = 1, 2, 3, 4, 5, 6
 
+#: The statuses of a run that ended as it should: at its stop time, or where an FMU ended the simulation.
+FINISHED = ("completed", "terminated")
+
 
 def activity(component: int, call: int) -> int:
     """One integer for (component index, call code): the loops store it with a single write."""

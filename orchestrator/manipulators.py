@@ -1,7 +1,7 @@
 """Scenario manipulators: what changes FMU inputs during a run besides the connections.
 
 Today one: the scenario's CSV input signals (``[inputs.NAME]``), sampled once at every
-communication point and set before the exchange.
+communication point and set before the exchange, each type through its own setter.
 """
 from __future__ import annotations
 
@@ -13,8 +13,15 @@ from .fmu import FmuError, Slave
 from .scenario import Scenario
 
 
+#: The raw setter and the buffer type of each FMI type an input signal feeds (FMI 2.0 Boolean is a C int).
+_SETTERS = {"Real": ("set_real", np.float64, "fmi2SetReal"), "Integer": ("set_integer", np.int32, "fmi2SetInteger"),
+            "Enumeration": ("set_integer", np.int32, "fmi2SetInteger"),
+            "Boolean": ("set_boolean", np.int32, "fmi2SetBoolean")}
+
+
 class InputFeeds:
-    """The scenario's CSV input signals, sampled once at every communication point and set by raw setReal."""
+    """The scenario's CSV input signals, sampled once at every communication point (interpolated or held,
+    see :class:`~.scenario.InputSignals`) and set by the raw setter of each type."""
 
     def __init__(self, scenario: Scenario, slaves: dict[str, Slave], t0: float, h: float, n: int,
                  stop: float) -> None:
@@ -24,20 +31,21 @@ class InputFeeds:
         times = t0 + h * np.arange(n + 1)
         times[-1] = stop
         for signals in scenario.inputs:
-            values = signals.sampled(times)
-            for comp in dict.fromkeys(c for _, c, _ in signals.targets):
-                cols = [j for j, (_, c, _) in enumerate(signals.targets) if c == comp]
-                matrix = np.ascontiguousarray(values[:, cols])
-                raw = slaves[comp].raw
-                vrs = (ctypes.c_uint * len(cols))(*[slaves[comp].vr[signals.targets[j][2]] for j in cols])
-                self.feeds.append((raw.set_real, ctypes.c_void_p(raw.component), vrs, len(cols), matrix,
-                                   matrix.ctypes.data, matrix.strides[0], comp, times))
+            for kind, (setter, dtype, call) in _SETTERS.items():
+                chosen, values = signals.sampled(times, kind)
+                for comp in dict.fromkeys(signals.targets[j][1] for j in chosen):
+                    cols = [i for i, j in enumerate(chosen) if signals.targets[j][1] == comp]
+                    matrix = np.ascontiguousarray(values[:, cols], dtype=dtype)
+                    raw = slaves[comp].raw
+                    vrs = (ctypes.c_uint * len(cols))(*[slaves[comp].vr[signals.targets[chosen[i]][2]] for i in cols])
+                    self.feeds.append((getattr(raw, setter), ctypes.c_void_p(raw.component), vrs, len(cols), matrix,
+                                       matrix.ctypes.data, matrix.strides[0], comp, times, call))
 
     def __bool__(self) -> bool:
         return bool(self.feeds)
 
     def apply(self, k: int) -> None:
-        for set_, comp, vrs, n, matrix, base, stride, name, times in self.feeds:
+        for set_, comp, vrs, n, matrix, base, stride, name, times, call in self.feeds:
             status = set_(comp, vrs, n, ctypes.c_void_p(base + k * stride))
             if status:
-                raise FmuError(name, "fmi2SetReal (input signals)", status, float(times[k]), "")
+                raise FmuError(name, f"{call} (input signals)", status, float(times[k]), "")

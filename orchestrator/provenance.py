@@ -5,7 +5,7 @@ import platform
 import uuid
 from typing import Optional
 
-from .scenario import Scenario
+from .scenario import Scenario, enumeration_items, unrecordable_outputs
 
 
 def versions() -> dict[str, str]:
@@ -33,5 +33,7 @@ def run_metadata(scenario: Scenario, extra: Optional[dict] = None) -> dict:
                          "guid": c.archive.model_description.guid}
                      for n, c in scenario.components.items()},
             "inputs": [{"file": str(i.path), "sha256": i.sha256,
-                        "connect": [f"{col} -> {c}.{v}" for col, c, v in i.targets]} for i in scenario.inputs],
+                        "connect": [f"{t[0]} -> {t[1]}.{t[2]}" for t in i.targets],
+                        "held": [f"{t[1]}.{t[2]}" for t in i.targets if t[4]]} for i in scenario.inputs],
+            "enumerations": enumeration_items(scenario), "not_recordable": unrecordable_outputs(scenario),
             "versions": versions()}

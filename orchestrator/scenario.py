@@ -22,8 +22,9 @@ from .fmu import FmuArchive
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
 EPSILON = 2.0 ** -52  # the double's machine epsilon
-#: Variable types a master can record or exchange (an Enumeration travels as an Integer).
-NUMERIC_TYPES = ("Real", "Integer", "Boolean")
+#: Variable types a master can record or exchange (an FMI 2.0 Enumeration travels as an Integer).
+NUMERIC_TYPES = ("Real", "Integer", "Boolean", "Enumeration")
+NUMERIC_NAMES = ", ".join(NUMERIC_TYPES[:-1]) + " or " + NUMERIC_TYPES[-1]  # for messages
 #: fmi2Integer and fmi3Int32 are 32-bit.
 INT32_MIN, INT32_MAX = -2 ** 31, 2 ** 31 - 1
 
@@ -152,26 +153,43 @@ class Experiment:
         return cls(float(start), float(stop), float(step), algorithm, steps)
 
 
+#: Relative tolerance of "a row at this communication time" (fmpy's, math.isclose's default): a CSV time
+#: written as 0.3 takes effect at the communication point 3 * 0.1 = 0.30000000000000004.
+ROW_TIME_TOLERANCE = 1e-9
+
+
+def held(times: np.ndarray, row_times: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """The value of the last row at or before each time (within ROW_TIME_TOLERANCE); the first row's
+    value before it: a discrete signal held piecewise constant."""
+    rows = np.searchsorted(row_times, times + ROW_TIME_TOLERANCE * np.abs(times), side="right") - 1
+    return values[np.maximum(rows, 0)]
+
+
 @dataclass(frozen=True, eq=False)
 class InputSignals:
     """Input signals from a CSV file (time first), fed to FMU inputs at every communication point.
 
-    Values between rows are interpolated linearly; before the first row and
-    after the last they are held.  ``targets`` lists (column, component, variable).
+    A continuous Real input is interpolated linearly between rows; a discrete one (variability
+    "discrete") and every Integer, Boolean and Enumeration input is held piecewise constant, from the
+    row at or before the communication time, as fmpy feeds them.  Before the first row and after
+    the last the values are held.  ``targets`` lists (column, component, variable, type, held).
     """
     name: str
     path: Path
     time: np.ndarray
     columns: Mapping[str, np.ndarray]
-    targets: tuple[tuple[str, str, str], ...]
+    targets: tuple[tuple[str, str, str, str, bool], ...]
     sha256: str = ""
 
-    def sampled(self, times: np.ndarray) -> np.ndarray:
-        """len(times) x len(targets) values, C-contiguous (one row per communication point)."""
-        out = np.empty((len(times), len(self.targets)))
-        for j, (column, _, _) in enumerate(self.targets):
-            out[:, j] = np.interp(times, self.time, self.columns[column])
-        return out
+    def sampled(self, times: np.ndarray, kind: str) -> tuple[list[int], np.ndarray]:
+        """(indices of the targets of FMI type ``kind``, len(times) x that many values, C-contiguous)."""
+        chosen = [j for j, target in enumerate(self.targets) if target[3] == kind]
+        out = np.empty((len(times), len(chosen)))
+        for i, j in enumerate(chosen):
+            column, _, _, _, hold = self.targets[j]
+            out[:, i] = (held(times, self.time, self.columns[column]) if hold else
+                         np.interp(times, self.time, self.columns[column]))
+        return chosen, out
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,7 +220,10 @@ def check_start_value(component: Component, var: str, value: Any, where: str, wh
     ok = {"Real": lambda x: isinstance(x, (int, float)) and not isinstance(x, bool),
           "Integer": lambda x: isinstance(x, int) and not isinstance(x, bool),
           "Enumeration": lambda x: isinstance(x, int) and not isinstance(x, bool),
-          "Boolean": lambda x: isinstance(x, bool), "String": lambda x: isinstance(x, str)}[v.type]
+          "Boolean": lambda x: isinstance(x, bool), "String": lambda x: isinstance(x, str)}.get(v.type)
+    if ok is None:
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is of type {v.type}, which this master "
+                            "cannot set (Real, Integer, Boolean, String and FMI 2.0 Enumeration)")
     if not ok(value):
         raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is {v.type}; got {shown(value)}")
     if v.type == "Real" and not is_finite_number(value):
@@ -226,6 +247,24 @@ def _bound(text: Any) -> Optional[float]:
         return None if text in (None, "") else float(text)
     except (TypeError, ValueError):
         return None
+
+
+def unrecordable_outputs(scenario: "Scenario") -> list[str]:
+    """"component.variable (Type)" of every output whose type cannot be recorded (String, FMI 3.0 types
+    beyond Float64, Int32 and Boolean): left out of every results file, so the user is told."""
+    return [f"{name}.{v.name} ({v.type})" for name, c in scenario.components.items()
+            for v in c.archive.variables.values() if v.causality == "output" and v.type not in NUMERIC_TYPES]
+
+
+def enumeration_items(scenario: "Scenario") -> dict[str, dict[str, str]]:
+    """For each recorded Enumeration: its items, value (as text, a JSON key) to name."""
+    out = {}
+    for comp, var in scenario.record:
+        v = scenario.components[comp].archive.variables[var]
+        declared = getattr(v, "declaredType", None)
+        if v.type == "Enumeration" and declared is not None:
+            out[f"{comp}.{var}"] = {str(item.value): item.name for item in getattr(declared, "items", [])}
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -284,9 +323,10 @@ class Scenario:
             if component is None or var not in component.archive.variables:
                 raise ScenarioError(f"{self.where()}: recorded variable {f'{comp}.{var}'!r}: no such component "
                                     "variable")
-            if component.archive.variables[var].type not in NUMERIC_TYPES:
-                raise ScenarioError(f"{self.where()}: recorded variable {f'{comp}.{var}'!r} is a String; record "
-                                    "numbers only")
+            kind = component.archive.variables[var].type
+            if kind not in NUMERIC_TYPES:
+                raise ScenarioError(f"{self.where()}: recorded variable {f'{comp}.{var}'!r} is of type {kind}, "
+                                    f"which cannot be recorded (record {NUMERIC_NAMES} variables)")
         if len(set(map(tuple, record))) != len(record):
             raise ScenarioError(f"{self.where()}: a variable is recorded twice")
         return replace(self, record=tuple(tuple(r) for r in record))

@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from .heartbeat import CALLS, HEARTBEAT_ENV, SIZE, read_heartbeat
+from .heartbeat import CALLS, FINISHED, HEARTBEAT_ENV, SIZE, read_heartbeat
 from .observers import finish_partial, read_results, write_json
 from .stop_signals import STOP_SIGNALS, block_stop_signals, deferred, signal_name
 
@@ -308,7 +308,7 @@ def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], i
                 base = {**base, **written}
         exit_ = (f"killed {STOP_GRACE_S:g} s after {interrupted_by}" if interrupted_by and killed else
                  f"timeout after {timeout:g} s" if timed_out else _describe_exit(code))
-        if base.get("status") == "completed":  # the run itself was complete on disk: only the work after it stopped
+        if base.get("status") in FINISHED:  # the run itself was complete on disk: only the work after it stopped
             meta = {**base, "outputs": f"{status} after the run completed: {message}", "exit": exit_}
         else:
             meta = {**base, "status": status, "message": message, "completed": False, "rows_recorded": rows,

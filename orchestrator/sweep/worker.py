@@ -172,7 +172,7 @@ def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]
         session = _session(case_scenario)
         try:
             result = session.run(case_scenario, time_limit=limit)
-            status, message = "completed", ""
+            status, message = result.status, "" if result.status == "completed" else result.message
         except SimulationFailed as failure:
             result = failure.result
             if result.status == "interrupted":

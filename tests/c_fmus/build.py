@@ -85,19 +85,65 @@ def _model_description(name: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: CStair (typed_fmu.c): name, FMI type, value reference, causality, variability, start, description.
+STAIR_VARIABLES = [
+    ("u", "Real", 0, "input", "continuous", 0.0, "continuous input"),
+    ("ud", "Real", 1, "input", "discrete", 0.0, "discrete Real input"),
+    ("sum_u", "Real", 2, "output", "continuous", None, "sum of u dt"),
+    ("sum_ud", "Real", 3, "output", "continuous", None, "sum of ud dt"),
+    ("stop_at", "Real", 4, "parameter", "fixed", -1.0, "the FMU ends the simulation here (< 0: never)"),
+    ("discard_at", "Real", 5, "parameter", "fixed", -1.0, "doStep returns Discard from here on (< 0: never)"),
+    ("elapsed", "Real", 6, "output", "continuous", None, "the FMU's time"),
+    ("n_in", "Integer", 0, "input", "discrete", 0, "Integer input"),
+    ("sum_n", "Integer", 1, "output", "discrete", None, "sum of n_in over the steps"),
+    ("count", "Integer", 2, "output", "discrete", None, "steps completed"),
+    ("mode_in", "Enumeration", 3, "input", "discrete", 1, "Enumeration input"),
+    ("mode", "Enumeration", 4, "output", "discrete", None, "mode_in at the last step"),
+    ("b_in", "Boolean", 0, "input", "discrete", "false", "Boolean input"),
+    ("b_last", "Boolean", 1, "output", "discrete", None, "b_in at the last step"),
+    ("label", "String", 0, "output", "discrete", None, "a String output"),
+]
+#: The items of the Enumeration type Mode of CStair.
+STAIR_MODES = {1: "idle", 2: "drive", 3: "brake"}
+
+
+def _stair_model_description() -> str:
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             f'<fmiModelDescription fmiVersion="2.0" modelName="CStair" guid="{{{uuid.uuid5(uuid.NAMESPACE_URL, "CStair")}}}" '
+             'generationTool="asmc-cosim tests" variableNamingConvention="flat">',
+             '  <CoSimulation modelIdentifier="CStair" canHandleVariableCommunicationStepSize="true"/>',
+             '  <TypeDefinitions><SimpleType name="Mode"><Enumeration>'
+             + "".join(f'<Item name="{n}" value="{v}"/>' for v, n in STAIR_MODES.items())
+             + "</Enumeration></SimpleType></TypeDefinitions>",
+             '  <DefaultExperiment startTime="0" stopTime="1" stepSize="0.01"/>', "  <ModelVariables>"]
+    for name, kind, vr, causality, variability, start, desc in STAIR_VARIABLES:
+        attrs = ' declaredType="Mode"' if kind == "Enumeration" else ""
+        attrs += "" if start is None else f' start="{start}"'
+        initial = ' initial="exact"' if causality == "parameter" else ""
+        lines.append(f'    <ScalarVariable name="{name}" valueReference="{vr}" causality="{causality}" '
+                     f'variability="{variability}"{initial} description={quoteattr(desc)}><{kind}{attrs}/></ScalarVariable>')
+    lines.append("  </ModelVariables>")
+    outputs = [i + 1 for i, v in enumerate(STAIR_VARIABLES) if v[3] == "output"]
+    lines.append("  <ModelStructure><Outputs>" + "".join(f'<Unknown index="{i}" dependencies=""/>' for i in outputs)
+                 + "</Outputs><InitialUnknowns>" + "".join(f'<Unknown index="{i}" dependencies=""/>' for i in outputs)
+                 + "</InitialUnknowns></ModelStructure>")
+    lines.append("</fmiModelDescription>")
+    return "\n".join(lines) + "\n"
+
+
 def build_c_fmu(name: str, out_dir: Path) -> Path:
-    """Compile one C test FMU into ``out_dir``/<name>.fmu."""
-    macro = MODELS[name][0]
+    """Compile one C test FMU (a model of test_fmu.c, or CStair of typed_fmu.c) into ``out_dir``/<name>.fmu."""
+    source, flags = (HERE / "typed_fmu.c", []) if name == "CStair" else (HERE / "test_fmu.c", [f"-D{MODELS[name][0]}"])
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     library = out_dir / f"{name}.so"
-    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-std=c99", f"-D{macro}", f"-I{HEADERS}",
-                    str(HERE / "test_fmu.c"), "-o", str(library), "-lm"], check=True, capture_output=True, text=True)
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-std=c99", *flags, f"-I{HEADERS}",
+                    str(source), "-o", str(library), "-lm"], check=True, capture_output=True, text=True)
     fmu = out_dir / f"{name}.fmu"
     with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr("modelDescription.xml", _model_description(name))
+        z.writestr("modelDescription.xml", _stair_model_description() if name == "CStair" else _model_description(name))
         z.write(library, f"binaries/linux64/{name}.so")
-        z.write(HERE / "test_fmu.c", "sources/test_fmu.c")
+        z.write(source, f"sources/{source.name}")
     library.unlink()
     return fmu
 
@@ -106,7 +152,8 @@ if __name__ == "__main__":
     import argparse
     parser = argparse.ArgumentParser(description="Build the C test FMUs (gcc and fmpy's FMI 2.0 headers).")
     parser.add_argument("--out", required=True, help="folder for the .fmu files")
-    parser.add_argument("names", nargs="*", default=list(MODELS), help=f"models (default: {' '.join(MODELS)})")
+    parser.add_argument("names", nargs="*", default=[*MODELS, "CStair"],
+                        help=f"models (default: {' '.join(MODELS)} CStair)")
     args = parser.parse_args()
     for model in args.names:
         print(build_c_fmu(model, Path(args.out)))
