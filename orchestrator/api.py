@@ -28,10 +28,12 @@ def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
                  parquet: bool = False, plots: bool = True, strict: bool = False,
                  progress: Optional[Callable[[int, int], None]] = None,
                  observers: Sequence[Observer] = (), stop: Optional[float] = None,
-                 step: Optional[float] = None, time_limit: Optional[TimeLimit] = None) -> RunResult:
+                 step: Optional[float] = None, time_limit: Optional[TimeLimit] = None,
+                 realtime: Optional[float] = None) -> RunResult:
     """Run one variant; with ``out``, write results.csv (or .parquet), metadata.json, metrics.json and figures.
 
     ``overrides``: {"comp.var": value} or ["comp.var=value", ...] (the CLI's --set).
+    ``realtime``: pace to the wall clock, this many times real time (the CLI's --realtime).
     ``stop``, ``step`` [s]: replace the scenario's (the CLI's --stop and --step).
     ``time_limit``: past it the run stops at a step boundary, "timed out" (:class:`TimeLimit`).
     The metadata is written whatever happens; on failure the partial results
@@ -40,9 +42,9 @@ def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
     sc = _scenario(scenario, step)
     base = configure(sc, variant, override_pairs(overrides), stop=stop, step=step)
     if out is None:
-        return _run_into(sc, base, None, observers, parquet, plots, strict, progress, time_limit)
+        return _run_into(sc, base, None, observers, parquet, plots, strict, progress, time_limit, realtime)
     with ResultsFolder(out):  # locked for this run, and cleared of an earlier run's files
-        return _run_into(sc, base, Path(out), observers, parquet, plots, strict, progress, time_limit)
+        return _run_into(sc, base, Path(out), observers, parquet, plots, strict, progress, time_limit, realtime)
 
 
 def _write_failed_metadata(path: Path, metadata: dict) -> None:
@@ -55,13 +57,14 @@ def _write_failed_metadata(path: Path, metadata: dict) -> None:
 
 
 def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: Sequence[Observer], parquet: bool,
-              plots: bool, strict: bool, progress, time_limit: Optional[TimeLimit]) -> RunResult:
+              plots: bool, strict: bool, progress, time_limit: Optional[TimeLimit],
+              realtime: Optional[float] = None) -> RunResult:
     sinks = list(observers)
     variant = base.variant
     if folder is not None:
         sinks.append(ParquetObserver(folder / "results.parquet") if parquet else CsvObserver(folder / "results.csv"))
     try:
-        result = run(base, observers=sinks, strict=strict, progress=progress, time_limit=time_limit)
+        result = run(base, observers=sinks, strict=strict, progress=progress, time_limit=time_limit, realtime=realtime)
     except SimulationFailed as failure:
         if folder is not None:
             _write_failed_metadata(folder / "metadata.json", failure.result.metadata)

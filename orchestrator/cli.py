@@ -110,11 +110,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _note_unrecordable(scenario, args.quiet)
     result = run_scenario(scenario, variant=args.variant, overrides=args.set, out=args.out,
                           parquet=args.parquet, plots=not args.no_plots, strict=args.strict,
-                          progress=_Progress(args.variant or "run", args.quiet), time_limit=_time_limit(args))
+                          progress=_Progress(args.variant or "run", args.quiet), time_limit=_time_limit(args),
+                          realtime=args.realtime)
     if not args.quiet:
         simulated = (result.metadata.get("last_time") or result.scenario.experiment.start) - \
             result.scenario.experiment.start
         print(f"{result.metadata['message']} in {result.metadata['wall_time_s']:.2f} s ({simulated:g} s simulated)")
+        if "realtime" in result.metadata:
+            from .realtime import describe
+            print(describe(result.metadata["realtime"]))
+        if args.profile:
+            _print_profile(result.metadata["profile"])
         for warning in result.warnings[:5]:
             print(f"warning: {warning}", file=sys.stderr)
         more = result.metadata.get("warning_count", 0) - 5
@@ -126,6 +132,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.out:
             print(f"results in {args.out}/")
     return EXIT_OK
+
+
+def _print_profile(profile: dict) -> None:
+    """Where the run's wall time went, one line per FMU and one for the master (--profile)."""
+    wall = profile["wall_s"]
+    rows = [(name, calls["doStep_s"], calls["get_s"], calls["set_s"]) for name, calls in profile["fmus"].items()]
+    width = max([len("master")] + [len(r[0]) for r in rows])
+    print(f"{'wall time':<{width}} {'doStep [s]':>11} {'get [s]':>9} {'set [s]':>9} {'share':>7}")
+    for name, do_step, get, set_ in rows:
+        print(f"{name:<{width}} {do_step:>11.3f} {get:>9.3f} {set_:>9.3f} {(do_step + get + set_) / wall:>7.1%}")
+    print(f"{'master':<{width}} {profile['master_s']:>31.3f} {profile['master_s'] / wall:>7.1%}")
+    if "realtime_sleep_s" in profile:
+        print(f"{'sleeping':<{width}} {profile['realtime_sleep_s']:>31.3f} {profile['realtime_sleep_s'] / wall:>7.1%}")
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
@@ -436,6 +455,12 @@ def build_parser() -> argparse.ArgumentParser:
     supervision_args(run)
     run.add_argument("--parquet", action="store_true", help="results.parquet instead of results.csv (needs pyarrow)")
     run.add_argument("--strict", action="store_true", help="treat an FMU Warning as a failure")
+    run.add_argument("--realtime", type=_positive_float, nargs="?", const=1.0, metavar="FACTOR",
+                     help="pace the run to the wall clock, FACTOR times real time (default 1; 2: twice as fast); "
+                          "late steps and the achieved factor are reported")
+    run.add_argument("--profile", action="store_true",
+                     help="print where the wall time went: each FMU's doStep, get and set calls, and the master "
+                          "(always in metadata.json)")
     run.set_defaults(func=_cmd_run)
 
     compare = sub.add_parser("compare", help="co-simulate every variant; one overlay figure and one metrics table")

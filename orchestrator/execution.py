@@ -19,6 +19,7 @@ from .algorithms import exchange_plan
 from .executor import Executor, NonFinite
 from .manipulators import InputFeeds
 from .provenance import run_metadata
+from .realtime import RealTimePacer
 from .fmu import FmuError, Slave, TerminatedByFmu
 from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver, WriteFailed
 from .heartbeat import AFTER_RUN, FINISHED, TERMINATE, activity, heartbeat
@@ -27,6 +28,18 @@ from .stop_signals import INTERRUPTS, StopAtStepBoundary, StopRequested, deferre
 
 MAX_WARNINGS_KEPT = 1000  # warnings listed in the metadata (all are counted in warning_count)
 BLOCK_ROWS = 256  # rows handed to the observers at a time (and on failure, the partial block)
+
+
+def _profile(loop: Executor, wall_s: float, pacer: Optional[RealTimePacer]) -> dict:
+    """Where the run's wall time went [s]: each FMU's calls in the step loop, the real-time sleeps, and the
+    master (everything else: setup, initialization, exchange bookkeeping, observers, the FMUs' other calls)."""
+    fmus = loop.profile()
+    in_fmus = sum(sum(calls.values()) for calls in fmus.values())
+    slept = pacer.slept if pacer is not None else 0.0
+    out = {"fmus": fmus, "master_s": wall_s - in_fmus - slept, "wall_s": wall_s}
+    if pacer is not None:
+        out["realtime_sleep_s"] = slept
+    return out
 
 
 class _PastDeadline(Exception):
@@ -96,8 +109,12 @@ def _setter(slave: Slave, var: str) -> str:
 def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
         strict: bool = False, progress: Optional[Callable[[int, int], None]] = None,
         metadata: Optional[dict] = None, keep_in_memory: bool = True,
-        time_limit: Optional[TimeLimit] = None) -> RunResult:
+        time_limit: Optional[TimeLimit] = None, realtime: Optional[float] = None) -> RunResult:
     """Co-simulate ``scenario`` (with ``variant`` applied); return the recorded results.
+
+    ``realtime``: pace the loop to the wall clock, this many times faster than real time (1: real
+    time; :mod:`.realtime`); the metadata's ``realtime`` says how well it kept up.  The metadata's
+    ``profile`` gives the wall time [s] spent in each FMU's doStep, get and set calls and in the master.
 
     ``keep_in_memory=False`` streams to the observers only (long runs): the
     result then has empty time series.
@@ -108,7 +125,8 @@ def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[O
     freed and every extraction folder removed on every path.
     """
     with CoSimulation(scenario) as simulation:
-        return simulation.run(scenario, variant, observers, strict, progress, metadata, keep_in_memory, time_limit)
+        return simulation.run(scenario, variant, observers, strict, progress, metadata, keep_in_memory, time_limit,
+                              realtime)
 
 
 def component_key(scenario: Scenario) -> tuple:
@@ -168,7 +186,7 @@ class CoSimulation:
     def run(self, scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
             strict: bool = False, progress: Optional[Callable[[int, int], None]] = None,
             metadata: Optional[dict] = None, keep_in_memory: bool = True,
-            time_limit: Optional[TimeLimit] = None) -> RunResult:
+            time_limit: Optional[TimeLimit] = None, realtime: Optional[float] = None) -> RunResult:
         """One run of ``scenario`` on these instances; arguments and failures as :func:`run`.
 
         ``time_limit``: past it the run stops at the next step boundary with status "timed out" (the CLI's
@@ -189,6 +207,7 @@ class CoSimulation:
         status, message, warnings, warning_count = "failed", "", [], 0
         rows_recorded, last_time = 0, None
         started = wallclock.perf_counter()
+        loop = pacer = None
         block = np.empty((BLOCK_ROWS, 1 + len(columns)))
         rows_in_block = 0
         stop_requested = StopAtStepBoundary()
@@ -214,6 +233,9 @@ class CoSimulation:
             report_every = max(1, n // 200)
             stop = exp.stop
             ended = None
+            if realtime is not None:
+                pacer = RealTimePacer(realtime, h, n)
+                pacer.start()
             for k in range(n + 1):
                 t = t0 + k * h if k < n else stop  # integer step counter; the last time is the stop time exactly
                 if feeds:
@@ -244,6 +266,8 @@ class CoSimulation:
                             rows_recorded = k + 2
                             beat_steps[0], beat_time[0], last_time = rows_recorded, request.time, request.time
                         break
+                    if pacer is not None:
+                        pacer.wait(k + 1)
                 if fmu_layer.PENDING_WARNINGS:
                     for name, logged in fmu_layer.PENDING_WARNINGS:
                         loop.warnings.append((name, f"FMU {name!r} logged a Warning at t = {t:.9g} s: {logged.text}"))
@@ -295,9 +319,14 @@ class CoSimulation:
                     status, message = "failed", f"{err}; the run stopped at t = {last_time:.9g} s"
             if status != "completed":
                 self.close()
+            wall = wallclock.perf_counter() - started
             meta.update(status=status, message=message or "failed", completed=status == "completed",
                         warnings=warnings, warning_count=warning_count, rows_recorded=sinks.rows_written,
-                        last_time=sinks.last_time, wall_time_s=wallclock.perf_counter() - started)
+                        last_time=sinks.last_time, wall_time_s=wall)
+            if loop is not None:
+                meta["profile"] = _profile(loop, wall, pacer)
+            if pacer is not None:
+                meta["realtime"] = pacer.summary((last_time or exp.start) - exp.start)
             try:
                 sinks.finish(meta)
             except WriteFailed as err:

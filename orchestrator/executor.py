@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import ctypes
 import math
+from time import perf_counter
+
 import numpy as np
 
 from . import fmu as fmu_layer
@@ -19,6 +21,9 @@ from .heartbeat import DO_STEP, GET, SET, activity
 _DTYPE = {"Real": np.float64, "Integer": np.int32, "Boolean": np.int32}
 _RAW = {("get", "Real"): "get_real", ("set", "Real"): "set_real", ("get", "Integer"): "get_integer",
         ("set", "Integer"): "set_integer", ("get", "Boolean"): "get_boolean", ("set", "Boolean"): "set_boolean"}
+
+
+_DO_STEP, _GET, _SET = range(3)  # profile slots of a component
 
 
 class NonFinite(RuntimeError):
@@ -58,11 +63,19 @@ class Executor:
         # A recorded Real read after the exchange is not covered by the exchange's finiteness check.
         self._check_row = any(t.kind == "Real" for t in plan.record_after)
         self.steppers = [(slaves[n].raw.do_step, ctypes.c_void_p(slaves[n].raw.component), n,
-                          activity(index[n], DO_STEP)) for n in plan.steps]
+                          activity(index[n], DO_STEP), 3 * index[n] + _DO_STEP) for n in plan.steps]
         self._pending_errors = fmu_layer.PENDING_ERRORS
+        #: Wall time [s] in each component's doStep, get and set calls: slot 3 i + (0, 1, 2) for component i.
+        self.spent = [0.0] * (3 * len(slaves))
+
+    def profile(self) -> dict[str, dict[str, float]]:
+        """Wall time [s] each component spent in its FMI calls of the step loop."""
+        return {name: {f"{kind}_s": self.spent[3 * i + k] for k, kind in enumerate(("doStep", "get", "set"))}
+                for i, name in enumerate(self.slaves)}
 
     def _call(self, transfer: Transfer, index: dict[str, int]) -> tuple:
-        """(raw function, instance, value references, count, address, component, FMI call name, activity code)."""
+        """(raw function, instance, value references, count, address, component, FMI call name, activity code,
+        profile slot)."""
         slave = self.slaves[transfer.component]
         raw = slave.raw
         n = len(transfer.variables)
@@ -71,7 +84,8 @@ class Executor:
         code = activity(index[transfer.component], GET if transfer.op == "get" else SET)
         return (getattr(raw, _RAW[(transfer.op, transfer.kind)]), ctypes.c_void_p(raw.component), vrs,
                 ctypes.c_size_t(n), ctypes.c_void_p(buffer.ctypes.data + buffer.itemsize * transfer.slot),
-                transfer.component, f"fmi2{transfer.op.capitalize()}{transfer.kind}", code)
+                transfer.component, f"fmi2{transfer.op.capitalize()}{transfer.kind}", code,
+                3 * index[transfer.component] + (_GET if transfer.op == "get" else _SET))
 
     def _status(self, status: int, name: str, call: str, t: float) -> None:
         slave = self.slaves[name]
@@ -83,10 +97,12 @@ class Executor:
         raise FmuError(name, call, status, t, logged.text if logged else "")
 
     def _run(self, calls: list, t: float) -> None:
-        where = self.where
-        for function, component, vrs, n, address, name, call, code in calls:
+        where, spent = self.where, self.spent
+        for function, component, vrs, n, address, name, call, code, slot in calls:
             where[0] = code
+            start = perf_counter()
             status = function(component, vrs, n, address)
+            spent[slot] += perf_counter() - start
             if status:
                 self._status(status, name, call, t)
 
@@ -133,10 +149,12 @@ class Executor:
 
     def step(self, t: float, h: float) -> None:
         """Every component steps over [t, t + h]; :class:`TerminatedByFmu` when one ends the simulation."""
-        where = self.where
-        for do_step, component, name, code in self.steppers:
+        where, spent = self.where, self.spent
+        for do_step, component, name, code, slot in self.steppers:
             where[0] = code
+            start = perf_counter()
             status = do_step(component, t, h, 1)
+            spent[slot] += perf_counter() - start
             if status:
                 if status in (fmu_layer.DISCARD, fmu_layer.TERMINATION_REQUESTED):
                     ended = self.slaves[name].raw.termination()

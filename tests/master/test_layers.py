@@ -8,7 +8,7 @@ PACKAGES = ("orchestrator", "fmus")
 #: The generic master: knows FMUs, variables and scenarios, nothing about robots.
 CORE = {f"asmc_cosim.orchestrator.{name}" for name in (
     "scenario", "builder", "fmu", "algorithms", "executor", "observers", "execution", "manipulators", "provenance",
-    "heartbeat", "errors", "stop_signals", "extras")}
+    "heartbeat", "errors", "stop_signals", "extras", "realtime")}
 
 
 def _modules() -> dict[str, Path]:
