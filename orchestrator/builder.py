@@ -43,8 +43,8 @@ class ScenarioBuilder:
         self._fed: dict[tuple[str, str], str] = {}
 
     def set_experiment(self, start: float, stop: float, step: float, algorithm: str = "gauss-seidel",
-                       where: Optional[str] = None) -> None:
-        self.experiment = Experiment.make(start, stop, step, algorithm, where or self.where)
+                       where: Optional[str] = None, extrapolation: str = "none") -> None:
+        self.experiment = Experiment.make(start, stop, step, algorithm, where or self.where, extrapolation)
 
     def add_component(self, name: str, fmu: Path, reference: Optional[str] = None,
                       where: Optional[str] = None) -> None:

@@ -229,7 +229,7 @@ class CoSimulation:
                 slaves[name].call("exitInitializationMode")
 
             plan = exchange_plan(scenario, lambda component, variable: _type_of(slaves[component], variable))
-            loop = Executor(plan, slaves, block, beat.where, columns)
+            loop = Executor(plan, slaves, block, beat.where, columns, extrapolate=exp.extrapolation == "linear")
             report_every = max(1, n // 200)
             stop = exp.stop
             ended = None

@@ -38,7 +38,7 @@ class Executor:
     """
 
     def __init__(self, plan: ExchangePlan, slaves: dict[str, Slave], block: np.ndarray, where: np.ndarray,
-                 columns: list[str]) -> None:
+                 columns: list[str], extrapolate: bool = False) -> None:
         self.plan = plan
         self.slaves = slaves
         self.where = where
@@ -49,6 +49,16 @@ class Executor:
         index = {name: i for i, name in enumerate(slaves)}
         self._first = [self._call(t, index) for t in plan.first]
         self._later = [self._call(t, index) for t in plan.later]
+        # Extrapolation (Jacobi: every get, then every set): the Real sets read ``_fed`` =
+        # value + (value - previous value) / 2, the inputs' values at the middle of the coming step.
+        self._extrapolate = extrapolate
+        if extrapolate:
+            real = self.buffers["Real"]
+            self._fed, self._previous = np.zeros_like(real), np.zeros_like(real)
+            gets = [t for t in plan.later if t.op == "get"]
+            sets = [t for t in plan.later if t.op == "set"]
+            self._later_gets = [self._call(t, index) for t in gets]
+            self._later_sets = [self._call(t, index, self._fed if t.kind == "Real" else None) for t in sets]
         self._record_after = [self._call(t, index) for t in plan.record_after]
         self._gets = [call for call in self._later if call[6].startswith("fmi2Get")]
         self._started = False
@@ -73,13 +83,13 @@ class Executor:
         return {name: {f"{kind}_s": self.spent[3 * i + k] for k, kind in enumerate(("doStep", "get", "set"))}
                 for i, name in enumerate(self.slaves)}
 
-    def _call(self, transfer: Transfer, index: dict[str, int]) -> tuple:
+    def _call(self, transfer: Transfer, index: dict[str, int], buffer: np.ndarray | None = None) -> tuple:
         """(raw function, instance, value references, count, address, component, FMI call name, activity code,
         profile slot)."""
         slave = self.slaves[transfer.component]
         raw = slave.raw
         n = len(transfer.variables)
-        buffer = self.buffers[transfer.kind]
+        buffer = self.buffers[transfer.kind] if buffer is None else buffer
         vrs = (ctypes.c_uint * n)(*[slave.vr[v] for v in transfer.variables])
         code = activity(index[transfer.component], GET if transfer.op == "get" else SET)
         return (getattr(raw, _RAW[(transfer.op, transfer.kind)]), ctypes.c_void_p(raw.component), vrs,
@@ -108,9 +118,20 @@ class Executor:
 
     def exchange(self, t: float) -> None:
         """The plan's exchange at communication point ``t`` (the first one in dependency order)."""
-        self._run(self._later if self._started else self._first, t)
-        self._started = True
         real = self.buffers["Real"]
+        if self._extrapolate and self._started:
+            self._run(self._later_gets, t)
+            fed, previous = self._fed, self._previous
+            np.subtract(real, previous, out=fed)
+            fed *= 0.5
+            fed += real
+            previous[:] = real
+            self._run(self._later_sets, t)
+        else:
+            self._run(self._later if self._started else self._first, t)
+            if self._extrapolate:
+                self._previous[:] = real  # the values at t0: the first extrapolation's previous point
+        self._started = True
         if not math.isfinite(real.sum()):
             bad = int(np.flatnonzero(~np.isfinite(real))[0])
             comp, var = self.plan.layout["Real"][bad]

@@ -25,7 +25,7 @@ def run_metadata(scenario: Scenario, extra: Optional[dict] = None) -> dict:
     scenario, variant, experiment, parameters, FMUs, inputs, versions (and the caller's ``extra`` keys)."""
     exp = scenario.experiment
     return {"run_id": uuid.uuid4().hex, "overrides": {f"{c}.{v}": value for (c, v), value in scenario.overrides.items()}, **(extra or {}),
-            "scenario": scenario.name, "scenario_file": str(scenario.path or ""), "variant": scenario.variant, "algorithm": exp.algorithm, "start": exp.start, "stop": exp.stop,
+            "scenario": scenario.name, "scenario_file": str(scenario.path or ""), "variant": scenario.variant, "algorithm": exp.algorithm, "extrapolation": exp.extrapolation, "start": exp.start, "stop": exp.stop,
             "step": exp.step, "steps": exp.steps,
             "parameters": {n: dict(c.parameters) for n, c in scenario.components.items()},
             "fmus": {n: {"path": str(c.archive.path), "sha256": c.archive.sha256,

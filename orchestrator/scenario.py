@@ -21,6 +21,9 @@ from .errors import InputError
 from .fmu import FmuArchive
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
+#: How a Jacobi master feeds an input over a step: "none" holds the value read at t; "linear" feeds the
+#: value extrapolated to the middle of the step from the last two values read.
+EXTRAPOLATIONS = ("none", "linear")
 EPSILON = 2.0 ** -52  # the double's machine epsilon
 #: Variable types a master can record or exchange (an FMI 2.0 Enumeration travels as an Integer).
 NUMERIC_TYPES = ("Real", "Integer", "Boolean", "Enumeration")
@@ -139,18 +142,25 @@ class Experiment:
     step: float
     algorithm: str
     steps: int
+    extrapolation: str = "none"  # see EXTRAPOLATIONS
 
     @classmethod
     def make(cls, start: float, stop: float, step: float, algorithm: str = "gauss-seidel",
-             where: str = "<scenario>") -> "Experiment":
+             where: str = "<scenario>", extrapolation: str = "none") -> "Experiment":
         if algorithm not in ALGORITHMS:
             raise ScenarioError(f"{where}: [experiment] algorithm must be one of {', '.join(ALGORITHMS)}, "
-                                f"got {algorithm!r}")
+                                f"got {shown(algorithm)}")
+        if extrapolation not in EXTRAPOLATIONS:
+            raise ScenarioError(f"{where}: [experiment] extrapolation must be one of {', '.join(EXTRAPOLATIONS)}, "
+                                f"got {shown(extrapolation)}")
+        if extrapolation != "none" and algorithm != "jacobi":
+            raise ScenarioError(f"{where}: [experiment] extrapolation = {extrapolation!r} needs algorithm = "
+                                "\"jacobi\" (Gauss-Seidel feeds each input the value of this very point)")
         try:
             steps = communication_steps(start, stop, step)
         except ValueError as err:
             raise ScenarioError(f"{where}: [experiment] {err}") from None
-        return cls(float(start), float(stop), float(step), algorithm, steps)
+        return cls(float(start), float(stop), float(step), algorithm, steps, extrapolation)
 
 
 #: Relative tolerance of "a row at this communication time" (fmpy's, math.isclose's default): a CSV time
@@ -313,8 +323,9 @@ class Scenario:
                 raise ScenarioError(f"{origin}: {key} must be a number, got {value!r}")
         where = (", ".join(f"--{k} {shown(v)}" for k, v in changes.items()) if origin == OPTIONS else
                  f"{origin} " + ", ".join(f"{k}={shown(v)}" for k, v in changes.items()))
+        extrapolation = exp.extrapolation if table["algorithm"] == "jacobi" else "none"
         return replace(self, experiment=Experiment.make(table["start"], table["stop"], table["step"],
-                                                        table["algorithm"], where))
+                                                        table["algorithm"], where, extrapolation))
 
     def with_record(self, record: list[tuple[str, str]]) -> "Scenario":
         """A copy recording ``record`` instead: (component, variable) pairs of numeric variables, each once."""

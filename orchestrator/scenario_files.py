@@ -18,6 +18,7 @@ Format (see README, "Scenario format")::
     stop = 20.0
     step = 0.001
     algorithm = "gauss-seidel"                         # or "jacobi"
+    extrapolation = "none"                             # Jacobi only: or "linear" (inputs extrapolated)
 
     [components.plant]
     fmu = "RobotPlant"                                 # one of our FMUs, or a path to any .fmu
@@ -41,7 +42,7 @@ from asmc_cosim.fmus.build import FMUS, cached_fmu
 
 from .analysis.tracking import check_analysis
 from .builder import ScenarioBuilder
-from .scenario import ALGORITHMS, Scenario, ScenarioError, is_finite_number, shown
+from .scenario import ALGORITHMS, EXTRAPOLATIONS, Scenario, ScenarioError, is_finite_number, shown
 
 _TOP_LEVEL = {"scenario", "experiment", "components", "connections", "record", "variants", "analysis", "inputs"}
 _INPUT_CONNECTION = re.compile(r"^\s*(\S+)\s*->\s*([A-Za-z_][\w]*)\.(\S+)\s*$")
@@ -157,7 +158,7 @@ def _number(table: dict, key: str, locate: Locator, section: str) -> float:
 
 
 def _experiment(builder: ScenarioBuilder, table: dict, locate: Locator) -> None:
-    unknown = set(table) - {"start", "stop", "step", "algorithm"}
+    unknown = set(table) - {"start", "stop", "step", "algorithm", "extrapolation"}
     if unknown:
         key = sorted(unknown)[0]
         raise ScenarioError(f"{locate.at(key)}: unknown key {key!r} in [experiment]")
@@ -165,8 +166,11 @@ def _experiment(builder: ScenarioBuilder, table: dict, locate: Locator) -> None:
     stop = _number(table, "stop", locate, "experiment")
     step = _number(table, "step", locate, "experiment")
     algorithm = table.get("algorithm", "gauss-seidel")
-    where = locate.at("algorithm") if algorithm not in ALGORITHMS else locate.at("step =", "stop =")
-    builder.set_experiment(start, stop, step, algorithm, where)
+    extrapolation = table.get("extrapolation", "none")
+    where = (locate.at("algorithm") if algorithm not in ALGORITHMS else
+             locate.at("extrapolation") if extrapolation not in EXTRAPOLATIONS or
+             (extrapolation != "none" and algorithm != "jacobi") else locate.at("step =", "stop ="))
+    builder.set_experiment(start, stop, step, algorithm, where, extrapolation)
 
 
 def _component(builder: ScenarioBuilder, name: str, table: Any, base: Path, resolver: FmuResolver,

@@ -111,3 +111,32 @@ parameters = {{ k = -1.0 }}
     res = run(load_scenario(write_scenario(text)))  # x' = (-x - x)/T: x decays like exp(-2t/T) when h -> 0
     assert res["lag.y"][-1] == pytest.approx(math.exp(-2 * 1.0 / 0.5), rel=0.05)
     assert np.allclose(res["gain.y"], -res["lag.y"], atol=1e-15)
+
+
+def test_linear_extrapolation_makes_jacobi_closer_to_the_ramp_response_at_every_step_size(c_fmus, write_scenario):
+    """Jacobi on the chain against the continuous answer x(t) = 6 (t - T) + (x0 + 6 T) exp(-t/T): feeding each
+    input its value extrapolated to the middle of the step cuts the error (3x here) and keeps its order (1)."""
+    errors = {}
+    for mode in ("none", "linear"):
+        for h in (0.04, 0.02, 0.01):
+            text = chain(c_fmus, algorithm="jacobi", step=h).replace(
+                'algorithm = "jacobi"', f'algorithm = "jacobi"\nextrapolation = "{mode}"')
+            res = run(load_scenario(write_scenario(text)))
+            assert res.metadata["extrapolation"] == mode
+            exact = 6 * (res.time - 0.5) + 4.0 * np.exp(-res.time / 0.5)
+            errors.setdefault(mode, []).append(np.abs(res["lag.y"] - exact).max())
+    for held, extrapolated in zip(errors["none"], errors["linear"]):
+        assert extrapolated < 0.5 * held
+    orders = {mode: [math.log2(a / b) for a, b in zip(e, e[1:])] for mode, e in errors.items()}
+    assert min(orders["linear"]) >= min(orders["none"]) - 0.05 and min(orders["linear"]) > 0.9
+
+
+def test_extrapolation_is_refused_outside_jacobi_and_unknown_kinds_are_named(c_fmus, write_scenario):
+    text = chain(c_fmus).replace('algorithm = "gauss-seidel"', 'algorithm = "gauss-seidel"\nextrapolation = "linear"')
+    with pytest.raises(ScenarioError, match=r"scenario.toml:\d+: \[experiment\] extrapolation = 'linear' needs "
+                                            r"algorithm = \"jacobi\""):
+        load_scenario(write_scenario(text))
+    text = chain(c_fmus, algorithm="jacobi").replace('algorithm = "jacobi"', 'algorithm = "jacobi"\n'
+                                                                             'extrapolation = "cubic"')
+    with pytest.raises(ScenarioError, match="extrapolation must be one of none, linear, got 'cubic'"):
+        load_scenario(write_scenario(text))
