@@ -23,7 +23,6 @@ import argparse
 import hashlib
 import importlib
 import os
-import py_compile
 import shutil
 import subprocess
 import sys
@@ -213,25 +212,31 @@ def _finish(built: Path, target: Path, spec: FmuSpec, fmi_version: str = "2.0", 
     os.replace(tmp_target, target)
 
 
+#: Compiles every ``*.py`` under a folder to a hash-checked pyc beside it (see :func:`_bytecode`).
+_COMPILE_ALL = ("import pathlib, py_compile, sys\n"
+                "for source in sorted(pathlib.Path(sys.argv[1]).rglob('*.py')):\n"
+                "    py_compile.compile(str(source), str(source) + 'c', dfile=source.name, doraise=True,\n"
+                "                       invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH)\n")
+
+
 def _bytecode(entries: dict[str, bytes]) -> dict[str, bytes]:
     """The compiled ``__pycache__`` entries of every bundled Python source, for this interpreter.
 
     A host extracts the FMU afresh for each instantiation, so without them every load compiles the
     bundled package again (a third of the FMU's load time).  They are hash-checked pycs: valid after
-    extraction whatever the files' times, ignored by a Python of another version or for an edited source."""
+    extraction whatever the files' times, ignored by a Python of another version or for an edited source.
+    They are compiled in a fresh interpreter: marshal's output depends on the reference counts of
+    interned strings, so compiling in this process would make two builds differ."""
+    sources = {name: data for name, data in entries.items() if name.startswith("resources/") and name.endswith(".py")}
+    tag = sys.implementation.cache_tag
     compiled = {}
     with tempfile.TemporaryDirectory(prefix="asmc_pyc_") as tmp:
-        for name, data in entries.items():
-            if not (name.startswith("resources/") and name.endswith(".py")):
-                continue
+        for k, (name, data) in enumerate(sorted(sources.items())):
+            (Path(tmp) / f"{k:05d}.py").write_bytes(data)
+        subprocess.run([sys.executable, "-I", "-c", _COMPILE_ALL, tmp], check=True, capture_output=True)
+        for k, name in enumerate(sorted(sources)):
             folder, _, file = name.rpartition("/")
-            source = Path(tmp) / "source.py"
-            source.write_bytes(data)
-            cfile = Path(tmp) / "compiled.pyc"
-            py_compile.compile(str(source), str(cfile), dfile=name, doraise=True,
-                               invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH)
-            tag = sys.implementation.cache_tag
-            compiled[f"{folder}/__pycache__/{file[:-3]}.{tag}.pyc"] = cfile.read_bytes()
+            compiled[f"{folder}/__pycache__/{file[:-3]}.{tag}.pyc"] = (Path(tmp) / f"{k:05d}.pyc").read_bytes()
     return compiled
 
 

@@ -177,9 +177,12 @@ class Executor:
             status = do_step(component, t, h, 1)
             spent[slot] += perf_counter() - start
             if status:
-                if status in (fmu_layer.DISCARD, fmu_layer.TERMINATION_REQUESTED):
-                    ended = self.slaves[name].raw.termination()
+                slave = self.slaves[name]
+                # A Discard with an Error logged is a refusal, whatever the status query answers: pythonfmu
+                # answers fmi2Terminated = true after every do_step that returned False.
+                if status in (fmu_layer.DISCARD, fmu_layer.TERMINATION_REQUESTED) and slave.error_logged is None:
+                    ended = slave.raw.termination()
                     if ended is not None:
-                        raise TerminatedByFmu(name, ended)
+                        raise TerminatedByFmu(name, ended, pythonfmu=slave.archive.kind != "other")
                 self._status(status, name, "fmi2DoStep", t)
 

@@ -63,9 +63,10 @@ class TerminatedByFmu(Exception):
     """An FMU requested the end of the simulation (FMI 2.0: doStep Discard with fmi2Terminated true;
     FMI 3.0: doStep's terminateSimulation); ``time`` [s] is its last successful time."""
 
-    def __init__(self, component: str, time: float) -> None:
-        super().__init__(f"terminated by FMU {component!r} at t = {time:.9g} s (the FMU requested the end of the "
-                         "simulation)")
+    def __init__(self, component: str, time: float, pythonfmu: bool = False) -> None:
+        why = ("its do_step returned False, which pythonfmu reports as a request to end the simulation" if pythonfmu
+               else "the FMU requested the end of the simulation")
+        super().__init__(f"terminated by FMU {component!r} at t = {time:.9g} s ({why})")
         self.component, self.time = component, time
 
 

@@ -429,6 +429,17 @@ void fmi2FreeInstance(fmi2Component c)
     if (real_fmi2FreeInstance && c) real_fmi2FreeInstance(c);
 }
 
+/* pythonfmu 0.7.0 answers fmi2Terminated = true after every do_step that returned False, so a master that
+ * follows the standard (fmpy) would take a refused step of our models for the end of the simulation and
+ * report success.  Our models never end a simulation: a Discard from them is a refused step. */
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
+{
+    if (!c || !value) return fmi2Error;
+    if (s != fmi2Terminated) return fmi2Discard;  /* no other Boolean status is provided */
+    *value = fmi2False;
+    return fmi2OK;
+}
+
 #else
 
 const char *fmi3GetVersion(void) { return fmi3Version; }

@@ -4,9 +4,11 @@ A plain pythonfmu slave on purpose (not the project's guarded base): it
 behaves like any third-party pythonfmu FMU, so a Python exception becomes
 fmi2Fatal.  From ``fault_time`` [s] on, doStep does what ``mode`` says:
 
-    0 nothing   1 return Discard   2 raise an exception   3 output NaN
-    4 output +Inf   5 hang (sleep forever)   6 os._exit(3)   7 segfault
+    0 nothing   1 log an Error and return Discard (a refused step)   2 raise an exception
+    3 output NaN   4 output +Inf   5 hang (sleep forever)   6 os._exit(3)   7 segfault
     8 log a Warning and go on   9 slow: 50 ms of wall time per step
+    10 return False silently, which pythonfmu 0.7.0 reports as Discard with fmi2Terminated true:
+       the FMU ends the simulation
 """
 import ctypes
 import math
@@ -19,7 +21,7 @@ from pythonfmu.enums import Fmi2Status
 _GLOBALS_PINS = [globals()] * (1 << 17)  # pythonfmu 0.7.0 over-releases this dict (docs/fmi.md)
 
 MODES = {"none": 0, "discard": 1, "raise": 2, "nan": 3, "inf": 4, "hang": 5, "exit": 6, "segfault": 7,
-         "warning": 8, "slow": 9}
+         "warning": 8, "slow": 9, "end": 10}
 
 
 class FaultInjector(Fmi2Slave):
@@ -52,6 +54,9 @@ class FaultInjector(Fmi2Slave):
         if self.mode == 0 or current_time < self.fault_time - 1e-12:
             return True
         if self.mode == 1:
+            self.log(f"step refused at t = {current_time}", status=Fmi2Status.error)
+            return False
+        if self.mode == 10:
             return False
         if self.mode == 2:
             raise RuntimeError(f"injected fault at t = {current_time}")

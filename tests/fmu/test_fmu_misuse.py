@@ -85,6 +85,15 @@ def test_bad_step_size_is_refused(plant, h):
     assert plant.status("doStep", 0.0, 1e-3) == OK  # nothing was changed: the right call still works
 
 
+def test_a_refused_step_is_never_reported_as_the_end_of_the_simulation(plant):
+    """pythonfmu alone answers fmi2Terminated = true after any refused (False) do_step, so fmpy would end
+    the run as a success; the loader answers for our models, which never end a simulation."""
+    from fmpy.fmi2 import fmi2Terminated
+    plant.initialize()
+    assert plant.status("doStep", 0.0, math.nan) == DISCARD
+    assert not plant.fmu.getBooleanStatus(fmi2Terminated)
+
+
 # --- case 3: discontinuous communication points ----------------------------------------------------
 def test_discontinuous_current_time_is_refused_with_expected_and_actual(plant):
     plant.initialize(start_time=1.0)

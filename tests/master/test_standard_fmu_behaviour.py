@@ -163,3 +163,21 @@ def test_info_aligns_every_column_whatever_the_length_of_a_type_name(stair):
         assert line[unit_at - 1] == " ", name  # ... and ends before the unit column, Enumeration included
         assert line[start_end] == " " if len(line) > start_end else True, name
     assert any(" Enumeration " in line for line in table)
+
+
+def test_a_pythonfmu_step_that_returns_false_silently_ends_the_simulation_and_one_that_logs_an_error_fails(
+        tmp_path, faulty_scenario):
+    """pythonfmu 0.7.0 answers fmi2Terminated = true after every do_step that returned False (its binary
+    sets the flag there), so a standard master (fmpy) ends the run.  A Discard that came with an Error
+    message is a refused step whatever the status query says."""
+    path = faulty_scenario(stop=0.6, fault_time=0.3)
+    ended = asmc_cosim("run", path, "--set", "fault.mode=10", "--no-plots", "--out", tmp_path / "ended")
+    assert ended.returncode == 0, ended.stderr
+    assert ("terminated by FMU 'fault' at t = 0.3 s (its do_step returned False, which pythonfmu reports as a "
+            "request to end the simulation)") in ended.stdout
+    time, _ = read_results(tmp_path / "ended" / "results.csv")
+    assert time[-1] == pytest.approx(0.3) and len(time) == 301  # no progress in the last step: no extra row
+    refused = asmc_cosim("run", path, "--set", "fault.mode=1", "--no-plots", "--out", tmp_path / "refused")
+    assert refused.returncode == 1
+    assert "FMU 'fault': fmi2DoStep returned Discard at t = 0.3 s: " in refused.stderr
+    assert "step refused at t = 0.3" in refused.stderr
