@@ -2,6 +2,7 @@
 processes on loopback; failed, crashed and timed-out cases; --resume after a kill."""
 import json
 import os
+import re
 import shlex
 import signal
 import socket
@@ -209,7 +210,10 @@ def test_a_case_over_its_timeout_is_timed_out_and_only_that_case(tmp_path, fault
     journal = {(r["case"], r["variant"]): r for r in _journal_lines(out)}
     for m in (8.0, 12.0):
         slow, hung = status[(9, m)], status[(5, m)]
-        assert slow["status"] == "timed out" and "exceeded case_timeout 6 s at t = 0.3" in slow["message"]
+        # Where it stops depends on the machine's speed (the first 0.3 s run at full speed), but it cannot
+        # reach the stop at 0.6 s: the 300 slow steps alone take 15 s.
+        reached = re.search(r"exceeded case_timeout 6 s at t = ([0-9.]+) s", slow["message"])
+        assert slow["status"] == "timed out" and reached and 0.3 <= float(reached.group(1)) < 0.6, slow["message"]
         assert "stopped at a step boundary" in slow["message"]
         assert hung["status"] == "timed out" and "did not return" in hung["message"]
         assert status[(0, m)]["status"] == "completed"
