@@ -376,6 +376,11 @@ class Slave:
                 self._callbacks, self._environment = logging_callbacks(self._on_message)
                 self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._folder,
                                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+        except AttributeError as missing:  # fmpy binds every FMI function of the version when it loads the binary
+            self._remove_folder()
+            symbol = str(missing).rpartition("undefined symbol: ")[2] or str(missing)
+            raise FmuUnusableError(f"{archive.path}: its binary does not export {symbol}, a function every FMI "
+                                   f"{archive.fmi_version} FMU must provide") from None
         except Exception:
             self._remove_folder()
             raise

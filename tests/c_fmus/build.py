@@ -1,6 +1,7 @@
 """Build the C test FMUs (test_fmu.c) with gcc and the FMI 2.0 headers that fmpy ships."""
 from __future__ import annotations
 
+import re
 import subprocess
 import uuid
 import zipfile
@@ -129,6 +130,55 @@ def _stair_model_description() -> str:
                  + "</InitialUnknowns></ModelStructure>")
     lines.append("</fmiModelDescription>")
     return "\n".join(lines) + "\n"
+
+
+def _stair3_model_description() -> str:
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName="CStair3" instantiationToken="{{{uuid.uuid5(uuid.NAMESPACE_URL, 'CStair3')}}}"
+    generationTool="asmc-cosim tests" variableNamingConvention="flat">
+  <CoSimulation modelIdentifier="CStair3" canHandleVariableCommunicationStepSize="true"/>
+  <DefaultExperiment startTime="0" stopTime="1" stepSize="0.01"/>
+  <ModelVariables>
+    <Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>
+    <Float64 name="elapsed" valueReference="1" causality="output" variability="continuous"/>
+    <Float64 name="stop_at" valueReference="2" causality="parameter" variability="fixed" start="-1"
+             description="the FMU ends the simulation at the step that reaches this time (&lt; 0: never)"/>
+    <Int32 name="count" valueReference="3" causality="output" variability="discrete" description="steps taken"/>
+  </ModelVariables>
+  <ModelStructure>
+    <Output valueReference="1"/>
+    <Output valueReference="3"/>
+    <InitialUnknown valueReference="1"/>
+    <InitialUnknown valueReference="3"/>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def build_c_fmu3(name: str, out_dir: Path, complete: bool = True) -> Path:
+    """Compile the FMI 3.0 test FMU CStair3 (stair3_fmu.c) into ``out_dir``/CStair3.fmu; ``complete=False``
+    leaves out the functions it does not implement (a binary an importer cannot load)."""
+    assert name == "CStair3", name
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    library = out_dir / f"{name}.so"
+    # Importers (fmpy) bind every FMI 3.0 function when they load the binary: the ones CStair3 does not
+    # implement are stubs returning fmi3Error, in a file of their own (no prototypes to match).
+    source = (HERE / "stair3_fmu.c").read_text()
+    names = re.findall(r"#define (fmi3\w+)\s+fmi3FullName", (HEADERS / "fmi3Functions.h").read_text())
+    stubs = out_dir / f"{name}_stubs.c"
+    stubs.write_text("".join(f"int {n}(void) {{ return 3; }}\n" for n in names
+                             if complete and not re.search(rf"\b{n}\(", source)))
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-std=c99", f"-I{HEADERS}", str(HERE / "stair3_fmu.c"),
+                    str(stubs), "-o", str(library)], check=True, capture_output=True, text=True)
+    stubs.unlink()
+    fmu = out_dir / f"{name}.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("modelDescription.xml", _stair3_model_description())
+        z.write(library, f"binaries/x86_64-linux/{name}.so")
+        z.write(HERE / "stair3_fmu.c", "sources/stair3_fmu.c")
+    library.unlink()
+    return fmu
 
 
 def build_c_fmu(name: str, out_dir: Path) -> Path:

@@ -181,3 +181,29 @@ def test_a_pythonfmu_step_that_returns_false_silently_ends_the_simulation_and_on
     assert refused.returncode == 1
     assert "FMU 'fault': fmi2DoStep returned Discard at t = 0.3 s: " in refused.stderr
     assert "step refused at t = 0.3" in refused.stderr
+
+
+def test_an_fmi3_fmu_that_sets_terminate_simulation_ends_the_run_where_fmpy_ends_it(tmp_path):
+    from c_fmus.build import build_c_fmu3
+    fmu = build_c_fmu3("CStair3", tmp_path / "fmu")
+    path = tmp_path / "stair3.toml"
+    path.write_text(f'[experiment]\nstop = {STOP}\nstep = {STEP}\n[components.stair]\nfmu = "{fmu}"\n'
+                    'parameters = { stop_at = 0.05 }\n')
+    proc = asmc_cosim("run", path, "--out", tmp_path / "out")
+    assert proc.returncode == 0, proc.stderr
+    assert "terminated by FMU 'stair' at t = 0.05 s (the FMU requested the end of the simulation)" in proc.stdout
+    theirs = simulate_fmu(str(fmu), start_values={"stop_at": 0.05}, stop_time=STOP, step_size=STEP,
+                          output_interval=STEP)
+    assert_same_rows(read_results(tmp_path / "out" / "results.csv"), theirs)
+
+
+def test_a_binary_that_lacks_an_fmi_function_is_refused_naming_it(tmp_path):
+    from c_fmus.build import build_c_fmu3
+    fmu = build_c_fmu3("CStair3", tmp_path / "fmu", complete=False)
+    path = tmp_path / "stair3.toml"
+    path.write_text(f'[experiment]\nstop = {STOP}\nstep = {STEP}\n[components.stair]\nfmu = "{fmu}"\n')
+    proc = asmc_cosim("run", path)
+    assert proc.returncode == 2
+    assert "its binary does not export fmi3ActivateModelPartition, a function every FMI 3.0 FMU must provide" \
+        in proc.stderr
+    assert "Traceback" not in proc.stderr
