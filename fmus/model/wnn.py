@@ -130,6 +130,18 @@ class WaveletNetwork:
         self._step_cached = None
         shape = (2, N_INPUTS, n_nodes)
         self._pass = (np.empty(shape), np.empty(shape), np.empty(shape), np.empty(shape), np.empty((2, n_nodes)))
+        # Hot-path buffers and the views into them, made once: a step then allocates nothing and
+        # builds no view (each costs as much as the arithmetic on arrays this small).
+        self._x = np.empty(N_INPUTS)
+        self._x_column = self._x[:, None]
+        self._slope = np.empty(shape)
+        self._lam_e = np.empty((2, 1))
+        self._neg_lam_e = np.empty((2, 1))
+        self._lam_w = np.empty((2, n_nodes))
+        self._lam_w_wide = self._lam_w[:, None, :]
+        _, _, _, psi, phi = self._pass
+        self._phi_rows = (phi[0], phi[1])
+        self._cumprod_views = (psi[:, :-1], self._prefix[:, 1:], psi[:, :0:-1], self._suffix[:, -2::-1])
         self._bind_views()
 
     def _bind_views(self) -> None:
@@ -141,6 +153,7 @@ class WaveletNetwork:
         self._grad_w = self._grad[:, sw]
         self._grad_m = self._grad[:, sm].reshape(shape)
         self._grad_d = self._grad[:, sd].reshape(shape)
+        self._weight_rows = (self.weights[0], self.weights[1])
 
     def reset(self) -> None:
         """Weights back to their initial values (drawn from the seed)."""
@@ -154,8 +167,8 @@ class WaveletNetwork:
         hot path): it stays valid until the next call of ``evaluate``.
         """
         z, z2, gauss, psi, phi = self._pass
-        x = np.multiply(inputs, self._inv_scale)
-        np.subtract(x[:, None], self.translations, out=z)
+        np.multiply(inputs, self._inv_scale, out=self._x)
+        np.subtract(self._x_column, self.translations, out=z)
         z /= self.dilations
         np.multiply(z, z, out=z2)
         np.multiply(z2, -0.5, out=gauss)
@@ -163,26 +176,26 @@ class WaveletNetwork:
         np.subtract(1.0, z2, out=psi)
         psi *= gauss
         np.prod(psi, axis=1, out=phi)
-        w1, w2 = self.weights
-        return WnnEvaluation((float(np.dot(w1, phi[0])), float(np.dot(w2, phi[1]))), z, z2, gauss, psi, phi)
+        (w1, w2), (phi1, phi2) = self._weight_rows, self._phi_rows
+        return WnnEvaluation((float(np.dot(w1, phi1)), float(np.dot(w2, phi2))), z, z2, gauss, psi, phi)
 
     def _activation_slope(self, ev: WnnEvaluation) -> np.ndarray:
         """dPhi_j/dz_ij / d_ij; then dPhi/dm = -slope and dPhi/dd = -slope z."""
         # Product over the other inputs i' != i, without dividing by psi (which can be 0):
         # exclusive prefix and suffix products; their borders stay 1.
-        before, after = self._prefix, self._suffix
-        np.cumprod(ev.psi[:, :-1], axis=1, out=before[:, 1:])
-        np.cumprod(ev.psi[:, :0:-1], axis=1, out=after[:, -2::-1])
-        slope = ev.z2 - 3.0
+        psi_head, before_tail, psi_reversed_tail, after_reversed = self._cumprod_views
+        np.cumprod(psi_head, axis=1, out=before_tail)
+        np.cumprod(psi_reversed_tail, axis=1, out=after_reversed)
+        slope = np.subtract(ev.z2, 3.0, out=self._slope)
         slope *= ev.z
         slope *= ev.gauss   # psi'(z) = z (z^2 - 3) exp(-z^2/2)
-        slope *= before
-        slope *= after
+        slope *= self._prefix
+        slope *= self._suffix
         slope /= self.dilations
         return slope
 
     def activation_gradients(self, ev: WnnEvaluation) -> tuple[np.ndarray, np.ndarray]:
-        """dPhi_j/dm_ij and dPhi_j/dd_ij, each (2, n, N), at the pass ``ev``."""
+        """dPhi_j/dm_ij and dPhi_j/dd_ij, each (2, n, N), at the pass ``ev`` (new arrays)."""
         slope = self._activation_slope(ev)
         return -slope, -slope * ev.z
 
@@ -198,9 +211,14 @@ class WaveletNetwork:
         if h != self._step_cached:
             self._cache_step(h)
         slope = self._activation_slope(ev)
-        lam_e = self._h_lambdas * np.array(error, dtype=float).reshape(2, 1)
+        # h lambda_k e_k as Python floats: the same IEEE products numpy would form, without arrays
+        lam_e, neg = self._lam_e, self._neg_lam_e
+        (h_lam1, h_lam2), (e1, e2) = self._h_lambda_floats, error
+        lam_e[0, 0], lam_e[1, 0] = h_lam1 * e1, h_lam2 * e2
+        neg[0, 0], neg[1, 0] = -lam_e[0, 0], -lam_e[1, 0]
         np.multiply(ev.phi, lam_e, out=self._grad_w)
-        np.multiply(slope, ((-lam_e) * self.weights)[:, None, :], out=self._grad_m)
+        np.multiply(neg, self.weights, out=self._lam_w)
+        np.multiply(slope, self._lam_w_wide, out=self._grad_m)
         np.multiply(self._grad_m, ev.z, out=self._grad_d)
         if not math.isfinite(self._grad.sum()):
             return False
@@ -213,6 +231,7 @@ class WaveletNetwork:
     def _cache_step(self, h: float) -> None:
         self._step_cached = h
         self._h_lambdas = h * self._lambdas
+        self._h_lambda_floats = (float(self._h_lambdas[0, 0]), float(self._h_lambdas[1, 0]))
         self._decay = 1.0 - self._h_lambdas * self.params.sigma
         self._pull = (self._h_lambdas * self.params.sigma) * self.theta0
 

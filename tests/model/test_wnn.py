@@ -123,3 +123,46 @@ def test_lyapunov_weight_term_measures_deviation_from_initial_values():
     net.weights[0, 0] = 1.0
     net.weights[1, 0] = 2.0
     assert net.lyapunov_weight_term() == pytest.approx(1.0 / (2 * 0.5) + 4.0 / (2 * 2.0))
+
+
+def _plain_step(net, theta, inputs, error, h):
+    """One evaluate + adapt written plainly from the adaptation laws (new arrays everywhere), in the
+    operation order the network documents; returns (g_hat, new theta)."""
+    p, n = net.params, net.params.nodes
+    size = 4 * n
+    w, m, d = theta[:, :n], theta[:, n:n + size].reshape(2, 4, n), theta[:, n + size:].reshape(2, 4, n)
+    x = np.multiply(inputs, 1.0 / np.asarray(p.input_scale))
+    z = (x[:, None] - m) / d
+    z2 = z * z
+    gauss = np.exp(z2 * -0.5)
+    psi = (1.0 - z2) * gauss
+    phi = np.prod(psi, axis=1)
+    g_hat = (float(np.dot(w[0], phi[0])), float(np.dot(w[1], phi[1])))
+    before, after = np.ones_like(psi), np.ones_like(psi)
+    before[:, 1:] = np.cumprod(psi[:, :-1], axis=1)
+    after[:, -2::-1] = np.cumprod(psi[:, :0:-1], axis=1)
+    slope = (z2 - 3.0) * z * gauss * before * after / d
+    h_lambdas = h * np.asarray(p.lambdas).reshape(2, 1)
+    lam_e = h_lambdas * np.array(error).reshape(2, 1)
+    grad = np.concatenate([phi * lam_e, (slope * ((-lam_e) * w)[:, None, :]).reshape(2, size),
+                           (slope * ((-lam_e) * w)[:, None, :] * z).reshape(2, size)], axis=1)
+    decay = 1.0 - h_lambdas * p.sigma
+    new = theta * decay + grad + (h_lambdas * p.sigma) * net.theta0
+    new[:, n + size:] = np.maximum(new[:, n + size:], p.dilation_min)
+    return g_hat, new
+
+
+def test_the_buffered_step_is_bit_identical_to_the_laws_written_plainly():
+    """The hot path reuses buffers and views; every value it produces, over 400 adapted steps with
+    varied inputs and errors, equals the plain formulation's bit for bit."""
+    net = WaveletNetwork(WnnParams(lambdas=(1.0, 0.5), sigma=0.1))
+    rng = np.random.default_rng(7)
+    theta = net.theta.copy()
+    for _ in range(400):
+        inputs = tuple(rng.normal(size=4) * (2.0, 2.0, 3.0, 1.0))
+        error = (float(rng.normal()), float(rng.normal()))
+        expected_g, theta = _plain_step(net, theta, inputs, error, 1e-3)
+        ev = net.evaluate(inputs)
+        assert ev.g_hat == expected_g
+        assert net.adapt(ev, error, 1e-3)
+        assert np.array_equal(net.theta, theta)
