@@ -5,13 +5,20 @@ made through fmpy's raw ctypes function with preallocated arrays (no fmpy
 Python wrapper), and compared with the same model work called directly in
 Python; overhead = FMU call - direct call.  Medians over repeats.  Target:
 the FMI layer adds at most 5 us per call.
+
+The floor (issue 16): the same calls on NullSlave (benchmarks/null_slave.py), a pythonfmu FMU whose
+Python side does nothing; each of our calls is also shown as a ratio to the floor's call of its kind,
+and the per-step floor of the paper scenario (3 doSteps, 3 getReals, 2 setReals) is printed.
 """
 from __future__ import annotations
 
 import ctypes
 import statistics
+import subprocess
+import sys
 import tempfile
 import timeit
+from pathlib import Path
 
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
@@ -19,6 +26,9 @@ from fmpy.fmi2 import FMU2Slave
 from asmc_cosim.fmus.build import build_all
 from asmc_cosim.fmus.model import ControllerParams, TrackingController
 from asmc_cosim.fmus.model.paper import paper_plant, paper_reference
+from asmc_cosim.orchestrator.fmu import guard_pythonfmu_exit
+
+HERE = Path(__file__).resolve().parent
 
 H = 1e-3
 TARGET_US = 5.0
@@ -46,6 +56,7 @@ class RawSlave:
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
         self.fmu.instantiate()
+        guard_pythonfmu_exit(self.fmu.dll)  # a plain pythonfmu binary in this process: defuse its exit
         self.fmu.setupExperiment(startTime=0.0)
         self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
@@ -74,11 +85,26 @@ class RawSlave:
         assert self._set(self.component, vrs, n, values) == 0
 
 
+def build_null_slave(out_dir: Path) -> Path:
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(HERE / "null_slave.py"), "-d",
+                    str(out_dir)], check=True, capture_output=True, cwd=out_dir)
+    return Path(out_dir) / "NullSlave.fmu"
+
+
 def main() -> None:
     repeat, number = 7, 5000
     with tempfile.TemporaryDirectory() as tmp:
         paths = build_all(tmp)
         rows = []
+
+        # The floor: a pythonfmu FMU that does nothing.
+        null = RawSlave(build_null_slave(Path(tmp)))
+        null_in, null_out = null.arrays(["u"]), null.arrays(["y"])
+        floor = {"doStep": median_us(null.do_step, number, repeat),
+                 "getReal": median_us(lambda: null.get(null_out), number, repeat),
+                 "setReal": median_us(lambda: null.set(null_in), number, repeat)}
+        for call, cost in floor.items():
+            rows.append(("NullSlave (floor)", f"{call} (1 value)", cost, 0.0))
 
         # Plant: doStep vs RobotPlant.step; getReal of the 7 outputs vs reading the state; setReal of 2 inputs.
         plant_fmu = RawSlave(paths["RobotPlant"])
@@ -144,11 +170,16 @@ def main() -> None:
                                                                                  repeat),
                      median_us(lambda: None, number, repeat)))
 
-    print(f"{'FMU':<20} {'call':<34} {'FMU [us]':>9} {'direct [us]':>12} {'overhead [us]':>14}  verdict")
+    print(f"{'FMU':<20} {'call':<34} {'FMU [us]':>9} {'direct [us]':>12} {'overhead [us]':>14} {'/ floor':>8}  "
+          "verdict")
     for fmu, call, via_fmi, direct in rows:
         overhead = via_fmi - direct
-        print(f"{fmu:<20} {call:<34} {via_fmi:>9.2f} {direct:>12.2f} {overhead:>14.2f}  "
+        kind = next((k for k in floor if call.startswith(k)), None)
+        ratio = f"{overhead / floor[kind]:>8.2f}" if kind and not fmu.startswith("NullSlave") else f"{'':>8}"
+        print(f"{fmu:<20} {call:<34} {via_fmi:>9.2f} {direct:>12.2f} {overhead:>14.2f} {ratio}  "
               f"{'meets' if overhead <= TARGET_US else 'MISSES'} (<= {TARGET_US:g})")
+    per_step = 3 * floor["doStep"] + 3 * floor["getReal"] + 2 * floor["setReal"]
+    print(f"\nfloor per step of the paper scenario (3 doSteps, 3 getReals, 2 setReals of NullSlave): {per_step:.1f} us")
 
 
 if __name__ == "__main__":
