@@ -23,7 +23,7 @@ import numpy as np
 from .algorithms import exchange_order
 from .fmu import FmuLoadError, open_fmu
 from .scenario import (INT32_MAX, INT32_MIN, NUMERIC_NAMES, NUMERIC_TYPES, Component, Connection, Experiment,
-                       FrozenMap, InputSignals, Scenario, ScenarioError, check_name, frozen)
+                       FrozenMap, InputSignals, Scenario, ScenarioError, SignalTarget, check_name, frozen)
 
 
 class ScenarioBuilder:
@@ -136,7 +136,7 @@ class ScenarioBuilder:
                                     f"a {NUMERIC_NAMES} input (it is a {v.type} {v.causality})")
             _check_signal_values(v, time_, columns[column], f"{item}: input signal {column!r} of {path.name}")
             self._feed(comp, var, f"column {column!r} of {path.name}", f"by column {column!r} of {path.name}", item)
-            targets.append((column, comp, var, v.type, v.type != "Real" or v.variability == "discrete"))
+            targets.append(SignalTarget(column, comp, var, v.type, v.type != "Real" or v.variability == "discrete"))
         self.inputs.append(InputSignals(name, path, time_, FrozenMap(columns), tuple(targets),
                                         hashlib.sha256(path.read_bytes()).hexdigest()))
 

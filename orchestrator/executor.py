@@ -52,15 +52,13 @@ class Executor:
         # Extrapolation (Jacobi: every get, then every set): the Real sets read ``_fed`` =
         # value + (value - previous value) / 2, the inputs' values at the middle of the coming step.
         self._extrapolate = extrapolate
+        self._later_gets = [self._call(t, index) for t in plan.later if t.op == "get"]  # also read_outputs()
         if extrapolate:
             real = self.buffers["Real"]
             self._fed, self._previous = np.zeros_like(real), np.zeros_like(real)
-            gets = [t for t in plan.later if t.op == "get"]
-            sets = [t for t in plan.later if t.op == "set"]
-            self._later_gets = [self._call(t, index) for t in gets]
-            self._later_sets = [self._call(t, index, self._fed if t.kind == "Real" else None) for t in sets]
+            self._later_sets = [self._call(t, index, self._fed if t.kind == "Real" else None)
+                                for t in plan.later if t.op == "set"]
         self._record_after = [self._call(t, index) for t in plan.record_after]
-        self._gets = [call for call in self._later if call[6].startswith("fmi2Get")]
         self._started = False
         real = [(col + 1, slot) for col, (kind, slot) in enumerate(plan.record) if kind == "Real"]
         self._real_cols = np.array([c for c, _ in real], dtype=np.intp)
@@ -166,7 +164,7 @@ class Executor:
 
     def read_outputs(self, t: float) -> None:
         """The plan's gets only, no set: what a master may still call after an FMU ended the simulation."""
-        self._run(self._gets, t)
+        self._run(self._later_gets, t)
 
     def step(self, t: float, h: float) -> None:
         """Every component steps over [t, t + h]; :class:`TerminatedByFmu` when one ends the simulation."""

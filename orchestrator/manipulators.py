@@ -33,11 +33,12 @@ class InputFeeds:
         for signals in scenario.inputs:
             for kind, (setter, dtype, call) in _SETTERS.items():
                 chosen, values = signals.sampled(times, kind)
-                for comp in dict.fromkeys(signals.targets[j][1] for j in chosen):
-                    cols = [i for i, j in enumerate(chosen) if signals.targets[j][1] == comp]
+                targets = [signals.targets[j] for j in chosen]
+                for comp in dict.fromkeys(t.component for t in targets):
+                    cols = [i for i, t in enumerate(targets) if t.component == comp]
                     matrix = np.ascontiguousarray(values[:, cols], dtype=dtype)
                     raw = slaves[comp].raw
-                    vrs = (ctypes.c_uint * len(cols))(*[slaves[comp].vr[signals.targets[chosen[i]][2]] for i in cols])
+                    vrs = (ctypes.c_uint * len(cols))(*[slaves[comp].vr[targets[i].variable] for i in cols])
                     self.feeds.append((getattr(raw, setter), ctypes.c_void_p(raw.component), vrs, len(cols), matrix,
                                        matrix.ctypes.data, matrix.strides[0], comp, times, call))
 

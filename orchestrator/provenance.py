@@ -33,7 +33,7 @@ def run_metadata(scenario: Scenario, extra: Optional[dict] = None) -> dict:
                          "guid": c.archive.model_description.guid}
                      for n, c in scenario.components.items()},
             "inputs": [{"file": str(i.path), "sha256": i.sha256,
-                        "connect": [f"{t[0]} -> {t[1]}.{t[2]}" for t in i.targets],
-                        "held": [f"{t[1]}.{t[2]}" for t in i.targets if t[4]]} for i in scenario.inputs],
+                        "connect": [f"{t.column} -> {t.component}.{t.variable}" for t in i.targets],
+                        "held": [f"{t.component}.{t.variable}" for t in i.targets if t.held]} for i in scenario.inputs],
             "enumerations": enumeration_items(scenario), "not_recordable": unrecordable_outputs(scenario),
             "versions": versions()}

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping, Optional
+from typing import Any, Mapping, NamedTuple, Optional
 
 import numpy as np
 
@@ -175,6 +175,16 @@ def held(times: np.ndarray, row_times: np.ndarray, values: np.ndarray) -> np.nda
     return values[np.maximum(rows, 0)]
 
 
+class SignalTarget(NamedTuple):
+    """One input an input-signal column feeds; ``held``: piecewise constant, else interpolated."""
+
+    column: str
+    component: str
+    variable: str
+    type: str
+    held: bool
+
+
 @dataclass(frozen=True, eq=False)
 class InputSignals:
     """Input signals from a CSV file (time first), fed to FMU inputs at every communication point.
@@ -182,23 +192,23 @@ class InputSignals:
     A continuous Real input is interpolated linearly between rows; a discrete one (variability
     "discrete") and every Integer, Boolean and Enumeration input is held piecewise constant, from the
     row at or before the communication time, as fmpy feeds them.  Before the first row and after
-    the last the values are held.  ``targets`` lists (column, component, variable, type, held).
+    the last the values are held.  ``targets`` lists the inputs fed (:class:`SignalTarget`).
     """
     name: str
     path: Path
     time: np.ndarray
     columns: Mapping[str, np.ndarray]
-    targets: tuple[tuple[str, str, str, str, bool], ...]
+    targets: tuple[SignalTarget, ...]
     sha256: str = ""
 
     def sampled(self, times: np.ndarray, kind: str) -> tuple[list[int], np.ndarray]:
         """(indices of the targets of FMI type ``kind``, len(times) x that many values, C-contiguous)."""
-        chosen = [j for j, target in enumerate(self.targets) if target[3] == kind]
+        chosen = [j for j, target in enumerate(self.targets) if target.type == kind]
         out = np.empty((len(times), len(chosen)))
         for i, j in enumerate(chosen):
-            column, _, _, _, hold = self.targets[j]
-            out[:, i] = (held(times, self.time, self.columns[column]) if hold else
-                         np.interp(times, self.time, self.columns[column]))
+            target = self.targets[j]
+            column = self.columns[target.column]
+            out[:, i] = held(times, self.time, column) if target.held else np.interp(times, self.time, column)
         return chosen, out
 
 
