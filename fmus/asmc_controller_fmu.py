@@ -17,7 +17,7 @@ _POSITION, _SPEED, _RATE = 1e6, 1e3, 1e3  # input ranges [m, m/s, rad/s]: beyond
 #: Parameters whose value may change between steps (gains of the reaching law), as ControllerParams declares.
 TUNABLE = tuple(name for name, (_, quantity) in quantities(ControllerParams).items() if quantity.tunable)
 #: Real variables whose unit differs between the two channels (or is a mix): no unit declared.
-MIXED_UNITS = ("phi_b", "eps_e", "s_scale", "lambda1", "lambda2", "sigma", "V")
+MIXED_UNITS = ("phi_b", "eps_e", "s_scale", "lambda1", "lambda2", "sigma", "weight_max", "V")
 
 INPUTS = ("x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r", "v_r", "w_r", "vdot_r", "wdot_r")
 

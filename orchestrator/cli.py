@@ -372,6 +372,11 @@ def _cmd_build(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+#: The controller variants of ``direct``: the keys of fmus.model.paper.VARIANTS (named here so that the
+#: parser needs no numpy; a test keeps the two equal).
+DIRECT_VARIANTS = ("smc", "asmc", "asmc-literal", "asmc-improved")
+
+
 def _cmd_direct(args: argparse.Namespace) -> int:
     """The paper's experiment through the direct (non-FMI) simulator, all variants."""
     from asmc_cosim.fmus.model import SimulationDiverged, result_metrics, simulate, step_count
@@ -383,7 +388,7 @@ def _cmd_direct(args: argparse.Namespace) -> int:
     disturbances = ["constant", "sinusoidal"] if args.disturbance == "both" else [args.disturbance]
     table, status = {}, EXIT_OK
     for dist in disturbances:
-        for variant in args.variant or ["smc", "asmc", "asmc-literal"]:
+        for variant in args.variant or DIRECT_VARIANTS:
             try:
                 result = simulate(paper_plant(dist), paper_controller(variant), paper_reference(), args.stop, args.step)
             except SimulationDiverged as err:
@@ -541,7 +546,7 @@ def build_parser() -> argparse.ArgumentParser:
     direct.add_argument("--disturbance", choices=["none", "constant", "sinusoidal", "both"], default="both",
                         help="the wheel torque disturbances (default both: the paper's constant (0.5, 2) N m, then its "
                         "sinusoidal (2 cos 2t, 2 sin 2t) N m)")
-    direct.add_argument("--variant", action="append", choices=["smc", "asmc", "asmc-literal"],
+    direct.add_argument("--variant", action="append", choices=DIRECT_VARIANTS,
                         help="controller variant (repeatable; default: all)")
     direct.add_argument("--stop", type=_positive_float, default=20.0, help="stop time [s] (default 20)")
     direct.add_argument("--step", type=_positive_float, default=1e-3, help="sampling step [s] (default 0.001)")

@@ -47,7 +47,8 @@ class ControllerParams:
         a22_min: guard |A22| >= a22_min of the invert_A law, default 0.2.
         m0, I0, r0, R0, d0: nominal model known to the controller [kg, kg m^2,
             m, m, m], defaults 8, 5, 0.05, 0.25, 0.
-        nodes, seed, lambda1, lambda2, sigma, s_scale, v_scale, w_scale,
+        nodes, seed, lambda1, lambda2, adaptation, sigma, weight_max,
+        translation_max, dilation_max, s_scale, v_scale, w_scale,
         dilation_init, dilation_min, translation_range: wavelet networks, see
             :class:`~.wnn.WnnParams` (lambda defaults 1, the tuned value;
             :meth:`paper_literal` gives the paper's 0.003).
@@ -80,7 +81,15 @@ class ControllerParams:
     seed: int = declare(WnnParams.seed, None, "seed of the initial translations", min=0, integer=True)
     lambda1: float = declare(WnnParams.lambdas[0], None, "learning rate, channel 1 (paper: 0.003)", min=0.0)
     lambda2: float = declare(WnnParams.lambdas[1], None, "learning rate, channel 2 (paper: 0.003)", min=0.0)
-    sigma: float = declare(WnnParams.sigma, None, "sigma-modification gain", min=0.0)
+    adaptation: str = declare(WnnParams.adaptation, None,
+                              "weight-update law: 'sigma' (the paper's sigma-modification), 'e-modification' "
+                              "or 'projection'")
+    sigma: float = declare(WnnParams.sigma, None, "leakage gain of the 'sigma' and 'e-modification' laws", min=0.0)
+    weight_max: float = declare(WnnParams.weight_max, None, "'projection' law: bound of each |W_k|", min=_POS)
+    translation_max: float = declare(WnnParams.translation_max, "1",
+                                     "'projection' law: bound of each |m_ij| (>= translation_range)", min=_POS)
+    dilation_max: float = declare(WnnParams.dilation_max, "1",
+                                  "'projection' law: upper bound of the dilations (>= dilation_init)", min=_POS)
     s_scale: float = declare(WnnParams.input_scale[0], None, "WNN input scale of S1, S2", min=_POS)
     v_scale: float = declare(WnnParams.input_scale[2], "m/s", "WNN input scale of v", min=_POS)
     w_scale: float = declare(WnnParams.input_scale[3], "rad/s", "WNN input scale of w", min=_POS)
@@ -114,7 +123,9 @@ class ControllerParams:
 
     def wnn_params(self) -> WnnParams:
         return WnnParams(nodes=self.nodes, seed=self.seed, lambdas=(self.lambda1, self.lambda2),
-                         sigma=self.sigma, input_scale=(self.s_scale, self.s_scale, self.v_scale, self.w_scale),
+                         adaptation=self.adaptation, sigma=self.sigma, weight_max=self.weight_max,
+                         translation_max=self.translation_max, dilation_max=self.dilation_max,
+                         input_scale=(self.s_scale, self.s_scale, self.v_scale, self.w_scale),
                          dilation_init=self.dilation_init, dilation_min=self.dilation_min,
                          translation_range=self.translation_range)
 

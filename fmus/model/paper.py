@@ -22,10 +22,12 @@ STEP = 1e-3
 DISTURBANCES = {"none": Disturbance, "constant": Disturbance.paper_constant,
                 "sinusoidal": Disturbance.paper_sinusoidal}
 #: Controller variants of the comparison: the SMC baseline, ASMC with the tuned
-#: learning rate (lambda = 1) and ASMC with the paper's lambda = 0.003.
+#: learning rate (lambda = 1), ASMC with the paper's lambda = 0.003, and, beyond
+#: the paper, ASMC adapting by parameter projection (lambda = 1).
 VARIANTS = {"smc": lambda **kw: ControllerParams(algorithm="smc", **kw),
             "asmc": lambda **kw: ControllerParams(algorithm="asmc", **kw),
-            "asmc-literal": lambda **kw: ControllerParams.paper_literal(algorithm="asmc", **kw)}
+            "asmc-literal": lambda **kw: ControllerParams.paper_literal(algorithm="asmc", **kw),
+            "asmc-improved": lambda **kw: ControllerParams(**{"algorithm": "asmc", "adaptation": "projection", **kw})}
 
 
 def paper_plant(disturbance: str = "constant", params: RobotParams | None = None,

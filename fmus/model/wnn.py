@@ -8,12 +8,16 @@ the adaptation laws).  For channel k = 1, 2::
     psi(z) = (1 - z^2) exp(-z^2 / 2)               Mexican hat
     Phi_j  = prod_i psi(z_ij),   g_hat_k = W_k . Phi_k
 
-All weights adapt, Euler-integrated at the control rate, with
-sigma-modification toward their initial values::
+All weights theta_k = (W_k, m_k, d_k) adapt, Euler-integrated at the control
+rate, by one of three laws (``adaptation``, docs/control.md section 5)::
 
-    W_k' = lambda_k ( Phi_k e_k              - sigma (W_k - W_k0) )
-    m_k' = lambda_k ( (dPhi/dm) W_k e_k      - sigma (m_k - m_k0) )
-    d_k' = lambda_k ( (dPhi/dd) W_k e_k      - sigma (d_k - d_k0) ),   d >= d_min
+    sigma          (paper, default)  theta_k' = lambda_k ( grad_k e_k - sigma (theta_k - theta_k0) )
+    e-modification                   theta_k' = lambda_k ( grad_k e_k - sigma |e_k| (theta_k - theta_k0) )
+    projection                       theta_k' = lambda_k grad_k e_k, then theta_k projected onto
+                                     |W_k| <= weight_max, |m_ij| <= translation_max,
+                                     d_min <= d_ij <= dilation_max
+
+with grad_k = (Phi_k, (dPhi/dm) W_k, (dPhi/dd) W_k) and d >= d_min under every law.
 
 Both channels are stored in arrays of shape (2, n, N) so that one numpy
 operation serves every node of both networks.
@@ -29,6 +33,8 @@ import numpy as np
 from . import _checks
 
 N_INPUTS = 4
+#: The weight-update laws, the paper's sigma-modification first (the default).
+ADAPTATION_LAWS = ("sigma", "e-modification", "projection")
 
 
 @dataclass(frozen=True)
@@ -42,7 +48,16 @@ class WnnParams:
             FMU parameters lambda1, lambda2.  The paper's value
             0.003 is too slow for a 20 s run (docs/control.md); see
             :data:`PAPER_LAMBDAS`.
-        sigma: sigma-modification gain [1/s... per unit lambda], default 0.1.
+        adaptation: the weight-update law, one of :data:`ADAPTATION_LAWS`,
+            default "sigma" (the paper's sigma-modification).
+        sigma: leakage gain of the "sigma" and "e-modification" laws (per
+            unit lambda), default 0.1; unused by "projection".
+        weight_max: bound of |W_k| under "projection" [m/s^2 for channel 1,
+            rad/s^2 for channel 2], default 20.
+        translation_max: bound of |m_ij| under "projection" (scaled input
+            units), default 3; at least ``translation_range``.
+        dilation_max: upper bound of every d_ij under "projection", default
+            10; at least ``dilation_init``.
         input_scale: divisors of (S1, S2, v, w), default (2, 2, 5, 1).
         dilation_init: initial dilation d_ij, default 2.
         dilation_min: lower bound of every dilation, default 0.2.
@@ -52,7 +67,11 @@ class WnnParams:
     nodes: int = 16
     seed: int = 0
     lambdas: tuple[float, float] = (1.0, 1.0)
+    adaptation: str = "sigma"
     sigma: float = 0.1
+    weight_max: float = 20.0
+    translation_max: float = 3.0
+    dilation_max: float = 10.0
     input_scale: tuple[float, float, float, float] = (2.0, 2.0, 5.0, 1.0)
     dilation_init: float = 2.0
     dilation_min: float = 0.2
@@ -77,6 +96,16 @@ class WnnParams:
             raise ValueError(f"parameter 'dilation_init' ({self.dilation_init}) must be >= "
                              f"'dilation_min' ({self.dilation_min})")
         set_(self, "translation_range", _checks.nonnegative("translation_range", self.translation_range))
+        _checks.choice("adaptation", self.adaptation, ADAPTATION_LAWS)
+        set_(self, "weight_max", _checks.positive("weight_max", self.weight_max))
+        # The projection set must hold the initial weights (W0 = 0, m0, d0): it is where V is measured from.
+        for bound, name, start, start_name in ((self.translation_max, "translation_max", self.translation_range,
+                                                "translation_range"),
+                                               (self.dilation_max, "dilation_max", self.dilation_init,
+                                                "dilation_init")):
+            set_(self, name, _checks.positive(name, bound))
+            if getattr(self, name) < start:
+                raise ValueError(f"parameter {name!r} ({bound}) must be >= {start_name!r} ({start})")
 
 
 #: The learning rate printed in the paper (lambda_1 = lambda_2 = 0.003).
@@ -137,6 +166,8 @@ class WaveletNetwork:
         self._slope = np.empty(shape)
         self._lam_e = np.empty((2, 1))
         self._neg_lam_e = np.empty((2, 1))
+        self._leak = np.empty((2, 1))
+        self._leak_pull = np.empty_like(theta0)
         self._lam_w = np.empty((2, n_nodes))
         self._lam_w_wide = self._lam_w[:, None, :]
         _, _, _, psi, phi = self._pass
@@ -201,12 +232,14 @@ class WaveletNetwork:
 
     # --- adaptation -----------------------------------------------------------------
     def adapt(self, ev: WnnEvaluation, error: tuple[float, float], h: float) -> bool:
-        """One explicit Euler step of length h [s] of the adaptation laws for error e = (e1, e2).
+        """One explicit Euler step of length h [s] of the adaptation law for error e = (e1, e2).
 
-        theta += h lambda (grad e - sigma (theta - theta0)), evaluated as
-        theta = (1 - h lambda sigma) theta + h lambda e grad + h lambda sigma theta0
-        with the gradient of g_hat_k taken before anything moves.  Returns False,
-        and changes nothing, when the increment is not finite.
+        The gradient term h lambda_k e_k grad_k is taken before anything moves.
+        "sigma" is evaluated as theta = (1 - h lambda sigma) theta + h lambda e grad
+        + h lambda sigma theta0 (the paper's law; bit-identical to every earlier
+        release); "e-modification" the same with sigma |e_k| for sigma; "projection" adds
+        the gradient term and projects onto the bounded set.  Returns False, and
+        changes nothing, when the increment is not finite.
         """
         if h != self._step_cached:
             self._cache_step(h)
@@ -222,16 +255,52 @@ class WaveletNetwork:
         np.multiply(self._grad_m, ev.z, out=self._grad_d)
         if not math.isfinite(self._grad.sum()):
             return False
-        self.theta *= self._decay
-        self.theta += self._grad
-        self.theta += self._pull
-        np.maximum(self.dilations, self.params.dilation_min, out=self.dilations)
+        law = self.params.adaptation
+        if law == "sigma":
+            self.theta *= self._decay
+            self.theta += self._grad
+            self.theta += self._pull
+            np.maximum(self.dilations, self.params.dilation_min, out=self.dilations)
+        elif law == "e-modification":
+            keep, pull = self._leakage((self._h_lambda_sigma[0] * abs(e1), self._h_lambda_sigma[1] * abs(e2)))
+            self.theta *= keep
+            self.theta += self._grad
+            self.theta += pull
+            np.maximum(self.dilations, self.params.dilation_min, out=self.dilations)
+        else:
+            self.theta += self._grad
+            self.project()
         return True
+
+    def _leakage(self, rates: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """(1 - rate_k) and rate_k theta_k0 of a leakage step toward the start, in buffers (no allocation)."""
+        keep, pull = self._leak, self._leak_pull
+        keep[0, 0], keep[1, 0] = rates
+        np.multiply(self.theta0, keep, out=pull)
+        np.subtract(1.0, keep, out=keep)
+        return keep, pull
+
+    def project(self) -> None:
+        """Euclidean projection of theta onto the "projection" law's set (both channels).
+
+        The set is a product of a ball (|W_k| <= weight_max) and boxes (m, d), so
+        its projection is the product of theirs.  It is convex and holds the
+        initial weights, so projecting never moves theta farther from any point
+        of the set (the step of the Lyapunov argument, docs/control.md).
+        """
+        p = self.params
+        np.clip(self.translations, -p.translation_max, p.translation_max, out=self.translations)
+        np.clip(self.dilations, p.dilation_min, p.dilation_max, out=self.dilations)
+        for row in self._weight_rows:
+            norm = math.sqrt(float(np.dot(row, row)))
+            if norm > p.weight_max:
+                row *= p.weight_max / norm
 
     def _cache_step(self, h: float) -> None:
         self._step_cached = h
         self._h_lambdas = h * self._lambdas
         self._h_lambda_floats = (float(self._h_lambdas[0, 0]), float(self._h_lambdas[1, 0]))
+        self._h_lambda_sigma = tuple(lam * self.params.sigma for lam in self._h_lambda_floats)
         self._decay = 1.0 - self._h_lambdas * self.params.sigma
         self._pull = (self._h_lambdas * self.params.sigma) * self.theta0
 
@@ -245,7 +314,8 @@ class WaveletNetwork:
         """sum_k (|W_k - W_k0|^2 + |m_k - m_k0|^2 + |d_k - d_k0|^2) / (2 lambda_k).
 
         The ideal weights W* are unknown, so the deviation is measured from the
-        initial values (the point sigma-modification pulls toward).  Channels
+        initial values (the point the leakage laws pull toward, and a point of
+        the projection set).  Channels
         with lambda_k = 0 do not adapt and contribute nothing.
         """
         dev1, dev2 = self.theta - self.theta0

@@ -5,6 +5,10 @@ Written to ``<out>/report/``:
 - ``metrics.png/.svg``: per variant, box plots of each reported metric;
 - ``histograms.png/.svg``: per metric, one histogram per variant;
 - ``scatter.png/.svg``: the convergence metric against each sampled column;
+- ``tradeoff.png/.svg``: the convergence metric against the steady torque
+  variation rate and the peak torque, one colour per variant (each point
+  labelled with its sampled values when there are at most
+  :data:`LABELLED_CASES` cases, as in a small grid);
 - ``report.md``: per variant cases, failures, converged fraction and the
   metric's median / 90th percentile / worst; the worst cases with the
   ``asmc-cosim run`` command that reruns each.
@@ -25,6 +29,10 @@ from ..observers import replacing
 REPORT_METRICS = ("rms_position_error_steady_m", "final_position_error_m", "max_position_error_steady_m",
                   "rms_torque_Nm", "torque_variation_rate_steady_Nm_per_s", "settling_time_s")
 WORST = 5
+#: The effort metrics the trade-off figure sets the convergence metric against.
+TRADEOFF_METRICS = ("torque_variation_rate_steady_Nm_per_s", "peak_torque_Nm")
+#: Up to this many cases, the trade-off points carry their sampled values and report.md lists every run.
+LABELLED_CASES = 12
 
 
 def _values(rows: list[dict], variant, metric: str) -> np.ndarray:
@@ -140,11 +148,72 @@ def write_report(sweep, rows: list[dict], folder: Path, partial: str = "") -> li
         paths += save_figure(fig, out / "scatter")
         plt.close(fig)
 
+    effort = _effort_metrics(sweep)
+    if effort:
+        paths += _tradeoff_figure(sweep, rows, effort, labels, out / "tradeoff")
+
     report = out / "report.md"
     with replacing(report) as written:
         written.write_text(markdown_report(sweep, rows, partial))
     paths.append(report)
     return paths
+
+
+def _effort_metrics(sweep) -> list[str]:
+    """The effort metrics of the trade-off figure that the sweep collects (none without its convergence metric)."""
+    if sweep.converged_metric not in sweep.metrics:
+        return []
+    return [m for m in TRADEOFF_METRICS if m in sweep.metrics]
+
+
+def _case_label(sweep, row: dict) -> str:
+    """'lambda1=lambda2=0.3, m=12': each dimension's variables (all of a shared value) and the value."""
+    parts = []
+    for d in sweep.dimensions:
+        names = "=".join(t.split(".", 1)[-1] for t in (d.targets if d.kind != "ring" else d.targets[:1]))
+        value = row.get(d.targets[0])
+        parts.append(f"{names}={value:g}" if _finite(value) else f"{names}={value}")
+    return ", ".join(parts)
+
+
+def _tradeoff_figure(sweep, rows: list[dict], effort: list[str], labels: list[str], stem: Path) -> list[Path]:
+    """The convergence metric against each effort metric, one colour per variant."""
+    plt = pyplot()
+    label_points = len({r["case"] for r in rows}) <= LABELLED_CASES
+    fig, axes = plt.subplots(1, len(effort), figsize=(4.6 * len(effort), 3.8), squeeze=False, sharey=True)
+    for ax, metric in zip(axes[0], effort):
+        for k, (variant, label) in enumerate(zip(sweep.variants, labels)):
+            mine = [r for r in rows if r["variant"] == variant and _finite(r.get(metric))
+                    and _finite(r.get(sweep.converged_metric))]
+            xs, ys = [r[metric] for r in mine], [r[sweep.converged_metric] for r in mine]
+            ax.plot(xs, ys, marker="o", ms=5, ls="-" if label_points else "none", lw=0.8, color=f"C{k}",
+                    label=label)
+            if label_points:
+                for row, x, y in zip(mine, xs, ys):
+                    ax.annotate(_case_label(sweep, row), (x, y), textcoords="offset points", xytext=(4, 3),
+                                fontsize=6, color=f"C{k}")
+        ax.set_xlabel(metric)
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+    axes[0][0].set_ylabel(f"{sweep.converged_metric} (log scale)")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"{sweep.name}: accuracy against control effort ({len(rows)} runs)", fontsize=9)
+    fig.tight_layout()
+    paths = save_figure(fig, stem)
+    plt.close(fig)
+    return paths
+
+
+def _every_run(sweep, rows: list[dict]) -> list[str]:
+    """A table of every run (small sweeps): what was sampled, the status and the reported metrics."""
+    metrics = [m for m in (sweep.converged_metric, *TRADEOFF_METRICS) if m in sweep.metrics]
+    lines = ["", "## Every run", "", "| case | sampled | variant | status | " + " | ".join(metrics) + " |",
+             "|---" * (4 + len(metrics)) + "|"]
+    for row in sorted(rows, key=lambda r: (r["case"], sweep.variants.index(r["variant"]))):
+        values = " | ".join(f"{row[m]:.4g}" if _finite(row.get(m)) else "-" for m in metrics)
+        lines.append(f"| {row['case']} | {_case_label(sweep, row)} | {row['variant'] or 'base'} | {row['status']} | "
+                     f"{values} |")
+    return lines
 
 
 def markdown_report(sweep, rows: list[dict], partial: str = "") -> str:
@@ -155,10 +224,13 @@ def markdown_report(sweep, rows: list[dict], partial: str = "") -> str:
              f"Scenario `{sweep.scenario.name}`, {sweep.method} sampling, seed {sweep.seed}, "
              f"{len({r['case'] for r in rows})} cases. A case converges when `{metric}` < {sweep.converged_below:g}.",
              "", "![metrics](metrics.png)", "", "![scatter](scatter.png)", "",
+             *(["![trade-off](tradeoff.png)", ""] if _effort_metrics(sweep) else []),
              f"| variant | runs | failed | converged | median {metric} | p90 | worst |", "|---|---|---|---|---|---|---|"]
     for variant, s in stats.items():
         lines.append(f"| {variant or 'base'} | {s['cases']} | {s['failed']} | {100 * s['converged_fraction']:.1f} % | "
                      f"{s['median']:.4g} | {s['p90']:.4g} | {s['max']:.4g} |")
+    if len({r["case"] for r in rows}) <= LABELLED_CASES:
+        lines += _every_run(sweep, rows)
     for variant in sweep.variants:
         lines += ["", f"## Worst cases, {variant or 'base'}", ""]
         for row in worst_cases(rows, variant, metric):

@@ -28,8 +28,9 @@ class Dimension:
     """One sampled entry.
 
     ``kind`` is one of :data:`KINDS`; ``args`` its numbers (or values);
-    ``targets`` the scenario variables it sets: one for scalar kinds, (x, y)
-    or (x, y, heading) for ``ring``, whose ``args`` are (centre x, centre y,
+    ``targets`` the scenario variables it sets: for scalar kinds the entry's
+    own and those of its ``also`` list, all to the same value; (x, y) or
+    (x, y, heading) for ``ring``, whose ``args`` are (centre x, centre y,
     radius low, radius high).  ``name`` is the entry's key in the file.
     """
     name: str
@@ -62,29 +63,38 @@ class Dimension:
     def from_unit(self, u: Sequence[float]) -> dict[str, Any]:
         """Map unit-interval coordinates (``width`` of them) to this dimension's columns."""
         kind, a = self.kind, self.args
-        if kind == "uniform":
-            return {self.targets[0]: a[0] + (a[1] - a[0]) * u[0]}
-        if kind == "loguniform":
-            return {self.targets[0]: math.exp(math.log(a[0]) + (math.log(a[1]) - math.log(a[0])) * u[0])}
-        if kind == "normal":
-            return {self.targets[0]: NormalDist(a[0], a[1]).inv_cdf(min(max(u[0], _U_EPS), 1 - _U_EPS))}
-        if kind == "integers":
-            low, high = int(a[0]), int(a[1])
-            return {self.targets[0]: min(high, low + int(u[0] * (high - low + 1)))}
-        if kind in ("values", "linspace"):
-            values = self.grid_values()
-            return {self.targets[0]: values[min(len(values) - 1, int(u[0] * len(values)))]}
         if kind == "ring":
-            cx, cy, r_low, r_high = a
-            radius = r_low + (r_high - r_low) * u[0]
-            angle = 2.0 * math.pi * u[1]
-            out = {self.targets[0]: cx + radius * math.cos(angle), self.targets[1]: cy + radius * math.sin(angle)}
-            if len(self.targets) == 3:
-                out[self.targets[2]] = -math.pi + 2.0 * math.pi * u[2]  # heading uniform in [-pi, pi)
-            out[f"{self.name}.radius"] = radius
-            out[f"{self.name}.angle"] = angle
-            return out
-        raise InputError(f"unknown distribution {kind!r}")
+            return self._ring(u)
+        if kind == "uniform":
+            value = a[0] + (a[1] - a[0]) * u[0]
+        elif kind == "loguniform":
+            value = math.exp(math.log(a[0]) + (math.log(a[1]) - math.log(a[0])) * u[0])
+        elif kind == "normal":
+            value = NormalDist(a[0], a[1]).inv_cdf(min(max(u[0], _U_EPS), 1 - _U_EPS))
+        elif kind == "integers":
+            low, high = int(a[0]), int(a[1])
+            value = min(high, low + int(u[0] * (high - low + 1)))
+        elif kind in ("values", "linspace"):
+            values = self.grid_values()
+            value = values[min(len(values) - 1, int(u[0] * len(values)))]
+        else:
+            raise InputError(f"unknown distribution {kind!r}")
+        return self.setting(value)
+
+    def setting(self, value: Any) -> dict[str, Any]:
+        """A scalar kind's value on every one of its targets."""
+        return {target: value for target in self.targets}
+
+    def _ring(self, u: Sequence[float]) -> dict[str, Any]:
+        cx, cy, r_low, r_high = self.args
+        radius = r_low + (r_high - r_low) * u[0]
+        angle = 2.0 * math.pi * u[1]
+        out = {self.targets[0]: cx + radius * math.cos(angle), self.targets[1]: cy + radius * math.sin(angle)}
+        if len(self.targets) == 3:
+            out[self.targets[2]] = -math.pi + 2.0 * math.pi * u[2]  # heading uniform in [-pi, pi)
+        out[f"{self.name}.radius"] = radius
+        out[f"{self.name}.angle"] = angle
+        return out
 
 
 def unit_samples(width: int, samples: int, method: str, rng: np.random.Generator) -> np.ndarray:
@@ -103,7 +113,8 @@ def sample_cases(dimensions: Sequence[Dimension], method: str, samples: int | No
     """Every case of the plan, in case order: a dict of column -> value per case."""
     if method == "grid":
         axes = [d.grid_values() for d in dimensions]
-        return [{d.targets[0]: v for d, v in zip(dimensions, combo)} for combo in itertools.product(*axes)]
+        return [{k: v for d, value in zip(dimensions, combo) for k, v in d.setting(value).items()}
+                for combo in itertools.product(*axes)]
     if samples is None or samples < 1:
         raise InputError("samples must be a positive integer")
     rng = np.random.Generator(np.random.PCG64(seed))

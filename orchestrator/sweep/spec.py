@@ -25,6 +25,7 @@
     "controller.seed" = { integers = [0, 1000] }
     "controller.algorithm" = { values = ["smc", "asmc"] }
     "plant.tau_d_omega_l" = { linspace = [0.5, 4.0, 8] }          # grids
+    "controller.lambda1" = { values = [0.3, 1.0], also = ["controller.lambda2"] }   # one value, two variables
     start = { ring = [2.0, 7.0], center = [0.7, 0.7], x = "plant.x0", y = "plant.y0", heading = "plant.theta0" }
 """
 from __future__ import annotations
@@ -235,10 +236,14 @@ def _dimensions(table: Any, scenario: Scenario, method: str, locate: Locator, wh
             targets = (spec["x"], spec["y"]) + ((spec["heading"],) if "heading" in spec else ())
             dim = Dimension(name, kind, (cx, cy, r_low, r_high), tuple(targets))
         else:
-            extra = set(spec) - {kind}
+            extra = set(spec) - {kind, "also"}
             if extra:
                 raise SweepError(f"{at}: unexpected key {sorted(extra)[0]!r} in parameter {name!r}")
-            dim = Dimension(name, kind, _arguments(kind, args, name, at), (name,))
+            also = spec.get("also", [])
+            if not isinstance(also, list) or not all(isinstance(t, str) for t in also):
+                raise SweepError(f"{at}: also must be a list of \"component.variable\" names that take the "
+                                 f"value of {name!r} (got {shown(also)})")
+            dim = Dimension(name, kind, _arguments(kind, args, name, at), (name, *also))
         if method == "grid" and kind not in ("values", "linspace", "integers"):
             raise SweepError(f"{at}: a grid needs values, linspace or integers for {name!r}, not {kind}")
         for target in dim.targets:

@@ -132,7 +132,7 @@ def test_a_parallel_compare_is_bit_identical_to_a_serial_one(tmp_path):
                               timeout=600)
         assert done.returncode == 0, done.stderr
         assert "asmc-literal" in done.stdout and "rms_position_error_steady_m" in done.stdout
-    for variant in ("smc", "asmc", "asmc-literal"):
+    for variant in ("smc", "asmc", "asmc-literal", "asmc-improved"):
         assert (outs["serial"] / variant / "results.csv").read_bytes() == \
             (outs["parallel"] / variant / "results.csv").read_bytes()
         assert (outs["serial"] / variant / "metrics.json").read_bytes() == \

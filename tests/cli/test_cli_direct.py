@@ -31,3 +31,12 @@ def test_console_script_runs_as_a_module():
                            "--disturbance", "sinusoidal", "--stop", "1"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert "sinusoidal" in proc.stdout
+
+
+def test_direct_offers_every_variant_of_the_model_and_the_improved_one_runs(tmp_path):
+    from asmc_cosim.fmus.model.paper import VARIANTS
+    from asmc_cosim.orchestrator.cli import DIRECT_VARIANTS
+    assert tuple(VARIANTS) == DIRECT_VARIANTS
+    assert main(["direct", "--disturbance", "constant", "--variant", "asmc-improved", "--stop", "1",
+                 "--out", str(tmp_path)]) == EXIT_OK
+    assert set(json.loads((tmp_path / "metrics.json").read_text())["constant"]) == {"asmc-improved"}

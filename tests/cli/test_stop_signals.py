@@ -88,7 +88,8 @@ def _compare_folder_problems(out) -> list[str]:
     return problems
 
 
-#: Moments of a compare of three variants (smc, asmc, asmc-literal) and the file that marks each.
+#: Moments of a compare of the paper's variants (smc, asmc, asmc-literal, asmc-improved) and the file that
+#: marks each.
 MOMENTS = {
     "1st variant stepping": "smc/results.csv.part",
     "1st variant's metrics and figures": "smc/metadata.json",

@@ -70,14 +70,18 @@ def test_jacobi_difference_is_first_order_in_the_step():
 @pytest.mark.parametrize("disturbance, limit", [("constant", 0.2), ("sinusoidal", 0.5)])
 def test_compare_writes_the_figure_and_a_table_where_asmc_beats_smc(disturbance, limit, tmp_path):
     results = compare_scenario(SCENARIOS[disturbance], out=tmp_path)
-    for name in ("smc", "asmc", "asmc-literal"):
+    for name in ("smc", "asmc", "asmc-literal", "asmc-improved"):
         for file in ("results.csv", "metrics.json", "metadata.json", "figure.png"):
             assert (tmp_path / name / file).is_file(), (name, file)
     assert (tmp_path / "comparison.png").stat().st_size > 10_000 and (tmp_path / "comparison.svg").is_file()
     table = json.loads((tmp_path / "metrics.json").read_text())
-    assert set(table) == {"smc", "asmc", "asmc-literal"}
+    assert set(table) == {"smc", "asmc", "asmc-literal", "asmc-improved"}
     ratio = table["asmc"]["rms_position_error_steady_m"] / table["smc"]["rms_position_error_steady_m"]
     assert ratio < limit
     literal = table["asmc-literal"]["rms_position_error_steady_m"] / table["smc"]["rms_position_error_steady_m"]
     assert abs(literal - 1.0) < 0.05
     assert results["asmc"].metrics == table["asmc"]
+    # the projection law, set through the controller FMU's string parameter 'adaptation' (issue 17 targets)
+    improved = table["asmc-improved"]["rms_position_error_steady_m"]
+    assert improved <= {"constant": 0.02, "sinusoidal": 0.05}[disturbance]
+    assert improved < table["asmc"]["rms_position_error_steady_m"] / 3.0

@@ -146,23 +146,50 @@ def _plain_step(net, theta, inputs, error, h):
     lam_e = h_lambdas * np.array(error).reshape(2, 1)
     grad = np.concatenate([phi * lam_e, (slope * ((-lam_e) * w)[:, None, :]).reshape(2, size),
                            (slope * ((-lam_e) * w)[:, None, :] * z).reshape(2, size)], axis=1)
-    decay = 1.0 - h_lambdas * p.sigma
-    new = theta * decay + grad + (h_lambdas * p.sigma) * net.theta0
-    new[:, n + size:] = np.maximum(new[:, n + size:], p.dilation_min)
+    if p.adaptation == "sigma":
+        decay = 1.0 - h_lambdas * p.sigma
+        new = theta * decay + grad + (h_lambdas * p.sigma) * net.theta0
+        new[:, n + size:] = np.maximum(new[:, n + size:], p.dilation_min)
+    elif p.adaptation == "e-modification":
+        leak = (h_lambdas * p.sigma) * np.abs(np.array(error)).reshape(2, 1)
+        new = theta * (1.0 - leak) + grad + net.theta0 * leak
+        new[:, n + size:] = np.maximum(new[:, n + size:], p.dilation_min)
+    else:
+        new = theta + grad
+        new[:, n:n + size] = np.clip(new[:, n:n + size], -p.translation_max, p.translation_max)
+        new[:, n + size:] = np.clip(new[:, n + size:], p.dilation_min, p.dilation_max)
+        for k in range(2):
+            norm = np.linalg.norm(new[k, :n])
+            if norm > p.weight_max:
+                new[k, :n] = new[k, :n] * (p.weight_max / norm)
     return g_hat, new
 
 
-def test_the_buffered_step_is_bit_identical_to_the_laws_written_plainly():
+#: Every law, with bounds small enough that the projection acts during the 400 steps.
+LAWS = {"sigma": WnnParams(lambdas=(1.0, 0.5), sigma=0.1),
+        "e-modification": WnnParams(lambdas=(1.0, 0.5), sigma=0.3, adaptation="e-modification"),
+        "projection onto the ball": WnnParams(lambdas=(1.0, 0.5), adaptation="projection", weight_max=0.02),
+        "projection onto the boxes": WnnParams(lambdas=(50.0, 20.0), adaptation="projection",
+                                               translation_max=1.0, dilation_max=2.001)}
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_the_buffered_step_is_bit_identical_to_the_laws_written_plainly(law):
     """The hot path reuses buffers and views; every value it produces, over 400 adapted steps with
-    varied inputs and errors, equals the plain formulation's bit for bit."""
-    net = WaveletNetwork(WnnParams(lambdas=(1.0, 0.5), sigma=0.1))
+    varied inputs and errors, equals the plain formulation of its law (the module docstring) bit for bit."""
+    net = WaveletNetwork(LAWS[law])
     rng = np.random.default_rng(7)
     theta = net.theta.copy()
+    at_bound = 0
     for _ in range(400):
         inputs = tuple(rng.normal(size=4) * (2.0, 2.0, 3.0, 1.0))
-        error = (float(rng.normal()), float(rng.normal()))
+        error = (float(rng.normal()), float(rng.normal()) * 10.0)
         expected_g, theta = _plain_step(net, theta, inputs, error, 1e-3)
         ev = net.evaluate(inputs)
         assert ev.g_hat == expected_g
         assert net.adapt(ev, error, 1e-3)
         assert np.array_equal(net.theta, theta)
+        at_bound += max(net.weight_norms()) >= LAWS[law].weight_max * (1 - 1e-12)
+        at_bound += np.abs(net.translations).max() == 1.0 and net.dilations.max() == 2.001
+    if law.startswith("projection"):
+        assert at_bound > 100  # the projection acted, not only the plain gradient step

@@ -345,3 +345,33 @@ def test_limit_runs_the_first_cases_only_and_the_report_says_it_is_partial(tmp_p
     assert main(["sweep", str(path), "--out", str(out), "--workers", "0", "--resume", "--quiet", "--no-plots"]) == 0
     _, rows = read_summary(out / "summary.csv")
     assert len(rows) == 16  # --resume runs the rest
+
+
+def test_a_learning_rate_grid_sets_both_rates_and_reports_accuracy_against_effort(tmp_path):
+    """The shape of scenarios/sweeps/learning-rate-*.toml, short: lambda1 = lambda2 through `also`; the
+    report has the trade-off figure and, for a sweep this small, a table of every run."""
+    path = _sweep_file(tmp_path, f"""
+[sweep]
+name = "rates"
+scenario = "{SCENARIOS / 'paper-constant.toml'}"
+variants = ["asmc", "asmc-improved"]
+method = "grid"
+
+[sweep.experiment]
+stop = 0.6
+
+[parameters]
+"controller.lambda1" = {{ values = [0.3, 3.0], also = ["controller.lambda2"] }}
+""")
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "0", "--quiet"]) == 0
+    _, rows = read_summary(out / "summary.csv")
+    assert [(r["case"], r["variant"], r["controller.lambda1"], r["controller.lambda2"]) for r in rows] == [
+        (0, "asmc", 0.3, 0.3), (0, "asmc-improved", 0.3, 0.3), (1, "asmc", 3.0, 3.0), (1, "asmc-improved", 3.0, 3.0)]
+    assert len({r["rms_position_error_steady_m"] for r in rows}) == 4  # the rate and the law both act
+    report = (out / "report" / "report.md").read_text()
+    assert "![trade-off](tradeoff.png)" in report and "## Every run" in report
+    assert "| 1 | lambda1=lambda2=3 | asmc-improved | completed |" in report
+    for suffix in ("png", "svg"):
+        assert (out / "report" / f"tradeoff.{suffix}").stat().st_size > 5_000
+    assert "controller.lambda2=3.0" in rerun_command(load_sweep(path), rows[3])

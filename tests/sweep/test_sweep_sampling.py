@@ -64,8 +64,8 @@ def test_every_shipped_sweep_file_loads_with_all_its_cases_valid():
                                        "initial-pose-ring"}
     for path in files:
         sweep = load_sweep(path)
-        assert sweep.variants == ["smc", "asmc"]
-        assert len(sweep.cases()) == sweep.samples
+        assert sweep.variants[0] in ("smc", "asmc") and "asmc" in sweep.variants
+        assert len(sweep.cases()) == (sweep.samples or len(sweep.dimensions[0].grid_values()))
 
 
 BASE = f"""
@@ -106,6 +106,35 @@ def test_a_bad_sweep_setting_is_named(tmp_path, change, expected):
     path.write_text(BASE.replace(*change) + '\n[parameters]\n"plant.m" = { uniform = [6.0, 18.0] }\n')
     with pytest.raises(SweepError, match=expected):
         load_sweep(path)
+
+
+def test_also_gives_every_listed_variable_the_entrys_value_in_grids_and_samples(tmp_path):
+    body = '\n[parameters]\n"controller.lambda1" = { %s, also = ["controller.lambda2"] }\n'
+    grid = load_sweep(_write(tmp_path, BASE.replace('method = "lhs"\nsamples = 4', 'method = "grid"')
+                             + body % "values = [0.3, 1.0, 3.0]"))
+    assert [(c.values["controller.lambda1"], c.values["controller.lambda2"]) for c in grid.cases()] == [
+        (0.3, 0.3), (1.0, 1.0), (3.0, 3.0)]
+    assert grid.targets == ["controller.lambda1", "controller.lambda2"]
+    lhs = load_sweep(_write(tmp_path, BASE + body % "loguniform = [0.1, 10.0]"))
+    assert all(c.values["controller.lambda1"] == c.values["controller.lambda2"] for c in lhs.cases())
+    assert len({c.values["controller.lambda1"] for c in lhs.cases()}) == 4
+
+
+@pytest.mark.parametrize("also, expected", [
+    ('"controller.lambda2"', "also must be a list"),
+    ('["controller.gain"]', "component 'controller' has no variable 'gain'"),
+    ('["controller.lambda1"]', "'controller.lambda1' is sampled twice"),
+])
+def test_a_bad_also_list_is_named(tmp_path, also, expected):
+    path = _write(tmp_path, BASE + f'\n[parameters]\n"controller.lambda1" = {{ values = [1.0], also = {also} }}\n')
+    with pytest.raises(SweepError, match=expected):
+        load_sweep(path)
+
+
+def _write(tmp_path, text: str) -> Path:
+    path = tmp_path / "also.toml"
+    path.write_text(text)
+    return path
 
 
 def test_a_grid_refuses_a_continuous_distribution(tmp_path):
