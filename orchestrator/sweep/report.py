@@ -103,10 +103,11 @@ def write_report(sweep, rows: list[dict], folder: Path, partial: str = "") -> li
     metrics = [m for m in REPORT_METRICS if m in sweep.metrics] or sweep.metrics[:6]
     paths: list[Path] = []
 
-    fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 4.0), squeeze=False)
     for ax, metric in zip(axes[0], metrics):
         data = [_values(rows, v, metric) for v in sweep.variants]
         ax.boxplot([d if len(d) else [math.nan] for d in data], tick_labels=labels)
+        ax.tick_params(axis="x", labelrotation=25, labelsize=8)  # variant names side by side would overlap
         ax.set_title(metric, fontsize=8)
         ax.set(xlabel="variant", ylabel=metric)
         ax.grid(alpha=0.3)
@@ -166,13 +167,19 @@ def _effort_metrics(sweep) -> list[str]:
     return [m for m in TRADEOFF_METRICS if m in sweep.metrics]
 
 
-def _case_label(sweep, row: dict) -> str:
-    """'lambda1=lambda2=0.3, m=12': each dimension's variables (all of a shared value) and the value."""
+def _dimension_names(dimension) -> str:
+    """'lambda1=lambda2': the variables a dimension sets to its one value (a ring: its x)."""
+    targets = dimension.targets if dimension.kind != "ring" else dimension.targets[:1]
+    return "=".join(t.split(".", 1)[-1] for t in targets)
+
+
+def _case_label(sweep, row: dict, names: bool = True) -> str:
+    """'lambda1=lambda2=0.3, m=12' (or '0.3, 12' without the names): each dimension's value."""
     parts = []
     for d in sweep.dimensions:
-        names = "=".join(t.split(".", 1)[-1] for t in (d.targets if d.kind != "ring" else d.targets[:1]))
         value = row.get(d.targets[0])
-        parts.append(f"{names}={value:g}" if _finite(value) else f"{names}={value}")
+        shown_value = f"{value:g}" if _finite(value) else str(value)
+        parts.append(f"{_dimension_names(d)}={shown_value}" if names else shown_value)
     return ", ".join(parts)
 
 
@@ -190,8 +197,10 @@ def _tradeoff_figure(sweep, rows: list[dict], effort: list[str], labels: list[st
                     label=label)
             if label_points:
                 for row, x, y in zip(mine, xs, ys):
-                    ax.annotate(_case_label(sweep, row), (x, y), textcoords="offset points", xytext=(4, 3),
-                                fontsize=6, color=f"C{k}")
+                    ax.annotate(_case_label(sweep, row, names=False), (x, y), textcoords="offset points",
+                                xytext=(4, 3), fontsize=7, color=f"C{k}")
+        if label_points:
+            ax.set_title("points labelled " + ", ".join(_dimension_names(d) for d in sweep.dimensions), fontsize=8)
         ax.set_xlabel(metric)
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
