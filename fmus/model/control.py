@@ -87,9 +87,9 @@ class ControllerParams:
     sigma: float = declare(WnnParams.sigma, None, "leakage gain of the 'sigma' and 'e-modification' laws", min=0.0)
     weight_max: float = declare(WnnParams.weight_max, None, "'projection' law: bound of each |W_k|", min=_POS)
     translation_max: float = declare(WnnParams.translation_max, "1",
-                                     "'projection' law: bound of each |m_ij| (>= translation_range)", min=_POS)
+                                     "'projection' law: bound of each |m_ij| (there >= translation_range)", min=_POS)
     dilation_max: float = declare(WnnParams.dilation_max, "1",
-                                  "'projection' law: upper bound of the dilations (>= dilation_init)", min=_POS)
+                                  "'projection' law: upper bound of the dilations (there >= dilation_init)", min=_POS)
     s_scale: float = declare(WnnParams.input_scale[0], None, "WNN input scale of S1, S2", min=_POS)
     v_scale: float = declare(WnnParams.input_scale[2], "m/s", "WNN input scale of v", min=_POS)
     w_scale: float = declare(WnnParams.input_scale[3], "rad/s", "WNN input scale of w", min=_POS)

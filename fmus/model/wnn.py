@@ -98,14 +98,16 @@ class WnnParams:
         set_(self, "translation_range", _checks.nonnegative("translation_range", self.translation_range))
         _checks.choice("adaptation", self.adaptation, ADAPTATION_LAWS)
         set_(self, "weight_max", _checks.positive("weight_max", self.weight_max))
-        # The projection set must hold the initial weights (W0 = 0, m0, d0): it is where V is measured from.
         for bound, name, start, start_name in ((self.translation_max, "translation_max", self.translation_range,
                                                 "translation_range"),
                                                (self.dilation_max, "dilation_max", self.dilation_init,
                                                 "dilation_init")):
             set_(self, name, _checks.positive(name, bound))
-            if getattr(self, name) < start:
-                raise ValueError(f"parameter {name!r} ({bound}) must be >= {start_name!r} ({start})")
+            # The projection set must hold the initial weights (W0 = 0, m0, d0), the point V is measured
+            # from; the other laws never use the bounds, so their settings are not constrained by them.
+            if self.adaptation == "projection" and getattr(self, name) < start:
+                raise ValueError(f"parameter {name!r} ({bound}) must be >= {start_name!r} ({start}) "
+                                 f"under adaptation = 'projection'")
 
 
 #: The learning rate printed in the paper (lambda_1 = lambda_2 = 0.003).

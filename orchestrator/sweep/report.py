@@ -187,14 +187,17 @@ def _tradeoff_figure(sweep, rows: list[dict], effort: list[str], labels: list[st
     """The convergence metric against each effort metric, one colour per variant."""
     plt = pyplot()
     label_points = len({r["case"] for r in rows}) <= LABELLED_CASES
+    # a line through the points only when they lie along one sampled axis (else it would zig-zag)
+    joined = label_points and len(sweep.dimensions) == 1
     fig, axes = plt.subplots(1, len(effort), figsize=(4.6 * len(effort), 3.8), squeeze=False, sharey=True)
     for ax, metric in zip(axes[0], effort):
         for k, (variant, label) in enumerate(zip(sweep.variants, labels)):
             mine = [r for r in rows if r["variant"] == variant and _finite(r.get(metric))
                     and _finite(r.get(sweep.converged_metric))]
             xs, ys = [r[metric] for r in mine], [r[sweep.converged_metric] for r in mine]
-            ax.plot(xs, ys, marker="o", ms=5, ls="-" if label_points else "none", lw=0.8, color=f"C{k}",
-                    label=label)
+            # one marker shape per variant, later ones smaller and hollow: coinciding points stay visible
+            ax.plot(xs, ys, marker="osD^v"[k % 5], ms=max(3.0, 7.0 - 1.5 * k), mfc="none" if k else f"C{k}",
+                    ls="-" if joined else "none", lw=0.8, color=f"C{k}", label=label)
             if label_points:
                 for row, x, y in zip(mine, xs, ys):
                     ax.annotate(_case_label(sweep, row, names=False), (x, y), textcoords="offset points",
@@ -203,6 +206,7 @@ def _tradeoff_figure(sweep, rows: list[dict], effort: list[str], labels: list[st
             ax.set_title("points labelled " + ", ".join(_dimension_names(d) for d in sweep.dimensions), fontsize=8)
         ax.set_xlabel(metric)
         ax.set_yscale("log")
+        ax.margins(x=0.12)  # room for the labels of the outermost points
         ax.grid(alpha=0.3, which="both")
     axes[0][0].set_ylabel(f"{sweep.converged_metric} (log scale)")
     axes[0][0].legend(fontsize=7)

@@ -215,7 +215,8 @@ def _dimensions(table: Any, scenario: Scenario, method: str, locate: Locator, wh
         raise SweepError(f"{where}: a sweep needs a [parameters] table with at least one entry")
     dims, seen = [], set()
     for name, spec in table.items():
-        at = locate.at(f'"{name}"', f"{name} =", name)
+        # the entry's own line ("name" = ...) before any mention of it (an earlier entry's also list)
+        at = locate.at(f'"{name}" =', f'"{name}"=', f"{name} =", f'"{name}"', name)
         if not isinstance(spec, dict):
             raise SweepError(f"{at}: parameter {name!r} must be a table such as {{ uniform = [low, high] }}")
         kinds = [k for k in spec if k in KINDS]

@@ -167,9 +167,12 @@ def test_the_corners_of_the_shipped_mass_inertia_range_converge(mass, inertia, d
 def test_bad_adaptation_parameters_are_named():
     with pytest.raises(ValueError, match="'adaptation' must be one of sigma, e-modification, projection"):
         ControllerParams(adaptation="leaky")
-    with pytest.raises(ValueError, match="'translation_max' .* must be >= 'translation_range'"):
-        ControllerParams(translation_max=0.5)
-    with pytest.raises(ValueError, match="'dilation_max' .* must be >= 'dilation_init'"):
-        ControllerParams(dilation_max=1.0)
+    with pytest.raises(ValueError, match="'translation_max' .* must be >= 'translation_range' .* 'projection'"):
+        ControllerParams(adaptation="projection", translation_max=0.5)
+    with pytest.raises(ValueError, match="'dilation_max' .* must be >= 'dilation_init' .* 'projection'"):
+        ControllerParams(adaptation="projection", dilation_max=1.0)
+    # the laws that never use the bounds accept every setting they accepted before the bounds existed
+    for law in ("sigma", "e-modification"):
+        ControllerParams(adaptation=law, translation_range=4.0, dilation_init=12.0)
     with pytest.raises(ValueError, match="'weight_max' must be > 0"):
         ControllerParams(weight_max=0.0)

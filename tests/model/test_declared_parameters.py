@@ -26,18 +26,11 @@ def _real_fields(cls):
             if not q.integer and not isinstance(default, (bool, str))]
 
 
-#: Cross-field rules (dilation_max >= dilation_init >= dilation_min, translation_max >= translation_range):
-#: the companion values that let a probe test one bound.
+#: Cross-field rules (dilation_init >= dilation_min; the projection bounds only bind under that law): the
+#: companion value that lets a probe test one bound.
 COMPANIONS = {
-    (ControllerParams, "dilation_init"): lambda v: {"dilation_min": GREATER_THAN_ZERO, "dilation_max": math.inf
-                                                    if not math.isfinite(v) else max(v, 1.0)},
-    (ControllerParams, "dilation_min"): lambda v: {"dilation_init": max(v, 1.0) if math.isfinite(v) else 1.0,
-                                                   "dilation_max": max(v, 1.0) if math.isfinite(v) else 1.0},
-    (ControllerParams, "dilation_max"): lambda v: {"dilation_init": GREATER_THAN_ZERO,
-                                                   "dilation_min": GREATER_THAN_ZERO},
-    (ControllerParams, "translation_max"): lambda v: {"translation_range": 0.0},
-    (ControllerParams, "translation_range"): lambda v: {"translation_max": max(v, 1.0) if math.isfinite(v)
-                                                        else 1.0},
+    (ControllerParams, "dilation_init"): lambda v: {"dilation_min": GREATER_THAN_ZERO},
+    (ControllerParams, "dilation_min"): lambda v: {"dilation_init": max(v, 1.0) if math.isfinite(v) else 1.0},
 }
 
 

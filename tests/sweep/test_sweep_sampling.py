@@ -149,3 +149,12 @@ def test_the_cli_exits_2_on_a_bad_sweep_file_before_running_anything(tmp_path, c
     assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "0"]) == 2
     assert "has no variable 'mass'" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_an_error_names_the_entrys_own_line_not_an_earlier_also_that_mentions_it(tmp_path):
+    text = BASE + ('\n[parameters]\n"controller.q1" = { values = [1.0], also = ["controller.lambda2"] }\n'
+                   '"controller.lambda2" = { values = [] }\n')
+    path = _write(tmp_path, text)
+    line = text.splitlines().index('"controller.lambda2" = { values = [] }') + 1
+    with pytest.raises(SweepError, match=f"also.toml:{line}: values of 'controller.lambda2' must be a non-empty list"):
+        load_sweep(path)
