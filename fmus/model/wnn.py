@@ -55,9 +55,9 @@ class WnnParams:
         weight_max: bound of |W_k| under "projection" [m/s^2 for channel 1,
             rad/s^2 for channel 2], default 20.
         translation_max: bound of |m_ij| under "projection" (scaled input
-            units), default 3; at least ``translation_range``.
+            units), default 3; under "projection" at least ``translation_range``.
         dilation_max: upper bound of every d_ij under "projection", default
-            10; at least ``dilation_init``.
+            10; under "projection" at least ``dilation_init``.
         input_scale: divisors of (S1, S2, v, w), default (2, 2, 5, 1).
         dilation_init: initial dilation d_ij, default 2.
         dilation_min: lower bound of every dilation, default 0.2.
