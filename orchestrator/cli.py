@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import errno
 import os
+import shutil
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -342,6 +343,30 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return status
 
 
+def _cmd_conform(args: argparse.Namespace) -> int:
+    from .conform import exit_code, format_table, report_json, run_checks
+    from .observers import write_json
+    done = [0]
+
+    def progress(report) -> None:
+        done[0] += 1
+        if not args.quiet:
+            print(f"conform: {done[0]:>2} {report.verdict:<14} {report.id} ({report.seconds:.1f} s)", file=sys.stderr)
+
+    reports = run_checks(args.fmu, inputs=args.inputs, timeout=args.timeout, jobs=args.jobs, steps=args.steps,
+                         step_size=args.step, only=args.check or (), progress=progress)
+    code = exit_code(reports, args.strict)
+    if args.json:
+        write_json(Path(args.json), report_json(args.fmu, reports, args.strict, args.timeout))
+    width = shutil.get_terminal_size((120, 24)).columns if sys.stdout.isatty() else 120
+    print(format_table(reports, max(100, width)))
+    from .conform.runner import summary
+    verdict = "conforms" if code == EXIT_OK else "does NOT conform"
+    print(f"\n{args.fmu}: {verdict}{' (strict)' if args.strict else ''}: {summary(reports)}"
+          + (f"; report in {args.json}" if args.json else ""))
+    return code
+
+
 def _cmd_info(args: argparse.Namespace) -> int:
     from .fmu import BINARY_KINDS, open_fmu
     archive = open_fmu(args.fmu)
@@ -529,6 +554,25 @@ def build_parser() -> argparse.ArgumentParser:
     validate.add_argument("fmu", nargs="+")
     validate.set_defaults(func=_cmd_validate)
 
+    conform = sub.add_parser("conform", help="run the FMI co-simulation conformance checks on an FMU (state "
+                             "machine, misuse, determinism, FMU state, dependencies), each in a child process")
+    conform.add_argument("fmu", help="the FMU to check (FMI 2.0 or 3.0 co-simulation)")
+    conform.add_argument("--json", metavar="REPORT", help="write the report, with every check's calls, as JSON")
+    conform.add_argument("--strict", action="store_true",
+                         help="fail on warnings too (e.g. a forbidden call answered OK)")
+    conform.add_argument("--inputs", metavar="CSV", help="inputs for the stepping checks: a 'time' column and one "
+                         "column per input, each row held until the next (default: the inputs' start values)")
+    conform.add_argument("--timeout", type=_positive_float, default=60.0, metavar="SECONDS",
+                         help="time allowed to each check's process (default 60)")
+    conform.add_argument("--steps", type=int, default=10, help="steps of the stepping checks (default 10)")
+    conform.add_argument("--step", type=_positive_float, metavar="SECONDS",
+                         help="step size [s] (default: the DefaultExperiment's stepSize, else 1/100 of its "
+                              "horizon, else 0.001)")
+    conform.add_argument("--check", action="append", metavar="ID", help="run only this check (repeatable)")
+    conform.add_argument("--jobs", type=int, help="checks run at once (default: the CPU count, at most 4)")
+    conform.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    conform.set_defaults(func=_cmd_conform)
+
     info = sub.add_parser("info", help="list an FMU's variables, units and causalities")
     info.add_argument("fmu")
     info.set_defaults(func=_cmd_info)
@@ -656,6 +700,9 @@ def _main(argv: Sequence[str] | None) -> int:
         return EXIT_BAD_INPUT
     except WriteFailed as err:
         print(f"asmc-cosim: {err}", file=sys.stderr)
+        return EXIT_SIMULATION_FAILED
+    except BrokenPipeError:  # the reader of stdout went away (`| head`): stop quietly, as Unix tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python's flush at exit must not fail
         return EXIT_SIMULATION_FAILED
     except Exception as err:  # a defect, never the user's input: say so, with the traceback
         if isinstance(err, OSError) and err.errno in WRITE_ERRNOS:  # not a defect: the disk is full (or read-only)

@@ -52,7 +52,7 @@ def stderr_is_terminal() -> bool:
     return sys.stderr.isatty() or os.environ.get(TTY_ENV) == "1"
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """preexec_fn: the child gets SIGKILL if the parent dies (Linux), so nothing is orphaned; and its stop
     signals wait, blocked, until its handlers are up."""
     try:
@@ -129,7 +129,7 @@ class SupervisedChild:
             env[DEADLINE_ENV] = repr(self.started + timeout)  # CLOCK_MONOTONIC is one clock for the whole machine
         self.process = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", *argv, "--in-process"],
                                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                        start_new_session=True, preexec_fn=_die_with_parent)
+                                        start_new_session=True, preexec_fn=die_with_parent)
         self.relays = [_relay(self.process.stdout, sys.stdout), _relay(self.process.stderr, sys.stderr)]
         self.timed_out, self.killed_after = False, ""
         self.received: list = []  # (signal name, time) of each stop signal passed on to the child
@@ -254,7 +254,7 @@ def _restore_signals(previous: dict) -> None:
         signal.signal(sig, handler)
 
 
-def _describe_exit(code: int) -> str:
+def describe_exit(code: int) -> str:
     if code < 0:
         try:
             return f"signal {signal.Signals(-code).name}"
@@ -284,7 +284,7 @@ def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], i
         status, message = "timed out", (f"timed out: the run exceeded --timeout {timeout:g} s and was killed "
                                         f"{GRACE_S:g} s later, {where}: {who} had not returned")
     else:
-        status, message = "crashed", f"{who} crashed the run ({_describe_exit(code)}) {where}"
+        status, message = "crashed", f"{who} crashed the run ({describe_exit(code)}) {where}"
     print(f"asmc-cosim: {message}", file=sys.stderr)
     results = state.get("results")
     if results and state.get("metadata") is not None:
@@ -307,7 +307,7 @@ def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], i
             if isinstance(written, dict) and written.get("run_id") == base.get("run_id"):
                 base = {**base, **written}
         exit_ = (f"killed {STOP_GRACE_S:g} s after {interrupted_by}" if interrupted_by and killed else
-                 f"timeout after {timeout:g} s" if timed_out else _describe_exit(code))
+                 f"timeout after {timeout:g} s" if timed_out else describe_exit(code))
         if base.get("status") in FINISHED:  # the run itself was complete on disk: only the work after it stopped
             meta = {**base, "outputs": f"{status} after the run completed: {message}", "exit": exit_}
         else:

@@ -51,6 +51,16 @@ class LoggedSlave:
                       "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}[kind]
             setter([self.vr[name]], [value])
 
+    def set_status(self, **values) -> int:
+        """Set variables; the worst FMI status instead of raising (for calls that must be refused)."""
+        worst = OK
+        for name, value in values.items():
+            try:
+                self.set(**{name: value})
+            except FMICallException as exc:
+                worst = max(worst, exc.status)
+        return worst
+
     def get(self, *names) -> list:
         return self.fmu.getReal([self.vr[n] for n in names])
 

@@ -273,10 +273,11 @@ class GuardedSlave(SlaveBase):
     # --- get --------------------------------------------------------------------------
     def _get(self, vrs: Sequence[int], type_name: str, call: str) -> list:
         if not self._vrs_of_type[type_name].issuperset(vrs):
+            # Refused, never Fatal: the loader returns Error for it; placeholders fill the values, which a host
+            # must not read after an Error (a plain pythonfmu build returns OK with the error logged)
             vr = next(vr for vr in vrs if vr not in self._vrs_of_type[type_name])
-            message = f"{call}: value reference {vr} is not a {type_name} variable of this FMU"
-            self._error(message)
-            raise LookupError(message)  # -> fmi2Fatal: there is no value to return
+            self._refuse(call, f"value reference {vr} is not a {type_name} variable of this FMU")
+            return [_PLACEHOLDERS[type_name]] * len(vrs)
         if self._outputs_stale:
             self._refresh_outputs()
         values = self._values
@@ -386,6 +387,10 @@ class GuardedSlave(SlaveBase):
             self.build_model()
             self.model_set_state(state["model"])
         self._outputs_stale = True
+
+
+#: What a refused get returns in place of values (never read by a host that checks the status).
+_PLACEHOLDERS = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}
 
 
 def _range_problem(spec: Variable, value: Any) -> str:

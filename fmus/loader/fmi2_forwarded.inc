@@ -1,6 +1,5 @@
 /* The FMI 2.0 functions the loader forwards unchanged to pythonfmu's binary: X(return type, name,
    (parameters), (arguments)).  The compiler checks every entry against fmi2Functions.h. */
-X(fmi2Status, fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean loggingOn, size_t nCategories, const fmi2String categories[]), (c, loggingOn, nCategories, categories))
 X(fmi2Status, fmi2SetupExperiment, (fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance, fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime), (c, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime))
 X(fmi2Status, fmi2EnterInitializationMode, (fmi2Component c), (c))
 X(fmi2Status, fmi2ExitInitializationMode, (fmi2Component c), (c))

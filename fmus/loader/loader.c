@@ -47,10 +47,12 @@
 #include "fmi2Functions.h"
 #define FORWARDED "fmi2_forwarded.inc"
 #define FMI_ERROR fmi2Error
+#define FMI_WARNING fmi2Warning
 #else
 #include "fmi3Functions.h"
 #define FORWARDED "fmi3_forwarded.inc"
 #define FMI_ERROR fmi3Error
+#define FMI_WARNING fmi3Warning
 #endif
 
 #define LIBPYTHON_ENV "ASMC_COSIM_LIBPYTHON"
@@ -115,6 +117,9 @@ static fmi2FreeInstanceTYPE *real_fmi2FreeInstance;
 #else
 static fmi3InstantiateCoSimulationTYPE *real_fmi3InstantiateCoSimulation;
 static fmi3FreeInstanceTYPE *real_fmi3FreeInstance;
+static fmi3EnterInitializationModeTYPE *real_fmi3EnterInitializationMode;
+static fmi3ResetTYPE *real_fmi3Reset;
+static fmi3DoStepTYPE *real_fmi3DoStep;
 #endif
 
 __attribute__((format(printf, 1, 2))) static void set_error(const char *format, ...)
@@ -294,6 +299,9 @@ static void prepare(void)
 #else
     real_fmi3InstantiateCoSimulation = (fmi3InstantiateCoSimulationTYPE *)dlsym(real, "fmi3InstantiateCoSimulation");
     real_fmi3FreeInstance = (fmi3FreeInstanceTYPE *)dlsym(real, "fmi3FreeInstance");
+    real_fmi3EnterInitializationMode = (fmi3EnterInitializationModeTYPE *)dlsym(real, "fmi3EnterInitializationMode");
+    real_fmi3Reset = (fmi3ResetTYPE *)dlsym(real, "fmi3Reset");
+    real_fmi3DoStep = (fmi3DoStepTYPE *)dlsym(real, "fmi3DoStep");
     if (!real_fmi3InstantiateCoSimulation || !real_fmi3FreeInstance) {
 #endif
         set_error("%s does not export the FMI %s instantiate and free functions", real_path,
@@ -376,9 +384,98 @@ static void forget_repeated_resources_path(void)
     run_python(DROP_REPEATED_FRONT_PATH, NULL, NULL, 0, result, sizeof result);
 }
 
+/* --- statuses that tell the truth --------------------------------------------------------------------
+   pythonfmu can return only OK, Discard and Fatal from Python: our models refuse a forbidden call by
+   logging it at Error status and returning OK.  The loader gives pythonfmu a logger of its own, which
+   notes an Error-status message on this thread, and each forwarded call that logged one while returning
+   OK or Warning returns Error, as the FMI standard asks.  So that this does not depend on the host's
+   loggingOn, pythonfmu always logs to the loader; the loader passes a message on to the host when it is
+   at Error or Fatal status (every host sees an error, as in the Reference FMUs), or when the host asked
+   for debug logging and for the message's category. */
+static __thread int error_logged; /* an Error-status message was logged during the current call */
+
+#define MAX_CATEGORIES 16
+#define CATEGORY_SIZE 64
+
+typedef struct Wrapped {
+    void *instance;       /* pythonfmu's instance: the host's handle */
+    int host_logging;     /* the host's loggingOn (fmiXSetDebugLogging changes it) */
+    size_t n_categories;  /* the host's categories: 0 = all */
+    char categories[MAX_CATEGORIES][CATEGORY_SIZE];
+#if LOADER_FMI_VERSION == 2
+    fmi2CallbackFunctions host;  /* as the host passed them */
+    fmi2CallbackFunctions ours;  /* what pythonfmu gets: the loader's logger, this record as environment */
+#else
+    fmi3InstanceEnvironment host_environment;
+    fmi3LogMessageCallback host_log;
+    fmi3IntermediateUpdateCallback host_intermediate_update;
+    int stop_time_defined; /* pythonfmu3 drops the stopTime of fmi3EnterInitializationMode: the loader keeps it */
+    double stop_time;
+    char name[256];
+#endif
+    struct Wrapped *next;
+} Wrapped;
+
+static Wrapped *wrapped_instances;
+static pthread_mutex_t wrapped_lock = PTHREAD_MUTEX_INITIALIZER;
+
+static Wrapped *new_wrapped(int logging_on)
+{
+    Wrapped *w = calloc(1, sizeof *w);
+    if (w) w->host_logging = logging_on;
+    return w;
+}
+
+static void keep_wrapped(Wrapped *w, void *instance)
+{
+    w->instance = instance;
+    pthread_mutex_lock(&wrapped_lock);
+    w->next = wrapped_instances;
+    wrapped_instances = w;
+    pthread_mutex_unlock(&wrapped_lock);
+}
+
+/* The record of an instance (removed from the list when ``take``), or NULL. */
+static Wrapped *find_wrapped(void *instance, int take)
+{
+    pthread_mutex_lock(&wrapped_lock);
+    Wrapped **link = &wrapped_instances;
+    while (*link && (*link)->instance != instance) link = &(*link)->next;
+    Wrapped *found = *link;
+    if (found && take) *link = found->next;
+    pthread_mutex_unlock(&wrapped_lock);
+    return found;
+}
+
+static void set_host_logging(Wrapped *w, int logging_on, size_t n, const char *const categories[])
+{
+    w->host_logging = logging_on;
+    w->n_categories = 0;
+    for (size_t i = 0; categories && i < n && i < MAX_CATEGORIES; ++i)
+        if (categories[i]) snprintf(w->categories[w->n_categories++], CATEGORY_SIZE, "%s", categories[i]);
+}
+
+/* Whether the host wants a message: every Error and Fatal, the rest as its debug logging says. */
+static int host_wants(const Wrapped *w, int status, const char *category)
+{
+    if (status >= FMI_ERROR) return 1;
+    if (!w->host_logging) return 0;
+    if (w->n_categories == 0) return 1;
+    for (size_t i = 0; i < w->n_categories; ++i)
+        if (category && strcmp(category, w->categories[i]) == 0) return 1;
+    return 0;
+}
+
+#define FORWARD_STATUS(status) ((status) <= FMI_WARNING && error_logged ? FMI_ERROR : (status))
+
 /* --- the FMI functions -------------------------------------------------------------------------- */
 #define X(ret, name, params, args) \
-    ret name params { return real_##name ? real_##name args : FMI_ERROR; }
+    ret name params { \
+        if (!real_##name) return FMI_ERROR; \
+        error_logged = 0; \
+        ret status = real_##name args; \
+        return FORWARD_STATUS(status); \
+    }
 #include FORWARDED
 #undef X
 
@@ -388,7 +485,8 @@ const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
 /* The host's logger takes a format string: the message goes as one with every % doubled. */
-static void log_refusal(const fmi2CallbackFunctions *functions, fmi2String instanceName, const char *message)
+static void log_to_host(const fmi2CallbackFunctions *functions, fmi2String instanceName, fmi2Status status,
+                        fmi2String category, const char *message)
 {
     char escaped[2 * MESSAGE_SIZE];
     size_t n = 0;
@@ -397,11 +495,30 @@ static void log_refusal(const fmi2CallbackFunctions *functions, fmi2String insta
         escaped[n++] = *p;
     }
     escaped[n] = '\0';
+    functions->logger(functions->componentEnvironment, instanceName, status, category ? category : "", escaped);
+}
+
+static void log_refusal(const fmi2CallbackFunctions *functions, fmi2String instanceName, const char *message)
+{
     if (functions && functions->logger)
-        functions->logger(functions->componentEnvironment, instanceName ? instanceName : LOADER_MODEL, fmi2Error,
-                          "logStatusError", escaped);
+        log_to_host(functions, instanceName ? instanceName : LOADER_MODEL, fmi2Error, "logStatusError", message);
     else
         fprintf(stderr, "%s: %s\n", instanceName ? instanceName : LOADER_MODEL, message);
+}
+
+/* The logger pythonfmu gets: note an error, pass the message on as the host asked. */
+static void wrapped_logger(fmi2ComponentEnvironment environment, fmi2String instanceName, fmi2Status status,
+                           fmi2String category, fmi2String message, ...)
+{
+    Wrapped *w = environment;
+    if (status >= fmi2Error) error_logged = 1;
+    if (!w || !w->host.logger || !host_wants(w, status, category)) return;
+    char text[MESSAGE_SIZE];
+    va_list args;
+    va_start(args, message);
+    vsnprintf(text, sizeof text, message ? message : "", args);
+    va_end(args);
+    log_to_host(&w->host, instanceName ? instanceName : LOADER_MODEL, status, category, text);
 }
 
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
@@ -418,15 +535,40 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         log_refusal(functions, instanceName, why);
         return NULL;
     }
-    fmi2Component instance = real_fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions,
-                                                  visible, loggingOn);
+    Wrapped *w = new_wrapped(loggingOn);
+    if (!w) {
+        log_refusal(functions, instanceName, "out of memory");
+        return NULL;
+    }
+    if (functions) w->host = *functions;
+    w->ours = w->host;
+    w->ours.logger = wrapped_logger;
+    w->ours.componentEnvironment = w;
+    error_logged = 0;
+    fmi2Component instance = real_fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &w->ours,
+                                                  visible, fmi2True);
     forget_repeated_resources_path();
+    if (instance)
+        keep_wrapped(w, instance);
+    else
+        free(w);
     return instance;
 }
 
 void fmi2FreeInstance(fmi2Component c)
 {
-    if (real_fmi2FreeInstance && c) real_fmi2FreeInstance(c);
+    if (!c) return;
+    if (real_fmi2FreeInstance) real_fmi2FreeInstance(c);
+    free(find_wrapped(c, 1));
+}
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[])
+{
+    Wrapped *w = find_wrapped(c, 0);
+    if (!w) return fmi2Error;
+    set_host_logging(w, loggingOn, nCategories, categories);
+    return fmi2OK; /* pythonfmu keeps logging everything to the loader */
 }
 
 /* pythonfmu 0.7.0 answers fmi2Terminated = true after every do_step that returned False, so a master that
@@ -453,6 +595,26 @@ static void log_refusal(fmi3InstanceEnvironment environment, fmi3LogMessageCallb
         fprintf(stderr, "%s: %s\n", instanceName ? instanceName : LOADER_MODEL, message);
 }
 
+/* The callbacks pythonfmu3 gets: note an error, pass the message on as the host asked. */
+static void wrapped_log_message(fmi3InstanceEnvironment environment, fmi3Status status, fmi3String category,
+                                fmi3String message)
+{
+    Wrapped *w = environment;
+    if (status >= fmi3Error) error_logged = 1;
+    if (w && w->host_log && host_wants(w, status, category)) w->host_log(w->host_environment, status, category,
+                                                                         message);
+}
+
+static void wrapped_intermediate_update(fmi3InstanceEnvironment environment, fmi3Float64 time,
+                                        fmi3Boolean setRequested, fmi3Boolean getAllowed, fmi3Boolean stepFinished,
+                                        fmi3Boolean canReturnEarly, fmi3Boolean *earlyReturnRequested,
+                                        fmi3Float64 *earlyReturnTime)
+{
+    Wrapped *w = environment;
+    w->host_intermediate_update(w->host_environment, time, setRequested, getAllowed, stepFinished, canReturnEarly,
+                                earlyReturnRequested, earlyReturnTime);
+}
+
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
                                          fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
                                          fmi3Boolean eventModeUsed, fmi3Boolean earlyReturnAllowed,
@@ -467,12 +629,35 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
         log_refusal(instanceEnvironment, logMessage, instanceName, why);
         return NULL;
     }
+    Wrapped *w = new_wrapped(loggingOn);
+    if (!w) {
+        log_refusal(instanceEnvironment, logMessage, instanceName, "out of memory");
+        return NULL;
+    }
+    w->host_environment = instanceEnvironment;
+    w->host_log = logMessage;
+    w->host_intermediate_update = intermediateUpdate;
+    snprintf(w->name, sizeof w->name, "%s", instanceName ? instanceName : LOADER_MODEL);
+    error_logged = 0;
     fmi3Instance instance = real_fmi3InstantiateCoSimulation(
-        instanceName, instantiationToken, resourcePath, visible, loggingOn, eventModeUsed, earlyReturnAllowed,
-        requiredIntermediateVariables, nRequiredIntermediateVariables, instanceEnvironment, logMessage,
-        intermediateUpdate);
+        instanceName, instantiationToken, resourcePath, visible, fmi3True, eventModeUsed, earlyReturnAllowed,
+        requiredIntermediateVariables, nRequiredIntermediateVariables, w, wrapped_log_message,
+        intermediateUpdate ? wrapped_intermediate_update : NULL);
     forget_repeated_resources_path();
+    if (instance)
+        keep_wrapped(w, instance);
+    else
+        free(w);
     return instance;
+}
+
+fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, size_t nCategories,
+                               const fmi3String categories[])
+{
+    Wrapped *w = find_wrapped(instance, 0);
+    if (!w) return fmi3Error;
+    set_host_logging(w, loggingOn, nCategories, categories);
+    return fmi3OK; /* pythonfmu3 keeps logging everything to the loader */
 }
 
 fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
@@ -499,9 +684,60 @@ fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3Stri
     return NULL;
 }
 
+#define FORWARD(name, args) \
+    if (!real_##name) return fmi3Error; \
+    error_logged = 0; \
+    fmi3Status status = real_##name args; \
+    return FORWARD_STATUS(status)
+
+fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance,
+                                       fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime)
+{
+    Wrapped *w = find_wrapped(instance, 0);
+    if (w) {
+        w->stop_time_defined = stopTimeDefined;
+        w->stop_time = stopTime;
+    }
+    FORWARD(fmi3EnterInitializationMode, (instance, toleranceDefined, tolerance, startTime, stopTimeDefined,
+                                          stopTime));
+}
+
+fmi3Status fmi3Reset(fmi3Instance instance)
+{
+    Wrapped *w = find_wrapped(instance, 0);
+    if (w) w->stop_time_defined = 0;
+    FORWARD(fmi3Reset, (instance));
+}
+
+/* A step past a defined stopTime is an Error (FMI 3.0, fmi3EnterInitializationMode), with the same relative
+   tolerance as the models' own time checks (fmus/fmi/slave.py). */
+fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoint,
+                      fmi3Float64 communicationStepSize, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
+                      fmi3Boolean *eventHandlingNeeded, fmi3Boolean *terminateSimulation, fmi3Boolean *earlyReturn,
+                      fmi3Float64 *lastSuccessfulTime)
+{
+    Wrapped *w = find_wrapped(instance, 0);
+    if (w && w->stop_time_defined) {
+        double end = currentCommunicationPoint + communicationStepSize, stop = w->stop_time;
+        double scale = stop > 1.0 ? stop : (stop < -1.0 ? -stop : 1.0);
+        if (end > stop + 1e-12 * scale) {
+            char message[MESSAGE_SIZE];
+            snprintf(message, sizeof message, "[%s] fmi3DoStep(currentCommunicationPoint=%.17g, "
+                     "communicationStepSize=%.17g) refused: the step would end at %.17g, past stopTime %.17g",
+                     w->name, currentCommunicationPoint, communicationStepSize, end, stop);
+            if (w->host_log) w->host_log(w->host_environment, fmi3Error, "logStatusError", message);
+            return fmi3Error;
+        }
+    }
+    FORWARD(fmi3DoStep, (instance, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint,
+                         eventHandlingNeeded, terminateSimulation, earlyReturn, lastSuccessfulTime));
+}
+
 void fmi3FreeInstance(fmi3Instance instance)
 {
-    if (real_fmi3FreeInstance && instance) real_fmi3FreeInstance(instance);
+    if (!instance) return;
+    if (real_fmi3FreeInstance) real_fmi3FreeInstance(instance);
+    free(find_wrapped(instance, 1));
 }
 
 #endif

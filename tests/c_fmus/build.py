@@ -198,6 +198,71 @@ def build_c_fmu(name: str, out_dir: Path) -> Path:
     return fmu
 
 
+#: The rule each CConform build breaks (its -D switch; conform_fmu.c), "" for the correct one.
+CONFORM_VARIANTS = {"": [], "step-before-init": ["VIOLATE_STEP_BEFORE_INIT"], "nan-output": ["VIOLATE_NAN_OUTPUT"],
+                    "reset-keeps-state": ["VIOLATE_RESET_KEEPS_STATE"],
+                    "hidden-feedthrough": ["VIOLATE_HIDDEN_FEEDTHROUGH"], "crash-second": ["VIOLATE_CRASH_SECOND"],
+                    "hang": ["VIOLATE_HANG"], "end-early": ["END_EARLY"],
+                    "end-time": ["END_EARLY", "VIOLATE_END_TIME"]}
+CONFORM_GUID = "{c0f0c0f0-0000-4000-8000-00000000c0f0}"
+
+
+def _conform_model_description() -> str:
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="CConform" guid="{CONFORM_GUID}" variableNamingConvention="flat"
+    numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="CConform" canHandleVariableCommunicationStepSize="true"
+      canGetAndSetFMUstate="true" canSerializeFMUstate="true"/>
+  <DefaultExperiment startTime="0" stopTime="1" stepSize="0.1"/>
+  <ModelVariables>
+    <ScalarVariable name="u" valueReference="0" causality="input" variability="continuous">
+      <Real start="1" min="-10" max="10"/></ScalarVariable>
+    <ScalarVariable name="u2" valueReference="1" causality="input" variability="continuous"><Real start="0.5"/>
+      </ScalarVariable>
+    <ScalarVariable name="y" valueReference="2" causality="output" variability="continuous" initial="exact">
+      <Real start="0"/></ScalarVariable>
+    <ScalarVariable name="z" valueReference="3" causality="output" variability="continuous" initial="calculated">
+      <Real/></ScalarVariable>
+    <ScalarVariable name="k" valueReference="4" causality="parameter" variability="fixed" initial="exact">
+      <Real start="1"/></ScalarVariable>
+    <ScalarVariable name="c" valueReference="5" causality="local" variability="constant" initial="exact">
+      <Real start="3"/></ScalarVariable>
+    <ScalarVariable name="n" valueReference="0" causality="output" variability="discrete" initial="exact">
+      <Integer start="0"/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs>
+      <Unknown index="3" dependencies=""/>
+      <Unknown index="4" dependencies="2"/>
+      <Unknown index="7" dependencies=""/>
+    </Outputs>
+    <InitialUnknowns>
+      <Unknown index="4" dependencies="2"/>
+    </InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def build_conform_fmu(variant: str, out_dir: Path) -> Path:
+    """Compile CConform (conform_fmu.c), breaking the rule ``variant`` names (CONFORM_VARIANTS; "" breaks none),
+    into ``out_dir``/CConform[-variant].fmu."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = f"CConform-{variant}" if variant else "CConform"
+    library = out_dir / f"{stem}.so"
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror",
+                    *(f"-D{flag}" for flag in CONFORM_VARIANTS[variant]), f"-I{HEADERS}",
+                    str(HERE / "conform_fmu.c"), "-o", str(library), "-lm"], check=True, capture_output=True, text=True)
+    fmu = out_dir / f"{stem}.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("modelDescription.xml", _conform_model_description())
+        z.write(library, "binaries/linux64/CConform.so")
+        z.write(HERE / "conform_fmu.c", "sources/conform_fmu.c")
+    library.unlink()
+    return fmu
+
+
 if __name__ == "__main__":
     import argparse
     parser = argparse.ArgumentParser(description="Build the C test FMUs (gcc and fmpy's FMI 2.0 headers).")

@@ -113,3 +113,28 @@ def test_the_cli_builds_fmi3_fmus(tmp_path):
     assert main(["build", "--out", str(tmp_path), "--fmi", "3.0", "ReferenceTrajectory"]) == EXIT_OK
     from fmpy import read_model_description
     assert read_model_description(str(tmp_path / "ReferenceTrajectory.fmu")).fmiVersion == "3.0"
+
+
+def test_a_step_past_the_stop_time_is_an_error_in_fmi3_too(fmi3_paths, tmp_path):
+    """pythonfmu3 drops fmi3EnterInitializationMode's stopTime; the loader keeps it and refuses a step past
+    it with fmi3Error, naming both times; fmi3Reset forgets it."""
+    from fmpy import extract, read_model_description
+    from asmc_cosim.orchestrator.conform.host import ERROR, OK, Host
+    md = read_model_description(str(fmi3_paths["RobotPlant"]))
+    calls = []
+    host = Host(md, extract(str(fmi3_paths["RobotPlant"]), unzipdir=str(tmp_path / "plant")), "plant", calls)
+    assert host.instantiate()
+    try:
+        host.setup_experiment(0.0, 2e-3)
+        assert host.enter_initialization_mode() == OK and host.exit_initialization_mode() == OK
+        assert host.do_step(0.0, 1e-3) == OK and host.do_step(1e-3, 1e-3) == OK
+        assert host.do_step(2e-3, 1e-3) == ERROR
+        assert [m for _, m in calls[-1].logged] == [
+            "[plant] fmi3DoStep(currentCommunicationPoint=0.002, communicationStepSize=0.001) refused: the step would "
+            "end at 0.0030000000000000001, past stopTime 0.002"]
+        assert host.reset() == OK
+        host.setup_experiment(0.0)
+        assert host.enter_initialization_mode() == OK and host.exit_initialization_mode() == OK
+        assert all(host.do_step(k * 1e-3, 1e-3) == OK for k in range(4))
+    finally:
+        host.free()

@@ -4,7 +4,9 @@ pythonfmu can return only OK, Discard and Fatal from Python (docs/fmi.md): a
 refused doStep returns Discard; any other refused call has no effect, logs an
 fmi2Error-status message naming the call, the variable and the state, and
 (except for an invalid input value) latches the Error state, where doStep
-returns Discard until fmi2Reset.
+returns Discard until fmi2Reset.  Our C loader returns fmi2Error for every call
+that logged such a refusal (pythonfmu alone returns OK: plain builds, tested here
+too), whatever the host's loggingOn.
 """
 import math
 import shutil
@@ -45,24 +47,24 @@ def last_error(slave):
 def test_do_step_before_initialisation_is_refused_naming_the_state(plant):
     assert plant.status("doStep", 0.0, 1e-3) == DISCARD
     assert "fmi2DoStep" in last_error(plant) and "state Instantiated" in last_error(plant)
-    plant.fmu.setupExperiment(startTime=0.0)
-    plant.fmu.enterInitializationMode()
+    assert plant.status("setupExperiment", startTime=0.0) == ERROR  # the refusal latched the Error state
+    assert "fmi2SetupExperiment refused in state Error" in last_error(plant)
     assert plant.status("doStep", 0.0, 1e-3) == DISCARD
     assert "refused" in last_error(plant)
 
 
 def test_setup_experiment_twice_is_refused_and_latches_the_error_state(plant):
     plant.fmu.setupExperiment(startTime=0.0)
-    assert plant.status("setupExperiment", startTime=1.0) == OK  # pythonfmu cannot return fmi2Error
+    assert plant.status("setupExperiment", startTime=1.0) == ERROR  # the loader's status: pythonfmu says OK
     assert "fmi2SetupExperiment refused" in last_error(plant) and "already called" in last_error(plant)
-    assert plant.status("enterInitializationMode") == OK
+    assert plant.status("enterInitializationMode") == ERROR
     assert "fmi2EnterInitializationMode refused in state Error" in last_error(plant)
     assert plant.status("doStep", 0.0, 1e-3) == DISCARD
 
 
 def test_exit_initialisation_without_enter_is_refused(plant):
     plant.fmu.setupExperiment(startTime=0.0)
-    plant.fmu.exitInitializationMode()
+    assert plant.status("exitInitializationMode") == ERROR
     assert "fmi2ExitInitializationMode refused in state Instantiated" in last_error(plant)
 
 
@@ -72,7 +74,7 @@ def test_terminate_twice_and_do_step_after_terminate_are_refused(plant):
     assert plant.status("terminate") == OK and not plant.errors()
     assert plant.status("doStep", 1e-3, 1e-3) == DISCARD
     assert "state Terminated" in last_error(plant)
-    plant.fmu.terminate()
+    assert plant.status("terminate") == ERROR
     assert "fmi2Terminate refused" in last_error(plant)
 
 
@@ -114,7 +116,7 @@ def test_step_past_stop_time_is_refused(plant):
 # --- case 5: fixed and tunable parameters -----------------------------------------------------------
 def test_fixed_parameter_after_initialisation_is_refused_and_unchanged(plant):
     plant.initialize(m=10.0)
-    plant.set(m=5.0)
+    assert plant.set_status(m=5.0) == ERROR
     message = last_error(plant)
     assert "'m'" in message and "fixed parameter" in message and "state StepComplete" in message
     assert plant.get("m") == [10.0]
@@ -134,18 +136,43 @@ def test_tunable_parameter_changes_the_running_model(plant):
 # --- case 6: outputs, unknown references, wrong types (never Fatal) -----------------------------------
 def test_setting_an_output_is_refused_naming_it(plant):
     plant.initialize()
-    assert plant.status("setReal", [plant.vr["x"]], [3.0]) == OK
+    assert plant.status("setReal", [plant.vr["x"]], [3.0]) == ERROR
     assert "'x' (value reference 2) is an output" in last_error(plant)
     assert plant.get("x") == [0.0]
 
 
 def test_setting_an_unknown_or_mistyped_reference_is_refused_not_fatal(controller):
     controller.initialize()
-    assert controller.status("setReal", [999], [1.0]) == OK
+    assert controller.status("setReal", [999], [1.0]) == ERROR
     assert "value reference 999 is not a Real variable" in last_error(controller)
-    assert controller.status("setReal", [controller.vr["algorithm"]], [1.0]) == OK
+    assert controller.status("setReal", [controller.vr["algorithm"]], [1.0]) == ERROR
     assert f"value reference {controller.vr['algorithm']} is not a Real variable" in last_error(controller)
+    assert controller.status("getReal", [999]) == ERROR  # not Fatal: the instance is not lost
+    assert "fmi2GetReal refused in state Error: value reference 999 is not a Real" in last_error(controller)
     assert not [s for s, _ in controller.messages if s == FATAL]
+
+
+def test_a_plain_pythonfmu_build_returns_ok_with_the_refusal_logged(plain_fmu_paths, open_slaves):
+    """Without the loader, pythonfmu's OK stands: the refusal is in the log only (docs/fmi.md)."""
+    slave = LoggedSlave(plain_fmu_paths["RobotPlant"])
+    open_slaves.append(slave)
+    slave.initialize()
+    assert slave.status("setReal", [slave.vr["x"]], [3.0]) == OK
+    assert "'x' (value reference 2) is an output" in last_error(slave)
+    assert slave.status("getReal", [999]) == OK and "value reference 999" in last_error(slave)
+
+
+def test_refusals_return_error_and_reach_the_host_with_logging_off(fmu_paths, open_slaves):
+    """The loader has pythonfmu log to it always, and passes every Error-status message on, as the
+    Reference FMUs do: a host that instantiates with loggingOn = false still learns why."""
+    slave = LoggedSlave(fmu_paths["RobotPlant"], logging_on=False)
+    open_slaves.append(slave)
+    slave.initialize()
+    assert slave.status("setReal", [slave.vr["x"]], [3.0]) == ERROR
+    assert [m for _, m in slave.messages] == [
+        "[instance] fmi2SetReal refused in state StepComplete: 'x' (value reference 2) is an output and cannot be set"]
+    slave.fmu.setDebugLogging(False, [])
+    assert slave.status("setReal", [slave.vr["x"]], [3.0]) == ERROR and len(slave.messages) == 2
 
 
 # --- case 7: instantiation ---------------------------------------------------------------------------
@@ -227,7 +254,7 @@ def test_invalid_input_is_refused_and_blocks_the_step_until_replaced(plant, valu
     plant.set(tau_l=5.0)
     assert plant.status("doStep", 0.0, 1e-3) == OK
     before = plant.get("x", "v")
-    plant.set(tau_l=value)
+    assert plant.set_status(tau_l=value) == ERROR
     assert "'tau_l'" in last_error(plant) and reason in last_error(plant)
     assert plant.get("tau_l") == [5.0]
     assert plant.status("doStep", 1e-3, 1e-3) == DISCARD
@@ -240,14 +267,17 @@ def test_invalid_input_is_refused_and_blocks_the_step_until_replaced(plant, valu
 def test_out_of_range_parameter_is_refused(plant):
     plant.fmu.setupExperiment(startTime=0.0)
     plant.fmu.enterInitializationMode()
-    plant.set(m=-3.0)
+    assert plant.set_status(m=-3.0) == ERROR
     assert "'m'" in last_error(plant) and "is not > 0" in last_error(plant)
 
 
 def test_invalid_parameter_combination_is_reported_at_exit_initialisation(fmu_paths, open_slaves):
     slave = LoggedSlave(fmu_paths["ReferenceTrajectory"])
     open_slaves.append(slave)
-    slave.initialize(trajectory="spiral")
+    slave.fmu.setupExperiment(startTime=0.0)
+    slave.fmu.enterInitializationMode()
+    slave.set(trajectory="spiral")
+    assert slave.status("exitInitializationMode") == ERROR
     assert "fmi2ExitInitializationMode refused" in last_error(slave) and "'trajectory'" in last_error(slave)
     assert slave.status("doStep", 0.0, 1e-3) == DISCARD
 
@@ -262,7 +292,7 @@ def test_exception_in_the_model_is_logged_with_its_text_and_only_reset_recovers(
     assert not [s for s, _ in plant.messages if s == FATAL]
     assert plant.status("doStep", 0.0, 1e-3) == DISCARD
     assert "Error state" in last_error(plant)
-    plant.set(tau_l=0.0)
+    assert plant.set_status(tau_l=0.0) == ERROR
     assert "state Error" in last_error(plant)
     assert plant.status("reset") == OK
     plant.initialize()
@@ -309,5 +339,8 @@ def test_log_messages_reach_the_host_literally_even_with_printf_directives(fmu_p
     """pythonfmu passes the message as the FMI logger's format string; '%' must be escaped."""
     slave = LoggedSlave(fmu_paths["ReferenceTrajectory"])
     open_slaves.append(slave)
-    slave.initialize(trajectory="100%s%n%d")
+    slave.fmu.setupExperiment(startTime=0.0)
+    slave.fmu.enterInitializationMode()
+    slave.set(trajectory="100%s%n%d")
+    assert slave.status("exitInitializationMode") == ERROR
     assert "'100%s%n%d'" in last_error(slave)

@@ -12,7 +12,7 @@ from asmc_cosim.fmus.model import ArcReference, ControllerParams, Disturbance, F
 from asmc_cosim.fmus.model.quantity import GREATER_THAN_ZERO, quantities
 from asmc_cosim.fmus.reference_trajectory_fmu import ReferenceTrajectorySlave
 from asmc_cosim.fmus.robot_plant_fmu import DISTURBANCE_NAMES, RobotPlantSlave
-from fmi_helpers import LoggedSlave
+from fmi_helpers import ERROR, LoggedSlave
 from asmc_cosim.orchestrator.scenario import ScenarioError, configure
 from asmc_cosim.orchestrator.scenario_files import load_scenario
 
@@ -125,7 +125,7 @@ def test_fmu_and_master_refuse_what_the_model_would(fmu_paths):
         plant.fmu.enterInitializationMode()
         plant.set(m=GREATER_THAN_ZERO)
         assert not plant.errors()
-        plant.set(m=0.0)
+        assert plant.set_status(m=0.0) == ERROR
         assert "'m'" in plant.errors()[-1] and "is not > 0" in plant.errors()[-1]
     finally:
         plant.close()

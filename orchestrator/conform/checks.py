@@ -1,0 +1,678 @@
+"""The conformance checks: each one a plain function of a :class:`Context` returning an :class:`Outcome`.
+
+A check makes its calls through :class:`~.host.Host`, which records every call, status and logged
+message; the runner (``runner.py``) runs each check in its own child process, so a check may crash or
+hang the FMU.  Where the FMI standard forbids a call, the check expects fmi2Error/fmi3Error (Discard
+is accepted for doStep, which the standard lets return it); an FMU that returns OK but logs the
+refusal at Error gets a warning, one that accepts the call silently a warning or a failure (a failure
+where accepting it means computing from an invalid state or writing an undeclared variable).
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+from .host import DISCARD, ERROR, FATAL, WARNING, Call, Host, same_bits, status_name, value_text
+
+PASS, WARN, FAIL, NOT_APPLICABLE = "pass", "warning", "fail", "not applicable"
+
+
+@dataclass
+class Outcome:
+    verdict: str
+    observed: str
+
+
+class NotApplicable(Exception):
+    """The FMU does not have what the check needs (no state support, no fixed parameter, ...)."""
+
+
+class Violation(Exception):
+    """A call of the normal sequence failed, or a value broke a rule: the check fails with this text."""
+
+
+class InputTable:
+    """The inputs the stepping checks apply: start values, or a CSV (a ``time`` column and one column per
+    input, held from each row's time until the next)."""
+
+    def __init__(self, variables: list, csv_path: Optional[Path] = None) -> None:
+        self.variables = variables
+        self.rows: list[tuple[float, dict]] = [(-math.inf, {v.name: start_value(v) for v in variables})]
+        if csv_path is not None:
+            self.rows = read_input_csv(csv_path, variables)
+
+    def at(self, time: float) -> dict:
+        current = self.rows[0][1]
+        for row_time, values in self.rows:
+            if row_time <= time + 1e-12 * max(1.0, abs(time)):
+                current = values
+        return current
+
+
+def start_value(variable) -> Any:
+    """A variable's start value in its Python type; 0 (False, "") when it has none."""
+    text = variable.start
+    kind = variable.type
+    if kind == "String":
+        return text or ""
+    if kind == "Boolean":
+        return str(text).lower() in ("true", "1") if text is not None else False
+    if kind in ("Real", "Float64", "Float32"):
+        return float(text) if text is not None else 0.0
+    return int(text) if text is not None else 0
+
+
+def read_input_csv(path: Path, variables: list) -> list[tuple[float, dict]]:
+    """Rows of a CSV input file; raise ValueError naming the file, line and column of a bad cell."""
+    by_name = {v.name: v for v in variables}
+    with open(path, newline="") as handle:
+        reader = csv.reader(handle)
+        header = next(reader, None)
+        if not header or header[0].strip() != "time":
+            raise ValueError(f"{path}: line 1: the first column must be 'time'")
+        names = [h.strip() for h in header[1:]]
+        unknown = [n for n in names if n not in by_name]
+        if unknown:
+            raise ValueError(f"{path}: line 1: {', '.join(unknown)} is not an input of the FMU "
+                             f"(inputs: {', '.join(by_name) or 'none'})")
+        defaults = {v.name: start_value(v) for v in variables}
+        rows = []
+        for line, cells in enumerate(reader, start=2):
+            if not cells:
+                continue
+            if len(cells) != len(header):
+                raise ValueError(f"{path}: line {line}: {len(cells)} values, the header has {len(header)}")
+            try:
+                time = float(cells[0])
+            except ValueError:
+                raise ValueError(f"{path}: line {line}: time {cells[0]!r} is not a number") from None
+            values = dict(defaults)
+            for name, cell in zip(names, cells[1:]):
+                try:
+                    values[name] = _parse(by_name[name], cell.strip())
+                except ValueError:
+                    raise ValueError(f"{path}: line {line}, column {name}: {cell!r} is not a "
+                                     f"{by_name[name].type} value") from None
+            if rows and time < rows[-1][0]:
+                raise ValueError(f"{path}: line {line}: time {time} is earlier than the previous row's")
+            rows.append((time, values))
+    if not rows:
+        raise ValueError(f"{path}: no data rows")
+    return rows
+
+
+def _parse(variable, text: str) -> Any:
+    if variable.type == "String":
+        return text
+    if variable.type == "Boolean":
+        if text.lower() not in ("true", "false", "1", "0"):
+            raise ValueError(text)
+        return text.lower() in ("true", "1")
+    if variable.type in ("Real", "Float64", "Float32"):
+        return float(text)
+    return int(text)
+
+
+@dataclass
+class Context:
+    """What every check is given: the FMU and the stepping plan."""
+    model_description: Any
+    unzip_dir: str
+    inputs: InputTable
+    start_time: float
+    step_size: float
+    steps: int
+    path: Path
+    calls: list = field(default_factory=list)
+    _count: int = 0
+
+    def host(self) -> Host:
+        """A new instance (not yet instantiated), named instance1, instance2, ... in the call log."""
+        self._count += 1
+        return Host(self.model_description, self.unzip_dir, f"instance{self._count}", self.calls)
+
+    @property
+    def outputs(self) -> list:
+        return [v for v in self.model_description.modelVariables if v.causality == "output"]
+
+    def time(self, k: int) -> float:
+        return self.start_time + k * self.step_size
+
+
+# --- the normal sequence, shared by the checks ------------------------------------------------
+def expect_ok(call_status: int, host: Host, what: str) -> None:
+    if call_status > WARNING:
+        call = host.calls[-1]
+        logged = call.error_logged()
+        raise Violation(f"{what} returned {status_name(call_status)}" + (f" ({logged})" if logged else ""))
+
+
+def started(ctx: Context, stop_time: Optional[float] = None) -> Host:
+    """A new instance, initialised with the inputs at the start time; Violation if a call fails."""
+    host = ctx.host()
+    if not host.instantiate():
+        logged = "; ".join(m for _, m in host.calls[-1].logged)
+        raise Violation(f"{host.name}: instantiate returned NULL" + (f" ({logged})" if logged else ""))
+    initialise(ctx, host, stop_time)
+    return host
+
+
+def initialise(ctx: Context, host: Host, stop_time: Optional[float] = None) -> None:
+    expect_ok(host.setup_experiment(ctx.start_time, stop_time), host, "setupExperiment")
+    expect_ok(host.enter_initialization_mode(), host, "enterInitializationMode")
+    apply_inputs(ctx, host, ctx.start_time)
+    expect_ok(host.exit_initialization_mode(), host, "exitInitializationMode")
+
+
+def apply_inputs(ctx: Context, host: Host, time: float) -> None:
+    for variable in ctx.inputs.variables:
+        expect_ok(host.set_value(variable, ctx.inputs.at(time)[variable.name]), host, f"setting input {variable.name}")
+
+
+def read_outputs(ctx: Context, host: Host, time: float) -> list:
+    """Every output; Violation when one is a non-finite float read with status OK (never publish NaN)."""
+    status, values = host.get_values(ctx.outputs)
+    expect_ok(status, host, "reading the outputs")
+    for variable, value in zip(ctx.outputs, values):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise Violation(f"published {variable.name} = {value!r} at t = {time!r} s with status "
+                            f"{status_name(status)} (a non-finite result must not be published as OK)")
+    return values
+
+
+def run_steps(ctx: Context, host: Host, first: int, count: int) -> list[list]:
+    """Steps ``first`` .. ``first + count - 1`` with the inputs held over each; the outputs after each."""
+    trace = []
+    for k in range(first, first + count):
+        apply_inputs(ctx, host, ctx.time(k))
+        expect_ok(host.do_step(ctx.time(k), ctx.step_size), host, f"doStep at t = {ctx.time(k)!r} s")
+        trace.append(read_outputs(ctx, host, ctx.time(k + 1)))
+    return trace
+
+
+def first_difference(ctx: Context, a: list[list], b: list[list]) -> Optional[str]:
+    for k, (row_a, row_b) in enumerate(zip(a, b)):
+        for variable, x, y in zip(ctx.outputs, row_a, row_b):
+            if not same_bits(x, y):
+                return (f"{variable.name} after step {k + 1} (t = {ctx.time(k + 1)!r} s): "
+                        f"{value_text(x)} vs {value_text(y)}")
+    if len(a) != len(b):
+        return f"{len(a)} vs {len(b)} steps completed"
+    return None
+
+
+def closed(*hosts: Host) -> None:
+    for host in hosts:
+        host.free()
+
+
+def refused(call: Call, silent: str, discard_allowed: bool = False) -> Outcome:
+    """The verdict on a call the standard forbids."""
+    logged = call.error_logged()
+    said = f"; logged: {logged}" if logged else ""
+    status = status_name(call.status)
+    if call.status == ERROR or (call.status == DISCARD and discard_allowed):
+        return Outcome(PASS, f"{status}{said}")
+    if call.status == DISCARD:
+        return Outcome(WARN, f"Discard, where the standard asks for Error{said}")
+    if call.status >= FATAL:
+        return Outcome(FAIL, f"{status}: Fatal declares every instance of the FMU unusable; a refused call is an "
+                             f"Error{said}")
+    if logged:
+        return Outcome(WARN, f"{status}, though it logged the refusal at Error status: {logged}")
+    return Outcome(silent, f"{status}, and nothing logged: the call was accepted")
+
+
+def worst(outcomes: list[tuple[str, Outcome]]) -> Outcome:
+    order = [PASS, NOT_APPLICABLE, WARN, FAIL]
+    verdict = max((o.verdict for _, o in outcomes), key=order.index)
+    return Outcome(verdict, "; ".join(f"{label}: {o.observed}" for label, o in outcomes))
+
+
+# --- the checks ---------------------------------------------------------------------------------
+def check_xml(ctx: Context) -> Outcome:
+    from fmpy.validation import validate_fmu
+    problems = validate_fmu(str(ctx.path))
+    if problems:
+        return Outcome(FAIL, f"{len(problems)} problem(s): " + "; ".join(str(p) for p in problems[:5]))
+    return Outcome(PASS, "fmpy validate: no problem")
+
+
+def check_archive(ctx: Context) -> Outcome:
+    from ..fmu import FmuLoadError, open_fmu
+    try:
+        archive = open_fmu(ctx.path)
+    except FmuLoadError as err:
+        return Outcome(FAIL, str(err))
+    return Outcome(PASS, f"safe entries, no DTD, a token, {archive.model_identifier} binary for this platform")
+
+
+def check_lifecycle(ctx: Context) -> Outcome:
+    host = started(ctx)
+    run_steps(ctx, host, 0, ctx.steps)
+    expect_ok(host.terminate(), host, "terminate")
+    closed(host)
+    return Outcome(PASS, f"instantiate, setup, initialise, {ctx.steps} steps, terminate, free: every call OK, "
+                         f"{len(ctx.outputs)} outputs finite")
+
+
+def _lifecycle_trace(ctx: Context) -> list[list]:
+    host = started(ctx)
+    try:
+        trace = run_steps(ctx, host, 0, ctx.steps)
+        expect_ok(host.terminate(), host, "terminate")
+    finally:
+        closed(host)
+    return trace
+
+
+def check_lifecycle_twice(ctx: Context) -> Outcome:
+    first = _lifecycle_trace(ctx)
+    second = _lifecycle_trace(ctx)
+    difference = first_difference(ctx, first, second)
+    if difference:
+        return Outcome(FAIL, f"the second instance, created after the first was freed, differs: {difference}")
+    return Outcome(PASS, f"two lifecycles one after the other: both complete, outputs bit-identical over "
+                         f"{ctx.steps} steps")
+
+
+def check_two_instances(ctx: Context) -> Outcome:
+    a = started(ctx)
+    b = started(ctx)
+    traces: tuple[list, list] = ([], [])
+    try:
+        for k in range(ctx.steps):  # alternately: shared global state would show
+            for host, trace in zip((a, b), traces):
+                trace.extend(run_steps(ctx, host, k, 1))
+    finally:
+        closed(a, b)
+    difference = first_difference(ctx, *traces)
+    if difference:
+        return Outcome(FAIL, f"two instances alive at once, same inputs, differ: {difference}")
+    return Outcome(PASS, f"two instances at once, stepped alternately: outputs bit-identical over {ctx.steps} steps")
+
+
+def check_step_before_init(ctx: Context) -> Outcome:
+    host = ctx.host()
+    if not host.instantiate():
+        raise Violation("instantiate returned NULL")
+    host.do_step(ctx.start_time, ctx.step_size)
+    outcome = refused(host.calls[-1], silent=FAIL, discard_allowed=True)
+    closed(host)
+    return outcome
+
+
+def check_setup_twice(ctx: Context) -> Outcome:
+    host = ctx.host()
+    if not host.instantiate():
+        raise Violation("instantiate returned NULL")
+    if ctx.model_description.fmiVersion == "3.0":
+        expect_ok(host.enter_initialization_mode(), host, "fmi3EnterInitializationMode")
+        host.enter_initialization_mode()
+    else:
+        expect_ok(host.setup_experiment(ctx.start_time), host, "fmi2SetupExperiment")
+        host.setup_experiment(ctx.start_time)
+    outcome = refused(host.calls[-1], silent=WARN)
+    closed(host)
+    return outcome
+
+
+def check_terminate_twice(ctx: Context) -> Outcome:
+    host = started(ctx)
+    run_steps(ctx, host, 0, 1)
+    expect_ok(host.terminate(), host, "the first terminate")
+    host.terminate()
+    outcome = refused(host.calls[-1], silent=WARN)
+    closed(host)
+    return outcome
+
+
+def check_step_after_terminate(ctx: Context) -> Outcome:
+    host = started(ctx)
+    run_steps(ctx, host, 0, 1)
+    expect_ok(host.terminate(), host, "terminate")
+    host.do_step(ctx.time(1), ctx.step_size)
+    outcome = refused(host.calls[-1], silent=FAIL, discard_allowed=True)
+    closed(host)
+    return outcome
+
+
+def check_step_size(ctx: Context) -> Outcome:
+    outcomes = []
+    for step in (0.0, -ctx.step_size, math.nan, math.inf):
+        host = started(ctx)
+        host.do_step(ctx.start_time, step)
+        outcomes.append((f"h = {step!r}", refused(host.calls[-1], silent=FAIL, discard_allowed=True)))
+        closed(host)
+    return worst(outcomes)
+
+
+def check_discontinuous_time(ctx: Context) -> Outcome:
+    host = started(ctx)
+    run_steps(ctx, host, 0, 1)
+    host.do_step(ctx.time(1) + 0.5 * ctx.step_size, ctx.step_size)  # skips half a step
+    outcome = refused(host.calls[-1], silent=WARN, discard_allowed=True)
+    closed(host)
+    return outcome
+
+
+def check_past_stop_time(ctx: Context) -> Outcome:
+    host = started(ctx, stop_time=ctx.time(2))
+    run_steps(ctx, host, 0, 2)
+    host.do_step(ctx.time(2), ctx.step_size)
+    outcome = refused(host.calls[-1], silent=FAIL, discard_allowed=True)
+    closed(host)
+    return outcome
+
+
+def _different(variable, value: Any) -> Any:
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, float):
+        return value + max(1.0, abs(value)) * 0.5 if math.isfinite(value) else 1.0
+    if isinstance(value, int):
+        return value + 1
+    return (value.decode() if isinstance(value, bytes) else str(value)) + "x"
+
+
+def _settable(variables: list) -> Optional[Any]:
+    """The first variable of a type the checker can set (floats first)."""
+    floats = [v for v in variables if v.type in ("Real", "Float64")]
+    others = [v for v in variables if v.type in ("Integer", "Int32", "Boolean")]
+    return (floats + others)[0] if floats + others else None
+
+
+def _refused_and_kept(ctx: Context, variable, what: str) -> Outcome:
+    host = started(ctx)
+    run_steps(ctx, host, 0, 1)
+    status, before = host.get_value(variable)
+    expect_ok(status, host, f"reading {variable.name}")
+    host.set_value(variable, _different(variable, before))
+    outcome = refused(host.calls[-1], silent=WARN)
+    status, after = host.get_value(variable)
+    closed(host)
+    if status <= WARNING and not same_bits(before, after):
+        return Outcome(FAIL, f"{outcome.observed}; and {what} {variable.name} changed from {value_text(before)} to "
+                             f"{value_text(after)}")
+    return Outcome(outcome.verdict, f"{variable.name}: {outcome.observed}; value unchanged")
+
+
+def check_fixed_parameter(ctx: Context) -> Outcome:
+    variable = _settable([v for v in ctx.model_description.modelVariables
+                          if v.causality == "parameter" and v.variability == "fixed"])
+    if variable is None:
+        raise NotApplicable("no fixed parameter of a numeric or Boolean type")
+    return _refused_and_kept(ctx, variable, "the fixed parameter")
+
+
+def check_set_constant(ctx: Context) -> Outcome:
+    variable = _settable([v for v in ctx.model_description.modelVariables if v.variability == "constant"])
+    if variable is None:
+        raise NotApplicable("no constant of a numeric or Boolean type")
+    return _refused_and_kept(ctx, variable, "the constant")
+
+
+def check_set_output(ctx: Context) -> Outcome:
+    variable = _settable(ctx.outputs)
+    if variable is None:
+        raise NotApplicable("no output of a numeric or Boolean type")
+    return _refused_and_kept(ctx, variable, "the output")
+
+
+def check_unknown_reference(ctx: Context) -> Outcome:
+    variables = ctx.model_description.modelVariables
+    template = _settable(variables)
+    if template is None:
+        raise NotApplicable("no variable of a numeric or Boolean type")
+    unknown = max(v.valueReference for v in variables) + 1000
+    host = started(ctx)
+    host.set_value(template, _different(template, start_value(template)), value_reference=unknown)
+    setting = refused(host.calls[-1], silent=FAIL)
+    host.get_value(template, value_reference=unknown)
+    getting = refused(host.calls[-1], silent=FAIL)
+    closed(host)
+    return worst([(f"set vr {unknown}", setting), (f"get vr {unknown}", getting)])
+
+
+def _float_inputs(ctx: Context) -> list:
+    return [v for v in ctx.inputs.variables if v.type in ("Real", "Float64")]
+
+
+def _bad_input(ctx: Context, variable, value: float) -> Outcome:
+    """Set one input to a bad value after a first step, then step: refused at the set or the step, or
+    accepted with finite outputs (a warning), never a non-finite output published as OK."""
+    host = started(ctx)
+    try:
+        run_steps(ctx, host, 0, 1)
+        host.set_value(variable, value)
+        at_set = host.calls[-1]
+        if at_set.status > WARNING:
+            return refused(at_set, silent=WARN)
+        step = host.do_step(ctx.time(1), ctx.step_size)
+        if step > WARNING:
+            outcome = refused(host.calls[-1], silent=WARN, discard_allowed=True)
+            return Outcome(outcome.verdict, f"accepted by the set, {outcome.observed} at the next doStep")
+        read_outputs(ctx, host, ctx.time(2))  # Violation when it published a non-finite value
+        logged = at_set.error_logged() or host.calls[-2].error_logged()
+        if logged:
+            return Outcome(WARN, f"OK at the set and the step, though it logged the refusal at Error: {logged}")
+        return Outcome(WARN, "accepted silently at the set and the step; the outputs stayed finite")
+    finally:
+        closed(host)
+
+
+def check_nan_input(ctx: Context) -> Outcome:
+    inputs = _float_inputs(ctx)
+    if not inputs:
+        raise NotApplicable("no Real input")
+    return worst([(v.name, _bad_input(ctx, v, math.nan)) for v in inputs])
+
+
+def check_out_of_range_input(ctx: Context) -> Outcome:
+    bounded = [v for v in _float_inputs(ctx) if v.max is not None or v.min is not None]
+    if not bounded:
+        raise NotApplicable("no Real input declares a min or max")
+    outcomes = []
+    for variable in bounded:
+        limit = float(variable.max if variable.max is not None else variable.min)
+        beyond = limit + max(1.0, abs(limit)) * (1 if variable.max is not None else -1)
+        outcomes.append((f"{variable.name} = {beyond!r}", _bad_input(ctx, variable, beyond)))
+    return worst(outcomes)
+
+
+def check_reset_determinism(ctx: Context) -> Outcome:
+    host = started(ctx)
+    try:
+        first = run_steps(ctx, host, 0, ctx.steps)
+        expect_ok(host.reset(), host, "reset")
+        initialise(ctx, host)
+        second = run_steps(ctx, host, 0, ctx.steps)
+    finally:
+        closed(host)
+    difference = first_difference(ctx, first, second)
+    if difference:
+        return Outcome(FAIL, f"after reset, the same inputs give other outputs: {difference}")
+    return Outcome(PASS, f"reset, initialise, the same inputs: outputs bit-identical over {ctx.steps} steps")
+
+
+def _capabilities(ctx: Context) -> tuple[bool, bool]:
+    cs = ctx.model_description.coSimulation
+    return bool(cs.canGetAndSetFMUstate), bool(cs.canSerializeFMUstate)
+
+
+def _replayed(ctx: Context, save: Callable[[Host], Any], restore: Callable[[Host, Any], None]) -> tuple:
+    """(first, second, k): the steps after step k, taken once after ``save`` and once more after ``restore``."""
+    half = max(1, ctx.steps // 2)
+    host = started(ctx)
+    try:
+        run_steps(ctx, host, 0, half)
+        saved = save(host)
+        first = run_steps(ctx, host, half, half)
+        restore(host, saved)
+        second = run_steps(ctx, host, half, half)
+    finally:
+        closed(host)
+    return first, second, half
+
+
+def _got_state(host: Host) -> Any:
+    status, state = host.get_state()
+    expect_ok(status, host, "getFMUstate")
+    return state
+
+
+def _put_state(host: Host, state: Any) -> None:
+    expect_ok(host.set_state(state), host, "setFMUstate")
+    host.free_state(state)
+
+
+def check_fmu_state(ctx: Context) -> Outcome:
+    if not _capabilities(ctx)[0]:
+        raise NotApplicable("canGetAndSetFMUstate is not declared")
+    first, second, half = _replayed(ctx, _got_state, _put_state)
+    difference = first_difference(ctx, first, second)
+    if difference:
+        return Outcome(FAIL, f"after setFMUstate, the steps from the saved state differ: {difference}")
+    return Outcome(PASS, f"get at step {half}, {half} steps, set, the same {half} steps: bit-identical")
+
+
+def check_serialized_state(ctx: Context) -> Outcome:
+    if not all(_capabilities(ctx)):
+        raise NotApplicable("canSerializeFMUstate (with canGetAndSetFMUstate) is not declared")
+
+    def save(host: Host) -> bytes:
+        state = _got_state(host)
+        status, data = host.serialize_state(state)
+        expect_ok(status, host, "serializeFMUstate")
+        host.free_state(state)
+        return data
+
+    def restore(host: Host, data: bytes) -> None:
+        status, state = host.deserialize_state(data)
+        expect_ok(status, host, "deserializeFMUstate")
+        _put_state(host, state)
+
+    first, second, half = _replayed(ctx, save, restore)
+    difference = first_difference(ctx, first, second)
+    if difference:
+        return Outcome(FAIL, f"the deserialised state does not reproduce the steps: {difference}")
+    return Outcome(PASS, f"serialised, freed, deserialised, set: the {half} steps after step {half} bit-identical")
+
+
+def check_early_termination(ctx: Context) -> Outcome:
+    host = started(ctx)
+    try:
+        for k in range(ctx.steps):
+            apply_inputs(ctx, host, ctx.time(k))
+            status = host.do_step(ctx.time(k), ctx.step_size)
+            if status == DISCARD or (status <= WARNING and host.fmi3 and host.terminate_requested):
+                query, terminated, last = host.termination_status()
+                if not terminated:
+                    if status == DISCARD:
+                        raise NotApplicable(f"doStep at t = {ctx.time(k)!r} s returned Discard without asking to end "
+                                            f"the simulation (a refused step: see the lifecycle check)")
+                    continue
+                if query > WARNING or not math.isfinite(last) or not (
+                        ctx.time(k) - 1e-12 <= last <= ctx.time(k + 1) + 1e-12):
+                    return Outcome(FAIL, f"asked to end the simulation at step {k + 1}, but the last successful time "
+                                         f"is {last!r} (query {status_name(query)}), not in "
+                                         f"[{ctx.time(k)!r}, {ctx.time(k + 1)!r}]")
+                return Outcome(PASS, f"asked to end the simulation in the step from t = {ctx.time(k)!r} s; last "
+                                     f"successful time {last!r} s")
+            expect_ok(status, host, f"doStep at t = {ctx.time(k)!r} s")
+    finally:
+        closed(host)
+    raise NotApplicable(f"the FMU did not ask to end the simulation within {ctx.steps} steps")
+
+
+def check_output_dependencies(ctx: Context) -> Outcome:
+    inputs = [v for v in ctx.inputs.variables if v.type in ("Real", "Float64", "Integer", "Int32", "Boolean")]
+    declared = {}
+    for unknown in ctx.model_description.outputs:
+        if unknown.dependencies is not None and unknown.variable in ctx.outputs:
+            declared[unknown.variable.name] = {d.name for d in unknown.dependencies}
+    pairs = [(u, name) for u in inputs for name, deps in declared.items() if u.name not in deps]
+    if not pairs:
+        raise NotApplicable("no output is declared independent of an input")
+    host = started(ctx)
+    changed = []
+    try:
+        run_steps(ctx, host, 0, max(1, ctx.steps // 2))
+        time = ctx.time(max(1, ctx.steps // 2))
+        for variable in inputs:
+            independent = [n for u, n in pairs if u is variable]
+            if not independent:
+                continue
+            before = dict(zip([v.name for v in ctx.outputs], read_outputs(ctx, host, time)))
+            held = ctx.inputs.at(time)[variable.name]
+            expect_ok(host.set_value(variable, _different(variable, held)), host, f"setting {variable.name}")
+            after = dict(zip([v.name for v in ctx.outputs], read_outputs(ctx, host, time)))
+            changed += [f"{n} changed with {variable.name} ({value_text(before[n])} -> {value_text(after[n])})"
+                        for n in independent if not same_bits(before[n], after[n])]
+            expect_ok(host.set_value(variable, held), host, f"restoring {variable.name}")
+    finally:
+        closed(host)
+    if changed:
+        return Outcome(FAIL, "declared independent, but " + "; ".join(changed[:5]))
+    return Outcome(PASS, f"{len(pairs)} (input, output) pairs declared independent: each output unchanged when only "
+                         f"that input changed, before the next doStep")
+
+
+@dataclass(frozen=True)
+class Check:
+    id: str
+    group: str
+    requirement: str
+    run: Callable[[Context], Outcome]
+
+
+CHECKS = [
+    Check("xml", "model description", "modelDescription.xml valid against the FMI schema and rules (fmpy validate)",
+          check_xml),
+    Check("archive", "model description", "a safe archive (no entry outside it, no DTD), a GUID or instantiation "
+          "token, a binary for this platform", check_archive),
+    Check("lifecycle", "lifecycle", "instantiate, setup, initialise, steps, terminate, free: every call OK, every "
+          "published value finite", check_lifecycle),
+    Check("lifecycle-twice", "lifecycle", "a second lifecycle in the same process, after the first instance is freed, "
+          "gives the same outputs bit for bit", check_lifecycle_twice),
+    Check("two-instances", "lifecycle", "two instances alive at once, stepped alternately, are independent: the same "
+          "outputs bit for bit", check_two_instances),
+    Check("step-before-init", "state machine", "doStep before initialisation is refused (Error; Discard tolerated)",
+          check_step_before_init),
+    Check("setup-twice", "state machine", "a second fmi2SetupExperiment (FMI 3.0: fmi3EnterInitializationMode) is "
+          "refused with Error", check_setup_twice),
+    Check("terminate-twice", "state machine", "a second terminate is refused with Error", check_terminate_twice),
+    Check("step-after-terminate", "state machine", "doStep after terminate is refused (Error; Discard tolerated)",
+          check_step_after_terminate),
+    Check("step-size", "doStep arguments", "doStep with h = 0, h < 0, NaN or Inf is refused", check_step_size),
+    Check("step-time", "doStep arguments", "doStep whose time is not the previous time plus its step is refused",
+          check_discontinuous_time),
+    Check("past-stop-time", "doStep arguments", "a step past a defined stopTime is refused with Error",
+          check_past_stop_time),
+    Check("fixed-parameter", "variables", "setting a fixed parameter after initialisation is refused with Error; the "
+          "value is unchanged", check_fixed_parameter),
+    Check("set-constant", "variables", "setting a constant is refused with Error; the value is unchanged",
+          check_set_constant),
+    Check("set-output", "variables", "setting an output is refused with Error; the value is unchanged",
+          check_set_output),
+    Check("unknown-reference", "variables", "setting or getting a value reference the XML does not declare is refused "
+          "with Error", check_unknown_reference),
+    Check("nan-input", "variables", "a NaN input is refused (at the set or the next doStep); a non-finite output is "
+          "never published as OK", check_nan_input),
+    Check("out-of-range-input", "variables", "an input beyond its declared min or max is refused (at the set or the "
+          "next doStep)", check_out_of_range_input),
+    Check("reset-determinism", "determinism", "reset, then the same inputs, gives bit-identical outputs",
+          check_reset_determinism),
+    Check("fmu-state", "state", "with canGetAndSetFMUstate: get, step, set, step reproduces the steps bit for bit",
+          check_fmu_state),
+    Check("serialized-state", "state", "with canSerializeFMUstate: serialise, free, deserialise, set reproduces the "
+          "steps bit for bit", check_serialized_state),
+    Check("early-termination", "termination", "an FMU that asks to end the simulation reports a last successful time "
+          "within the step", check_early_termination),
+    Check("output-dependencies", "dependencies", "an output declared independent of an input does not change when "
+          "only that input changes, within a step", check_output_dependencies),
+]
+CHECKS_BY_ID = {check.id: check for check in CHECKS}

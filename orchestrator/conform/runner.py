@@ -1,0 +1,230 @@
+"""Run the conformance checks on one FMU, each in a child process with a timeout, and report them.
+
+A misbehaving FMU may crash or hang the process that loads it: each check runs in its own child
+(``child.py``), in a folder of its own holding a fresh extraction of the FMU, and is killed (with its
+process group) when it runs past the timeout.  The report keeps, per check, every FMI call made with
+its status and logged messages, so a failure can be reproduced (``--check ID`` reruns one).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+import zipfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Optional, Sequence
+
+from ..errors import InputError
+from ..fmu import FmuUnusableError, open_fmu
+from ..supervisor import describe_exit, die_with_parent
+from .checks import CHECKS, CHECKS_BY_ID, FAIL, NOT_APPLICABLE, PASS, WARN, read_input_csv
+
+CRASHED, TIMED_OUT, NOT_RUN, CHECKER_ERROR = "crashed", "timed out", "not run", "checker error"
+#: Verdicts that make the command fail (exit 1); a warning too under --strict.
+FAILING = {FAIL, CRASHED, TIMED_OUT, NOT_RUN, CHECKER_ERROR}
+#: The checks that need only the archive, not the FMU's binary.
+ARCHIVE_ONLY = {"xml", "archive"}
+DEFAULT_TIMEOUT_S = 60.0
+DEFAULT_STEPS = 10
+
+
+@dataclass
+class CheckReport:
+    """One check's result: what it requires, what the FMU did, the verdict, and the calls that were made."""
+    id: str
+    group: str
+    requirement: str
+    verdict: str
+    observed: str
+    seconds: float
+    calls: list[dict] = field(default_factory=list)
+    stderr: str = ""
+
+
+@dataclass
+class Plan:
+    """How the stepping checks step: from ``start_time`` [s], ``steps`` steps of ``step_size`` [s]."""
+    start_time: float
+    step_size: float
+    steps: int
+    inputs: Optional[str]
+
+
+def stepping_plan(model_description, step_size: Optional[float], steps: int, inputs: Optional[str]) -> Plan:
+    """The DefaultExperiment's start time and step size (else 1/100 of its horizon, else 1 ms)."""
+    experiment = model_description.defaultExperiment
+    start = float(experiment.startTime) if experiment and experiment.startTime is not None else 0.0
+    if step_size is None:
+        if experiment and experiment.stepSize is not None:
+            step_size = float(experiment.stepSize)
+        elif experiment and experiment.stopTime is not None and float(experiment.stopTime) > start:
+            step_size = (float(experiment.stopTime) - start) / 100
+        else:
+            step_size = 1e-3
+    if not (math.isfinite(step_size) and step_size > 0):
+        raise InputError(f"the step size must be finite and > 0, not {step_size!r}")
+    return Plan(start, step_size, steps, inputs)
+
+
+class _Running:
+    """One check's child process and its folder."""
+
+    def __init__(self, check, fmu: Path, plan: Plan, root: Path) -> None:
+        self.check = check
+        self.folder = Path(tempfile.mkdtemp(prefix=f"{check.id}_", dir=root))
+        unzip_dir = self.folder / "fmu"
+        with zipfile.ZipFile(fmu) as archive:
+            archive.extractall(unzip_dir)  # entries already checked by open_fmu
+        plan_file = self.folder / "plan.json"
+        plan_file.write_text(json.dumps({"check": check.id, "fmu": str(fmu), "unzip_dir": str(unzip_dir),
+                                         "folder": str(self.folder), **asdict(plan)}))
+        self.stderr = open(self.folder / "stderr.txt", "wb")
+        self.started = time.monotonic()
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "asmc_cosim.orchestrator.conform.child", str(plan_file)],
+            stdin=subprocess.DEVNULL, stdout=self.stderr, stderr=self.stderr, cwd=self.folder,
+            start_new_session=True, preexec_fn=die_with_parent)
+        self.timed_out = False
+
+    def kill(self) -> None:
+        try:
+            os.killpg(self.process.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        self.process.wait()
+
+    def report(self, timeout: float) -> CheckReport:
+        self.stderr.close()
+        seconds = time.monotonic() - self.started
+        calls_file, result_file = self.folder / "calls.jsonl", self.folder / "result.json"
+        lines = [json.loads(line) for line in calls_file.read_text().splitlines()] if calls_file.exists() else []
+        calls = [line for line in lines if "call" in line]
+        in_progress = lines[-1]["starting"] if lines and "starting" in lines[-1] else None
+        stderr = (self.folder / "stderr.txt").read_text(errors="replace")[-2000:]
+        code = self.process.returncode
+        last = f"after {calls[-1]['call']}" if calls else "before any FMI call returned"
+        if in_progress:
+            last = f"in {in_progress}, {last}"
+        result = json.loads(result_file.read_text()) if result_file.exists() else None
+        if self.timed_out:
+            verdict, observed = TIMED_OUT, f"no answer within {timeout:g} s: {last}"
+        elif result is not None and code == 0:
+            verdict, observed = result["verdict"], result["observed"]
+        elif result is not None:
+            verdict, observed = CRASHED, (f"the process died at exit ({describe_exit(code)}) after the check "
+                                          f"completed ({result['verdict']}: {result['observed']})")
+        else:
+            verdict, observed = CRASHED, f"the process died ({describe_exit(code)}) {last}"
+        return CheckReport(self.check.id, self.check.group, self.check.requirement, verdict, observed,
+                           round(seconds, 3), calls, stderr if verdict in (CRASHED, CHECKER_ERROR) else "")
+
+
+def run_checks(fmu: Path | str, *, inputs: Optional[Path | str] = None, timeout: float = DEFAULT_TIMEOUT_S,
+               jobs: Optional[int] = None, steps: int = DEFAULT_STEPS, step_size: Optional[float] = None,
+               only: Sequence[str] = (), progress=None) -> list[CheckReport]:
+    """Every check (or those named in ``only``) on ``fmu``; raise InputError for a file that is not an FMU,
+    an unknown check or a bad inputs file.  ``timeout`` [s] per check, ``jobs`` children at once (default:
+    the CPU count, at most 4); ``progress(report)`` is called as each check ends."""
+    fmu = Path(fmu).resolve()
+    unknown = [c for c in only if c not in CHECKS_BY_ID]
+    if unknown:
+        raise InputError(f"unknown check {', '.join(unknown)} (checks: {', '.join(CHECKS_BY_ID)})")
+    if steps < 3:
+        raise InputError(f"--steps must be at least 3, not {steps}")
+    unusable = None
+    try:
+        archive = open_fmu(fmu)  # not an FMU at all: FmuLoadError, an InputError (exit 2)
+        md = archive.model_description
+    except FmuUnusableError as err:  # an FMU whose binary cannot run here: the archive check says why
+        unusable = str(err)
+        from fmpy import read_model_description
+        md = read_model_description(str(fmu), validate=False)
+    inputs_path = str(Path(inputs).resolve()) if inputs else None
+    if inputs_path:
+        try:
+            read_input_csv(Path(inputs_path), [v for v in md.modelVariables if v.causality == "input"])
+        except (OSError, ValueError) as err:
+            raise InputError(str(err)) from None
+    plan = stepping_plan(md, step_size, steps, inputs_path)
+    selected = [c for c in CHECKS if not only or c.id in only]
+    reports: dict[str, CheckReport] = {}
+    queue = []
+    for check in selected:
+        if unusable and check.id not in ARCHIVE_ONLY:
+            reports[check.id] = CheckReport(check.id, check.group, check.requirement, NOT_RUN,
+                                            f"the FMU cannot be loaded here: {unusable}", 0.0)
+        else:
+            queue.append(check)
+    jobs = jobs or max(1, min(4, os.cpu_count() or 1))
+    root = Path(tempfile.mkdtemp(prefix="asmc_conform_"))
+    running: list[_Running] = []
+    try:
+        while queue or running:
+            while queue and len(running) < jobs:
+                running.append(_Running(queue.pop(0), fmu, plan, root))
+            time.sleep(0.02)
+            for child in list(running):
+                if child.process.poll() is None and time.monotonic() - child.started > timeout:
+                    child.timed_out = True
+                    child.kill()
+                if child.process.poll() is not None:
+                    running.remove(child)
+                    reports[child.check.id] = report = child.report(timeout)
+                    if progress:
+                        progress(report)
+    finally:
+        for child in running:  # interrupted: no child outlives the command
+            child.kill()
+        shutil.rmtree(root, ignore_errors=True)
+    return [reports[c.id] for c in selected]
+
+
+def exit_code(reports: list[CheckReport], strict: bool = False) -> int:
+    """0 when every applicable check passes (warnings too, unless ``strict``), else 1."""
+    failing = FAILING | ({WARN} if strict else set())
+    return 1 if any(r.verdict in failing for r in reports) else 0
+
+
+def summary(reports: list[CheckReport]) -> str:
+    counts: dict[str, int] = {}
+    for report in reports:
+        counts[report.verdict] = counts.get(report.verdict, 0) + 1
+    order = [PASS, WARN, FAIL, CRASHED, TIMED_OUT, NOT_APPLICABLE, NOT_RUN, CHECKER_ERROR]
+    return ", ".join(f"{counts[v]} {v}" for v in order if v in counts)
+
+
+def format_table(reports: list[CheckReport], width: int = 120) -> str:
+    """Check, what the standard requires, what the FMU did, verdict: wrapped into columns."""
+    columns = [("check", 20), ("requires", max(24, (width - 36) * 2 // 5)), ("the FMU did", 0), ("verdict", 14)]
+    columns[2] = ("the FMU did", max(24, width - sum(w for _, w in columns) - 3))
+    lines = ["  ".join(name.ljust(w) for name, w in columns).rstrip(),
+             "  ".join("-" * w for _, w in columns)]
+    for r in reports:
+        cells = [textwrap.wrap(text, w) or [""] for text, (_, w) in
+                 zip((r.id, r.requirement, r.observed, r.verdict), columns)]
+        for i in range(max(len(c) for c in cells)):
+            lines.append("  ".join((c[i] if i < len(c) else "").ljust(w)
+                                   for c, (_, w) in zip(cells, columns)).rstrip())
+    return "\n".join(lines)
+
+
+def report_json(fmu: Path | str, reports: list[CheckReport], strict: bool, timeout: float) -> dict:
+    """The JSON report: one entry per check, with the call sequence that was run."""
+    md_path = Path(fmu)
+    try:
+        archive = open_fmu(md_path)
+        meta = {"fmi_version": archive.fmi_version, "model_identifier": archive.model_identifier,
+                "sha256": archive.sha256}
+    except Exception:
+        meta = {}
+    return {"fmu": str(md_path), **meta, "strict": strict, "timeout_s": timeout,
+            "summary": summary(reports), "exit_code": exit_code(reports, strict),
+            "checks": [{**asdict(r), "reproduce": f"asmc-cosim conform {md_path} --check {r.id}"} for r in reports]}

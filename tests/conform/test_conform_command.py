@@ -1,0 +1,219 @@
+"""`asmc-cosim conform FMU`: our FMUs pass every applicable check (FMI 2.0 and 3.0); C FMUs built to break
+one rule each are reported as the failure they are; crashes and hangs are survived; the exit codes and the
+JSON report (one entry per check, with the calls that were run)."""
+import json
+
+import pytest
+
+from asmc_cosim.orchestrator.cli import main
+from asmc_cosim.orchestrator.conform import exit_code, run_checks
+from asmc_cosim.orchestrator.conform.checks import CHECKS
+
+ALL_CHECKS = [c.id for c in CHECKS]
+#: What our FMUs do not have: no constant, and they never ask to end a simulation (the reference also has
+#: no inputs, so nothing to set, no dependency to check).
+NOT_APPLICABLE = {
+    "RobotPlant": {"set-constant", "early-termination"},
+    "AsmcController": {"set-constant", "early-termination"},
+    "ReferenceTrajectory": {"set-constant", "early-termination", "nan-input", "out-of-range-input",
+                            "output-dependencies"},
+}
+
+
+@pytest.fixture(scope="module")
+def conform_fmus(tmp_path_factory):
+    """CConform (tests/c_fmus/conform_fmu.c), correct and in each variant that breaks one rule."""
+    from c_fmus.build import CONFORM_VARIANTS, build_conform_fmu
+    folder = tmp_path_factory.mktemp("conform_fmus")
+    return {variant: build_conform_fmu(variant, folder) for variant in CONFORM_VARIANTS}
+
+
+def conform(tmp_path, fmu, *options):
+    """Run the command; (exit code, the JSON report's checks by id)."""
+    report = tmp_path / "report.json"
+    code = main(["conform", str(fmu), "--json", str(report), "--quiet", *options])
+    return code, {c["id"]: c for c in json.loads(report.read_text())["checks"]}
+
+
+def verdicts(checks: dict) -> dict:
+    return {check_id: c["verdict"] for check_id, c in checks.items()}
+
+
+# --- our FMUs ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", sorted(NOT_APPLICABLE))
+def test_our_fmi2_fmus_pass_every_applicable_check_strictly(fmu_paths, tmp_path, name):
+    code, checks = conform(tmp_path, fmu_paths[name], "--strict")
+    expected = {c: "not applicable" if c in NOT_APPLICABLE[name] else "pass" for c in ALL_CHECKS}
+    assert verdicts(checks) == expected, {c: checks[c]["observed"] for c in checks if checks[c]["verdict"] != expected[c]}
+    assert code == 0
+
+
+@pytest.mark.parametrize("name", sorted(NOT_APPLICABLE))
+def test_our_fmi3_fmus_pass_every_applicable_check_strictly(fmi3_fmu_paths, name):
+    reports = run_checks(fmi3_fmu_paths[name])
+    got = {r.id: r.verdict for r in reports}
+    assert got == {c: "not applicable" if c in NOT_APPLICABLE[name] else "pass" for c in ALL_CHECKS}, \
+        {r.id: r.observed for r in reports if r.verdict not in ("pass", "not applicable")}
+    assert exit_code(reports, strict=True) == 0
+
+
+def test_a_plain_pythonfmu_build_answers_ok_to_forbidden_calls_which_strict_mode_fails(plain_fmu_paths, tmp_path):
+    """Without our loader, pythonfmu returns OK for a call our model refuses (it logs the refusal at Error):
+    a warning, which only --strict turns into a failure."""
+    only = [option for c in ("setup-twice", "set-output", "unknown-reference", "lifecycle") for option in ("--check", c)]
+    code, checks = conform(tmp_path, plain_fmu_paths["RobotPlant"], *only)
+    assert code == 0
+    assert verdicts(checks) == {"lifecycle": "pass", "setup-twice": "warning", "set-output": "warning",
+                                "unknown-reference": "warning"}
+    assert "though it logged the refusal at Error status" in checks["setup-twice"]["observed"]
+    assert "already called" in checks["setup-twice"]["observed"]
+    strict_code, _ = conform(tmp_path, plain_fmu_paths["RobotPlant"], "--strict", *only)
+    assert strict_code == 1
+
+
+# --- C FMUs that break one rule each ------------------------------------------------------------------
+def test_a_correct_c_fmu_passes_every_check(conform_fmus, tmp_path):
+    code, checks = conform(tmp_path, conform_fmus[""], "--strict")
+    assert verdicts(checks) == {c: "not applicable" if c == "early-termination" else "pass" for c in ALL_CHECKS}
+    assert code == 0
+
+
+@pytest.mark.parametrize("variant, check_id, verdict, said", [
+    ("step-before-init", "step-before-init", "fail", "OK, and nothing logged: the call was accepted"),
+    ("reset-keeps-state", "reset-determinism", "fail", "after reset, the same inputs give other outputs: y after step 1"),
+    ("hidden-feedthrough", "output-dependencies", "fail", "declared independent, but y changed with u (1.5 -> 2.0)"),
+    ("crash-second", "two-instances", "crashed", "the process died (signal SIGSEGV) in instance2: fmi2Instantiate"),
+])
+def test_each_broken_rule_is_the_one_failure_reported(conform_fmus, tmp_path, variant, check_id, verdict, said):
+    code, checks = conform(tmp_path, conform_fmus[variant])
+    assert code == 1
+    assert checks[check_id]["verdict"] == verdict and said in checks[check_id]["observed"]
+    others = {c: v for c, v in verdicts(checks).items() if c not in (check_id, "early-termination")}
+    assert set(others.values()) == {"pass"}, others  # the runner carried on, and nothing else is blamed
+
+
+def test_a_published_nan_fails_the_stepping_checks(conform_fmus, tmp_path):
+    code, checks = conform(tmp_path, conform_fmus["nan-output"], "--check", "lifecycle", "--check", "reset-determinism")
+    assert code == 1
+    for check in checks.values():
+        assert check["verdict"] == "fail"
+        assert "published y = nan at t = 0.4 s with status OK" in check["observed"]
+
+
+def test_a_hang_is_timed_out_naming_the_call_and_the_runner_goes_on(conform_fmus, tmp_path):
+    code, checks = conform(tmp_path, conform_fmus["hang"], "--timeout", "5", "--check", "lifecycle",
+                           "--check", "step-before-init")
+    assert code == 1
+    assert checks["lifecycle"]["verdict"] == "timed out"
+    assert checks["lifecycle"]["observed"].startswith("no answer within 5 s: in instance1: fmi2DoStep, after ")
+    assert checks["step-before-init"]["verdict"] == "pass"
+    assert checks["lifecycle"]["calls"][-1]["call"].startswith("instance1: fmi2SetReal")  # what had returned
+
+
+@pytest.mark.parametrize("variant, verdict, said", [
+    ("end-early", "pass", "asked to end the simulation in the step from t = 0.30000000000000004 s"),
+    ("end-time", "fail", "the last successful time is 100.3 (query OK), not in [0.30000000000000004, 0.4]"),
+])
+def test_early_termination_must_report_a_time_within_the_step(conform_fmus, tmp_path, variant, verdict, said):
+    code, checks = conform(tmp_path, conform_fmus[variant], "--check", "early-termination")
+    assert checks["early-termination"]["verdict"] == verdict and said in checks["early-termination"]["observed"]
+    assert code == (0 if verdict == "pass" else 1)
+
+
+# --- the report --------------------------------------------------------------------------------------
+def test_the_json_report_holds_each_check_with_its_calls_and_how_to_rerun_it(conform_fmus, tmp_path):
+    fmu = conform_fmus["step-before-init"]
+    code, checks = conform(tmp_path, fmu)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["exit_code"] == code == 1 and report["fmi_version"] == "2.0"
+    assert [c["id"] for c in report["checks"]] == ALL_CHECKS
+    calls = checks["step-before-init"]["calls"]
+    assert [c["call"] for c in calls] == [
+        "instance1: fmi2Instantiate()",
+        "instance1: fmi2DoStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)",
+        "instance1: fmi2FreeInstance()"]
+    assert [c["status"] for c in calls] == ["OK", "OK", "OK"]
+    refused = checks["step-after-terminate"]["calls"][-2]
+    assert refused["status"] == "Error" and refused["logged"] == [
+        {"status": "Error", "message": "fmi2DoStep refused in state Terminated: allowed only in StepComplete"}]
+    rerun = checks["step-before-init"]["reproduce"]
+    assert rerun == f"asmc-cosim conform {fmu} --check step-before-init"
+    again, rerun_checks = conform(tmp_path, fmu, *rerun.split()[3:])
+    assert again == 1 and rerun_checks["step-before-init"]["calls"] == calls
+
+
+def test_inputs_from_a_csv_are_held_from_each_row(conform_fmus, tmp_path):
+    inputs = tmp_path / "inputs.csv"
+    inputs.write_text("time,u\n0,1\n0.5,-2\n")
+    code, checks = conform(tmp_path, conform_fmus[""], "--inputs", str(inputs), "--check", "lifecycle")
+    assert code == 0
+    set_u = [c["call"] for c in checks["lifecycle"]["calls"] if "(u)" in c["call"]]
+    assert set_u[:2] == ["instance1: fmi2SetReal(vr=0 (u), value=1.0)"] * 2
+    assert set_u[-1] == "instance1: fmi2SetReal(vr=0 (u), value=-2.0)" and len(set_u) == 11  # init + 10 steps
+    assert sum("value=-2.0" in c for c in set_u) == 5  # t = 0.5 ... 0.9
+
+
+# --- bad input: exit 2, nothing run -----------------------------------------------------------------------
+@pytest.mark.parametrize("content, said", [(None, "FMU not found"), ("not a zip", "not an FMU (not a zip archive)")])
+def test_a_file_that_is_not_an_fmu_exits_2(tmp_path, capsys, content, said):
+    path = tmp_path / "model.fmu"
+    if content is not None:
+        path.write_text(content)
+    assert main(["conform", str(path)]) == 2
+    assert said in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("csv_text, said", [
+    ("t,u\n0,1\n", "line 1: the first column must be 'time'"),
+    ("time,speed\n0,1\n", "line 1: speed is not an input of the FMU (inputs: u, u2)"),
+    ("time,u\n0,1\n0.1,fast\n", "line 3, column u: 'fast' is not a Real value"),
+])
+def test_a_bad_inputs_file_exits_2_naming_line_and_column(conform_fmus, tmp_path, capsys, csv_text, said):
+    inputs = tmp_path / "inputs.csv"
+    inputs.write_text(csv_text)
+    assert main(["conform", str(conform_fmus[""]), "--inputs", str(inputs)]) == 2
+    assert said in capsys.readouterr().err
+
+
+def test_an_unknown_check_exits_2_listing_the_checks(conform_fmus, capsys):
+    assert main(["conform", str(conform_fmus[""]), "--check", "everything"]) == 2
+    assert "unknown check everything (checks: xml, archive, lifecycle" in capsys.readouterr().err
+
+
+def test_an_fmu_without_a_binary_for_this_platform_fails_the_archive_check_and_runs_nothing_else(
+        conform_fmus, tmp_path):
+    import zipfile
+    broken = tmp_path / "NoBinary.fmu"
+    with zipfile.ZipFile(conform_fmus[""]) as source, zipfile.ZipFile(broken, "w") as target:
+        for item in source.infolist():
+            if not item.filename.startswith("binaries/"):
+                target.writestr(item, source.read(item))
+    code, checks = conform(tmp_path, broken)
+    assert code == 1
+    assert checks["archive"]["verdict"] == "fail" and "binaries/linux64/CConform.so" in checks["archive"]["observed"]
+    assert {checks[c]["verdict"] for c in ALL_CHECKS if c not in ("xml", "archive")} == {"not run"}
+
+
+def test_no_child_process_or_folder_is_left_behind(conform_fmus, tmp_path):
+    import glob
+    import tempfile
+    before = set(glob.glob(f"{tempfile.gettempdir()}/asmc_conform_*"))
+    conform(tmp_path, conform_fmus["hang"], "--timeout", "3", "--check", "lifecycle")
+    assert set(glob.glob(f"{tempfile.gettempdir()}/asmc_conform_*")) == before
+    assert not _conform_children()
+
+
+def _conform_children() -> list[int]:
+    """Processes whose parent is this one and whose command line runs a conformance check (from /proc)."""
+    import os
+    from pathlib import Path
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            command = (stat.parent / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue  # the process ended meanwhile
+        if parent == os.getpid() and b"conform.child" in command:
+            found.append(int(stat.parent.name))
+    return found
