@@ -650,8 +650,8 @@ CHECKS = [
     Check("step-size", "doStep arguments", "doStep with h = 0, h < 0, NaN or Inf is refused", check_step_size),
     Check("step-time", "doStep arguments", "doStep whose time is not the previous time plus its step is refused",
           check_discontinuous_time),
-    Check("past-stop-time", "doStep arguments", "a step past a defined stopTime is refused with Error",
-          check_past_stop_time),
+    Check("past-stop-time", "doStep arguments", "a step past a defined stopTime is refused (Error; Discard "
+          "tolerated)", check_past_stop_time),
     Check("fixed-parameter", "variables", "setting a fixed parameter after initialisation is refused with Error; the "
           "value is unchanged", check_fixed_parameter),
     Check("set-constant", "variables", "setting a constant is refused with Error; the value is unchanged",

@@ -34,6 +34,8 @@ FAILING = {FAIL, CRASHED, TIMED_OUT, NOT_RUN, CHECKER_ERROR}
 ARCHIVE_ONLY = {"xml", "archive"}
 DEFAULT_TIMEOUT_S = 60.0
 DEFAULT_STEPS = 10
+#: The table shortens what the FMU did to this many characters (the JSON report keeps all of it).
+OBSERVED_CHARS = 240
 
 
 @dataclass
@@ -208,8 +210,9 @@ def format_table(reports: list[CheckReport], width: int = 120) -> str:
     lines = ["  ".join(name.ljust(w) for name, w in columns).rstrip(),
              "  ".join("-" * w for _, w in columns)]
     for r in reports:
+        observed = r.observed if len(r.observed) <= OBSERVED_CHARS else r.observed[:OBSERVED_CHARS - 3] + "..."
         cells = [textwrap.wrap(text, w) or [""] for text, (_, w) in
-                 zip((r.id, r.requirement, r.observed, r.verdict), columns)]
+                 zip((r.id, r.requirement, observed, r.verdict), columns)]
         for i in range(max(len(c) for c in cells)):
             lines.append("  ".join((c[i] if i < len(c) else "").ljust(w)
                                    for c, (_, w) in zip(cells, columns)).rstrip())

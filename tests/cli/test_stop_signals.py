@@ -14,13 +14,14 @@ import numpy as np
 import pytest
 
 from asmc_cosim.orchestrator.observers import read_csv
+from fault_fmu.fault_injector import HANG_MARKER_ENV
 from process_helpers import assert_nothing_left
 
 
-def _start(scenario, out, *extra):
+def _start(scenario, out, *extra, env=None):
     return subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "run", str(scenario), "--out",
                              str(out), "--quiet", "--no-plots", *extra], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, env=env)
 
 
 def _wait_stepping(proc, out, past: float = 0.0):
@@ -58,9 +59,14 @@ def test_a_stop_signal_ends_the_run_as_interrupted_naming_it(faulty_scenario, tm
 
 def test_a_call_that_never_returns_is_killed_after_the_grace_period(faulty_scenario, tmp_path):
     out = tmp_path / "out"
-    proc = _start(faulty_scenario(stop=600.0, fault_time=0.3), out, "--set", "fault.mode=5")  # hangs at 0.3 s
-    _wait_stepping(proc, out)
-    time.sleep(1.0)  # well inside the hang (the steps before it take milliseconds)
+    marker = tmp_path / "hanging"
+    proc = _start(faulty_scenario(stop=600.0, fault_time=0.3), out, "--set", "fault.mode=5",  # hangs at 0.3 s
+                  env={**os.environ, HANG_MARKER_ENV: str(marker)})
+    deadline = time.monotonic() + 120
+    while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)  # not a fixed sleep: on a loaded machine the 300 steps before the hang took over 1 s
+    assert marker.exists(), proc.poll()
+    time.sleep(0.2)
     sent = time.monotonic()
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)

@@ -101,11 +101,11 @@ def test_a_published_nan_fails_the_stepping_checks(conform_fmus, tmp_path):
 
 
 def test_a_hang_is_timed_out_naming_the_call_and_the_runner_goes_on(conform_fmus, tmp_path):
-    code, checks = conform(tmp_path, conform_fmus["hang"], "--timeout", "5", "--check", "lifecycle",
+    code, checks = conform(tmp_path, conform_fmus["hang"], "--timeout", "10", "--check", "lifecycle",
                            "--check", "step-before-init")
     assert code == 1
     assert checks["lifecycle"]["verdict"] == "timed out"
-    assert checks["lifecycle"]["observed"].startswith("no answer within 5 s: in instance1: fmi2DoStep, after ")
+    assert checks["lifecycle"]["observed"].startswith("no answer within 10 s: in instance1: fmi2DoStep, after ")
     assert checks["step-before-init"]["verdict"] == "pass"
     assert checks["lifecycle"]["calls"][-1]["call"].startswith("instance1: fmi2SetReal")  # what had returned
 

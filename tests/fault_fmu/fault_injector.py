@@ -20,6 +20,9 @@ from pythonfmu.enums import Fmi2Status
 
 _GLOBALS_PINS = [globals()] * (1 << 17)  # pythonfmu 0.7.0 over-releases this dict (docs/fmi.md)
 
+#: A file that mode 5 creates as it starts to hang (when this environment variable names one).
+HANG_MARKER_ENV = "ASMC_TEST_HANG_MARKER"
+
 MODES = {"none": 0, "discard": 1, "raise": 2, "nan": 3, "inf": 4, "hang": 5, "exit": 6, "segfault": 7,
          "warning": 8, "slow": 9, "end": 10}
 
@@ -65,6 +68,9 @@ class FaultInjector(Fmi2Slave):
         elif self.mode == 4:
             self._bad = math.inf
         elif self.mode == 5:
+            marker = os.environ.get(HANG_MARKER_ENV)
+            if marker:  # tells a test that the hang has begun, whatever the machine's load
+                open(marker, "w").close()
             while True:
                 time.sleep(1.0)
         elif self.mode == 6:
