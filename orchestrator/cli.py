@@ -353,11 +353,24 @@ def _cmd_conform(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"conform: {done[0]:>2} {report.verdict:<14} {report.id} ({report.seconds:.1f} s)", file=sys.stderr)
 
+    if args.json:  # before the checks run: a report that cannot be written must not cost the run
+        report = Path(args.json)
+        if report.is_dir():
+            raise InputError(f"cannot write the report to {report}: it is a folder")
+        try:
+            import tempfile
+            tempfile.TemporaryFile(dir=report.parent).close()  # the write at the end goes through such a file
+        except OSError as err:
+            raise InputError(f"cannot write the report to {report}: {err.strerror or err}") from None
     reports = run_checks(args.fmu, inputs=args.inputs, timeout=args.timeout, jobs=args.jobs, steps=args.steps,
                          step_size=args.step, only=args.check or (), progress=progress)
     code = exit_code(reports, args.strict)
     if args.json:
-        write_json(Path(args.json), report_json(args.fmu, reports, args.strict, args.timeout))
+        options = [*(["--inputs", str(Path(args.inputs).resolve())] if args.inputs else []),
+                   *(["--steps", str(args.steps)] if args.steps != 10 else []),
+                   *(["--step", repr(args.step)] if args.step else []),
+                   *(["--timeout", f"{args.timeout:g}"] if args.timeout != 60.0 else [])]
+        write_json(report, report_json(args.fmu, reports, args.strict, args.timeout, options, reports.plan))
     width = shutil.get_terminal_size((120, 24)).columns if sys.stdout.isatty() else 120
     print(format_table(reports, max(100, width)))
     from .conform.runner import summary

@@ -97,6 +97,7 @@ class Executor:
 
     def _status(self, status: int, name: str, call: str, t: float) -> None:
         slave = self.slaves[name]
+        call = fmu_layer.version_call_name(call, slave.fmi3)
         if status == fmu_layer.WARNING:
             text = slave.messages[-1].text if slave.messages else ""
             self.warnings.append((name, f"FMU {name!r}: {call} returned Warning at t = {t:.9g} s: {text}"))

@@ -263,8 +263,9 @@ def _check_binary(path: Path, names: list[str], fmi_version: str, model_identifi
         raise FmuUnusableError(f"{path}: {expected} is not a loadable shared library (no ELF header)")
 
 
-def open_fmu(path: Path | str) -> FmuArchive:
-    """Check an FMU archive and read its modelDescription; raise FmuLoadError naming path and reason."""
+def open_fmu(path: Path | str, master_types: bool = True) -> FmuArchive:
+    """Check an FMU archive and read its modelDescription; raise FmuLoadError naming path and reason.
+    ``master_types``: refuse FMI 3.0 variable types this master cannot exchange (``conform`` takes any)."""
     path = Path(path)
     if not path.exists():
         raise FmuLoadError(f"FMU not found: {path}")
@@ -294,7 +295,7 @@ def open_fmu(path: Path | str) -> FmuArchive:
         raise FmuLoadError(f"cannot read the modelDescription of {path}: {err}") from None
     if md.fmiVersion not in ("2.0", "3.0"):
         raise FmuLoadError(f"{path}: FMI {md.fmiVersion} is not supported by this master (FMI 2.0 and 3.0)")
-    if md.fmiVersion == "3.0":
+    if md.fmiVersion == "3.0" and master_types:
         unsupported = sorted({v.type for v in md.modelVariables if v.causality != "independent"} - set(FMI3_TYPES))
         if unsupported:
             raise FmuLoadError(f"{path}: FMI 3.0 variables of type {', '.join(unsupported)} are not supported "
@@ -514,6 +515,16 @@ class RawCalls:
         if real(self.component, _FMI2_LAST_SUCCESSFUL_TIME, ctypes.byref(last)) != OK or not math.isfinite(last.value):
             return None
         return last.value
+
+
+def version_call_name(name: str, fmi3: bool) -> str:
+    """An FMI 2.0 function name as an instance of the FMU's version calls it (fmi2SetReal: fmi3SetFloat64)."""
+    if not fmi3 or not name.startswith("fmi2"):
+        return name
+    rest = name[4:]
+    if rest[:3] in ("Get", "Set"):
+        rest = rest[:3] + {"Real": "Float64", "Integer": "Int32"}.get(rest[3:], rest[3:])
+    return "fmi3" + rest
 
 
 _FMI3_METHODS = {"setReal": "setFloat64", "getReal": "getFloat64", "setInteger": "setInt32",

@@ -9,7 +9,7 @@ import ctypes
 
 import numpy as np
 
-from .fmu import FmuError, Slave
+from .fmu import FmuError, Slave, version_call_name
 from .scenario import Scenario
 
 
@@ -40,7 +40,8 @@ class InputFeeds:
                     raw = slaves[comp].raw
                     vrs = (ctypes.c_uint * len(cols))(*[slaves[comp].vr[targets[i].variable] for i in cols])
                     self.feeds.append((getattr(raw, setter), ctypes.c_void_p(raw.component), vrs, len(cols), matrix,
-                                       matrix.ctypes.data, matrix.strides[0], comp, times, call))
+                                       matrix.ctypes.data, matrix.strides[0], comp, times,
+                                       version_call_name(call, slaves[comp].fmi3)))
 
     def __bool__(self) -> bool:
         return bool(self.feeds)

@@ -52,28 +52,33 @@ def stderr_is_terminal() -> bool:
     return sys.stderr.isatty() or os.environ.get(TTY_ENV) == "1"
 
 
-def die_with_parent() -> None:
-    """preexec_fn: the child gets SIGKILL if the parent dies (Linux), so nothing is orphaned; and its stop
-    signals wait, blocked, until its handlers are up."""
+def set_death_signal() -> None:
+    """preexec_fn: the child gets SIGKILL if the parent dies (Linux), so nothing is orphaned."""
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (AttributeError, OSError):
         pass
+
+
+def die_with_parent() -> None:
+    """preexec_fn: :func:`set_death_signal`, and the child's stop signals wait, blocked, until its handlers
+    are up."""
+    set_death_signal()
     block_stop_signals()
 
 
-def remove_stale_folders(root: Optional[str] = None) -> None:
-    """Folders of supervisors that were killed outright (their PID is gone)."""
+def remove_stale_folders(root: Optional[str] = None, prefix: str = FOLDER_PREFIX) -> None:
+    """Folders ``<prefix><pid>_...`` of processes that were killed outright (their PID is gone)."""
     root = root or tempfile.gettempdir()
     try:
         entries = os.listdir(root)
     except OSError:
         return
     for name in entries:
-        if not name.startswith(FOLDER_PREFIX):
+        if not name.startswith(prefix):
             continue
         try:
-            pid = int(name[len(FOLDER_PREFIX):].split("_", 1)[0])
+            pid = int(name[len(prefix):].split("_", 1)[0])
         except ValueError:
             continue
         if not _alive(pid):

@@ -293,7 +293,7 @@ class GuardedSlave(SlaveBase):
         return self._get(vrs, "Integer", f"{_P}GetInt32")
 
     def set_float64(self, vrs: Sequence[int], values: Sequence[float]) -> None:  # FMI 3.0
-        self.set_real(vrs, values)
+        self.set_real(vrs, values, f"{_P}SetFloat64")
 
     def set_int32(self, vrs: Sequence[int], values: Sequence[int]) -> None:  # FMI 3.0
         self._set(vrs, values, "Integer", f"{_P}SetInt32")
@@ -350,7 +350,7 @@ class GuardedSlave(SlaveBase):
             except ValueError as err:
                 self._refuse(call, f"tunable parameter {name!r}: {err}")
 
-    def set_real(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+    def set_real(self, vrs: Sequence[int], values: Sequence[float], call: str = f"{_P}SetReal") -> None:
         if self._state == STEP_COMPLETE and not self._invalid_inputs:
             bounds, store = self._real_input_bounds, self._values
             for vr, value in zip(vrs, values):
@@ -361,7 +361,7 @@ class GuardedSlave(SlaveBase):
             else:
                 self._outputs_stale = True
                 return
-        self._set(vrs, values, "Real", f"{_P}SetReal")
+        self._set(vrs, values, "Real", call)
 
     def set_integer(self, vrs: Sequence[int], values: Sequence[int]) -> None:
         self._set(vrs, values, "Integer", f"{_P}SetInteger")

@@ -34,15 +34,33 @@ class Violation(Exception):
     """A call of the normal sequence failed, or a value broke a rule: the check fails with this text."""
 
 
+def exchangeable(variable) -> bool:
+    """A scalar of a type the checker reads and writes (FMI 3.0 arrays, Binary and Clock are left out)."""
+    return not getattr(variable, "dimensions", None) and variable.type in SCALAR_TYPES
+
+
+#: The variable types the stepping checks set and read.
+SCALAR_TYPES = {"Real", "Integer", "Enumeration", "Boolean", "String", "Float64", "Float32", "Int8", "UInt8",
+                "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64"}
+_FLOATS = ("Real", "Float64", "Float32")
+#: The range of each integer type (FMI 2.0 Integer and Enumeration are 32-bit).
+_INTEGER_RANGES = {"Integer": 32, "Enumeration": 32, "Int8": 8, "Int16": 16, "Int32": 32, "Int64": 64}
+_UNSIGNED_RANGES = {"UInt8": 8, "UInt16": 16, "UInt32": 32, "UInt64": 64}
+
+
+def inputs_of(model_description) -> list:
+    return [v for v in model_description.modelVariables if v.causality == "input" and exchangeable(v)]
+
+
 class InputTable:
     """The inputs the stepping checks apply: start values, or a CSV (a ``time`` column and one column per
     input, held from each row's time until the next)."""
 
-    def __init__(self, variables: list, csv_path: Optional[Path] = None) -> None:
-        self.variables = variables
-        self.rows: list[tuple[float, dict]] = [(-math.inf, {v.name: start_value(v) for v in variables})]
+    def __init__(self, model_description, csv_path: Optional[Path] = None) -> None:
+        self.variables = inputs_of(model_description)
+        self.rows: list[tuple[float, dict]] = [(-math.inf, {v.name: start_value(v) for v in self.variables})]
         if csv_path is not None:
-            self.rows = read_input_csv(csv_path, variables)
+            self.rows = read_input_csv(csv_path, self.variables)
 
     def at(self, time: float) -> dict:
         current = self.rows[0][1]
@@ -60,48 +78,82 @@ def start_value(variable) -> Any:
         return text or ""
     if kind == "Boolean":
         return str(text).lower() in ("true", "1") if text is not None else False
-    if kind in ("Real", "Float64", "Float32"):
+    if kind in _FLOATS:
         return float(text) if text is not None else 0.0
     return int(text) if text is not None else 0
 
 
 def read_input_csv(path: Path, variables: list) -> list[tuple[float, dict]]:
-    """Rows of a CSV input file; raise ValueError naming the file, line and column of a bad cell."""
+    """Rows of a CSV input file; raise ValueError naming the file, line and column of a bad cell (not a value
+    of the input's type, not finite, outside the input's declared range or its type's)."""
     by_name = {v.name: v for v in variables}
-    with open(path, newline="") as handle:
-        reader = csv.reader(handle)
-        header = next(reader, None)
-        if not header or header[0].strip() != "time":
-            raise ValueError(f"{path}: line 1: the first column must be 'time'")
-        names = [h.strip() for h in header[1:]]
-        unknown = [n for n in names if n not in by_name]
-        if unknown:
-            raise ValueError(f"{path}: line 1: {', '.join(unknown)} is not an input of the FMU "
-                             f"(inputs: {', '.join(by_name) or 'none'})")
-        defaults = {v.name: start_value(v) for v in variables}
-        rows = []
-        for line, cells in enumerate(reader, start=2):
-            if not cells:
-                continue
-            if len(cells) != len(header):
-                raise ValueError(f"{path}: line {line}: {len(cells)} values, the header has {len(header)}")
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as handle:  # -sig: a byte-order mark is not a name
+            lines = list(csv.reader(handle))
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start})") from None
+    header = lines[0] if lines else None
+    if not header or header[0].strip() != "time":
+        raise ValueError(f"{path}: line 1: the first column must be 'time'")
+    names = [h.strip() for h in header[1:]]
+    unknown = [n for n in names if n not in by_name]
+    if unknown:
+        raise ValueError(f"{path}: line 1: {', '.join(unknown)} is not an input of the FMU "
+                         f"(inputs: {', '.join(by_name) or 'none'})")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ValueError(f"{path}: line 1: column {', '.join(repeated)} appears twice")
+    defaults = {v.name: start_value(v) for v in variables}
+    rows = []
+    for line, cells in enumerate(lines[1:], start=2):
+        if not cells:
+            continue
+        if len(cells) != len(header):
+            raise ValueError(f"{path}: line {line}: {len(cells)} values, the header has {len(header)}")
+        try:
+            time = float(cells[0])
+        except ValueError:
+            time = math.nan
+        if not math.isfinite(time):
+            raise ValueError(f"{path}: line {line}: time {cells[0]!r} is not a finite number")
+        values = dict(defaults)
+        for name, cell in zip(names, cells[1:]):
+            variable = by_name[name]
             try:
-                time = float(cells[0])
+                values[name] = _parse(variable, cell.strip())
             except ValueError:
-                raise ValueError(f"{path}: line {line}: time {cells[0]!r} is not a number") from None
-            values = dict(defaults)
-            for name, cell in zip(names, cells[1:]):
-                try:
-                    values[name] = _parse(by_name[name], cell.strip())
-                except ValueError:
-                    raise ValueError(f"{path}: line {line}, column {name}: {cell!r} is not a "
-                                     f"{by_name[name].type} value") from None
-            if rows and time < rows[-1][0]:
-                raise ValueError(f"{path}: line {line}: time {time} is earlier than the previous row's")
-            rows.append((time, values))
+                raise ValueError(f"{path}: line {line}, column {name}: {cell!r} is not a "
+                                 f"{variable.type} value") from None
+            problem = _out_of_range(variable, values[name])
+            if problem:
+                raise ValueError(f"{path}: line {line}, column {name}: {cell.strip()} {problem}")
+        if rows and time < rows[-1][0]:
+            raise ValueError(f"{path}: line {line}: time {time} is earlier than the previous row's")
+        rows.append((time, values))
     if not rows:
         raise ValueError(f"{path}: no data rows")
     return rows
+
+
+def _out_of_range(variable, value: Any) -> str:
+    """Why a value cannot be an input's (not finite, outside its declared or its type's range), or ''."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "is not finite (the checks that feed bad values do so themselves)"
+    if variable.type in _INTEGER_RANGES:
+        bits = _INTEGER_RANGES[variable.type]
+        low, high = -(1 << (bits - 1)), (1 << (bits - 1)) - 1
+    elif variable.type in _UNSIGNED_RANGES:
+        low, high = 0, (1 << _UNSIGNED_RANGES[variable.type]) - 1
+    else:
+        low = high = None
+    if low is not None and not low <= value <= high:
+        return f"is outside the {variable.type} range [{low}, {high}]"
+    if variable.type in _FLOATS + tuple(_INTEGER_RANGES) + tuple(_UNSIGNED_RANGES):
+        if variable.min is not None and value < float(variable.min):
+            return f"is below the input's declared min {variable.min}"
+        if variable.max is not None and value > float(variable.max):
+            return f"is above the input's declared max {variable.max}"
+    return ""
 
 
 def _parse(variable, text: str) -> Any:
@@ -111,7 +163,7 @@ def _parse(variable, text: str) -> Any:
         if text.lower() not in ("true", "false", "1", "0"):
             raise ValueError(text)
         return text.lower() in ("true", "1")
-    if variable.type in ("Real", "Float64", "Float32"):
+    if variable.type in _FLOATS:
         return float(text)
     return int(text)
 
@@ -136,7 +188,19 @@ class Context:
 
     @property
     def outputs(self) -> list:
-        return [v for v in self.model_description.modelVariables if v.causality == "output"]
+        """The scalar outputs of the types the checker reads (the ones it compares)."""
+        return [v for v in self.model_description.modelVariables if v.causality == "output" and exchangeable(v)]
+
+    def compared_outputs(self) -> list:
+        """The outputs, for a check that compares them: NotApplicable when there is none."""
+        if not self.outputs:
+            raise NotApplicable("the FMU has no scalar output to compare")
+        return self.outputs
+
+    def once_per_process(self) -> None:
+        """NotApplicable for an FMU that may be instantiated only once per process."""
+        if getattr(self.model_description.coSimulation, "canBeInstantiatedOnlyOncePerProcess", False):
+            raise NotApplicable("canBeInstantiatedOnlyOncePerProcess is declared")
 
     def time(self, k: int) -> float:
         return self.start_time + k * self.step_size
@@ -184,13 +248,24 @@ def read_outputs(ctx: Context, host: Host, time: float) -> list:
 
 
 def run_steps(ctx: Context, host: Host, first: int, count: int) -> list[list]:
-    """Steps ``first`` .. ``first + count - 1`` with the inputs held over each; the outputs after each."""
+    """Steps ``first`` .. ``first + count - 1`` with the inputs held over each; the outputs after each.  They
+    stop where the FMU asks to end the simulation (``host.ended`` is then its last successful time)."""
     trace = []
     for k in range(first, first + count):
         apply_inputs(ctx, host, ctx.time(k))
-        expect_ok(host.do_step(ctx.time(k), ctx.step_size), host, f"doStep at t = {ctx.time(k)!r} s")
+        status = host.do_step(ctx.time(k), ctx.step_size)
+        ended = host.end_requested(status)
+        if ended is not None:
+            host.ended = ended
+            break
+        expect_ok(status, host, f"doStep at t = {ctx.time(k)!r} s")
         trace.append(read_outputs(ctx, host, ctx.time(k + 1)))
     return trace
+
+
+def ended_note(host: Host) -> str:
+    ended = getattr(host, "ended", None)
+    return "" if ended is None else f" (the FMU asked to end the simulation at t = {ended!r} s)"
 
 
 def first_difference(ctx: Context, a: list[list], b: list[list]) -> Optional[str]:
@@ -252,11 +327,11 @@ def check_archive(ctx: Context) -> Outcome:
 
 def check_lifecycle(ctx: Context) -> Outcome:
     host = started(ctx)
-    run_steps(ctx, host, 0, ctx.steps)
+    trace = run_steps(ctx, host, 0, ctx.steps)
     expect_ok(host.terminate(), host, "terminate")
     closed(host)
-    return Outcome(PASS, f"instantiate, setup, initialise, {ctx.steps} steps, terminate, free: every call OK, "
-                         f"{len(ctx.outputs)} outputs finite")
+    return Outcome(PASS, f"instantiate, setup, initialise, {len(trace)} steps{ended_note(host)}, terminate, free: "
+                         f"every call OK, {len(ctx.outputs)} outputs finite")
 
 
 def _lifecycle_trace(ctx: Context) -> list[list]:
@@ -270,6 +345,8 @@ def _lifecycle_trace(ctx: Context) -> list[list]:
 
 
 def check_lifecycle_twice(ctx: Context) -> Outcome:
+    ctx.once_per_process()
+    ctx.compared_outputs()
     first = _lifecycle_trace(ctx)
     second = _lifecycle_trace(ctx)
     difference = first_difference(ctx, first, second)
@@ -280,13 +357,16 @@ def check_lifecycle_twice(ctx: Context) -> Outcome:
 
 
 def check_two_instances(ctx: Context) -> Outcome:
+    ctx.once_per_process()
+    ctx.compared_outputs()
     a = started(ctx)
     b = started(ctx)
     traces: tuple[list, list] = ([], [])
     try:
         for k in range(ctx.steps):  # alternately: shared global state would show
             for host, trace in zip((a, b), traces):
-                trace.extend(run_steps(ctx, host, k, 1))
+                if getattr(host, "ended", None) is None:
+                    trace.extend(run_steps(ctx, host, k, 1))
     finally:
         closed(a, b)
     difference = first_difference(ctx, *traces)
@@ -309,11 +389,11 @@ def check_setup_twice(ctx: Context) -> Outcome:
     host = ctx.host()
     if not host.instantiate():
         raise Violation("instantiate returned NULL")
+    expect_ok(host.setup_experiment(ctx.start_time), host, "setupExperiment")
+    expect_ok(host.enter_initialization_mode(), host, "enterInitializationMode")
     if ctx.model_description.fmiVersion == "3.0":
-        expect_ok(host.enter_initialization_mode(), host, "fmi3EnterInitializationMode")
         host.enter_initialization_mode()
-    else:
-        expect_ok(host.setup_experiment(ctx.start_time), host, "fmi2SetupExperiment")
+    else:  # allowed only in Instantiated: a second one before fmi2EnterInitializationMode is allowed
         host.setup_experiment(ctx.start_time)
     outcome = refused(host.calls[-1], silent=WARN)
     closed(host)
@@ -378,8 +458,26 @@ def _different(variable, value: Any) -> Any:
     return (value.decode() if isinstance(value, bytes) else str(value)) + "x"
 
 
+def _within_range(variable, value: Any) -> Any:
+    """Another valid value of an input: :func:`_different`, or towards the other bound when that leaves the
+    declared range."""
+    other = _different(variable, value)
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return other
+    low = float(variable.min) if variable.min is not None else -math.inf
+    high = float(variable.max) if variable.max is not None else math.inf
+    if low <= other <= high:
+        return other
+    below = value - (other - value)
+    if low <= below <= high:
+        return below
+    middle = (value + (high if other > high else low)) / 2  # half way to the nearer bound
+    return type(value)(middle) if isinstance(value, int) else middle
+
+
 def _settable(variables: list) -> Optional[Any]:
     """The first variable of a type the checker can set (floats first)."""
+    variables = [v for v in variables if exchangeable(v)]
     floats = [v for v in variables if v.type in ("Real", "Float64")]
     others = [v for v in variables if v.type in ("Integer", "Int32", "Boolean")]
     return (floats + others)[0] if floats + others else None
@@ -449,8 +547,8 @@ def _bad_input(ctx: Context, variable, value: float) -> Outcome:
         run_steps(ctx, host, 0, 1)
         host.set_value(variable, value)
         at_set = host.calls[-1]
-        if at_set.status > WARNING:
-            return refused(at_set, silent=WARN)
+        if at_set.status > WARNING:  # Discard: "the value is not accepted" (FMI 3.0 names min/max as a case)
+            return refused(at_set, silent=WARN, discard_allowed=True)
         step = host.do_step(ctx.time(1), ctx.step_size)
         if step > WARNING:
             outcome = refused(host.calls[-1], silent=WARN, discard_allowed=True)
@@ -484,6 +582,7 @@ def check_out_of_range_input(ctx: Context) -> Outcome:
 
 
 def check_reset_determinism(ctx: Context) -> Outcome:
+    ctx.compared_outputs()
     host = started(ctx)
     try:
         first = run_steps(ctx, host, 0, ctx.steps)
@@ -505,10 +604,14 @@ def _capabilities(ctx: Context) -> tuple[bool, bool]:
 
 def _replayed(ctx: Context, save: Callable[[Host], Any], restore: Callable[[Host, Any], None]) -> tuple:
     """(first, second, k): the steps after step k, taken once after ``save`` and once more after ``restore``."""
+    ctx.compared_outputs()
     half = max(1, ctx.steps // 2)
     host = started(ctx)
     try:
         run_steps(ctx, host, 0, half)
+        if getattr(host, "ended", None) is not None:
+            raise NotApplicable(f"the FMU asked to end the simulation at t = {host.ended!r} s, before step {half}, "
+                                f"where the state is saved")
         saved = save(host)
         first = run_steps(ctx, host, half, half)
         restore(host, saved)
@@ -608,7 +711,7 @@ def check_output_dependencies(ctx: Context) -> Outcome:
                 continue
             before = dict(zip([v.name for v in ctx.outputs], read_outputs(ctx, host, time)))
             held = ctx.inputs.at(time)[variable.name]
-            expect_ok(host.set_value(variable, _different(variable, held)), host, f"setting {variable.name}")
+            expect_ok(host.set_value(variable, _within_range(variable, held)), host, f"setting {variable.name}")
             after = dict(zip([v.name for v in ctx.outputs], read_outputs(ctx, host, time)))
             changed += [f"{n} changed with {variable.name} ({value_text(before[n])} -> {value_text(after[n])})"
                         for n in independent if not same_bits(before[n], after[n])]
@@ -642,8 +745,8 @@ CHECKS = [
           "outputs bit for bit", check_two_instances),
     Check("step-before-init", "state machine", "doStep before initialisation is refused (Error; Discard tolerated)",
           check_step_before_init),
-    Check("setup-twice", "state machine", "a second fmi2SetupExperiment (FMI 3.0: fmi3EnterInitializationMode) is "
-          "refused with Error", check_setup_twice),
+    Check("setup-twice", "state machine", "fmi2SetupExperiment again in initialisation mode (FMI 3.0: "
+          "fmi3EnterInitializationMode twice) is refused with Error", check_setup_twice),
     Check("terminate-twice", "state machine", "a second terminate is refused with Error", check_terminate_twice),
     Check("step-after-terminate", "state machine", "doStep after terminate is refused (Error; Discard tolerated)",
           check_step_after_terminate),

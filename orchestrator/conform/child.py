@@ -18,8 +18,9 @@ class CallLog(list):
         super().__init__()
         self._file = open(path, "a", encoding="utf-8")
 
-    def starting(self, text: str) -> None:
-        self._file.write(json.dumps({"starting": text}) + "\n")
+    def begin(self, text: str) -> None:
+        """A call is about to be made (the last line, if the FMU never returns from it)."""
+        self._file.write(json.dumps({"begin": text}) + "\n")
         self._file.flush()
 
     def append(self, call) -> None:
@@ -34,13 +35,12 @@ def main(plan_path: str) -> int:
     from fmpy import read_model_description
 
     from .checks import CHECKS_BY_ID, Context, InputTable, NotApplicable, Outcome, Violation
-    md = read_model_description(plan["fmu"], validate=False)
-    inputs = [v for v in md.modelVariables if v.causality == "input"]
-    ctx = Context(md, plan["unzip_dir"], InputTable(inputs, Path(plan["inputs"]) if plan["inputs"] else None),
-                  plan["start_time"], plan["step_size"], plan["steps"], Path(plan["fmu"]),
-                  calls=CallLog(folder / "calls.jsonl"))
     check = CHECKS_BY_ID[plan["check"]]
     try:
+        md = read_model_description(plan["fmu"], validate=False)
+        ctx = Context(md, plan["unzip_dir"], InputTable(md, Path(plan["inputs"]) if plan["inputs"] else None),
+                      plan["start_time"], plan["step_size"], plan["steps"], Path(plan["fmu"]),
+                      calls=CallLog(folder / "calls.jsonl"))
         outcome = check.run(ctx)
     except NotApplicable as reason:
         outcome = Outcome("not applicable", str(reason))

@@ -101,34 +101,46 @@ class Host:
     def _on_message(self, status: int, category: str, text: str) -> None:
         self._pending_log.append((status, text))
 
+    def _begin(self, text: str) -> None:
+        """Say which call is about to be made (a call log that survives a crash or hang keeps it)."""
+        begin = getattr(self.calls, "begin", None)
+        if begin is not None:
+            begin(f"{self.name}: {text}")
+
     def _record(self, text: str, status: int) -> Call:
         call = Call(f"{self.name}: {text}", status, self._pending_log)
         self._pending_log = []
         self.calls.append(call)
         return call
 
-    def _starting(self, name: str) -> None:
-        """Say which call is about to be made (a call log that survives a crash or hang keeps it)."""
-        starting = getattr(self.calls, "starting", None)
-        if starting is not None:
-            starting(f"{self.name}: {name}")
-
-    def _raw(self, name: str, argtypes: list, *args) -> int:
-        self._starting(name)
+    def _call(self, name: str, arguments: str, argtypes: list, *args, result=None) -> int:
+        """One FMI call on this instance, recorded as ``name(arguments)``, with `` -> result()`` when it
+        succeeded; a function the binary does not export counts as Error."""
+        text = f"{name}({arguments})"
+        self._begin(text)
         function = getattr(self.dll, name, None)
         if function is None:
-            return ERROR
-        function.argtypes, function.restype = [_CPTR] + argtypes, _C.c_int
-        return function(self.component, *args)
+            self._pending_log.append((ERROR, f"the binary does not export {name}"))
+            status = ERROR
+        else:
+            function.argtypes, function.restype = [_CPTR] + argtypes, _C.c_int
+            status = function(self.component, *args)
+        self._record(text + (f" -> {result()}" if result is not None and status <= WARNING else ""), status)
+        return status
 
     def _prefix(self) -> str:
         return "fmi3" if self.fmi3 else "fmi2"
 
     # --- lifecycle ------------------------------------------------------------------------
     def instantiate(self) -> bool:
-        """Instantiate with logging on; False (and a NULL call recorded) when the FMU returns NULL."""
+        """Instantiate (visible false, logging on) through fmpy, which passes the extracted FMU's resources;
+        False (and a NULL recorded) when the FMU returns NULL."""
         name = "fmi3InstantiateCoSimulation" if self.fmi3 else "fmi2Instantiate"
-        self._starting(name)
+        token = "instantiationToken" if self.fmi3 else "fmuGUID"
+        text = (f"{name}(instanceName={self.name!r}, {token}={self.md.guid!r}, "
+                f"{'resourcePath' if self.fmi3 else 'fmuResourceLocation'}=<the extracted FMU's resources>, "
+                f"visible=False, loggingOn=True{', eventModeUsed=False, earlyReturnAllowed=False' if self.fmi3 else ''})")
+        self._begin(text)
         try:
             if self.fmi3:
                 from fmpy.fmi3 import fmi3LogMessageCallback
@@ -143,27 +155,26 @@ class Host:
             self.component = None
         else:
             guard_pythonfmu_exit(self.dll)  # as any Python host must (plain pythonfmu binaries; orchestrator.fmu)
-        self._record(f"{name}()", OK if self.component else NULL_INSTANCE)
+        self._record(text, OK if self.component else NULL_INSTANCE)
         return bool(self.component)
 
     def setup_experiment(self, start: float, stop: Optional[float] = None) -> int:
-        """FMI 2.0 fmi2SetupExperiment; FMI 3.0 keeps the times for fmi3EnterInitializationMode."""
+        """FMI 2.0 fmi2SetupExperiment (no tolerance); FMI 3.0 keeps the times for fmi3EnterInitializationMode."""
         if self.fmi3:
             self._experiment = (start, stop)
             return OK
-        status = self._raw("fmi2SetupExperiment", [_C.c_int, _C.c_double, _C.c_double, _C.c_int, _C.c_double],
-                           0, 0.0, start, stop is not None, 0.0 if stop is None else stop)
-        self._record(f"fmi2SetupExperiment(startTime={start!r}, stopTime={stop!r})", status)
-        return status
+        return self._call("fmi2SetupExperiment", f"toleranceDefined=False, startTime={start!r}, "
+                          f"stopTimeDefined={stop is not None}, stopTime={stop!r}",
+                          [_C.c_int, _C.c_double, _C.c_double, _C.c_int, _C.c_double],
+                          0, 0.0, start, stop is not None, 0.0 if stop is None else stop)
 
     def enter_initialization_mode(self) -> int:
         if self.fmi3:
             start, stop = getattr(self, "_experiment", (0.0, None))
-            status = self._raw("fmi3EnterInitializationMode",
-                               [_C.c_bool, _C.c_double, _C.c_double, _C.c_bool, _C.c_double],
-                               False, 0.0, start, stop is not None, 0.0 if stop is None else stop)
-            self._record(f"fmi3EnterInitializationMode(startTime={start!r}, stopTime={stop!r})", status)
-            return status
+            return self._call("fmi3EnterInitializationMode", f"toleranceDefined=False, startTime={start!r}, "
+                              f"stopTimeDefined={stop is not None}, stopTime={stop!r}",
+                              [_C.c_bool, _C.c_double, _C.c_double, _C.c_bool, _C.c_double],
+                              False, 0.0, start, stop is not None, 0.0 if stop is None else stop)
         return self._simple("EnterInitializationMode")
 
     def exit_initialization_mode(self) -> int:
@@ -176,15 +187,12 @@ class Host:
         return self._simple("Reset")
 
     def _simple(self, what: str) -> int:
-        name = f"{self._prefix()}{what}"
-        status = self._raw(name, [])
-        self._record(f"{name}()", status)
-        return status
+        return self._call(f"{self._prefix()}{what}", "", [])
 
     def free(self) -> None:
         if self.component:
             name = f"{self._prefix()}FreeInstance"
-            self._starting(name)
+            self._begin(f"{name}()")
             function = getattr(self.dll, name)
             function.argtypes, function.restype = [_CPTR], None
             function(self.component)
@@ -196,20 +204,31 @@ class Host:
 
     # --- stepping -------------------------------------------------------------------------
     def do_step(self, time: float, step: float) -> int:
+        """One step; noSetFMUStatePriorToCurrentPoint is false (the state checks roll back, so the checker
+        never promises not to)."""
+        arguments = f"currentCommunicationPoint={time!r}, communicationStepSize={step!r}, " \
+                    "noSetFMUStatePriorToCurrentPoint=False"
         if self.fmi3:
             flags = [_C.c_bool() for _ in range(3)]
             last = _C.c_double(math.nan)
-            status = self._raw("fmi3DoStep", [_C.c_double, _C.c_double, _C.c_bool] + [_CPTR] * 4, time, step, True,
-                               *(_C.byref(f) for f in flags), _C.byref(last))
+            status = self._call("fmi3DoStep", arguments, [_C.c_double, _C.c_double, _C.c_bool] + [_CPTR] * 4,
+                                time, step, False, *(_C.byref(f) for f in flags), _C.byref(last),
+                                result=lambda: f"eventHandlingNeeded={flags[0].value}, terminateSimulation="
+                                               f"{flags[1].value}, earlyReturn={flags[2].value}, "
+                                               f"lastSuccessfulTime={last.value!r}")
             self.terminate_requested, self.last_successful_time = flags[1].value, last.value
-            extra = (f" -> terminateSimulation={flags[1].value}, lastSuccessfulTime={last.value!r}"
-                     if flags[1].value else "")
-            self._record(f"fmi3DoStep(currentCommunicationPoint={time!r}, communicationStepSize={step!r}){extra}",
-                         status)
             return status
-        status = self._raw("fmi2DoStep", [_C.c_double, _C.c_double, _C.c_int], time, step, 1)
-        self._record(f"fmi2DoStep(currentCommunicationPoint={time!r}, communicationStepSize={step!r})", status)
-        return status
+        return self._call("fmi2DoStep", arguments, [_C.c_double, _C.c_double, _C.c_int], time, step, 0)
+
+    def end_requested(self, status: int) -> Optional[float]:
+        """After a doStep that returned ``status``: the FMU's last successful time [s] when it asked to end
+        the simulation (FMI 2.0: Discard and fmi2Terminated; FMI 3.0: terminateSimulation), else None."""
+        if self.fmi3:
+            return self.last_successful_time if status <= WARNING and self.terminate_requested else None
+        if status != DISCARD:
+            return None
+        query, terminated, last = self.termination_status()
+        return last if query <= WARNING and terminated else None
 
     def termination_status(self) -> tuple[int, bool, float]:
         """FMI 2.0: (status of the query, fmi2Terminated, fmi2LastSuccessfulTime) after a Discard;
@@ -217,59 +236,71 @@ class Host:
         if self.fmi3:
             return OK, self.terminate_requested, self.last_successful_time
         terminated, last = _C.c_int(0), _C.c_double(math.nan)
-        status = self._raw("fmi2GetBooleanStatus", [_C.c_int, _CPTR], _FMI2_TERMINATED, _C.byref(terminated))
-        self._record(f"fmi2GetBooleanStatus(fmi2Terminated) -> {bool(terminated.value)}", status)
-        if status != OK or not terminated.value:
+        status = self._call("fmi2GetBooleanStatus", "s=fmi2Terminated", [_C.c_int, _CPTR], _FMI2_TERMINATED,
+                            _C.byref(terminated), result=lambda: repr(bool(terminated.value)))
+        if status > WARNING or not terminated.value:
             return status, bool(terminated.value), math.nan
-        status = self._raw("fmi2GetRealStatus", [_C.c_int, _CPTR], _FMI2_LAST_SUCCESSFUL_TIME, _C.byref(last))
-        self._record(f"fmi2GetRealStatus(fmi2LastSuccessfulTime) -> {last.value!r}", status)
+        status = self._call("fmi2GetRealStatus", "s=fmi2LastSuccessfulTime", [_C.c_int, _CPTR],
+                            _FMI2_LAST_SUCCESSFUL_TIME, _C.byref(last), result=lambda: repr(last.value))
         return status, True, last.value
 
     # --- values ---------------------------------------------------------------------------
-    def _value_function(self, variable, direction: str) -> tuple[str, Any]:
+    def _value_function(self, type_name: str, direction: str) -> tuple[str, Any]:
         version = "3.0" if self.fmi3 else "2.0"
-        c_type = VALUE_TYPES[version].get(variable.type)
+        c_type = VALUE_TYPES[version].get(type_name)
         if c_type is None:
-            raise NotImplementedError(f"variables of type {variable.type}")
-        kind = variable.type if self.fmi3 else _FMI2_FUNCTION[variable.type]
+            raise NotImplementedError(f"variables of type {type_name}")
+        kind = type_name if self.fmi3 else _FMI2_FUNCTION[type_name]
         return f"{self._prefix()}{direction}{kind}", c_type
 
+    def _values_call(self, direction: str, type_name: str, vrs: list[int], data, names: str, result=None) -> int:
+        name, _ = self._value_function(type_name, direction)
+        refs = (_C.c_uint * len(vrs))(*vrs)
+        n = len(vrs)
+        listing = vrs[0] if n == 1 else vrs
+        arguments = f"vr={listing} ({names}), nvr={n}"
+        if direction == "Set":
+            arguments += f", value={value_text(_python_values(type_name, data))}"
+        extra, extra_args = ([_SIZE], [n]) if self.fmi3 else ([], [])
+        if self.fmi3:
+            arguments += f", nValues={n}"
+        return self._call(name, arguments, [_CPTR, _SIZE, _CPTR] + extra, refs, n, data, *extra_args,
+                          result=result)
+
     def set_value(self, variable, value: Any, value_reference: Optional[int] = None) -> int:
-        """Set one variable (or ``value_reference`` with the variable's type, for an unknown reference)."""
-        name, c_type = self._value_function(variable, "Set")
+        """Set one scalar variable (or ``value_reference`` with the variable's type, for an unknown one)."""
+        _, c_type = self._value_function(variable.type, "Set")
         vr = variable.valueReference if value_reference is None else value_reference
         data = (c_type * 1)(value.encode() if isinstance(value, str) else value)
-        refs = (_C.c_uint * 1)(vr)
-        extra = [_SIZE] if self.fmi3 else []
-        status = self._raw(name, [_CPTR, _SIZE, _CPTR] + extra, refs, 1, data, *([1] if self.fmi3 else []))
-        self._record(f"{name}(vr={vr} ({variable.name if value_reference is None else 'not in the XML'}), "
-                     f"value={value_text(value)})", status)
-        return status
+        names = variable.name if value_reference is None else "not in the XML"
+        return self._values_call("Set", variable.type, [vr], data, names)
 
-    def get_value(self, variable, value_reference: Optional[int] = None, record: bool = True) -> tuple[int, Any]:
-        name, c_type = self._value_function(variable, "Get")
-        vr = variable.valueReference if value_reference is None else value_reference
-        data = (c_type * 1)()
-        refs = (_C.c_uint * 1)(vr)
-        extra = [_SIZE] if self.fmi3 else []
-        status = self._raw(name, [_CPTR, _SIZE, _CPTR] + extra, refs, 1, data, *([1] if self.fmi3 else []))
-        value = data[0]
-        if variable.type == "Boolean":
-            value = bool(value)
-        if record:
-            self._record(f"{name}(vr={vr} ({variable.name if value_reference is None else 'not in the XML'}))"
-                         f" -> {value_text(value)}", status)
-        return status, value
+    def get_value(self, variable, value_reference: Optional[int] = None) -> tuple[int, Any]:
+        status, values = self._get(variable.type, [variable.valueReference if value_reference is None
+                                                   else value_reference],
+                                   variable.name if value_reference is None else "not in the XML")
+        return status, values[0]
+
+    def _get(self, type_name: str, vrs: list[int], names: str) -> tuple[int, list]:
+        _, c_type = self._value_function(type_name, "Get")
+        data = (c_type * len(vrs))()
+        status = self._values_call("Get", type_name, vrs, data, names,
+                                   result=lambda: value_text(_python_values(type_name, data)))
+        return status, _python_values(type_name, data)
 
     def get_values(self, variables: list) -> tuple[int, list]:
-        """Read several variables; one call recorded, with every value; the worst status."""
-        worst, values = OK, []
+        """Read scalar variables with one call per type (as a master does); the worst status, and the values
+        in the order given."""
+        by_type: dict[str, list] = {}
         for variable in variables:
-            status, value = self.get_value(variable, record=False)
-            worst, values = max(worst, status), values + [value]
-        listing = ", ".join(f"{v.name}={value_text(x)}" for v, x in zip(variables, values))
-        self._record(f"{self._prefix()}Get*({listing})", worst)
-        return worst, values
+            by_type.setdefault(variable.type, []).append(variable)
+        worst, found = OK, {}
+        for type_name, group in by_type.items():
+            status, values = self._get(type_name, [v.valueReference for v in group],
+                                       ", ".join(v.name for v in group))
+            worst = max(worst, status)
+            found.update({v.name: x for v, x in zip(group, values)})
+        return worst, [found[v.name] for v in variables]
 
     # --- FMU state ------------------------------------------------------------------------
     def _state_name(self, what: str) -> str:
@@ -277,40 +308,37 @@ class Host:
 
     def get_state(self) -> tuple[int, Any]:
         state = _CPTR()
-        name = self._state_name("Get")
-        status = self._raw(name, [_CPTR], _C.byref(state))
-        self._record(f"{name}()", status)
-        return status, state
+        return self._call(self._state_name("Get"), "", [_CPTR], _C.byref(state)), state
 
     def set_state(self, state) -> int:
-        name = self._state_name("Set")
-        status = self._raw(name, [_CPTR], state)
-        self._record(f"{name}()", status)
-        return status
+        return self._call(self._state_name("Set"), "the state got before", [_CPTR], state)
 
     def free_state(self, state) -> int:
-        name = self._state_name("Free")
-        status = self._raw(name, [_CPTR], _C.byref(state))
-        self._record(f"{name}()", status)
-        return status
+        return self._call(self._state_name("Free"), "", [_CPTR], _C.byref(state))
 
     def serialize_state(self, state) -> tuple[int, bytes]:
         size = _SIZE()
         size_name = "fmi3SerializedFMUStateSize" if self.fmi3 else "fmi2SerializedFMUstateSize"
-        status = self._raw(size_name, [_CPTR, _CPTR], state, _C.byref(size))
-        self._record(f"{size_name}() -> {size.value}", status)
+        status = self._call(size_name, "", [_CPTR, _CPTR], state, _C.byref(size), result=lambda: str(size.value))
         if status > WARNING:
             return status, b""
         buffer = (_C.c_char * size.value)()
-        name = self._state_name("Serialize")
-        status = self._raw(name, [_CPTR, _CPTR, _SIZE], state, buffer, size.value)
-        self._record(f"{name}(size={size.value})", status)
+        status = self._call(self._state_name("Serialize"), f"size={size.value}", [_CPTR, _CPTR, _SIZE], state,
+                            buffer, size.value)
         return status, bytes(buffer)
 
     def deserialize_state(self, data: bytes) -> tuple[int, Any]:
         state = _CPTR()
         name = "fmi3DeserializeFMUState" if self.fmi3 else "fmi2DeSerializeFMUstate"
         buffer = (_C.c_char * len(data)).from_buffer_copy(data)
-        status = self._raw(name, [_CPTR, _SIZE, _CPTR], buffer, len(data), _C.byref(state))
-        self._record(f"{name}(size={len(data)})", status)
-        return status, state
+        return self._call(name, f"size={len(data)}", [_CPTR, _SIZE, _CPTR], buffer, len(data),
+                          _C.byref(state)), state
+
+
+def _python_values(type_name: str, data) -> list:
+    values = list(data)
+    if type_name == "Boolean":
+        return [bool(v) for v in values]
+    if type_name == "String":
+        return [v.decode("utf-8", "replace") if isinstance(v, bytes) else v for v in values]
+    return values

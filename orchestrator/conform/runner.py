@@ -24,8 +24,8 @@ from typing import Optional, Sequence
 
 from ..errors import InputError
 from ..fmu import FmuUnusableError, open_fmu
-from ..supervisor import describe_exit, die_with_parent
-from .checks import CHECKS, CHECKS_BY_ID, FAIL, NOT_APPLICABLE, PASS, WARN, read_input_csv
+from ..supervisor import describe_exit, remove_stale_folders, set_death_signal
+from .checks import CHECKS, CHECKS_BY_ID, FAIL, NOT_APPLICABLE, PASS, WARN, inputs_of, read_input_csv
 
 CRASHED, TIMED_OUT, NOT_RUN, CHECKER_ERROR = "crashed", "timed out", "not run", "checker error"
 #: Verdicts that make the command fail (exit 1); a warning too under --strict.
@@ -34,6 +34,10 @@ FAILING = {FAIL, CRASHED, TIMED_OUT, NOT_RUN, CHECKER_ERROR}
 ARCHIVE_ONLY = {"xml", "archive"}
 DEFAULT_TIMEOUT_S = 60.0
 DEFAULT_STEPS = 10
+#: More steps add nothing to what the checks can see, and every call is kept in the report.
+MAX_STEPS = 10_000
+#: Each run's folder: ``asmc_conform_<pid>_...`` (a later run removes those of a killed one).
+FOLDER_PREFIX = "asmc_conform_"
 #: The table shortens what the FMU did to this many characters (the JSON report keeps all of it).
 OBSERVED_CHARS = 240
 
@@ -93,10 +97,11 @@ class _Running:
         self.process = subprocess.Popen(
             [sys.executable, "-m", "asmc_cosim.orchestrator.conform.child", str(plan_file)],
             stdin=subprocess.DEVNULL, stdout=self.stderr, stderr=self.stderr, cwd=self.folder,
-            start_new_session=True, preexec_fn=die_with_parent)
+            start_new_session=True, preexec_fn=set_death_signal)
         self.timed_out = False
 
     def kill(self) -> None:
+        """SIGKILL the child's whole process group: what the FMU forked goes with it."""
         try:
             os.killpg(self.process.pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
@@ -107,14 +112,15 @@ class _Running:
         self.stderr.close()
         seconds = time.monotonic() - self.started
         calls_file, result_file = self.folder / "calls.jsonl", self.folder / "result.json"
-        lines = [json.loads(line) for line in calls_file.read_text().splitlines()] if calls_file.exists() else []
+        lines = _json_lines(calls_file)
         calls = [line for line in lines if "call" in line]
-        in_progress = lines[-1]["starting"] if lines and "starting" in lines[-1] else None
+        in_progress = lines[-1]["begin"] if lines and "begin" in lines[-1] else None
         stderr = (self.folder / "stderr.txt").read_text(errors="replace")[-2000:]
         code = self.process.returncode
         last = f"after {calls[-1]['call']}" if calls else "before any FMI call returned"
         if in_progress:
             last = f"in {in_progress}, {last}"
+            calls.append({"call": in_progress, "status": "did not return", "logged": []})
         result = json.loads(result_file.read_text()) if result_file.exists() else None
         if self.timed_out:
             verdict, observed = TIMED_OUT, f"no answer within {timeout:g} s: {last}"
@@ -129,9 +135,21 @@ class _Running:
                            round(seconds, 3), calls, stderr if verdict in (CRASHED, CHECKER_ERROR) else "")
 
 
+def _json_lines(path: Path) -> list[dict]:
+    """The call log's records; a last line cut short by a kill is left out."""
+    records = []
+    if path.exists():
+        for line in path.read_text(errors="replace").splitlines():
+            try:
+                records.append(json.loads(line))
+            except ValueError:
+                break
+    return records
+
+
 def run_checks(fmu: Path | str, *, inputs: Optional[Path | str] = None, timeout: float = DEFAULT_TIMEOUT_S,
                jobs: Optional[int] = None, steps: int = DEFAULT_STEPS, step_size: Optional[float] = None,
-               only: Sequence[str] = (), progress=None) -> list[CheckReport]:
+               only: Sequence[str] = (), progress=None) -> "Reports":
     """Every check (or those named in ``only``) on ``fmu``; raise InputError for a file that is not an FMU,
     an unknown check or a bad inputs file.  ``timeout`` [s] per check, ``jobs`` children at once (default:
     the CPU count, at most 4); ``progress(report)`` is called as each check ends."""
@@ -139,11 +157,13 @@ def run_checks(fmu: Path | str, *, inputs: Optional[Path | str] = None, timeout:
     unknown = [c for c in only if c not in CHECKS_BY_ID]
     if unknown:
         raise InputError(f"unknown check {', '.join(unknown)} (checks: {', '.join(CHECKS_BY_ID)})")
-    if steps < 3:
-        raise InputError(f"--steps must be at least 3, not {steps}")
+    if not 3 <= steps <= MAX_STEPS:
+        raise InputError(f"--steps must be from 3 to {MAX_STEPS}, not {steps}")
+    if jobs is not None and jobs < 1:
+        raise InputError(f"--jobs must be at least 1, not {jobs}")
     unusable = None
     try:
-        archive = open_fmu(fmu)  # not an FMU at all: FmuLoadError, an InputError (exit 2)
+        archive = open_fmu(fmu, master_types=False)  # not an FMU at all: FmuLoadError, an InputError (exit 2)
         md = archive.model_description
     except FmuUnusableError as err:  # an FMU whose binary cannot run here: the archive check says why
         unusable = str(err)
@@ -152,7 +172,7 @@ def run_checks(fmu: Path | str, *, inputs: Optional[Path | str] = None, timeout:
     inputs_path = str(Path(inputs).resolve()) if inputs else None
     if inputs_path:
         try:
-            read_input_csv(Path(inputs_path), [v for v in md.modelVariables if v.causality == "input"])
+            read_input_csv(Path(inputs_path), inputs_of(md))
         except (OSError, ValueError) as err:
             raise InputError(str(err)) from None
     plan = stepping_plan(md, step_size, steps, inputs_path)
@@ -166,7 +186,8 @@ def run_checks(fmu: Path | str, *, inputs: Optional[Path | str] = None, timeout:
         else:
             queue.append(check)
     jobs = jobs or max(1, min(4, os.cpu_count() or 1))
-    root = Path(tempfile.mkdtemp(prefix="asmc_conform_"))
+    remove_stale_folders(prefix=FOLDER_PREFIX)
+    root = Path(tempfile.mkdtemp(prefix=f"{FOLDER_PREFIX}{os.getpid()}_"))
     running: list[_Running] = []
     try:
         while queue or running:
@@ -179,14 +200,24 @@ def run_checks(fmu: Path | str, *, inputs: Optional[Path | str] = None, timeout:
                     child.kill()
                 if child.process.poll() is not None:
                     running.remove(child)
+                    child.kill()  # what the FMU forked and left behind
                     reports[child.check.id] = report = child.report(timeout)
+                    shutil.rmtree(child.folder, ignore_errors=True)  # one extraction at a time per job
                     if progress:
                         progress(report)
     finally:
         for child in running:  # interrupted: no child outlives the command
             child.kill()
         shutil.rmtree(root, ignore_errors=True)
-    return [reports[c.id] for c in selected]
+    return Reports([reports[c.id] for c in selected], plan)
+
+
+class Reports(list):
+    """The reports of one run, in the checks' order, with the stepping plan they used."""
+
+    def __init__(self, reports: list[CheckReport], plan: Plan) -> None:
+        super().__init__(reports)
+        self.plan = plan
 
 
 def exit_code(reports: list[CheckReport], strict: bool = False) -> int:
@@ -219,15 +250,20 @@ def format_table(reports: list[CheckReport], width: int = 120) -> str:
     return "\n".join(lines)
 
 
-def report_json(fmu: Path | str, reports: list[CheckReport], strict: bool, timeout: float) -> dict:
-    """The JSON report: one entry per check, with the call sequence that was run."""
-    md_path = Path(fmu)
+def report_json(fmu: Path | str, reports: list[CheckReport], strict: bool, timeout: float, options: Sequence[str] = (),
+                plan: Optional[Plan] = None) -> dict:
+    """The JSON report: the plan, and one entry per check with the calls that were run and the command that
+    reruns it (``options``: the command line's other options, e.g. ``--inputs``, ``--steps``)."""
+    import shlex
+    path = Path(fmu).resolve()
     try:
-        archive = open_fmu(md_path)
+        archive = open_fmu(path, master_types=False)
         meta = {"fmi_version": archive.fmi_version, "model_identifier": archive.model_identifier,
                 "sha256": archive.sha256}
     except Exception:
         meta = {}
-    return {"fmu": str(md_path), **meta, "strict": strict, "timeout_s": timeout,
-            "summary": summary(reports), "exit_code": exit_code(reports, strict),
-            "checks": [{**asdict(r), "reproduce": f"asmc-cosim conform {md_path} --check {r.id}"} for r in reports]}
+    command = ["asmc-cosim", "conform", str(path), *options]
+    return {"fmu": str(path), **meta, "strict": strict, "timeout_s": timeout,
+            "plan": asdict(plan) if plan else None, "summary": summary(reports),
+            "exit_code": exit_code(reports, strict),
+            "checks": [{**asdict(r), "reproduce": shlex.join([*command, "--check", r.id])} for r in reports]}

@@ -202,7 +202,7 @@ def build_c_fmu(name: str, out_dir: Path) -> Path:
 CONFORM_VARIANTS = {"": [], "step-before-init": ["VIOLATE_STEP_BEFORE_INIT"], "nan-output": ["VIOLATE_NAN_OUTPUT"],
                     "reset-keeps-state": ["VIOLATE_RESET_KEEPS_STATE"],
                     "hidden-feedthrough": ["VIOLATE_HIDDEN_FEEDTHROUGH"], "crash-second": ["VIOLATE_CRASH_SECOND"],
-                    "hang": ["VIOLATE_HANG"], "end-early": ["END_EARLY"],
+                    "hang": ["VIOLATE_HANG"], "end-early": ["END_EARLY"], "fork": ["FORK_CHILD"],
                     "end-time": ["END_EARLY", "VIOLATE_END_TIME"]}
 CONFORM_GUID = "{c0f0c0f0-0000-4000-8000-00000000c0f0}"
 

@@ -7,6 +7,7 @@
  *   VIOLATE_CRASH_SECOND        a second instance alive at once crashes the process (SIGSEGV)
  *   VIOLATE_HANG                doStep never returns from the fourth step on
  *   END_EARLY                   (not a violation) asks to end the simulation in the fourth step
+ *   FORK_CHILD                  (not a violation) each instantiate forks a process that sleeps for ever
  *   VIOLATE_END_TIME            with END_EARLY: reports a last successful time outside that step
  * Variables (value references): 0 u input [-10, 10], 1 u2 input, 2 y output (x' = k u, no feedthrough),
  * 3 z output = 2 u2 (direct feedthrough), 4 k fixed parameter, 5 c constant, Integer 0 n output (steps). */
@@ -81,6 +82,10 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     }
 #ifdef VIOLATE_CRASH_SECOND
     if (live_instances > 0) *(volatile int *)0 = 1;
+#endif
+#ifdef FORK_CHILD
+    if (fork() == 0)
+        for (;;) pause();
 #endif
     Instance *s = calloc(1, sizeof *s);
     if (!s) return NULL;

@@ -2,6 +2,8 @@
 one rule each are reported as the failure they are; crashes and hangs are survived; the exit codes and the
 JSON report (one entry per check, with the calls that were run)."""
 import json
+import shutil
+from pathlib import Path
 
 import pytest
 
@@ -105,9 +107,23 @@ def test_a_hang_is_timed_out_naming_the_call_and_the_runner_goes_on(conform_fmus
                            "--check", "step-before-init")
     assert code == 1
     assert checks["lifecycle"]["verdict"] == "timed out"
-    assert checks["lifecycle"]["observed"].startswith("no answer within 10 s: in instance1: fmi2DoStep, after ")
+    hung = "instance1: fmi2DoStep(currentCommunicationPoint=0.30000000000000004, communicationStepSize=0.1, " \
+           "noSetFMUStatePriorToCurrentPoint=False)"
+    assert checks["lifecycle"]["observed"] == (f"no answer within 10 s: in {hung}, after instance1: "
+                                               f"fmi2SetReal(vr=1 (u2), nvr=1, value=[0.5])")
     assert checks["step-before-init"]["verdict"] == "pass"
-    assert checks["lifecycle"]["calls"][-1]["call"].startswith("instance1: fmi2SetReal")  # what had returned
+    assert checks["lifecycle"]["calls"][-1] == {"call": hung, "status": "did not return", "logged": []}
+    assert checks["lifecycle"]["calls"][-2]["status"] == "OK"
+
+
+def test_an_fmu_that_ends_the_simulation_early_conforms(conform_fmus, tmp_path):
+    """Asking to end the simulation is allowed: the stepping checks stop there, and the state checks, which
+    save the state after the end, do not apply."""
+    code, checks = conform(tmp_path, conform_fmus["end-early"], "--strict")
+    assert code == 0
+    assert "4 steps" not in checks["lifecycle"]["observed"]
+    assert "3 steps (the FMU asked to end the simulation at t = 0.30000000000000004 s)" in checks["lifecycle"]["observed"]
+    assert {c for c, v in verdicts(checks).items() if v != "pass"} == {"fmu-state", "serialized-state"}
 
 
 @pytest.mark.parametrize("variant, verdict, said", [
@@ -129,9 +145,12 @@ def test_the_json_report_holds_each_check_with_its_calls_and_how_to_rerun_it(con
     assert [c["id"] for c in report["checks"]] == ALL_CHECKS
     calls = checks["step-before-init"]["calls"]
     assert [c["call"] for c in calls] == [
-        "instance1: fmi2Instantiate()",
-        "instance1: fmi2DoStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)",
+        "instance1: fmi2Instantiate(instanceName='instance1', fmuGUID='{c0f0c0f0-0000-4000-8000-00000000c0f0}', "
+        "fmuResourceLocation=<the extracted FMU's resources>, visible=False, loggingOn=True)",
+        "instance1: fmi2DoStep(currentCommunicationPoint=0.0, communicationStepSize=0.1, "
+        "noSetFMUStatePriorToCurrentPoint=False)",
         "instance1: fmi2FreeInstance()"]
+    assert report["plan"] == {"start_time": 0.0, "step_size": 0.1, "steps": 10, "inputs": None}
     assert [c["status"] for c in calls] == ["OK", "OK", "OK"]
     refused = checks["step-after-terminate"]["calls"][-2]
     assert refused["status"] == "Error" and refused["logged"] == [
@@ -142,15 +161,29 @@ def test_the_json_report_holds_each_check_with_its_calls_and_how_to_rerun_it(con
     assert again == 1 and rerun_checks["step-before-init"]["calls"] == calls
 
 
+def test_the_rerun_command_keeps_the_options_and_quotes_the_path(conform_fmus, tmp_path):
+    import shlex
+    fmu = tmp_path / "my model.fmu"
+    shutil.copy(conform_fmus[""], fmu)
+    inputs = tmp_path / "inputs.csv"
+    inputs.write_text("time,u\n0,2\n")
+    code, checks = conform(tmp_path, fmu, "--check", "lifecycle", "--steps", "4", "--inputs", str(inputs))
+    rerun = checks["lifecycle"]["reproduce"]
+    assert shlex.split(rerun) == ["asmc-cosim", "conform", str(fmu), "--inputs", str(inputs), "--steps", "4",
+                                  "--check", "lifecycle"]
+    again, rerun_checks = conform(tmp_path, fmu, *shlex.split(rerun)[3:])
+    assert (code, again) == (0, 0) and rerun_checks["lifecycle"]["calls"] == checks["lifecycle"]["calls"]
+
+
 def test_inputs_from_a_csv_are_held_from_each_row(conform_fmus, tmp_path):
     inputs = tmp_path / "inputs.csv"
     inputs.write_text("time,u\n0,1\n0.5,-2\n")
     code, checks = conform(tmp_path, conform_fmus[""], "--inputs", str(inputs), "--check", "lifecycle")
     assert code == 0
     set_u = [c["call"] for c in checks["lifecycle"]["calls"] if "(u)" in c["call"]]
-    assert set_u[:2] == ["instance1: fmi2SetReal(vr=0 (u), value=1.0)"] * 2
-    assert set_u[-1] == "instance1: fmi2SetReal(vr=0 (u), value=-2.0)" and len(set_u) == 11  # init + 10 steps
-    assert sum("value=-2.0" in c for c in set_u) == 5  # t = 0.5 ... 0.9
+    assert set_u[:2] == ["instance1: fmi2SetReal(vr=0 (u), nvr=1, value=[1.0])"] * 2
+    assert set_u[-1] == "instance1: fmi2SetReal(vr=0 (u), nvr=1, value=[-2.0])" and len(set_u) == 11  # init + 10
+    assert sum("value=[-2.0]" in c for c in set_u) == 5  # t = 0.5 ... 0.9
 
 
 # --- bad input: exit 2, nothing run -----------------------------------------------------------------------
@@ -163,21 +196,41 @@ def test_a_file_that_is_not_an_fmu_exits_2(tmp_path, capsys, content, said):
     assert said in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("csv_text, said", [
-    ("t,u\n0,1\n", "line 1: the first column must be 'time'"),
-    ("time,speed\n0,1\n", "line 1: speed is not an input of the FMU (inputs: u, u2)"),
-    ("time,u\n0,1\n0.1,fast\n", "line 3, column u: 'fast' is not a Real value"),
+@pytest.mark.parametrize("csv_bytes, said", [
+    (b"t,u\n0,1\n", "line 1: the first column must be 'time'"),
+    (b"time,speed\n0,1\n", "line 1: speed is not an input of the FMU (inputs: u, u2)"),
+    (b"time,u,u\n0,1,2\n", "line 1: column u appears twice"),
+    (b"time,u\n0,1\n0.1,fast\n", "line 3, column u: 'fast' is not a Real value"),
+    (b"time,u\n0,nan\n", "line 2, column u: nan is not finite"),
+    (b"time,u\n0,50\n", "line 2, column u: 50 is above the input's declared max 10"),
+    (b"time,u\nnan,1\n", "line 2: time 'nan' is not a finite number"),
+    (b"time,u\n0,\xff\n", "not a UTF-8 text file"),
 ])
-def test_a_bad_inputs_file_exits_2_naming_line_and_column(conform_fmus, tmp_path, capsys, csv_text, said):
+def test_a_bad_inputs_file_exits_2_naming_line_and_column(conform_fmus, tmp_path, capsys, csv_bytes, said):
     inputs = tmp_path / "inputs.csv"
-    inputs.write_text(csv_text)
+    inputs.write_bytes(csv_bytes)
     assert main(["conform", str(conform_fmus[""]), "--inputs", str(inputs)]) == 2
     assert said in capsys.readouterr().err
 
 
-def test_an_unknown_check_exits_2_listing_the_checks(conform_fmus, capsys):
-    assert main(["conform", str(conform_fmus[""]), "--check", "everything"]) == 2
-    assert "unknown check everything (checks: xml, archive, lifecycle" in capsys.readouterr().err
+def test_a_csv_saved_with_a_byte_order_mark_is_read(conform_fmus, tmp_path):
+    inputs = tmp_path / "inputs.csv"
+    inputs.write_bytes("time,u\n0,3\n".encode("utf-8-sig"))
+    code, checks = conform(tmp_path, conform_fmus[""], "--inputs", str(inputs), "--check", "lifecycle")
+    assert code == 0 and "value=[3.0]" in checks["lifecycle"]["calls"][3]["call"]
+
+
+@pytest.mark.parametrize("options, said", [
+    (["--check", "everything"], "unknown check everything (checks: xml, archive, lifecycle"),
+    (["--jobs", "0"], "--jobs must be at least 1, not 0"),
+    (["--steps", "2"], "--steps must be from 3 to 10000, not 2"),
+    (["--steps", "10001"], "--steps must be from 3 to 10000, not 10001"),
+    (["--json", "/proc/report.json"], "cannot write the report to /proc/report.json"),
+])
+def test_bad_options_exit_2_before_any_check_runs(conform_fmus, capsys, options, said):
+    assert main(["conform", str(conform_fmus[""]), *options]) == 2
+    captured = capsys.readouterr()
+    assert said in captured.err and "check " not in captured.out
 
 
 def test_an_fmu_without_a_binary_for_this_platform_fails_the_archive_check_and_runs_nothing_else(
@@ -194,26 +247,37 @@ def test_an_fmu_without_a_binary_for_this_platform_fails_the_archive_check_and_r
     assert {checks[c]["verdict"] for c in ALL_CHECKS if c not in ("xml", "archive")} == {"not run"}
 
 
-def test_no_child_process_or_folder_is_left_behind(conform_fmus, tmp_path):
+@pytest.mark.parametrize("variant, timeout", [("hang", "3"), ("fork", "60")])
+def test_no_process_or_folder_is_left_behind(conform_fmus, tmp_path, variant, timeout):
+    """A hung check is killed; what an FMU forks is killed with its check's process group."""
     import glob
     import tempfile
     before = set(glob.glob(f"{tempfile.gettempdir()}/asmc_conform_*"))
-    conform(tmp_path, conform_fmus["hang"], "--timeout", "3", "--check", "lifecycle")
+    code, checks = conform(tmp_path, conform_fmus[variant], "--timeout", timeout, "--check", "lifecycle",
+                           "--check", "two-instances")
+    assert code == (1 if variant == "hang" else 0), checks
     assert set(glob.glob(f"{tempfile.gettempdir()}/asmc_conform_*")) == before
-    assert not _conform_children()
+    assert not _conform_processes()
 
 
-def _conform_children() -> list[int]:
-    """Processes whose parent is this one and whose command line runs a conformance check (from /proc)."""
+def test_the_folder_of_a_killed_run_is_removed_by_the_next(conform_fmus, tmp_path):
+    import tempfile
+    stale = Path(tempfile.gettempdir()) / f"asmc_conform_{2 ** 22 + 1}_left"  # above Linux's pid_max default
+    stale.mkdir()
+    conform(tmp_path, conform_fmus[""], "--check", "xml")
+    assert not stale.exists()
+
+
+def _conform_processes() -> list[int]:
+    """Processes started by this test process's conform runs, whoever their parent is now (orphans included):
+    their command line names a folder asmc_conform_<this pid>_ (from /proc)."""
     import os
-    from pathlib import Path
+    marker = f"asmc_conform_{os.getpid()}_".encode()
     found = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
         try:
-            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])
-            command = (stat.parent / "cmdline").read_bytes()
-        except (OSError, ValueError, IndexError):
+            if marker in cmdline.read_bytes():
+                found.append(int(cmdline.parent.name))
+        except OSError:
             continue  # the process ended meanwhile
-        if parent == os.getpid() and b"conform.child" in command:
-            found.append(int(stat.parent.name))
     return found

@@ -138,3 +138,13 @@ def test_a_step_past_the_stop_time_is_an_error_in_fmi3_too(fmi3_paths, tmp_path)
         assert all(host.do_step(k * 1e-3, 1e-3) == OK for k in range(4))
     finally:
         host.free()
+
+
+def test_a_refused_call_is_named_as_fmi3_names_it(capsys):
+    """With a 0.1 s step the plant's speed leaves the controller's declared input range at 0.3 s: the master
+    and the FMU name the call fmi3SetFloat64, not by its FMI 2.0 name."""
+    code = main(["run", str(SCENARIOS / "paper-constant-fmi3.toml"), "--stop", "0.7", "--step", "0.1", "--no-plots",
+                 "--quiet", "--in-process"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "FMU 'controller': fmi3SetFloat64 returned Error at t = 0.3 s: [controller] fmi3SetFloat64 refused" in err
