@@ -102,6 +102,9 @@ class Executor:
             text = slave.messages[-1].text if slave.messages else ""
             self.warnings.append((name, f"FMU {name!r}: {call} returned Warning at t = {t:.9g} s: {text}"))
             return
+        # A non-finite value read earlier in this exchange comes first: the FMU that refuses it as an input
+        # (our FMUs return Error) is not the one at fault
+        self._check_finite(t)
         logged = slave.take_logged_error() or (slave.messages[-1] if slave.messages else None)
         raise FmuError(name, call, status, t, logged.text if logged else "")
 
@@ -131,6 +134,11 @@ class Executor:
             if self._extrapolate:
                 self._previous[:] = real  # the values at t0: the first extrapolation's previous point
         self._started = True
+        self._check_finite(t)
+
+    def _check_finite(self, t: float) -> None:
+        """NonFinite, naming the FMU and output, when a Real exchanged at ``t`` is NaN or infinite."""
+        real = self.buffers["Real"]
         if not math.isfinite(real.sum()):
             bad = int(np.flatnonzero(~np.isfinite(real))[0])
             comp, var = self.plan.layout["Real"][bad]

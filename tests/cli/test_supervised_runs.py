@@ -95,10 +95,12 @@ def test_a_slow_run_past_its_timeout_stops_at_a_step_boundary_as_timed_out_with_
     once, blaming no FMU call; the steps are all on disk (none lost to a kill)."""
     tag = uuid.uuid4().hex
     out = tmp_path / "out"
+    # 8 s: the start-up and the 300 fast steps must fit well inside it, also on a loaded machine (with 3 s the
+    # run once timed out before the slow steps began)
     proc = _cli(["run", faulty_scenario(stop=600.0, fault_time=FAULT_AT), "--out", out, "--quiet", "--no-plots",
-                 "--set", "fault.mode=9", "--timeout", "3"], scratch, tag)
+                 "--set", "fault.mode=9", "--timeout", "8"], scratch, tag)
     assert proc.returncode == 1, proc.stderr
-    assert "timed out: the run exceeded --timeout 3 s at t = " in proc.stderr
+    assert "timed out: the run exceeded --timeout 8 s at t = " in proc.stderr
     assert "stopped at a step boundary" in proc.stderr and "Ctrl-C" not in proc.stderr and "fmi2" not in proc.stderr
     assert proc.stderr.count("completed steps kept") == 1
     meta = json.loads((out / "metadata.json").read_text())

@@ -126,11 +126,14 @@ def test_valgrind_finds_no_invalid_access_in_our_binaries_over_the_whole_c_host_
 
 def test_the_loader_keeps_sys_path_from_growing_per_instance_in_a_python_host(fmu_paths, plain_fmu_paths):
     """pythonfmu puts the resources folder on sys.path at every instantiate; the loader removes the repeats."""
+    # guard_pythonfmu_exit: as in any Python host of a plain pythonfmu FMU, or its exit corrupts the heap at
+    # random (a SIGABRT here in 1 CI run of many before the guard was added to this test)
     code = ("import sys; from fmpy import read_model_description, extract; from fmpy.fmi2 import FMU2Slave\n"
+            "from asmc_cosim.orchestrator.fmu import guard_pythonfmu_exit\n"
             "md = read_model_description(sys.argv[1]); d = extract(sys.argv[1]); n = len(sys.path)\n"
             "for _ in range(20):\n"
             "    s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier='RobotPlant', instanceName='a')\n"
-            "    s.instantiate(); s.fmi2FreeInstance(s.component)\n"
+            "    s.instantiate(); guard_pythonfmu_exit(s.dll); s.fmi2FreeInstance(s.component)\n"
             "print(len(sys.path) - n)")
     growth = {kind: int(subprocess.run([sys.executable, "-c", code, str(paths["RobotPlant"])], capture_output=True,
                                        text=True, check=True).stdout)
