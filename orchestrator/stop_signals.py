@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 from typing import Iterator
 
@@ -59,12 +60,41 @@ def _interrupt(signum, frame) -> None:
     raise StopRequested
 
 
+class _RaiseAgainOutside:
+    """A :class:`StopRequested` raised where Python cannot pass an exception on (a weakref callback, a
+    ``__del__``, a garbage-collector callback, e.g. the import system's module-lock callback) is only
+    printed as "Exception ignored in ..." and the command goes on as if no signal had come (seen in CI:
+    SIGTERM during a ``compare``).  This unraisable hook takes such a stop instead and raises it again at
+    the next call or return outside the callback, through a one-shot profile function."""
+
+    def __init__(self, previous_hook) -> None:
+        self.previous_hook = previous_hook
+
+    def __call__(self, unraisable) -> None:
+        if not isinstance(unraisable.exc_value, StopRequested):
+            self.previous_hook(unraisable)
+            return
+        previous_profile, hook_code = sys.getprofile(), sys._getframe().f_code
+
+        def raise_outside(frame, event, arg):
+            if event in ("call", "return", "c_call") and frame.f_code is not hook_code:
+                sys.setprofile(previous_profile)
+                raise StopRequested
+            if previous_profile is not None:
+                previous_profile(frame, event, arg)
+
+        sys.setprofile(raise_outside)
+
+
 def interrupt_on_stop_signals() -> None:
-    """For a whole command (main thread only): every stop signal raises :class:`StopRequested`; none
-    has been received yet (:func:`last_received`)."""
+    """For a whole command (main thread only): every stop signal raises :class:`StopRequested`, also one
+    received inside a callback that cannot raise (:class:`_RaiseAgainOutside`); none has been received
+    yet (:func:`last_received`)."""
     global _last_received
     _last_received = ""
     if threading.current_thread() is threading.main_thread():
+        if not isinstance(sys.unraisablehook, _RaiseAgainOutside):
+            sys.unraisablehook = _RaiseAgainOutside(sys.unraisablehook)
         for signum in STOP_SIGNALS:
             signal.signal(signum, _interrupt)
 

@@ -127,3 +127,35 @@ def test_interrupting_compare_at_any_moment_is_interrupted_with_consistent_files
     assert f"interrupted ({name})" in err and "crashed" not in err and "Traceback" not in err, err
     assert _compare_folder_problems(out) == []
     assert_nothing_left(scratch, tag)
+
+
+_STOP_IN_A_CALLBACK = """
+import os, signal, sys, weakref
+from asmc_cosim.orchestrator.stop_signals import StopRequested, interrupt_on_stop_signals, last_received
+interrupt_on_stop_signals()
+class Held: pass
+def callback(ref):
+    os.kill(os.getpid(), signal.{signal})
+    for _ in range(100): pass  # the Python handler runs here, inside the callback, which cannot raise
+held = Held(); ref = weakref.ref(held, callback)
+try:
+    del held
+    len("the next call")
+    print("not interrupted")
+except StopRequested:
+    print("interrupted", last_received())
+class Broken:
+    def __del__(self): raise ValueError("an ordinary unraisable error")
+Broken()
+"""
+
+
+@pytest.mark.parametrize("signame, name", [("SIGTERM", "SIGTERM"), ("SIGINT", "Ctrl-C")])
+def test_a_stop_signal_received_inside_a_callback_that_cannot_raise_still_stops_the_command(signame, name):
+    """CI, issue 19's stop: SIGTERM arrived while the import system ran a weakref callback, was printed as
+    "Exception ignored in" and lost. The stop is raised again at the next call outside the callback;
+    other unraisable errors are still printed."""
+    done = subprocess.run([sys.executable, "-c", _STOP_IN_A_CALLBACK.format(signal=signame)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and done.stdout == f"interrupted {name}\n", done
+    assert "StopRequested" not in done.stderr and "an ordinary unraisable error" in done.stderr, done.stderr
