@@ -6,9 +6,10 @@ Python wrapper), and compared with the same model work called directly in
 Python; overhead = FMU call - direct call.  Medians over repeats.  Target:
 the FMI layer adds at most 5 us per call.
 
-The floor (issue 16): the same calls on NullSlave (benchmarks/null_slave.py), a pythonfmu FMU whose
-Python side does nothing; each of our calls is also shown as a ratio to the floor's call of its kind,
-and the per-step floor of the paper scenario (3 doSteps, 3 getReals, 2 setReals) is printed.
+The floor (issue 16): the same calls, with the same number of values, on NullSlave
+(benchmarks/null_slave.py), a pythonfmu FMU whose Python side does nothing; each of our calls' overhead
+is also shown as a ratio to that floor, and the per-step floor of the paper scenario (the master's
+calls of one step: :func:`paper_call_mix`) is printed.
 """
 from __future__ import annotations
 
@@ -91,20 +92,58 @@ def build_null_slave(out_dir: Path) -> Path:
     return Path(out_dir) / "NullSlave.fmu"
 
 
+def paper_call_mix() -> list[tuple[str, int]]:
+    """The FMI calls of one step of the paper scenario, as our master makes them: ("doStep", 1) per
+    component and ("getReal" | "setReal", number of values) per transfer of its exchange plan."""
+    from asmc_cosim.orchestrator.algorithms import exchange_plan
+    from asmc_cosim.orchestrator.scenario_files import load_scenario
+    scenario = load_scenario(HERE.parent / "scenarios" / "paper-constant.toml")
+    plan = exchange_plan(scenario, lambda component, variable: "Real")
+    calls = [(f"{t.op}Real", len(t.variables)) for t in (*plan.later, *plan.record_after)]
+    return calls + [("doStep", 1)] * len(plan.steps)
+
+
+class NullCalls:
+    """The floor: NullSlave's raw calls with a given number of values (one instance, arrays made once)."""
+
+    def __init__(self, path: Path) -> None:
+        self.slave = RawSlave(path)
+        self._arrays = {}
+
+    def call(self, kind: str, n: int = 1):
+        """A callable making one ``kind`` call ("doStep", "getReal", "setReal") with ``n`` values."""
+        s = self.slave
+        if kind == "doStep":
+            return s.do_step
+        if (kind, n) not in self._arrays:
+            self._arrays[(kind, n)] = s.arrays([f"{'y' if kind == 'getReal' else 'u'}{i}" for i in range(n)])
+        arrays = self._arrays[(kind, n)]
+        return (lambda: s.get(arrays)) if kind == "getReal" else (lambda: s.set(arrays))
+
+    def step(self, mix: list[tuple[str, int]]):
+        """A callable making every call of ``mix`` once (one step's floor)."""
+        calls = [self.call(kind, n) for kind, n in mix]
+
+        def one_step():
+            for call in calls:
+                call()
+        return one_step
+
+
 def main() -> None:
     repeat, number = 7, 5000
     with tempfile.TemporaryDirectory() as tmp:
         paths = build_all(tmp)
         rows = []
 
-        # The floor: a pythonfmu FMU that does nothing.
-        null = RawSlave(build_null_slave(Path(tmp)))
-        null_in, null_out = null.arrays(["u"]), null.arrays(["y"])
-        floor = {"doStep": median_us(null.do_step, number, repeat),
-                 "getReal": median_us(lambda: null.get(null_out), number, repeat),
-                 "setReal": median_us(lambda: null.set(null_in), number, repeat)}
-        for call, cost in floor.items():
-            rows.append(("NullSlave (floor)", f"{call} (1 value)", cost, 0.0))
+        # The floor: a pythonfmu FMU that does nothing, called with as many values as each of our calls.
+        null = NullCalls(build_null_slave(Path(tmp)))
+        floor = {}
+        for call, n in (("doStep", 1), ("getReal", 7), ("getReal", 9), ("getReal", 13), ("setReal", 2),
+                        ("setReal", 12)):
+            floor[(call, n)] = median_us(null.call(call, n), number, repeat)
+            rows.append(("NullSlave (floor)", f"{call} ({n} values)" if call != "doStep" else call,
+                         floor[(call, n)], 0.0, None))
 
         # Plant: doStep vs RobotPlant.step; getReal of the 7 outputs vs reading the state; setReal of 2 inputs.
         plant_fmu = RawSlave(paths["RobotPlant"])
@@ -120,24 +159,26 @@ def main() -> None:
         plant_fmu.set(ins)
         plant_fmu.get(outs)
         rows.append(("RobotPlant", "doStep", median_us(plant_fmu.do_step, number, repeat),
-                     median_us(direct_plant_step, number, repeat)))
+                     median_us(direct_plant_step, number, repeat), ("doStep", 1)))
         plant_fmu.get(outs)
         rows.append(("RobotPlant", "getReal (7 outputs)", median_us(lambda: plant_fmu.get(outs), number, repeat),
-                     median_us(lambda: (*plant.state, *plant.disturbance.evaluate(0.0)), number, repeat)))
+                     median_us(lambda: (*plant.state, *plant.disturbance.evaluate(0.0)), number, repeat),
+                     ("getReal", 7)))
         holder = [0.0, 0.0]
         rows.append(("RobotPlant", "setReal (2 inputs)", median_us(lambda: plant_fmu.set(ins), number, repeat),
-                     median_us(lambda: holder.__setitem__(slice(0, 2), (1.0, 2.0)), number, repeat)))
+                     median_us(lambda: holder.__setitem__(slice(0, 2), (1.0, 2.0)), number, repeat),
+                     ("setReal", 2)))
 
         # Reference: doStep (time only) vs nothing; getReal of 9 outputs (fresh) vs one evaluation.
         ref_fmu = RawSlave(paths["ReferenceTrajectory"])
         ref = paper_reference()
         ref_outs = ref_fmu.arrays(["x_r", "y_r", "theta_r", "v_r", "w_r", "vdot_r", "wdot_r", "rho_r", "phi_r"])
         rows.append(("ReferenceTrajectory", "doStep", median_us(ref_fmu.do_step, number, repeat),
-                     median_us(lambda: None, number, repeat)))
+                     median_us(lambda: None, number, repeat), ("doStep", 1)))
         ref_fmu.get(ref_outs)
         rows.append(("ReferenceTrajectory", "getReal (9 outputs)", median_us(lambda: ref_fmu.get(ref_outs), number,
                                                                              repeat),
-                     median_us(lambda: tuple(ref.evaluate(1.0)), number, repeat)))
+                     median_us(lambda: tuple(ref.evaluate(1.0)), number, repeat), ("getReal", 9)))
 
         # Controller: the master's cycle per communication step (setReal of 12 inputs, getReal of all 14
         # outputs, doStep) against the same model work called directly (compute the law, the diagnostics
@@ -162,24 +203,31 @@ def main() -> None:
             ctrl.lyapunov(out), ctrl.weight_norms()
             ctrl.advance(out, H)
         via, direct, diff = side_by_side(fmu_cycle, direct_cycle, number, 15)
-        rows.append(("AsmcController", "cycle set(12)+get(13)+doStep, /3", via / 3, via / 3 - diff / 3))
+        rows.append(("AsmcController", "cycle set(12)+get(13)+doStep, /3", via / 3, via / 3 - diff / 3,
+                     [("setReal", 12), ("getReal", 13), ("doStep", 1)]))
         rows.append(("AsmcController", "setReal (12 inputs)", median_us(lambda: ctrl_fmu.set(c_ins), number, repeat),
-                     median_us(lambda: holder.__setitem__(slice(0, 12), sample), number, repeat)))
+                     median_us(lambda: holder.__setitem__(slice(0, 12), sample), number, repeat),
+                     ("setReal", 12)))
         ctrl_fmu.get(c_outs)
         rows.append(("AsmcController", "getReal (13 outputs, fresh)", median_us(lambda: ctrl_fmu.get(c_outs), number,
                                                                                  repeat),
-                     median_us(lambda: None, number, repeat)))
+                     median_us(lambda: None, number, repeat), ("getReal", 13)))
+        mix = paper_call_mix()
+        per_step = median_us(null.step(mix), number // 4, repeat)
 
     print(f"{'FMU':<20} {'call':<34} {'FMU [us]':>9} {'direct [us]':>12} {'overhead [us]':>14} {'/ floor':>8}  "
           "verdict")
-    for fmu, call, via_fmi, direct in rows:
+    for fmu, call, via_fmi, direct, floor_of in rows:
         overhead = via_fmi - direct
-        kind = next((k for k in floor if call.startswith(k)), None)
-        ratio = f"{overhead / floor[kind]:>8.2f}" if kind and not fmu.startswith("NullSlave") else f"{'':>8}"
+        if isinstance(floor_of, list):  # a cycle of three calls, shown per call
+            floor_of = sum(floor[f] for f in floor_of) / 3
+        elif floor_of is not None:
+            floor_of = floor[floor_of]
+        ratio = f"{overhead / floor_of:>8.2f}" if floor_of else f"{'':>8}"
         print(f"{fmu:<20} {call:<34} {via_fmi:>9.2f} {direct:>12.2f} {overhead:>14.2f} {ratio}  "
               f"{'meets' if overhead <= TARGET_US else 'MISSES'} (<= {TARGET_US:g})")
-    per_step = 3 * floor["doStep"] + 3 * floor["getReal"] + 2 * floor["setReal"]
-    print(f"\nfloor per step of the paper scenario (3 doSteps, 3 getReals, 2 setReals of NullSlave): {per_step:.1f} us")
+    described = ", ".join(f"{kind}({n})" if kind != "doStep" else kind for kind, n in mix)
+    print(f"\nfloor per step of the paper scenario (NullSlave: {described}): {per_step:.1f} us")
 
 
 if __name__ == "__main__":

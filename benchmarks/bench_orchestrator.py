@@ -1,11 +1,13 @@
 """Wall time of the paper scenario through the orchestrator vs the direct simulator, and the master's overhead.
 
-Run on demand: ``python benchmarks/bench_orchestrator.py``.  Runs are
-interleaved (co-simulation, direct, co-simulation, ...) and medians quoted,
-because the machine is shared.  Targets: co-simulation at most 1.3x the
-direct simulator; the 20 s paper scenario at least 10x faster than real time.
-The master's own cost per step is measured with trivial C FMUs (a gain fed by
-an integrator), whose model work is negligible.
+Run on demand: ``python benchmarks/bench_orchestrator.py [--repeat N] [--no-end-to-end]``.  Runs are
+interleaved (co-simulation, direct, floor, co-simulation, ...) and medians quoted, because the machine is
+shared.  Issue 16's targets: co-simulation at most 1.5x the direct simulator; the 20 s paper scenario at
+least 15x faster than real time; the FMI layer's overhead per step (co-simulation minus direct, per step)
+at most 1.25x its floor, the same step's FMI calls (as many, with as many values) made on NullSlave, a
+pythonfmu FMU that does nothing (benchmarks/null_slave.py); the ASMC controller step (16 nodes) at most
+30 us.  The master's own cost per step is measured with trivial C FMUs (a gain fed by an integrator),
+whose model work is negligible.
 
 End to end (what a user waits for, issue 14), each command a fresh process as
 typed: ``asmc-cosim run`` with figures against the bare direct simulator of the
@@ -31,24 +33,39 @@ from asmc_cosim.orchestrator.scenario_files import load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+STEPS = 20000  # the paper scenario: 20 s at 1 ms
 
 
 def main() -> None:
+    from bench_control_core import controller_step, per_call_us
+    from bench_fmi_overhead import NullCalls, build_null_slave, paper_call_mix
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--no-end-to-end", action="store_true", help="skip the commands' wall times (issue 14)")
     args = parser.parse_args()
 
     scenario = load_scenario(ROOT / "scenarios" / "paper-constant.toml")
-    cosim, direct = [], []
-    for _ in range(args.repeat):
-        start = time.perf_counter()
-        run(scenario, variant="asmc")
-        cosim.append(time.perf_counter() - start)
-        start = time.perf_counter()
-        simulate(paper_plant("constant"), paper_controller("asmc"), paper_reference(), 20.0, 1e-3)
-        direct.append(time.perf_counter() - start)
+    mix = paper_call_mix()
+    cosim, direct, floor = [], [], []
+    asmc_step = controller_step("asmc")
+    with tempfile.TemporaryDirectory() as tmp:
+        null_step = NullCalls(build_null_slave(Path(tmp))).step(mix)
+        for _ in range(args.repeat):
+            start = time.perf_counter()
+            run(scenario, variant="asmc")
+            cosim.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            simulate(paper_plant("constant"), paper_controller("asmc"), paper_reference(), 20.0, 1e-3)
+            direct.append(time.perf_counter() - start)
+            floor.append(per_call_us(null_step, 2000, 3))
     c, d = statistics.median(cosim), statistics.median(direct)
     ratios = [a / b for a, b in zip(cosim, direct)]
+    overheads = [(a - b) / STEPS * 1e6 for a, b in zip(cosim, direct)]
+    floor_us = statistics.median(floor)
+    asmc_us = per_call_us(asmc_step, 5000, 7)
 
     from c_fmus.build import build_c_fmu
     with tempfile.TemporaryDirectory() as tmp:
@@ -71,13 +88,17 @@ fmu = "{gain}"
             run(trivial)
             per_step.append((time.perf_counter() - start) / 20000 * 1e6)
 
-    end_to_end = _end_to_end(args.repeat)
+    end_to_end = [] if args.no_end_to_end else _end_to_end(args.repeat)
 
     print(f"{'figure':<62} {'median':>10} {'target':>10}  verdict")
     rows = [("paper scenario 20 s @ 1 ms, three FMUs, Gauss-Seidel [s]", c, None),
             ("direct simulator, same scenario [s]", d, None),
-            ("co-simulation / direct (per interleaved pair)", statistics.median(ratios), 1.3),
-            ("real-time factor of the co-simulation (20 s / wall time)", 20.0 / c, -10.0),
+            ("co-simulation / direct (per interleaved pair)", statistics.median(ratios), 1.5),
+            ("real-time factor of the co-simulation (20 s / wall time)", 20.0 / c, -15.0),
+            ("FMI-layer overhead per step, co-simulation - direct [us]", statistics.median(overheads), None),
+            (f"  floor: the step's {len(mix)} calls on NullSlave [us]", floor_us, None),
+            ("FMI-layer overhead / floor", statistics.median(overheads) / floor_us, 1.25),
+            ("ASMC controller step, 16 nodes (compute + advance) [us]", asmc_us, 30.0),
             ("master cost per step, 2 trivial C FMUs [us]", statistics.median(per_step), None),
             *end_to_end]
     for name, value, target in rows:

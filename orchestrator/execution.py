@@ -214,7 +214,7 @@ class CoSimulation:
         deadline = time_limit.deadline if time_limit is not None else None
         beat = heartbeat()  # where the run is, for a supervising parent (supervisor.py)
         beat.begin(self.names, meta, str(files[0].path) if files else None)
-        beat_steps, beat_time = beat.ints[0:1], beat.last_time
+        beat_steps, beat_time = beat.steps, beat.time
         sinks.start(columns, meta)
         try:
             self._prepare(exp)

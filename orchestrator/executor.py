@@ -64,14 +64,21 @@ class Executor:
         self._real_cols = np.array([c for c, _ in real], dtype=np.intp)
         self._real_slots = np.array([s for _, s in real], dtype=np.intp)
         self._contiguous = [c for c, _ in real] == list(range(1, 1 + len(real)))
+        # Each row of the block and its Real columns as views made once: a view costs more than the copy
+        self._rows = list(block)
+        self._real_rows = [row[1:1 + len(real)] for row in self._rows]
+        self._ones = np.ones_like(self.buffers["Real"])  # real.dot(ones): the finiteness test, twice as fast as sum()
         self._int_columns = [(kind, np.array([col + 1 for col, (k, _) in enumerate(plan.record) if k == kind],
                                              dtype=np.intp),
                               np.array([s for k, s in plan.record if k == kind], dtype=np.intp))
                              for kind in ("Integer", "Boolean") if any(k == kind for k, _ in plan.record)]
         # A recorded Real read after the exchange is not covered by the exchange's finiteness check.
         self._check_row = any(t.kind == "Real" for t in plan.record_after)
-        self.steppers = [(slaves[n].raw.do_step, ctypes.c_void_p(slaves[n].raw.component), n,
+        self.steppers = [(slaves[n].raw.loop_function("do_step"), ctypes.c_void_p(slaves[n].raw.component), n,
                           activity(index[n], DO_STEP), 3 * index[n] + _DO_STEP) for n in plan.steps]
+        # doStep's times as C doubles set in place: converting two Python floats per call costs more
+        self._step_t, self._step_h = ctypes.c_double(), ctypes.c_double()
+        self._step_flag = ctypes.c_int(1)  # noSetFMUStatePriorToCurrentPoint
         self._pending_errors = fmu_layer.PENDING_ERRORS
         #: Wall time [s] in each component's doStep, get and set calls: slot 3 i + (0, 1, 2) for component i.
         self.spent = [0.0] * (3 * len(slaves))
@@ -90,7 +97,7 @@ class Executor:
         buffer = self.buffers[transfer.kind] if buffer is None else buffer
         vrs = (ctypes.c_uint * n)(*[slave.vr[v] for v in transfer.variables])
         code = activity(index[transfer.component], GET if transfer.op == "get" else SET)
-        return (getattr(raw, _RAW[(transfer.op, transfer.kind)]), ctypes.c_void_p(raw.component), vrs,
+        return (raw.loop_function(_RAW[(transfer.op, transfer.kind)]), ctypes.c_void_p(raw.component), vrs,
                 ctypes.c_size_t(n), ctypes.c_void_p(buffer.ctypes.data + buffer.itemsize * transfer.slot),
                 transfer.component, f"fmi2{transfer.op.capitalize()}{transfer.kind}", code,
                 3 * index[transfer.component] + (_GET if transfer.op == "get" else _SET))
@@ -139,8 +146,11 @@ class Executor:
     def _check_finite(self, t: float) -> None:
         """NonFinite, naming the FMU and output, when a Real exchanged at ``t`` is NaN or infinite."""
         real = self.buffers["Real"]
-        if not math.isfinite(real.sum()):
-            bad = int(np.flatnonzero(~np.isfinite(real))[0])
+        if not math.isfinite(real.dot(self._ones)):
+            bad_slots = np.flatnonzero(~np.isfinite(real))
+            if not len(bad_slots):
+                return  # finite values whose sum overflows
+            bad = int(bad_slots[0])
             comp, var = self.plan.layout["Real"][bad]
             raise NonFinite(f"FMU {comp!r} output {var!r} is not finite ({float(real[bad])!r}) at t = {t:.9g} s; "
                             "the run stops at this step")
@@ -149,16 +159,16 @@ class Executor:
         """Recorded values at ``t`` into row ``row`` of the block."""
         if self._record_after:
             self._run(self._record_after, t)
-        line = self._block[row]
+        line = self._rows[row]
         line[0] = t
         real = self.buffers["Real"]
         if self._contiguous:
-            np.take(real, self._real_slots, out=line[1:1 + len(self._real_slots)])
+            real.take(self._real_slots, out=self._real_rows[row])
         else:
             line[self._real_cols] = real[self._real_slots]
         for kind, cols, slots in self._int_columns:
             line[cols] = self.buffers[kind][slots]
-        if self._check_row and not math.isfinite(line.sum()):
+        if self._check_row and not math.isfinite(line.sum()) and not np.isfinite(line).all():
             bad = int(np.flatnonzero(~np.isfinite(line))[0])
             raise NonFinite(f"recorded value {self._columns[bad - 1]} is not finite ({float(line[bad])!r}) at "
                             f"t = {t:.9g} s; the run stops at this step")
@@ -178,10 +188,12 @@ class Executor:
     def step(self, t: float, h: float) -> None:
         """Every component steps over [t, t + h]; :class:`TerminatedByFmu` when one ends the simulation."""
         where, spent = self.where, self.spent
+        step_t, step_h, flag = self._step_t, self._step_h, self._step_flag
+        step_t.value, step_h.value = t, h
         for do_step, component, name, code, slot in self.steppers:
             where[0] = code
             start = perf_counter()
-            status = do_step(component, t, h, 1)
+            status = do_step(component, step_t, step_h, flag)
             spent[slot] += perf_counter() - start
             if status:
                 slave = self.slaves[name]

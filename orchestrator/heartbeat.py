@@ -52,7 +52,12 @@ class Heartbeat:
             buffer = bytearray(SIZE)
         self.ints = np.frombuffer(buffer, dtype=np.int64, count=2, offset=0)
         self.last_time = np.frombuffer(buffer, dtype=np.float64, count=1, offset=16)
-        self.where = self.ints[1:2]  # the loops write the activity code here
+        # What the step loop writes at every call and step, as memoryviews: an item store costs half
+        # of a numpy array's
+        whole = memoryview(buffer)
+        self.steps = whole[0:8].cast("q")    # steps completed
+        self.where = whole[8:16].cast("q")   # the activity code of the call in progress
+        self.time = whole[16:24].cast("d")   # time of the last completed step [s]
         self._buffer = buffer
 
     def begin(self, components: Sequence[str], metadata: dict, results: Optional[str]) -> None:

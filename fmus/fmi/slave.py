@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import traceback
+from operator import le
 from typing import Any, ClassVar, Optional, Sequence
 
 from .flavour import PREFIX as _P
@@ -80,6 +81,10 @@ class GuardedSlave(SlaveBase):
             i: (_LOWEST if v.min is None else v.min, _HIGHEST if v.max is None else v.max)
             for i, v in enumerate(variables) if v.causality == "input" and v.type == "Real"}
         self._invalid_inputs: dict[int, float] = {}
+        # Value references a get or set of the step loop checked once (a host asks for the same ones at
+        # every step): the last valid get per type, and per set of Real inputs its bounds and where it goes
+        self._checked_gets: dict[str, list] = {}
+        self._input_sets: dict[tuple, Optional[tuple]] = {}
         self._state = INSTANTIATED
         self._setup_done = False
         self._start_time = 0.0
@@ -272,7 +277,11 @@ class GuardedSlave(SlaveBase):
 
     # --- get --------------------------------------------------------------------------
     def _get(self, vrs: Sequence[int], type_name: str, call: str) -> list:
-        if not self._vrs_of_type[type_name].issuperset(vrs):
+        if vrs == self._checked_gets.get(type_name):
+            pass  # the same references as the last valid get of this type
+        elif self._vrs_of_type[type_name].issuperset(vrs):
+            self._checked_gets[type_name] = list(vrs)
+        else:
             # Refused, never Fatal: the loader returns Error for it; placeholders fill the values, which a host
             # must not read after an Error (a plain pythonfmu build returns OK with the error logged)
             vr = next(vr for vr in vrs if vr not in self._vrs_of_type[type_name])
@@ -352,16 +361,39 @@ class GuardedSlave(SlaveBase):
 
     def set_real(self, vrs: Sequence[int], values: Sequence[float], call: str = f"{_P}SetReal") -> None:
         if self._state == STEP_COMPLETE and not self._invalid_inputs:
-            bounds, store = self._real_input_bounds, self._values
-            for vr, value in zip(vrs, values):
-                b = bounds.get(vr)
-                if b is None or not b[0] <= value <= b[1]:
-                    break  # not a plain valid input: the guarded path decides (it re-sets all)
-                store[vr] = value
-            else:
-                self._outputs_stale = True
-                return
+            # Fast path: Real inputs only, every value within its bounds (NaN and +-inf fail the test);
+            # anything else goes to the guarded path, which decides value by value
+            key = tuple(vrs)
+            plan = self._input_sets.get(key, False)
+            if plan is False:
+                plan = self._input_set_plan(key)
+            if plan is not None:
+                lows, highs, where = plan
+                if type(values) is not list:
+                    values = list(values)
+                if len(values) == len(key) and all(map(le, lows, values)) and all(map(le, values, highs)):
+                    store = self._values
+                    if where is not None:
+                        store[where] = values
+                    else:
+                        for vr, value in zip(key, values):
+                            store[vr] = value
+                    self._outputs_stale = True
+                    return
         self._set(vrs, values, "Real", call)
+
+    def _input_set_plan(self, vrs: tuple) -> Optional[tuple]:
+        """(lowest values, highest values, slice or None) of a set of Real inputs, remembered; None (also
+        remembered) when a reference is not a Real input or repeats.  At most 64 remembered."""
+        bounds = self._real_input_bounds
+        plan = None
+        if vrs and all(vr in bounds for vr in vrs) and len(set(vrs)) == len(vrs):
+            contiguous = list(vrs) == list(range(vrs[0], vrs[0] + len(vrs)))
+            plan = (tuple(bounds[vr][0] for vr in vrs), tuple(bounds[vr][1] for vr in vrs),
+                    slice(vrs[0], vrs[0] + len(vrs)) if contiguous else None)
+        if len(self._input_sets) < 64:
+            self._input_sets[vrs] = plan
+        return plan
 
     def set_integer(self, vrs: Sequence[int], values: Sequence[int]) -> None:
         self._set(vrs, values, "Integer", f"{_P}SetInteger")

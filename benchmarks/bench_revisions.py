@@ -1,0 +1,143 @@
+"""Two revisions side by side in one run: the paper scenario's wall time, co-simulated and direct.
+
+    python benchmarks/bench_revisions.py BEFORE [--after REV] [--repeat 5] [--stop 20]
+
+BEFORE (and ``--after``, default: the working tree) is checked out in a temporary git worktree; each
+measurement is a fresh process that imports that checkout's package instead of the installed one
+(a ``sitecustomize`` strips the editable install's finder).  The two sides alternate, so the
+machine's load falls on both alike; medians are quoted, with the ratio after / before.
+
+A second figure that no load can disturb: ``--instructions`` also counts the instructions per
+co-simulation step under valgrind's callgrind (deterministic: the difference of two run lengths,
+divided by the extra steps).  Slow (about a minute per side).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+_SITECUSTOMIZE = '''
+import os, sys
+here = os.path.dirname(os.path.abspath(__file__))
+sys.meta_path[:] = [f for f in sys.meta_path if "__editable__" not in (getattr(f, "__module__", "") or "")
+                    and "__editable__" not in type(f).__module__]
+sys.path_hooks[:] = [h for h in sys.path_hooks if "__editable__" not in (getattr(h, "__module__", "") or "")]
+sys.path_importer_cache.clear()
+if here not in sys.path:
+    sys.path.insert(0, here)
+'''
+
+#: One measurement in a fresh process: argv = scenario, stop [s]; prints the two wall times as JSON.
+_MEASURE = '''
+import json, sys, time
+from pathlib import Path
+from asmc_cosim.fmus.model import simulate
+from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
+from asmc_cosim.orchestrator.api import run_scenario
+scenario, stop = Path(sys.argv[1]), float(sys.argv[2])
+run_scenario(scenario, variant="asmc", stop=0.01, plots=False)  # the FMUs built and cached
+start = time.perf_counter()
+run_scenario(scenario, variant="asmc", stop=stop, plots=False)
+cosim = time.perf_counter() - start
+start = time.perf_counter()
+simulate(paper_plant("constant"), paper_controller("asmc"), paper_reference(), stop, 1e-3)
+print(json.dumps({"cosim": cosim, "direct": time.perf_counter() - start}))
+'''
+
+#: A run of the paper scenario to the given stop time (for the instruction counts).
+_RUN = '''
+import sys
+from pathlib import Path
+from asmc_cosim.orchestrator.api import run_scenario
+run_scenario(Path(sys.argv[1]), variant="asmc", stop=float(sys.argv[2]), plots=False)
+'''
+
+
+class Side:
+    """One revision: its package folder (imported instead of the installed one), in a worktree."""
+
+    def __init__(self, name: str, rev: str | None, tmp: Path) -> None:
+        self.name, self.rev = name, rev
+        self.path = tmp / name
+        (self.path / "asmc_cosim").mkdir(parents=True)
+        if rev is None:
+            checkout = ROOT
+        else:
+            checkout = tmp / f"{name}-checkout"
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(checkout), rev],
+                           check=True)
+            self.worktree = checkout
+        for package in ("fmus", "orchestrator"):
+            (self.path / "asmc_cosim" / package).symlink_to(checkout / package)
+        (self.path / "sitecustomize.py").write_text(_SITECUSTOMIZE)
+        self.env = {**os.environ, "PYTHONPATH": str(self.path), "PYTHONHASHSEED": "0"}
+
+    def python(self, code: str, *args: str, prefix: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
+        return subprocess.run([*prefix, sys.executable, "-c", code, *args], env=self.env, capture_output=True,
+                              text=True, check=True)
+
+    def instructions_per_step(self, scenario: str, short: float = 0.05, long: float = 0.25) -> float:
+        counts = []
+        for stop in (short, long):
+            done = self.python(_RUN, scenario, str(stop),
+                               prefix=("valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null"))
+            counts.append(int(re.search(r"Collected : (\d+)", done.stderr).group(1)))
+        return (counts[1] - counts[0]) / round((long - short) / 1e-3)
+
+    def remove(self) -> None:
+        if getattr(self, "worktree", None) is not None:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(self.worktree)], check=False)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("before", help="git revision measured as 'before'")
+    parser.add_argument("--after", default=None, help="git revision measured as 'after' (default: the working tree)")
+    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--stop", type=float, default=20.0, help="simulated time [s] of each run")
+    parser.add_argument("--instructions", action="store_true", help="also count instructions per step (valgrind)")
+    args = parser.parse_args()
+    scenario = str(ROOT / "scenarios" / "paper-constant.toml")
+    steps = round(args.stop / 1e-3)
+    with tempfile.TemporaryDirectory(prefix="bench_revisions_") as tmp:
+        sides = [Side("before", args.before, Path(tmp)), Side("after", args.after, Path(tmp))]
+        try:
+            times = {side.name: {"cosim": [], "direct": []} for side in sides}
+            for k in range(args.repeat):
+                for side in (sides if k % 2 == 0 else sides[::-1]):  # alternate who goes first
+                    measured = json.loads(side.python(_MEASURE, scenario, str(args.stop)).stdout)
+                    for key, value in measured.items():
+                        times[side.name][key].append(value)
+            print(f"paper scenario, asmc, {args.stop:g} s at 1 ms; {args.repeat} fresh processes per side, "
+                  f"alternating; medians")
+            print(f"{'figure':<44} {'before':>10} {'after':>10} {'after/before':>13}")
+            med = {name: {key: statistics.median(v) for key, v in t.items()} for name, t in times.items()}
+            ratio = {name: statistics.median(c / d for c, d in zip(t["cosim"], t["direct"])) for name, t in times.items()}
+            rows = [("co-simulation [s]", med["before"]["cosim"], med["after"]["cosim"]),
+                    ("direct simulator [s]", med["before"]["direct"], med["after"]["direct"]),
+                    ("co-simulation / direct", ratio["before"], ratio["after"]),
+                    ("real-time factor", args.stop / med["before"]["cosim"], args.stop / med["after"]["cosim"]),
+                    ("overhead per step, co-sim - direct [us]",
+                     (med["before"]["cosim"] - med["before"]["direct"]) / steps * 1e6,
+                     (med["after"]["cosim"] - med["after"]["direct"]) / steps * 1e6)]
+            if args.instructions:
+                rows.append(("instructions per co-simulation step", *(s.instructions_per_step(scenario) for s in sides)))
+            for name, before, after in rows:
+                print(f"{name:<44} {before:>10.4g} {after:>10.4g} {after / before:>13.3f}")
+        finally:
+            for side in sides:
+                side.remove()
+
+
+if __name__ == "__main__":
+    main()
