@@ -1,0 +1,142 @@
+"""Issue 16 item 2: the fast paths of the guarded slave and of the step loop keep every guard.
+
+The slave remembers a get's value references once checked and a set of Real inputs with its bounds;
+the step loop calls C functions without argument conversion.  Each guard must still fire after the
+fast path has served the same call shape, through a real FMU (fmpy) and through the master.
+"""
+import math
+
+import numpy as np
+import pytest
+from fmi_helpers import DISCARD, ERROR, OK, LoggedSlave
+
+INPUTS = ["x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r", "v_r", "w_r", "vdot_r", "wdot_r"]
+VALID = [3.0, 4.0, 0.3, 1.0, 0.1, 1.0, 2.0, 0.2, 5.0, -0.1, 0.0, 0.0]
+
+
+@pytest.fixture
+def controller(fmu_paths):
+    slave = LoggedSlave(fmu_paths["AsmcController"])
+    slave.initialize()
+    yield slave
+    slave.close()
+
+
+def _set(slave, names, values):
+    return slave.status("setReal", [slave.vr[n] for n in names], values)
+
+
+def _prime(slave):
+    """The call shapes of the step loop, served by the fast paths."""
+    for _ in range(3):
+        assert _set(slave, INPUTS, VALID) == OK
+        slave.get("tau_l", "tau_r")
+        assert slave.status("doStep", slave.time, 1e-3) == OK
+        slave.time += 1e-3
+
+
+@pytest.fixture
+def primed(controller):
+    controller.time = 0.0
+    _prime(controller)
+    return controller
+
+
+@pytest.mark.parametrize("bad, why", [(math.nan, "is not finite"), (math.inf, "is not finite"),
+                                      (-math.inf, "is not finite"), (2e6, "above the declared max"),
+                                      (-2e6, "below the declared min")])
+def test_a_bad_value_in_a_set_the_fast_path_served_is_refused_and_blocks_do_step(primed, bad, why):
+    values = list(VALID)
+    values[3] = bad
+    assert _set(primed, INPUTS, values) == ERROR
+    assert why in primed.errors()[-1] and "'v'" in primed.errors()[-1]
+    assert primed.status("doStep", primed.time, 1e-3) == DISCARD  # refused until a valid value is set
+    assert "invalid input values" in primed.errors()[-1]
+    assert _set(primed, INPUTS, VALID) == OK  # a valid value clears it
+    assert primed.status("doStep", primed.time, 1e-3) == OK
+
+
+def test_a_set_the_fast_path_refuses_is_decided_value_by_value(primed):
+    values = [7.0] + VALID[1:3] + [math.nan] + VALID[4:]
+    assert _set(primed, INPUTS, values) == ERROR
+    assert primed.get("x") == [7.0]  # a valid value of the same call is applied, as the guarded path does
+    assert primed.get("v") == [VALID[3]]  # the refused one is not
+    assert len(primed.errors()) == 1 and "'v'" in primed.errors()[0]
+
+
+@pytest.mark.parametrize("kind", ["output", "fixed parameter"])
+def test_an_output_or_a_fixed_parameter_in_a_set_of_the_same_length_is_refused(primed, kind):
+    other = "tau_l" if kind == "output" else next(
+        v.name for v in primed.md.modelVariables
+        if v.causality == "parameter" and v.variability == "fixed" and v.type == "Real")
+    assert _set(primed, INPUTS[:-1] + [other], VALID) == ERROR
+    assert ("is an output" if kind == "output" else "is a fixed parameter") in primed.errors()[-1]
+
+
+def test_a_get_of_an_unknown_reference_after_a_served_get_is_refused(primed):
+    assert primed.status("getReal", [primed.vr["tau_l"], 999]) == ERROR
+    assert "value reference 999" in primed.errors()[-1]
+    assert primed.status("doStep", primed.time, 1e-3) == DISCARD  # the refusal latched the Error state
+
+
+def test_a_get_of_another_type_after_a_served_get_is_refused(primed):
+    assert primed.status("getReal", [primed.vr["guard_count"]]) == ERROR
+    assert "not a Real variable" in primed.errors()[-1]
+
+
+def test_a_set_with_a_repeated_reference_takes_the_guarded_path_last_value_wins(primed):
+    vr = primed.vr["v"]
+    assert primed.status("setReal", [vr, vr], [1.0, 2.0]) == OK
+    assert primed.status("setReal", [vr, vr], [1.0, math.nan]) == ERROR
+
+
+def test_a_set_in_the_error_state_after_a_served_set_is_refused(primed):
+    assert primed.status("getReal", [999]) == ERROR  # latches Error
+    assert _set(primed, INPUTS, VALID) == ERROR
+    assert "no variable can be set in this state" in primed.errors()[-1]
+
+
+def test_the_master_still_stops_at_a_non_finite_value_and_names_it(c_fmus):
+    """The step loop's finiteness test (a dot product now) names the FMU, the output and the time."""
+    from asmc_cosim.orchestrator.execution import SimulationFailed, run
+    from asmc_cosim.orchestrator.scenario_files import parse_scenario
+    scenario = parse_scenario(f'''
+connections = ["integ.y -> gain.u"]
+record = ["integ.y", "gain.y"]
+[experiment]
+stop = 0.01
+step = 0.001
+[components.integ]
+fmu = "{c_fmus['CIntegrator']}"
+parameters = {{ u = 1.0 }}
+[components.gain]
+fmu = "{c_fmus['CGain']}"
+parameters = {{ nan_time = 0.004 }}
+''')
+    with pytest.raises(SimulationFailed) as failed:
+        run(scenario)
+    assert "FMU 'gain' output 'y' is not finite (nan) at t = 0.004" in str(failed.value)
+    assert failed.value.result.time[-1] == pytest.approx(0.003)  # the steps before it are kept
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered")
+def test_finite_values_whose_sum_overflows_are_not_taken_for_non_finite(c_fmus):
+    from asmc_cosim.orchestrator.execution import run
+    from asmc_cosim.orchestrator.scenario_files import parse_scenario
+    integ, gain = c_fmus["CIntegrator"], c_fmus["CGain"]
+    scenario = parse_scenario(f'''
+connections = ["integ.y -> gain.u"]
+record = ["integ.y", "gain.y"]
+[experiment]
+stop = 0.003
+step = 0.001
+[components.integ]
+fmu = "{integ}"
+parameters = {{ y0 = 1.5e308 }}
+[components.gain]
+fmu = "{gain}"
+parameters = {{ k = 1.0 }}
+''')
+    result = run(scenario)
+    assert result.status == "completed"
+    assert np.all(result.signals["gain.y"] == 1.5e308)
