@@ -8,8 +8,10 @@ measurement is a fresh process that imports that checkout's package instead of t
 machine's load falls on both alike; medians are quoted, with the ratio after / before.
 
 A second figure that no load can disturb: ``--instructions`` also counts the instructions per
-co-simulation step under valgrind's callgrind (deterministic: the difference of two run lengths,
-divided by the extra steps).  Slow (about a minute per side).
+co-simulation step under valgrind's callgrind, between steps 200 and 1200 of one run (client requests
+zero and dump the counts there; two runs of the same code agree within 0.02 %, where the difference of
+two whole runs of different lengths varied by 15 %).  Needs gcc and valgrind's headers; about three
+minutes per side.
 """
 from __future__ import annotations
 
@@ -53,12 +55,30 @@ simulate(paper_plant("constant"), paper_controller("asmc"), paper_reference(), s
 print(json.dumps({"cosim": cosim, "direct": time.perf_counter() - start}))
 '''
 
-#: A run of the paper scenario to the given stop time (for the instruction counts).
-_RUN = '''
-import sys
+#: The instruction counts: a run of the paper scenario whose progress callback zeroes callgrind's counts
+#: at step argv[3] and dumps them at step argv[4]; prints the steps counted.
+_COUNTED_RUN = '''
+import ctypes, sys
 from pathlib import Path
 from asmc_cosim.orchestrator.api import run_scenario
-run_scenario(Path(sys.argv[1]), variant="asmc", stop=float(sys.argv[2]), plots=False)
+requests = ctypes.CDLL(sys.argv[2])
+first, last = int(sys.argv[3]), int(sys.argv[4])
+state = {}
+def progress(k, n):
+    if k >= first and "from" not in state:
+        requests.zero_counts()
+        state["from"] = k
+    elif k >= last and "to" not in state:
+        requests.dump_counts()
+        state["to"] = k
+        print(k - state["from"])
+run_scenario(Path(sys.argv[1]), variant="asmc", stop=(last + 100) * 1e-3, plots=False, progress=progress)
+'''
+
+_CLIENT_REQUESTS = '''
+#include <valgrind/callgrind.h>
+void zero_counts(void) { CALLGRIND_ZERO_STATS; }
+void dump_counts(void) { CALLGRIND_DUMP_STATS; }
 '''
 
 
@@ -85,13 +105,19 @@ class Side:
         return subprocess.run([*prefix, sys.executable, "-c", code, *args], env=self.env, capture_output=True,
                               text=True, check=True)
 
-    def instructions_per_step(self, scenario: str, short: float = 0.05, long: float = 0.25) -> float:
-        counts = []
-        for stop in (short, long):
-            done = self.python(_RUN, scenario, str(stop),
-                               prefix=("valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null"))
-            counts.append(int(re.search(r"Collected : (\d+)", done.stderr).group(1)))
-        return (counts[1] - counts[0]) / round((long - short) / 1e-3)
+    def instructions_per_step(self, scenario: str, first: int = 200, last: int = 1200) -> float:
+        """Instructions per co-simulation step between steps ``first`` and ``last`` (callgrind)."""
+        library = self.path / "libclient_requests.so"
+        if not library.exists():
+            source = self.path / "client_requests.c"
+            source.write_text(_CLIENT_REQUESTS)
+            subprocess.run(["gcc", "-O1", "-shared", "-fPIC", "-o", str(library), str(source)], check=True)
+        counts = self.path / "callgrind.out"
+        done = self.python(_COUNTED_RUN, scenario, str(library), str(first), str(last),
+                           prefix=("valgrind", "--tool=callgrind", f"--callgrind-out-file={counts}"))
+        steps = int(done.stdout.split()[-1])
+        dumped = Path(f"{counts}.1").read_text()
+        return int(re.search(r"^(?:summary|totals): (\d+)", dumped, re.M).group(1)) / steps
 
     def remove(self) -> None:
         if getattr(self, "worktree", None) is not None:

@@ -200,7 +200,9 @@ class WaveletNetwork:
         hot path): it stays valid until the next call of ``evaluate``.
         """
         z, z2, gauss, psi, phi = self._pass
-        np.multiply(inputs, self._inv_scale, out=self._x)
+        x = self._x
+        x[0], x[1], x[2], x[3] = inputs  # into the buffer: no array made from the tuple
+        x *= self._inv_scale
         np.subtract(self._x_column, self.translations, out=z)
         z /= self.dilations
         np.multiply(z, z, out=z2)
@@ -208,17 +210,18 @@ class WaveletNetwork:
         np.exp(gauss, out=gauss)
         np.subtract(1.0, z2, out=psi)
         psi *= gauss
-        np.prod(psi, axis=1, out=phi)
+        np.multiply.reduce(psi, axis=1, out=phi)  # np.prod without its Python-level wrapper
         (w1, w2), (phi1, phi2) = self._weight_rows, self._phi_rows
-        return WnnEvaluation((float(np.dot(w1, phi1)), float(np.dot(w2, phi2))), z, z2, gauss, psi, phi)
+        return WnnEvaluation((float(w1.dot(phi1)), float(w2.dot(phi2))), z, z2, gauss, psi, phi)
 
     def _activation_slope(self, ev: WnnEvaluation) -> np.ndarray:
         """dPhi_j/dz_ij / d_ij; then dPhi/dm = -slope and dPhi/dd = -slope z."""
         # Product over the other inputs i' != i, without dividing by psi (which can be 0):
         # exclusive prefix and suffix products; their borders stay 1.
         psi_head, before_tail, psi_reversed_tail, after_reversed = self._cumprod_views
-        np.cumprod(psi_head, axis=1, out=before_tail)
-        np.cumprod(psi_reversed_tail, axis=1, out=after_reversed)
+        # np.cumprod is multiply.accumulate behind a Python-level wrapper that costs more than the product
+        np.multiply.accumulate(psi_head, axis=1, out=before_tail)
+        np.multiply.accumulate(psi_reversed_tail, axis=1, out=after_reversed)
         slope = np.subtract(ev.z2, 3.0, out=self._slope)
         slope *= ev.z
         slope *= ev.gauss   # psi'(z) = z (z^2 - 3) exp(-z^2/2)
@@ -255,7 +258,7 @@ class WaveletNetwork:
         np.multiply(neg, self.weights, out=self._lam_w)
         np.multiply(slope, self._lam_w_wide, out=self._grad_m)
         np.multiply(self._grad_m, ev.z, out=self._grad_d)
-        if not math.isfinite(self._grad.sum()):
+        if not math.isfinite(np.add.reduce(self._grad, axis=None)):  # ndarray.sum() behind no Python wrapper
             return False
         law = self.params.adaptation
         if law == "sigma":
@@ -294,7 +297,7 @@ class WaveletNetwork:
         np.clip(self.translations, -p.translation_max, p.translation_max, out=self.translations)
         np.clip(self.dilations, p.dilation_min, p.dilation_max, out=self.dilations)
         for row in self._weight_rows:
-            norm = math.sqrt(float(np.dot(row, row)))
+            norm = math.sqrt(float(row.dot(row)))
             if norm > p.weight_max:
                 row *= p.weight_max / norm
 
@@ -310,7 +313,7 @@ class WaveletNetwork:
     def weight_norms(self) -> tuple[float, float]:
         """Euclidean norms |W_1|, |W_2| of the output weights."""
         w1, w2 = self.weights
-        return math.sqrt(np.dot(w1, w1)), math.sqrt(np.dot(w2, w2))
+        return math.sqrt(w1.dot(w1)), math.sqrt(w2.dot(w2))
 
     def lyapunov_weight_term(self) -> float:
         """sum_k (|W_k - W_k0|^2 + |m_k - m_k0|^2 + |d_k - d_k0|^2) / (2 lambda_k).
@@ -322,7 +325,7 @@ class WaveletNetwork:
         """
         dev1, dev2 = self.theta - self.theta0
         c1, c2 = self._inv_2lambdas
-        return float(np.dot(dev1, dev1) * c1 + np.dot(dev2, dev2) * c2)
+        return float(dev1.dot(dev1) * c1 + dev2.dot(dev2) * c2)
 
     def all_finite(self) -> bool:
         """True when no weight is NaN or infinite."""
