@@ -96,25 +96,29 @@ def test_a_set_in_the_error_state_after_a_served_set_is_refused(primed):
     assert "no variable can be set in this state" in primed.errors()[-1]
 
 
-def test_the_master_still_stops_at_a_non_finite_value_and_names_it(c_fmus):
-    """The step loop's finiteness test (a dot product now) names the FMU, the output and the time."""
-    from asmc_cosim.orchestrator.execution import SimulationFailed, run
+def _chain(c_fmus, stop: float, integrator: str, gain: str):
+    """The C chain integ.y -> gain.u, both outputs recorded, with the given parameter tables."""
     from asmc_cosim.orchestrator.scenario_files import parse_scenario
-    scenario = parse_scenario(f'''
+    return parse_scenario(f'''
 connections = ["integ.y -> gain.u"]
 record = ["integ.y", "gain.y"]
 [experiment]
-stop = 0.01
+stop = {stop}
 step = 0.001
 [components.integ]
 fmu = "{c_fmus['CIntegrator']}"
-parameters = {{ u = 1.0 }}
+parameters = {{ {integrator} }}
 [components.gain]
 fmu = "{c_fmus['CGain']}"
-parameters = {{ nan_time = 0.004 }}
+parameters = {{ {gain} }}
 ''')
+
+
+def test_the_master_still_stops_at_a_non_finite_value_and_names_it(c_fmus):
+    """The step loop's finiteness test (a dot product now) names the FMU, the output and the time."""
+    from asmc_cosim.orchestrator.execution import SimulationFailed, run
     with pytest.raises(SimulationFailed) as failed:
-        run(scenario)
+        run(_chain(c_fmus, 0.01, "u = 1.0", "nan_time = 0.004"))
     assert "FMU 'gain' output 'y' is not finite (nan) at t = 0.004" in str(failed.value)
     assert failed.value.result.time[-1] == pytest.approx(0.003)  # the steps before it are kept
 
@@ -122,21 +126,6 @@ parameters = {{ nan_time = 0.004 }}
 @pytest.mark.filterwarnings("ignore:overflow encountered")
 def test_finite_values_whose_sum_overflows_are_not_taken_for_non_finite(c_fmus):
     from asmc_cosim.orchestrator.execution import run
-    from asmc_cosim.orchestrator.scenario_files import parse_scenario
-    integ, gain = c_fmus["CIntegrator"], c_fmus["CGain"]
-    scenario = parse_scenario(f'''
-connections = ["integ.y -> gain.u"]
-record = ["integ.y", "gain.y"]
-[experiment]
-stop = 0.003
-step = 0.001
-[components.integ]
-fmu = "{integ}"
-parameters = {{ y0 = 1.5e308 }}
-[components.gain]
-fmu = "{gain}"
-parameters = {{ k = 1.0 }}
-''')
-    result = run(scenario)
+    result = run(_chain(c_fmus, 0.003, "y0 = 1.5e308", "k = 1.0"))
     assert result.status == "completed"
     assert np.all(result.signals["gain.y"] == 1.5e308)
