@@ -17,15 +17,18 @@ default handler ended it, would describe the same request three ways.
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 import threading
+import time
 from typing import Iterator
 
 #: The signals that ask a command to stop, and how a message names each.
 STOP_SIGNALS = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
 
 _last_received = ""
+_last_signum = 0
 
 
 class StopRequested(BaseException):
@@ -50,8 +53,8 @@ def last_received() -> str:
 
 
 def _note(signum: int) -> str:
-    global _last_received
-    _last_received = signal_name(signum)
+    global _last_received, _last_signum
+    _last_received, _last_signum = signal_name(signum), signum
     return _last_received
 
 
@@ -64,26 +67,31 @@ class _RaiseAgainOutside:
     """A :class:`StopRequested` raised where Python cannot pass an exception on (a weakref callback, a
     ``__del__``, a garbage-collector callback, e.g. the import system's module-lock callback) is only
     printed as "Exception ignored in ..." and the command goes on as if no signal had come (seen in CI:
-    SIGTERM during a ``compare``).  This unraisable hook takes such a stop instead and raises it again at
-    the next call or return outside the callback, through a one-shot profile function."""
+    SIGTERM during a ``compare``).  This unraisable hook takes such a stop instead and sends the signal
+    again, from a thread, :data:`RESEND_DELAY_S` later: by then the callback has returned, and the handler
+    in force raises in the command's own code.  Nothing else is touched: not a profiler or tracer in use,
+    not the finalizers that run after this one in the same collection."""
 
     def __init__(self, previous_hook) -> None:
         self.previous_hook = previous_hook
 
     def __call__(self, unraisable) -> None:
-        if not isinstance(unraisable.exc_value, StopRequested):
+        if not isinstance(unraisable.exc_value, StopRequested) or not _last_signum:
             self.previous_hook(unraisable)
             return
-        previous_profile, hook_code = sys.getprofile(), sys._getframe().f_code
+        signum, pid = _last_signum, os.getpid()
 
-        def raise_outside(frame, event, arg):
-            if event in ("call", "return", "c_call") and frame.f_code is not hook_code:
-                sys.setprofile(previous_profile)
-                raise StopRequested
-            if previous_profile is not None:
-                previous_profile(frame, event, arg)
+        def resend() -> None:
+            time.sleep(RESEND_DELAY_S)
+            os.kill(pid, signum)
+        try:
+            threading.Thread(target=resend, name="stop-signal-resend", daemon=True).start()
+        except RuntimeError:  # no new thread at interpreter shutdown: say so at least
+            self.previous_hook(unraisable)
 
-        sys.setprofile(raise_outside)
+
+#: How long after a stop was swallowed by a callback its signal is sent again [s].
+RESEND_DELAY_S = 0.02
 
 
 def interrupt_on_stop_signals() -> None:
@@ -153,7 +161,13 @@ def deferred() -> Iterator[None]:
         yield
         return
     pending: list[int] = []
-    previous = {signum: signal.signal(signum, lambda signum, frame: pending.append(signum)) for signum in STOP_SIGNALS}
+    # Blocked while the handlers are swapped: a signal in between would leave some swapped and never restored
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, list(STOP_SIGNALS))
+    try:
+        previous = {signum: signal.signal(signum, lambda signum, frame: pending.append(signum))
+                    for signum in STOP_SIGNALS}
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     try:
         yield
     finally:

@@ -277,8 +277,8 @@ class GuardedSlave(SlaveBase):
 
     # --- get --------------------------------------------------------------------------
     def _get(self, vrs: Sequence[int], type_name: str, call: str) -> list:
-        if vrs == self._checked_gets.get(type_name):
-            pass  # the same references as the last valid get of this type
+        if type(vrs) is list and vrs == self._checked_gets.get(type_name):
+            pass  # the same references as the last valid get of this type (pythonfmu passes lists)
         elif self._vrs_of_type[type_name].issuperset(vrs):
             self._checked_gets[type_name] = list(vrs)
         else:

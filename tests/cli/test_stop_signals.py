@@ -130,20 +130,27 @@ def test_interrupting_compare_at_any_moment_is_interrupted_with_consistent_files
 
 
 _STOP_IN_A_CALLBACK = """
-import os, signal, sys, weakref
+import cProfile, os, signal, sys, time, weakref
 from asmc_cosim.orchestrator.stop_signals import StopRequested, interrupt_on_stop_signals, last_received
 interrupt_on_stop_signals()
+profiler = cProfile.Profile() if {profiled} else None
+if profiler:
+    profiler.enable()
+ran = []
 class Held: pass
 def callback(ref):
     os.kill(os.getpid(), signal.{signal})
     for _ in range(100): pass  # the Python handler runs here, inside the callback, which cannot raise
-held = Held(); ref = weakref.ref(held, callback)
+def second_callback(ref):
+    ran.append("second")  # a finalizer after it in the same collection still runs
+held = Held(); refs = [weakref.ref(held, second_callback), weakref.ref(held, callback)]  # called newest first
 try:
     del held
-    len("the next call")
+    for _ in range(500):
+        time.sleep(0.01)
     print("not interrupted")
 except StopRequested:
-    print("interrupted", last_received())
+    print("interrupted", last_received(), ran, sys.getprofile() is not None if profiler else "-")
 class Broken:
     def __del__(self): raise ValueError("an ordinary unraisable error")
 Broken()
@@ -151,11 +158,14 @@ Broken()
 
 
 @pytest.mark.parametrize("signame, name", [("SIGTERM", "SIGTERM"), ("SIGINT", "Ctrl-C")])
-def test_a_stop_signal_received_inside_a_callback_that_cannot_raise_still_stops_the_command(signame, name):
+@pytest.mark.parametrize("profiled", [False, True], ids=["plain", "under-cProfile"])
+def test_a_stop_signal_received_inside_a_callback_that_cannot_raise_still_stops_the_command(signame, name,
+                                                                                            profiled):
     """CI, issue 19's stop: SIGTERM arrived while the import system ran a weakref callback, was printed as
-    "Exception ignored in" and lost. The stop is raised again at the next call outside the callback;
-    other unraisable errors are still printed."""
-    done = subprocess.run([sys.executable, "-c", _STOP_IN_A_CALLBACK.format(signal=signame)],
+    "Exception ignored in" and lost. The signal is sent again once the callback returned; the finalizers
+    after it still run, a profiler stays on, other unraisable errors are still printed."""
+    done = subprocess.run([sys.executable, "-c", _STOP_IN_A_CALLBACK.format(signal=signame, profiled=profiled)],
                           capture_output=True, text=True, timeout=60)
-    assert done.returncode == 0 and done.stdout == f"interrupted {name}\n", done
+    profiler_on = "True" if profiled else "-"
+    assert done.returncode == 0 and done.stdout == f"interrupted {name} ['second'] {profiler_on}\n", done
     assert "StopRequested" not in done.stderr and "an ordinary unraisable error" in done.stderr, done.stderr

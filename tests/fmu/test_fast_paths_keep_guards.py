@@ -129,3 +129,14 @@ def test_finite_values_whose_sum_overflows_are_not_taken_for_non_finite(c_fmus):
     result = run(_chain(c_fmus, 0.003, "y0 = 1.5e308", "k = 1.0"))
     assert result.status == "completed"
     assert np.all(result.signals["gain.y"] == 1.5e308)
+
+
+def test_a_get_with_the_references_in_a_numpy_array_works_in_python():
+    """A Python caller of the slave class may pass an array (the cached-references test compared lists)."""
+    from asmc_cosim.fmus.robot_plant_fmu import RobotPlantSlave
+    slave = RobotPlantSlave(instance_name="direct", resources="/tmp", logger=None, visible=False)
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    slave.exit_initialization_mode()
+    vrs = [slave.vr["x"], slave.vr["y"]]
+    assert slave.get_real(vrs) == slave.get_real(np.array(vrs)) == slave.get_real(vrs) == [0.0, 0.0]
