@@ -37,7 +37,7 @@ class Executor:
     (the supervisor's heartbeat).  Warnings returned by calls are collected in ``warnings``.
     """
 
-    def __init__(self, plan: ExchangePlan, slaves: dict[str, Slave], block: np.ndarray, where: np.ndarray,
+    def __init__(self, plan: ExchangePlan, slaves: dict[str, Slave], block: np.ndarray, where: memoryview,
                  columns: list[str], extrapolate: bool = False) -> None:
         self.plan = plan
         self.slaves = slaves
