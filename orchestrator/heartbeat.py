@@ -34,9 +34,10 @@ def activity(component: int, call: int) -> int:
 
 
 class Heartbeat:
-    """The child's side.  ``ints`` = [steps completed, activity] with activity =
-    :func:`activity` (component, call); ``last_time`` = [time of the last completed step].
-    Without supervision it is plain memory."""
+    """The child's side: ``steps`` = [steps completed], ``where`` = [activity], with activity =
+    :func:`activity` (component, call), ``time`` = [time of the last completed step], each a
+    one-item memoryview (an item store costs half of a numpy array's; the step loop writes them at
+    every call and step).  Without supervision it is plain memory."""
 
     def __init__(self, path: Optional[str] = None) -> None:
         self.path = path
@@ -50,14 +51,10 @@ class Heartbeat:
         else:
             self._map = None
             buffer = bytearray(SIZE)
-        self.ints = np.frombuffer(buffer, dtype=np.int64, count=2, offset=0)
-        self.last_time = np.frombuffer(buffer, dtype=np.float64, count=1, offset=16)
-        # What the step loop writes at every call and step, as memoryviews: an item store costs half
-        # of a numpy array's
         whole = memoryview(buffer)
-        self.steps = whole[0:8].cast("q")    # steps completed
-        self.where = whole[8:16].cast("q")   # the activity code of the call in progress
-        self.time = whole[16:24].cast("d")   # time of the last completed step [s]
+        self.steps = whole[0:8].cast("q")
+        self.where = whole[8:16].cast("q")
+        self.time = whole[16:24].cast("d")
         self._buffer = buffer
 
     def begin(self, components: Sequence[str], metadata: dict, results: Optional[str]) -> None:
@@ -66,8 +63,7 @@ class Heartbeat:
                             default=str).encode()[:SIZE - HEADER_AT - 8]
         self._buffer[HEADER_AT:HEADER_AT + 8] = len(header).to_bytes(8, "little")
         self._buffer[HEADER_AT + 8:HEADER_AT + 8 + len(header)] = header
-        self.ints[:] = (0, activity(-1, INIT))
-        self.last_time[0] = np.nan
+        self.steps[0], self.where[0], self.time[0] = 0, activity(-1, INIT), float("nan")
 
 
 _CURRENT: list[Heartbeat] = []

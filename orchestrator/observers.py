@@ -312,6 +312,13 @@ def folder_problem(folder: Path | str) -> Optional[str]:
     return None
 
 
+def remove_partial_writes(folder: Path, pid: int) -> None:
+    """Remove the temporary files of :func:`replacing` that process ``pid`` left in ``folder`` (it was killed
+    in the middle of a write)."""
+    for partial in Path(folder).glob(f".*.{pid}.tmp"):
+        partial.unlink(missing_ok=True)
+
+
 @contextlib.contextmanager
 def replacing(path: Path):
     """Yield a temporary name beside ``path``; on success it replaces ``path``, on any exception it is removed."""

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from .heartbeat import CALLS, FINISHED, HEARTBEAT_ENV, SIZE, read_heartbeat
-from .observers import finish_partial, read_results, write_json
+from .observers import finish_partial, read_results, remove_partial_writes, write_json
 from .stop_signals import STOP_SIGNALS, block_stop_signals, deferred, signal_name
 
 TMP_ENV = "ASMC_COSIM_TMP"
@@ -169,7 +169,8 @@ class SupervisedChild:
             for relay in self.relays:
                 relay.join(timeout=5)
             with deferred():  # a report half written would describe no run
-                return _outcome(self.beat, self.process.returncode, self.timed_out, self.stated, self.killed_after,
+                return _outcome(self.beat, self.process.pid, self.process.returncode, self.timed_out, self.stated,
+                                self.killed_after,
                                 self.received)
         finally:
             shutil.rmtree(self.folder, ignore_errors=True)
@@ -234,14 +235,15 @@ def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = Non
 EXIT_NOT_RUN = 1
 
 
-def _outcome(beat: str, code: int, timed_out: bool, timeout: Optional[float], killed_after: str,
+def _outcome(beat: str, pid: int, code: int, timed_out: bool, timeout: Optional[float], killed_after: str,
              received: list) -> int:
-    """The exit code of a supervised run; a crash, timeout or kill is reported (:func:`_report`)."""
+    """The exit code of the supervised run of child ``pid``; a crash, timeout or kill is reported
+    (:func:`_report`)."""
     if not killed_after and code < 0 and any(name == signal_name(-code) for name, _ in received):
         # ended by the default action of the very signal passed on (before its handlers were up): a stop
-        return _report(read_heartbeat(beat), code, False, timeout, signal_name(-code), killed=False)
+        return _report(read_heartbeat(beat), pid, code, False, timeout, signal_name(-code), killed=False)
     if timed_out or killed_after or code not in (0, 1, 2):
-        return _report(read_heartbeat(beat), code, timed_out, timeout, killed_after)
+        return _report(read_heartbeat(beat), pid, code, timed_out, timeout, killed_after)
     return code
 
 
@@ -268,9 +270,10 @@ def describe_exit(code: int) -> str:
     return f"exit code {code}"
 
 
-def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], interrupted_by: str = "",
+def _report(state: dict, pid: int, code: int, timed_out: bool, timeout: Optional[float], interrupted_by: str = "",
             killed: bool = True) -> int:
-    """Name the FMU and call, finish the partial results on disk, write the metadata; return exit code 1.
+    """Name the FMU and call, finish the partial results on disk, remove the files the child ``pid`` was
+    writing when it ended (a figure, a JSON), write the metadata; return exit code 1.
 
     ``interrupted_by``: the stop signal after which the child did not end within the grace period and was
     killed, or (``killed`` False) that ended the child itself."""
@@ -295,6 +298,7 @@ def _report(state: dict, code: int, timed_out: bool, timeout: Optional[float], i
     if results and state.get("metadata") is not None:
         final = Path(results)
         finish_partial(final)  # only complete steps: a block the crash cut short is dropped
+        remove_partial_writes(final.parent, pid)
         rows, last_on_disk = 0, None
         if final.exists():
             try:

@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pyarrow.parquet as pq
 
-from asmc_cosim.orchestrator.observers import CsvObserver, MemoryObserver, ParquetObserver, read_csv, write_json
+from asmc_cosim.orchestrator.observers import (CsvObserver, MemoryObserver, ParquetObserver, read_csv,
+                                              remove_partial_writes, replacing, write_json)
 
 COLUMNS = ["plant.x", "controller.tau_l", "ref.k"]
 
@@ -114,3 +115,17 @@ def test_a_line_cut_by_a_kill_is_never_read_as_a_step_and_can_be_dropped(tmp_pat
     assert np.array_equal(time, data[:, 0])
     assert drop_cut_line(path) == len("0.7000000000000000") and path.read_text() == whole
     assert drop_cut_line(path) == 0
+
+
+def test_the_partial_writes_of_a_killed_process_are_removed_and_no_others(tmp_path):
+    """A child killed while it drew a figure leaves replacing()'s temporary file; its supervisor removes
+    that child's, never another live writer's (seen once: .figure.png.<pid>.tmp after a compare's SIGTERM)."""
+    with replacing(tmp_path / "figure.png") as partial:
+        partial.write_bytes(b"half a figure")
+        killed_pid = int(partial.name.split(".")[-2])
+        other = tmp_path / f".metrics.json.{killed_pid + 1}.tmp"
+        other.write_text("{")
+        remove_partial_writes(tmp_path, killed_pid)
+        assert not partial.exists() and other.exists()
+        partial.write_bytes(b"the whole figure")  # a write that goes on still ends under the final name
+    assert (tmp_path / "figure.png").read_bytes() == b"the whole figure"
