@@ -29,10 +29,12 @@ The full table is in docs/fmi.md.
 from __future__ import annotations
 
 import math
+import sys
 import traceback
 from operator import le
 from typing import Any, ClassVar, Optional, Sequence
 
+from .flavour import FMI_VERSION
 from .flavour import PREFIX as _P
 from .flavour import TIME_VARIABLE, TYPES, Causality, SlaveBase, Status, Variability
 from ..model.quantity import GREATER_THAN_ZERO
@@ -48,6 +50,9 @@ _CASTS = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
 TIME_TOLERANCE = 1e-12  # relative, for the continuity of communication points
 _HIGHEST = 1.7976931348623157e308  # largest finite float
 _LOWEST = -_HIGHEST
+#: The module through which the C loader takes each new FMI 2.0 instance for its fast path of doStep,
+#: getReal and setReal (fmus/loader/fmi2_fast_path.inc); it exists only in a process that has the loader.
+LOADER_HANDOFF_MODULE = "asmc_cosim_loader_handoff"
 
 
 class GuardedSlave(SlaveBase):
@@ -99,6 +104,9 @@ class GuardedSlave(SlaveBase):
             self._time_vr = len(variables)
             self.register_variable(TYPES["Real"]("time", causality=Causality.independent,
                                                  variability=Variability.continuous, getter=lambda: self._time))
+        handoff = sys.modules.get(LOADER_HANDOFF_MODULE) if FMI_VERSION == "2.0" else None
+        if handoff is not None:
+            handoff.created.slave = self  # taken at once by the loader's fmi2Instantiate or fmi2Reset
 
     # --- registration ---------------------------------------------------------------
     def _register(self, vr: int, v: Variable) -> None:

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Optional
 
 HERE = Path(__file__).resolve().parent
-SOURCES = ("loader.c", "fmi2_forwarded.inc", "fmi3_forwarded.inc")
+SOURCES = ("loader.c", "fmi2_forwarded.inc", "fmi2_fast_path.inc", "fmi3_forwarded.inc")
 #: File name of pythonfmu's own binary inside the FMU, beside the loader.
 REAL_BINARY = "libpythonfmu-export.so"
 #: The environment variable that names the libpython a non-Python host should load.

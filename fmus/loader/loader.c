@@ -33,11 +33,13 @@
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <limits.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/types.h>
 #include <unistd.h>
 #include <wchar.h>
 
@@ -114,6 +116,11 @@ static void (*finalize_python_interpreter)(void);
 #if LOADER_FMI_VERSION == 2
 static fmi2InstantiateTYPE *real_fmi2Instantiate;
 static fmi2FreeInstanceTYPE *real_fmi2FreeInstance;
+static fmi2DoStepTYPE *real_fmi2DoStep; /* these five: fmi2_fast_path.inc */
+static fmi2GetRealTYPE *real_fmi2GetReal;
+static fmi2SetRealTYPE *real_fmi2SetReal;
+static fmi2ResetTYPE *real_fmi2Reset;
+static fmi2GetRealStatusTYPE *real_fmi2GetRealStatus;
 #else
 static fmi3InstantiateCoSimulationTYPE *real_fmi3InstantiateCoSimulation;
 static fmi3FreeInstanceTYPE *real_fmi3FreeInstance;
@@ -295,6 +302,11 @@ static void prepare(void)
 #if LOADER_FMI_VERSION == 2
     real_fmi2Instantiate = (fmi2InstantiateTYPE *)dlsym(real, "fmi2Instantiate");
     real_fmi2FreeInstance = (fmi2FreeInstanceTYPE *)dlsym(real, "fmi2FreeInstance");
+    real_fmi2DoStep = (fmi2DoStepTYPE *)dlsym(real, "fmi2DoStep");
+    real_fmi2GetReal = (fmi2GetRealTYPE *)dlsym(real, "fmi2GetReal");
+    real_fmi2SetReal = (fmi2SetRealTYPE *)dlsym(real, "fmi2SetReal");
+    real_fmi2Reset = (fmi2ResetTYPE *)dlsym(real, "fmi2Reset");
+    real_fmi2GetRealStatus = (fmi2GetRealStatusTYPE *)dlsym(real, "fmi2GetRealStatus");
     if (!real_fmi2Instantiate || !real_fmi2FreeInstance) {
 #else
     real_fmi3InstantiateCoSimulation = (fmi3InstantiateCoSimulationTYPE *)dlsym(real, "fmi3InstantiateCoSimulation");
@@ -405,14 +417,17 @@ typedef struct Wrapped {
 #if LOADER_FMI_VERSION == 2
     fmi2CallbackFunctions host;  /* as the host passed them */
     fmi2CallbackFunctions ours;  /* what pythonfmu gets: the loader's logger, this record as environment */
+    /* The fast path (fmi2_fast_path.inc): the Python slave and what it calls, or all NULL. */
+    PyObject *slave, *do_step, *get_real, *set_real, *messages;
+    double last_successful_time; /* for fmi2GetRealStatus, as pythonfmu keeps it: NaN before any step */
 #else
     fmi3InstanceEnvironment host_environment;
     fmi3LogMessageCallback host_log;
     fmi3IntermediateUpdateCallback host_intermediate_update;
     int stop_time_defined; /* pythonfmu3 drops the stopTime of fmi3EnterInitializationMode: the loader keeps it */
     double stop_time;
-    char name[256];
 #endif
+    char name[256]; /* the instance name, for the loader's own messages */
     struct Wrapped *next;
 } Wrapped;
 
@@ -521,6 +536,8 @@ static void wrapped_logger(fmi2ComponentEnvironment environment, fmi2String inst
     log_to_host(&w->host, instanceName ? instanceName : LOADER_MODEL, status, category, text);
 }
 
+#include "fmi2_fast_path.inc"
+
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn)
@@ -544,22 +561,31 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     w->ours = w->host;
     w->ours.logger = wrapped_logger;
     w->ours.componentEnvironment = w;
+    w->last_successful_time = NAN;
+    snprintf(w->name, sizeof w->name, "%s", instanceName ? instanceName : LOADER_MODEL);
+    prepare_fast_path();
+    clear_handoff();
     error_logged = 0;
     fmi2Component instance = real_fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &w->ours,
                                                   visible, fmi2True);
     forget_repeated_resources_path();
-    if (instance)
+    if (instance) {
         keep_wrapped(w, instance);
-    else
+        attach_fast_path(w);
+    } else {
+        clear_handoff();
         free(w);
+    }
     return instance;
 }
 
 void fmi2FreeInstance(fmi2Component c)
 {
     if (!c) return;
+    Wrapped *w = find_wrapped(c, 1);
+    if (w) detach_fast_path(w);
     if (real_fmi2FreeInstance) real_fmi2FreeInstance(c);
-    free(find_wrapped(c, 1));
+    free(w);
 }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
