@@ -49,7 +49,7 @@ def _drive(slave, steps: int = 50) -> list:
 
 
 def test_the_loader_takes_the_new_slave_and_leaves_nothing_in_the_handoff(fmu_paths, open_slaves):
-    slave = open_slaves(LoggedSlave(fmu_paths["AsmcController"], instance_name="taken"))
+    open_slaves(LoggedSlave(fmu_paths["AsmcController"], instance_name="taken"))
     handoff = sys.modules[HANDOFF]  # made by the loader
     assert getattr(handoff.created, "slave", None) is None  # taken at once
     assert len(_python_slaves("AsmcController", "taken")) == 1
