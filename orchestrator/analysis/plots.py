@@ -22,6 +22,9 @@ DIAGNOSTICS = (("controller.S1", "S1 [m/s]"), ("controller.S2", "S2 [rad/s]"),
 SCREEN_POINTS = 1500  # buckets per drawn series (two points each)
 #: Line styles of the variants of a comparison, so that curves which coincide stay distinguishable.
 STYLES = ("-", "--", ":", "-.")
+#: Scientific notation (an offset such as 1e5 above the axis) from 1e5 and below 1e-4, so that tick labels
+#: stay short enough for the fixed margins of grid_layout.
+PANEL_STYLE = {"axes.formatter.limits": (-4, 5)}
 
 
 def pyplot():
@@ -35,8 +38,23 @@ def save_figure(fig, stem: Path) -> list[Path]:
     paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
     for path in paths:
         with replacing(path) as partial:  # an interrupted drawing leaves no half-written image
-            fig.savefig(partial, dpi=130, format=path.suffix[1:])  # tight_layout has set the margins
+            fig.savefig(partial, dpi=130, format=path.suffix[1:])  # the margins are set: no bbox_inches
     return paths
+
+
+def grid_layout(fig, rows: int, cols: int, titled_rows: bool = False) -> None:
+    """Fixed margins for a grid of panels with tick labels, axis labels and a title on top: the same
+    room every time, so they are set in inches.  (tight_layout measures every text of the figure to
+    find them: about a third of the drawing time of a run's figure.)  ``titled_rows``: every panel has
+    a title, so the rows need room for one more line."""
+    width, height = fig.get_size_inches()
+    # [in]: room for y tick labels of up to 8 characters (-0.00125) and the y label; x labels; a title
+    left, right, bottom, top = 1.1, 0.25, 0.6, 0.5
+    row_gap, col_gap = 0.8 + (0.3 if titled_rows else 0.0), 1.15
+    panel_height = (height - bottom - top - row_gap * (rows - 1)) / rows
+    panel_width = (width - left - right - col_gap * (cols - 1)) / cols
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
+                        hspace=row_gap / panel_height, wspace=col_gap / panel_width)
 
 
 def screen(time: np.ndarray, values: np.ndarray, points: int = SCREEN_POINTS) -> tuple[np.ndarray, np.ndarray]:
@@ -96,7 +114,8 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
     whose curves lie on another's line (within COINCIDE of their span) says so in the legend.
     """
     plt = pyplot()
-    fig, axes = plt.subplots(2, 3, figsize=(16, 9))
+    with plt.rc_context(PANEL_STYLE):
+        fig, axes = plt.subplots(2, 3, figsize=(16, 9))
     (ax_xy, ax_err, ax_head), (ax_tl, ax_tr, ax_steady) = axes
     first_time, first = next(iter(runs.values()))
     same = _coinciding(runs, tracking)
@@ -125,7 +144,7 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
     for ax in axes.ravel():
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
-    fig.tight_layout()
+    grid_layout(fig, 2, 3, titled_rows=True)
     paths = save_figure(fig, Path(stem))
     plt.close(fig)
     return paths
@@ -138,7 +157,8 @@ def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: st
     extra = [(name, label) for name, label in DIAGNOSTICS if name in signals]
     panels = 4 + len(extra)
     rows = math.ceil(panels / 3)
-    fig, axes = plt.subplots(rows, 3, figsize=(15, 4 * rows))
+    with plt.rc_context(PANEL_STYLE):
+        fig, axes = plt.subplots(rows, 3, figsize=(15, 4 * rows))
     axes = axes.ravel()
     ax = axes[0]
     ax.plot(*_path(signals[tracking["x_r"]], signals[tracking["y_r"]]), "k--", label="reference")
@@ -160,7 +180,7 @@ def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: st
         fig.delaxes(ax)  # the last row's unused places (none are left blank in between)
     for ax in axes[:panels]:
         ax.grid(True, alpha=0.3)
-    fig.tight_layout()
+    grid_layout(fig, rows, 3)
     paths = save_figure(fig, Path(stem))
     plt.close(fig)
     return paths

@@ -99,3 +99,33 @@ def test_sweep_histograms_share_bins_keep_each_variants_colour_and_never_have_ze
     assert all(p.get_width() > 0 for p in first.patches) and smc_bars
     colours = {tuple(round(c, 3) for c in p.get_facecolor()[:3]) for p in second.patches}
     assert colours == {tuple(round(c, 3) for c in mc.to_rgb("C1"))}  # asmc alone keeps asmc's colour
+
+
+def _overlaps(a, b) -> bool:
+    return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
+
+
+@pytest.mark.parametrize("kind", ["run, 9 panels", "run, 4 panels", "comparison"])
+def test_the_fixed_margins_keep_every_label_inside_the_figure_and_off_the_other_panels(figures, tmp_path, kind):
+    """The margins are set in inches (grid_layout), not measured: check what tight_layout would ensure,
+    with wide tick labels (values of order -1e-4, -5e4 and -1e7) and the titles."""
+    if kind == "comparison":
+        plots.comparison_figure({"smc": _run(1), "asmc": _run(2)}, TRACKING, tmp_path / "c", title="a title")
+    else:
+        time, signals = _run(1, diagnostics=kind == "run, 9 panels")
+        signals["controller.tau_l"] = -1e3 * signals["controller.tau_l"]
+        signals["plant.x"] = -1e7 * signals["plant.x"]
+        for name, _ in plots.DIAGNOSTICS:
+            if name in signals:
+                signals[name] = -1e-4 * abs(signals[name]) - 1e-3
+        plots.run_figures(time, signals, TRACKING, tmp_path / "f", title="a title")
+    fig, = figures
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    renderer = FigureCanvasAgg(fig).get_renderer()  # the figure was closed: a canvas to measure on
+    boxes = [ax.get_tightbbox(renderer) for ax in fig.axes]  # the panel with its ticks, labels and title
+    frame = fig.bbox
+    for box in boxes:
+        assert frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 and box.y1 <= frame.y1, box
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:]:
+            assert not _overlaps(a, b), (a, b)
