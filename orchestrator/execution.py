@@ -42,6 +42,12 @@ def _profile(loop: Executor, wall_s: float, pacer: Optional[RealTimePacer]) -> d
     return out
 
 
+def _interrupted(stop_requested: StopAtStepBoundary, last_time: Optional[float]) -> str:
+    signal_name = stop_requested.received or "Ctrl-C"
+    return (f"interrupted ({signal_name}) at t = {last_time:.9g} s" if last_time is not None else
+            f"interrupted ({signal_name}) before the first step")
+
+
 class _PastDeadline(Exception):
     """The run's time limit passed (checked at step boundaries)."""
 
@@ -298,6 +304,8 @@ class CoSimulation:
                 failed.mark_dead()
             if failed is not None and err.status >= fmu_layer.ERROR:
                 failed.terminate_allowed = False
+            if stop_requested.raised:  # the second stop signal, raised inside that FMU's Python: the user's stop
+                status, message = "interrupted", _interrupted(stop_requested, last_time)
         except NonFinite as err:
             message = str(err)
         except WriteFailed as err:
@@ -305,9 +313,7 @@ class CoSimulation:
         except _PastDeadline:
             status, message = "timed out", time_limit.message(last_time)
         except INTERRUPTS:
-            status, message = "interrupted", (f"interrupted ({stop_requested.received or 'Ctrl-C'}) at t = {last_time:.9g} s"
-                                              if last_time is not None else
-                                              f"interrupted ({stop_requested.received or 'Ctrl-C'}) before the first step")
+            status, message = "interrupted", _interrupted(stop_requested, last_time)
         finally:
             stop_requested.restore()
             self.runs += 1

@@ -133,6 +133,9 @@ class StopAtStepBoundary:
     def __init__(self) -> None:
         self.flag = False
         self.received = ""
+        #: A second signal raised StopRequested.  Python FMUs run in this interpreter, so it may have been
+        #: raised inside one of their calls and come back as that FMU's fmi2Fatal instead.
+        self.raised = False
         self._previous: dict = {}
         if threading.current_thread() is threading.main_thread():
             for signum in STOP_SIGNALS:
@@ -141,6 +144,7 @@ class StopAtStepBoundary:
     def _handler(self, signum, frame) -> None:
         if self.flag:
             _note(signum)
+            self.raised = True
             raise StopRequested
         self.flag = True
         self.received = _note(signum)

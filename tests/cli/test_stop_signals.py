@@ -77,6 +77,30 @@ def test_a_call_that_never_returns_is_killed_after_the_grace_period(faulty_scena
     assert meta["status"] == "interrupted" and meta["rows_recorded"] == len(time_) > 0
 
 
+def test_a_second_stop_signal_raised_inside_an_fmu_call_interrupts_the_run_not_fails_it(faulty_scenario, tmp_path):
+    """The first Ctrl-C asks for a stop at the next step boundary; a second one raises at once, and with
+    the FMU's Python running (a doStep that sleeps) it is raised inside the FMU's call, which returns
+    fmi2Fatal.  That is still the user's stop: "interrupted", not "simulation failed"."""
+    out = tmp_path / "out"
+    marker = tmp_path / "hanging"
+    proc = _start(faulty_scenario(stop=600.0, fault_time=0.3), out, "--set", "fault.mode=5", "--in-process",
+                  env={**os.environ, HANG_MARKER_ENV: str(marker)})
+    deadline = time.monotonic() + 120
+    while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert marker.exists(), proc.poll()
+    proc.send_signal(signal.SIGINT)  # the loop is inside the FMU's doStep: only the flag is set
+    time.sleep(0.5)
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err
+    assert "interrupted (Ctrl-C) at t = " in err and "simulation failed" not in err, err
+    meta = json.loads((out / "metadata.json").read_text())
+    time_, _ = read_csv(out / "results.csv")
+    assert meta["status"] == "interrupted" and meta["rows_recorded"] == len(time_) > 0
+
+
 def _compare_folder_problems(out) -> list[str]:
     """What makes a compare folder inconsistent: a partial or temporary file, a variant folder whose
     metadata does not describe its results exactly, a cut image."""
