@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import sys
 import traceback
+from _thread import get_ident
 from operator import le
 from typing import Any, ClassVar, Optional, Sequence
 
@@ -51,7 +52,8 @@ TIME_TOLERANCE = 1e-12  # relative, for the continuity of communication points
 _HIGHEST = 1.7976931348623157e308  # largest finite float
 _LOWEST = -_HIGHEST
 #: The module through which the C loader takes each new FMI 2.0 instance for its fast path of doStep,
-#: getReal and setReal (fmus/loader/fmi2_fast_path.inc); it exists only in a process that has the loader.
+#: getReal and setReal (fmus/loader/fmi2_fast_path.inc); it exists only in a process that has the loader,
+#: and its dict ``created`` holds None under a thread's identifier while the loader expects a new slave.
 LOADER_HANDOFF_MODULE = "asmc_cosim_loader_handoff"
 
 
@@ -105,8 +107,8 @@ class GuardedSlave(SlaveBase):
             self.register_variable(TYPES["Real"]("time", causality=Causality.independent,
                                                  variability=Variability.continuous, getter=lambda: self._time))
         handoff = sys.modules.get(LOADER_HANDOFF_MODULE) if FMI_VERSION == "2.0" else None
-        if handoff is not None:
-            handoff.created.slave = self  # taken at once by the loader's fmi2Instantiate or fmi2Reset
+        if handoff is not None and handoff.created.get(get_ident(), False) is None:  # the loader expects one
+            handoff.created[get_ident()] = self  # taken at once by the loader's fmi2Instantiate or fmi2Reset
 
     # --- registration ---------------------------------------------------------------
     def _register(self, vr: int, v: Variable) -> None:

@@ -16,12 +16,19 @@
    does not own, before returning fmi2Fatal): the call returns fmi2Fatal with the exception's type and
    text logged at Fatal status.
 
-   How the loader gets the object: our slaves' base class (fmus/fmi/slave.py) hands each new instance
-   to the module HANDOFF_MODULE, which the loader creates, in a thread-local slot; the loader empties
-   the slot before pythonfmu's fmi2Instantiate (or fmi2Reset, which creates a new Python object) and
-   takes the object from it afterwards, on the same thread.  It checks that the object's instance_name
-   is the one passed.  Any other slave (a plain pythonfmu one) hands nothing over, and its calls go to
-   pythonfmu as before, as does every call of an instance whose fast path could not be set up. */
+   How the loader gets the object: the module HANDOFF_MODULE, which the loader creates, holds a dict
+   `created` keyed by thread identifier (not a threading.local: in a C host each PyGILState_Ensure of a
+   thread without Python state makes a new, temporary thread state, and a threading.local would die with
+   it).  Before pythonfmu's fmi2Instantiate (or fmi2Reset, which creates a new Python object) the loader
+   puts None under its thread's key; our slaves' base class (fmus/fmi/slave.py) replaces that None by
+   the new instance, and only then (so a plain build of our slaves, which has no loader, hands nothing
+   over and leaks nothing); afterwards the loader takes the key out, on the same thread.  It checks that
+   the object's instance_name is the one passed.  Any other slave (a plain pythonfmu one) hands nothing
+   over, and its calls go to pythonfmu as before, as does every call of an instance whose fast path
+   could not be set up.
+
+   Messages: our slaves escape every % as %% because pythonfmu passes their text to the logger as a
+   printf format; the fast path undoes that escape before the loader's logger escapes it for the host. */
 
 #define HANDOFF_MODULE "asmc_cosim_loader_handoff"
 
@@ -47,6 +54,11 @@ static struct {
     void (*ErrFetch)(PyObject **, PyObject **, PyObject **);
     void (*ErrNormalizeException)(PyObject **, PyObject **, PyObject **);
     PyObject *(*ImportAddModule)(const char *);
+    PyObject *(*DictGetItemWithError)(PyObject *, PyObject *);
+    int (*DictSetItem)(PyObject *, PyObject *, PyObject *);
+    int (*DictDelItem)(PyObject *, PyObject *);
+    unsigned long (*ThreadIdent)(void);
+    void (*IncRef)(PyObject *);
 } fast;
 
 static const struct { const char *name; void **slot; } FAST_FUNCTIONS[] = {
@@ -68,17 +80,23 @@ static const struct { const char *name; void **slot; } FAST_FUNCTIONS[] = {
     {"PyErr_Fetch", (void **)&fast.ErrFetch},
     {"PyErr_NormalizeException", (void **)&fast.ErrNormalizeException},
     {"PyImport_AddModule", (void **)&fast.ImportAddModule},
+    {"PyDict_GetItemWithError", (void **)&fast.DictGetItemWithError},
+    {"PyDict_SetItem", (void **)&fast.DictSetItem},
+    {"PyDict_DelItem", (void **)&fast.DictDelItem},
+    {"PyThread_get_thread_ident", (void **)&fast.ThreadIdent},
+    {"Py_IncRef", (void **)&fast.IncRef},
 };
 
-static int fast_available = -1; /* unknown until the first instantiate */
+static pthread_once_t fast_prepared = PTHREAD_ONCE_INIT;
+static int fast_available; /* set once by prepare_fast_path */
 
-/* Creates the hand-off module (once per process: every loader FMU of it shares the module). */
+/* Creates the hand-off module (once per process: every loader FMU of it shares the module; setdefault
+   is one step under the GIL, so two loaders starting at once agree on one module). */
 static const char MAKE_HANDOFF[] =
-    "import sys, threading, types\n"
-    "if '" HANDOFF_MODULE "' not in sys.modules:\n"
-    "    handoff = types.ModuleType('" HANDOFF_MODULE "', 'asmc-cosim FMU loader: new slaves, per thread')\n"
-    "    handoff.created = threading.local()\n"
-    "    sys.modules['" HANDOFF_MODULE "'] = handoff\n"
+    "import sys, types\n"
+    "handoff = types.ModuleType('" HANDOFF_MODULE "', 'asmc-cosim FMU loader: new slaves, by thread')\n"
+    "handoff.created = {}\n"
+    "sys.modules.setdefault('" HANDOFF_MODULE "', handoff)\n"
     "result = ''\n";
 
 static void xdecref(PyObject *object)
@@ -86,24 +104,55 @@ static void xdecref(PyObject *object)
     if (object) py.DecRef(object);
 }
 
-/* The thread's hand-off slot (a borrowed threading.local), or NULL.  Under the GIL. */
-static PyObject *handoff_slot(void)
+/* The hand-off dict (borrowed) and this thread's key (a new reference), or 0.  Under the GIL. */
+static int handoff_entry(PyObject **created, PyObject **key)
 {
     PyObject *module = fast.ImportAddModule(HANDOFF_MODULE); /* borrowed */
-    PyObject *slot = module ? fast.GetAttrString(module, "created") : NULL;
-    if (slot) py.DecRef(slot); /* the module keeps it */
+    *created = module ? fast.GetAttrString(module, "created") : NULL;
+    if (*created) py.DecRef(*created); /* the module keeps it */
+    *key = *created ? fast.LongFromUnsignedLong(fast.ThreadIdent()) : NULL;
     py.ErrClear();
-    return slot;
+    return *key != NULL;
 }
 
-/* Empties this thread's slot, so that only a slave created by the next call can be taken. */
-static void clear_handoff(void)
+/* Marks this thread as expecting a new slave (None under its key): the next one made here hands itself over. */
+static void expect_handoff(void)
 {
-    if (fast_available != 1) return;
+    PyObject *created, *key, *none = NULL;
+    if (!fast_available) return;
     GilState gil = py.GILStateEnsure();
-    PyObject *slot = handoff_slot();
-    if (slot) fast.SetAttrString(slot, "slave", NULL);
+    if (handoff_entry(&created, &key)) {
+        none = (PyObject *)dlsym(RTLD_DEFAULT, "_Py_NoneStruct");
+        if (none) fast.DictSetItem(created, key, none);
+        py.DecRef(key);
+    }
     py.ErrClear();
+    py.GILStateRelease(gil);
+}
+
+/* Takes this thread's entry out: the slave handed over (a new reference), or NULL.  Under the GIL. */
+static PyObject *take_handoff(void)
+{
+    PyObject *created, *key, *slave = NULL;
+    if (!handoff_entry(&created, &key)) return NULL;
+    PyObject *entry = fast.DictGetItemWithError(created, key); /* borrowed */
+    if (entry) {
+        fast.IncRef(entry);
+        fast.DictDelItem(created, key);
+        if (entry != (PyObject *)dlsym(RTLD_DEFAULT, "_Py_NoneStruct")) slave = entry;
+        else py.DecRef(entry);
+    }
+    py.DecRef(key);
+    py.ErrClear();
+    return slave;
+}
+
+/* Forgets this thread's entry (an instantiate that failed). */
+static void drop_handoff(void)
+{
+    if (!fast_available) return;
+    GilState gil = py.GILStateEnsure();
+    xdecref(take_handoff());
     py.GILStateRelease(gil);
 }
 
@@ -119,11 +168,9 @@ static void detach_fast_path(Wrapped *w)
 /* Takes the slave the last instantiate or reset of this thread handed over, if it is this instance's. */
 static void attach_fast_path(Wrapped *w)
 {
-    if (fast_available != 1) return;
+    if (!fast_available) return;
     GilState gil = py.GILStateEnsure();
-    PyObject *slot = handoff_slot();
-    PyObject *slave = slot ? fast.GetAttrString(slot, "slave") : NULL;
-    if (slot) fast.SetAttrString(slot, "slave", NULL);
+    PyObject *slave = take_handoff();
     PyObject *name = slave ? fast.GetAttrString(slave, "instance_name") : NULL;
     const char *utf8 = name ? py.UnicodeAsUTF8(name) : NULL;
     if (utf8 && strcmp(utf8, w->name) == 0) {
@@ -144,16 +191,21 @@ static void attach_fast_path(Wrapped *w)
     py.GILStateRelease(gil);
 }
 
-/* Run once: whether this Python has every function of the fast path, and the hand-off module. */
-static void prepare_fast_path(void)
+/* Once per process (pthread_once): whether this Python has every function of the fast path, and the
+   hand-off module. */
+static void find_fast_functions(void)
 {
     char result[MESSAGE_SIZE];
-    if (fast_available != -1) return;
-    fast_available = 0;
     for (size_t i = 0; i < sizeof FAST_FUNCTIONS / sizeof FAST_FUNCTIONS[0]; ++i)
         if (!(*FAST_FUNCTIONS[i].slot = dlsym(RTLD_DEFAULT, FAST_FUNCTIONS[i].name))) return;
+    if (!dlsym(RTLD_DEFAULT, "_Py_NoneStruct")) return;
     run_python(MAKE_HANDOFF, NULL, NULL, 0, result, sizeof result);
     fast_available = result[0] == '\0';
+}
+
+static void prepare_fast_path(void)
+{
+    pthread_once(&fast_prepared, find_fast_functions);
 }
 
 /* A message to the host, as the loader's logger passes pythonfmu's: noted if Error, filtered as asked. */
@@ -168,7 +220,19 @@ static const char *text_of(PyObject *object, PyObject **keep)
 {
     *keep = object ? fast.Str(object) : NULL;
     const char *utf8 = *keep ? py.UnicodeAsUTF8(*keep) : NULL;
+    py.ErrClear();
     return utf8 ? utf8 : "";
+}
+
+/* The message as the host's printf-style logger would have printed it from pythonfmu: %% is %. */
+static void unescape_percent(const char *text, char *out, size_t size)
+{
+    size_t n = 0;
+    for (const char *p = text; *p && n + 1 < size; ++p) {
+        out[n++] = *p;
+        if (p[0] == '%' && p[1] == '%') ++p;
+    }
+    out[n] = '\0';
 }
 
 /* Passes the messages the slave queued during a call to the host, then empties the queue (as
@@ -179,15 +243,21 @@ static void flush_messages(const Wrapped *w)
     for (PySsize i = 0; i < n; ++i) {
         PyObject *message = fast.ListGetItem(w->messages, i); /* borrowed */
         PyObject *status = message ? fast.GetAttrString(message, "status") : NULL;
-        PyObject *text = message ? fast.GetAttrString(message, "msg") : NULL;
-        PyObject *category = message ? fast.GetAttrString(message, "category") : NULL;
-        long level = status ? fast.LongAsLong(status) : fmi2Error;
-        PyObject *text_str, *category_str = NULL;
-        const char *text_utf8 = text_of(text, &text_str);
-        /* None or "" is no category, as in pythonfmu */
-        const char *category_utf8 = category && fast.IsTrue(category) == 1 ? text_of(category, &category_str) : "";
         py.ErrClear();
-        deliver(w, level < fmi2OK || level > fmi2Pending ? fmi2Error : (fmi2Status)level, category_utf8, text_utf8);
+        PyObject *text = message ? fast.GetAttrString(message, "msg") : NULL;
+        py.ErrClear();
+        PyObject *category = message ? fast.GetAttrString(message, "category") : NULL;
+        py.ErrClear();
+        long level = status ? fast.LongAsLong(status) : fmi2Error;
+        py.ErrClear();
+        PyObject *text_str, *category_str = NULL;
+        char printed[MESSAGE_SIZE];
+        unescape_percent(text_of(text, &text_str), printed, sizeof printed);
+        /* None or "" is no category, as in pythonfmu */
+        int named = category && fast.IsTrue(category) == 1;
+        py.ErrClear();
+        const char *category_utf8 = named ? text_of(category, &category_str) : "";
+        deliver(w, level < fmi2OK || level > fmi2Pending ? fmi2Error : (fmi2Status)level, category_utf8, printed);
         xdecref(status), xdecref(text), xdecref(category), xdecref(text_str), xdecref(category_str);
     }
     if (n > 0) fast.ListSetSlice(w->messages, 0, n, NULL);
@@ -351,10 +421,10 @@ fmi2Status fmi2Reset(fmi2Component c)
     Wrapped *w = c ? find_wrapped(c, 0) : NULL;
     if (!real_fmi2Reset) return fmi2Error;
     if (w) detach_fast_path(w);
-    clear_handoff();
+    if (w) expect_handoff();
     error_logged = 0;
     fmi2Status status = real_fmi2Reset(c);
-    if (w) attach_fast_path(w);
+    if (w) attach_fast_path(w); /* takes this thread's entry out, whatever the reset did */
     return FORWARD_STATUS(status);
 }
 

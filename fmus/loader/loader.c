@@ -564,7 +564,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     w->last_successful_time = NAN;
     snprintf(w->name, sizeof w->name, "%s", instanceName ? instanceName : LOADER_MODEL);
     prepare_fast_path();
-    clear_handoff();
+    expect_handoff();
     error_logged = 0;
     fmi2Component instance = real_fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &w->ours,
                                                   visible, fmi2True);
@@ -573,7 +573,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         keep_wrapped(w, instance);
         attach_fast_path(w);
     } else {
-        clear_handoff();
+        drop_handoff();
         free(w);
     }
     return instance;

@@ -23,7 +23,7 @@ def build_c_host(folder: Path) -> Path:
     program = Path(folder) / "c_host"
     headers = Path(fmpy.__file__).resolve().parent / "c-code"
     subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-Wno-format-truncation", "-I",
-                    str(headers), "-o", str(program), str(HERE / "c_host.c"), "-ldl"], check=True)
+                    str(headers), "-o", str(program), str(HERE / "c_host.c"), "-ldl", "-lpthread"], check=True)
     return program
 
 
@@ -82,7 +82,7 @@ def rows(stdout: str) -> dict[tuple[str, str], list[list[float]]]:
     """{(model identifier, run): [[time, outputs...] per step]} from the host's output."""
     table: dict[tuple[str, str], list[list[float]]] = {}
     for line in stdout.splitlines():
-        if line.startswith(("LOG", "RSS_KIB", "instantiate")):
+        if line.startswith(("LOG", "RSS_KIB", "instantiate", "THREAD_NULL_ARRAYS")):
             continue
         model, run, _, *values = line.split(",")
         table.setdefault((model, run), []).append([float(v) for v in values])

@@ -1,6 +1,6 @@
 /* A minimal C host, loading FMUs the way C tools do: dlopen(RTLD_LOCAL), dlsym, the FMI calls.
 
-   c_host [--dlclose] [--cycles N] [--libpython PATH] VERSION STEPS STEP FMU...
+   c_host [--dlclose] [--cycles N] [--libpython PATH] [--thread] VERSION STEPS STEP FMU...
      VERSION  2 or 3 (FMI version of every FMU given)
      FMU      DIR,MODEL_IDENTIFIER,TOKEN,INPUTS,OUTPUTS: the extracted FMU's folder, its model
               identifier, the GUID / instantiation token to pass, inputs as vr=value;vr=value (or -),
@@ -13,10 +13,14 @@
    significant digits.  --cycles N then instantiates and frees N/4 times to warm up and N more
    times, and prints the resident memory before and after those N (RSS_KIB,before,after).  --dlclose closes every library
    before exit, as some tools do.  --libpython PATH loads that library with
-   global symbols first, as a tool that embeds Python does (without initialising it).  Exit codes: 0 all went well, 3 instantiate returned NULL,
+   global symbols first, as a tool that embeds Python does (without initialising it).  --thread (FMI 2.0)
+   then does the whole sequence for each FMU again on a second thread, one that has never run Python, and
+   prints THREAD_NULL_ARRAYS,MODEL,STATUS: the status of an fmi2GetReal with NULL arrays and nvr 1 made
+   there (the loader's fast path refuses it with 3, Error; pythonfmu's binary would crash).  Exit codes: 0 all went well, 3 instantiate returned NULL,
    4 a call returned Error or Fatal, 2 bad usage or a library that cannot be loaded. */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -173,6 +177,18 @@ static void lifecycle2(Fmu *fmu)
     ((fmi2FreeInstanceTYPE *)symbol(fmu, "fmi2FreeInstance"))(c);
 }
 
+/* --thread: the sequence again on a thread that has never run Python, and a probe of the fast path. */
+static void *on_a_thread(void *argument)
+{
+    Fmu *fmu = argument;
+    lifecycle2(fmu);
+    fmi2Component c = instantiate2(fmu, "thread");
+    fmi2Status status = ((fmi2GetRealTYPE *)symbol(fmu, "fmi2GetReal"))(c, NULL, 1, NULL);
+    printf("THREAD_NULL_ARRAYS,%s,%d\n", fmu->model, (int)status);
+    ((fmi2FreeInstanceTYPE *)symbol(fmu, "fmi2FreeInstance"))(c);
+    return NULL;
+}
+
 static void cycle2(Fmu *fmu)
 {
     fmi2Component c = instantiate2(fmu, "cycle");
@@ -251,9 +267,10 @@ static long rss_kib(void)
 int main(int argc, char **argv)
 {
     Fmu fmus[MAX_FMUS];
-    int close_libraries = 0, cycles = 0, i = 1, n = 0;
+    int close_libraries = 0, cycles = 0, threaded = 0, i = 1, n = 0;
     for (; i < argc && strncmp(argv[i], "--", 2) == 0; ++i) {
         if (strcmp(argv[i], "--dlclose") == 0) close_libraries = 1;
+        else if (strcmp(argv[i], "--thread") == 0) threaded = 1;
         else if (strcmp(argv[i], "--cycles") == 0 && i + 1 < argc) cycles = atoi(argv[++i]);
         else if (strcmp(argv[i], "--libpython") == 0 && i + 1 < argc && !dlopen(argv[++i], RTLD_NOW | RTLD_GLOBAL)) {
             fprintf(stderr, "cannot load %s: %s\n", argv[i], dlerror());
@@ -261,7 +278,8 @@ int main(int argc, char **argv)
         }
     }
     if (argc - i < 4) {
-        fprintf(stderr, "usage: c_host [--dlclose] [--cycles N] [--libpython PATH] VERSION STEPS STEP FMU...\n");
+        fprintf(stderr, "usage: c_host [--dlclose] [--cycles N] [--libpython PATH] [--thread] VERSION STEPS STEP "
+                "FMU...\n");
         return 2;
     }
     version = atoi(argv[i]);
@@ -269,6 +287,13 @@ int main(int argc, char **argv)
     step_size = strtod(argv[i + 2], NULL);
     for (i += 3; i < argc && n < MAX_FMUS; ++i) parse_fmu(argv[i], &fmus[n++]);
     for (int k = 0; k < n; ++k) (version == 2 ? lifecycle2 : lifecycle3)(&fmus[k]);
+    for (int k = 0; threaded && version == 2 && k < n; ++k) {
+        pthread_t thread;
+        if (pthread_create(&thread, NULL, on_a_thread, &fmus[k]) != 0 || pthread_join(thread, NULL) != 0) {
+            fprintf(stderr, "cannot run a thread\n");
+            return 2;
+        }
+    }
     if (cycles) {
         for (int k = 0; k < cycles / 4; ++k) (version == 2 ? cycle2 : cycle3)(&fmus[0]); /* warm up */
         long before = rss_kib();

@@ -35,6 +35,7 @@ def open_slaves():
 
 def _python_slaves(class_name: str, instance_name: str) -> list:
     """The live Python slave objects of that class and instance name (in this process)."""
+    gc.collect()  # a slave is in reference cycles (its variables' getters): freed by the collector only
     return [o for o in gc.get_objects()
             if type(o).__name__ == class_name and getattr(o, "instance_name", None) == instance_name]
 
@@ -51,7 +52,7 @@ def _drive(slave, steps: int = 50) -> list:
 def test_the_loader_takes_the_new_slave_and_leaves_nothing_in_the_handoff(fmu_paths, open_slaves):
     open_slaves(LoggedSlave(fmu_paths["AsmcController"], instance_name="taken"))
     handoff = sys.modules[HANDOFF]  # made by the loader
-    assert getattr(handoff.created, "slave", None) is None  # taken at once
+    assert threading.get_ident() not in handoff.created  # taken at once
     assert len(_python_slaves("AsmcController", "taken")) == 1
 
 
@@ -79,7 +80,7 @@ def test_after_a_reset_the_fast_path_serves_the_new_slave(fmu_paths, open_slaves
     slave.initialize(seed=7)
     first = _drive(slave)
     assert slave.status("reset") == OK
-    assert getattr(sys.modules[HANDOFF].created, "slave", None) is None
+    assert threading.get_ident() not in sys.modules[HANDOFF].created
     slave.initialize(seed=7)
     assert _drive(slave) == first
     assert len(_python_slaves("AsmcController", "reset")) == 1  # the old object is gone
@@ -137,3 +138,21 @@ def test_a_null_array_with_references_is_refused_not_a_crash(fmu_paths, open_sla
     function.restype = ctypes.c_int
     assert function(slave.fmu.component, None, 2, None) == ERROR
     assert "NULL" in slave.errors()[-1]
+
+
+def test_a_percent_sign_in_a_message_of_a_step_call_reaches_the_host_once(fmu_paths, open_slaves):
+    """Our slaves escape % for pythonfmu's printf-style logging; the fast path undoes it before the loader's
+    logger escapes the message for the host, so the host reads the text as written."""
+    slave = open_slaves(LoggedSlave(fmu_paths["RobotPlant"], instance_name="pct%name%s"))
+    slave.initialize()
+    assert slave.status("setReal", [slave.vr["x"]], [1.0]) == ERROR  # an output: refused, through the fast path
+    assert slave.errors()[-1].startswith("[pct%name%s] fmi2SetReal refused"), slave.errors()[-1]
+
+
+def test_a_plain_build_of_our_slave_hands_nothing_over_so_nothing_is_kept(fmu_paths, plain_fmu_paths, open_slaves):
+    open_slaves(LoggedSlave(fmu_paths["RobotPlant"], instance_name="loaded"))  # the hand-off module exists
+    plain = LoggedSlave(plain_fmu_paths["RobotPlant"], instance_name="plain-only")
+    assert threading.get_ident() not in sys.modules[HANDOFF].created
+    plain.close()
+    gc.collect()
+    assert _python_slaves("RobotPlant", "plain-only") == []

@@ -84,6 +84,27 @@ def test_the_c_host_runs_every_fmu_through_the_whole_lifecycle_and_agrees_with_f
                                        err_msg=f"{fmu.model_identifier} run {name}")
 
 
+@pytest.fixture(scope="module")
+def hosted_fmi2(fmu_paths, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("hosted_thread")
+    return [hosted(fmu_paths[name], folder / name) for name in FMUS]
+
+
+def test_a_thread_that_never_ran_python_gets_the_loaders_fast_path_and_the_same_results(c_host, hosted_fmi2):
+    """The loader's fast path (FMI 2.0) hands each new slave over by thread identifier: on a C thread each
+    GIL acquisition makes a new Python thread state, so a thread-local hand-off would be lost there.
+    The probe: fmi2GetReal with NULL arrays, refused (3) by the fast path, a crash in pythonfmu's binary."""
+    proc = run_host(c_host, hosted_fmi2, STEPS, STEP, "--thread")
+    assert proc.returncode == 0, proc.stderr[-2000:] + proc.stdout[-2000:]
+    probes = [line for line in proc.stdout.splitlines() if line.startswith("THREAD_NULL_ARRAYS")]
+    assert probes == [f"THREAD_NULL_ARRAYS,{fmu.model_identifier},3" for fmu in hosted_fmi2]
+    table = rows(proc.stdout)
+    for fmu in hosted_fmi2:
+        for name in RUNS:  # the main thread's runs, then the same runs on the second thread
+            runs = table[(fmu.model_identifier, name)]
+            assert len(runs) == 2 * STEPS and runs[:STEPS] == runs[STEPS:], (fmu.model_identifier, name)
+
+
 def test_the_c_host_exits_cleanly_when_it_unloads_the_libraries_first(c_host, hosted_fmus):
     proc = run_host(c_host, hosted_fmus, 5, STEP, "--dlclose")
     assert proc.returncode == 0, proc.stderr[-2000:]
