@@ -304,7 +304,9 @@ class CoSimulation:
                 failed.mark_dead()
             if failed is not None and err.status >= fmu_layer.ERROR:
                 failed.terminate_allowed = False
-            if stop_requested.raised:  # the second stop signal, raised inside that FMU's Python: the user's stop
+            if stop_requested.raised and err.status >= fmu_layer.FATAL and "StopRequested" in err.detail:
+                # the second stop signal, raised inside that FMU's Python (its Fatal names the exception):
+                # the user's stop, not the FMU's failure
                 status, message = "interrupted", _interrupted(stop_requested, last_time)
         except NonFinite as err:
             message = str(err)

@@ -22,9 +22,10 @@ DIAGNOSTICS = (("controller.S1", "S1 [m/s]"), ("controller.S2", "S2 [rad/s]"),
 SCREEN_POINTS = 1500  # buckets per drawn series (two points each)
 #: Line styles of the variants of a comparison, so that curves which coincide stay distinguishable.
 STYLES = ("-", "--", ":", "-.")
-#: Scientific notation (an offset such as 1e5 above the axis) from 1e5 and below 1e-4, so that tick labels
-#: stay short enough for the fixed margins of grid_layout.
-PANEL_STYLE = {"axes.formatter.limits": (-4, 5)}
+#: Scientific notation (a factor such as 1e5 above the axis) from 1e5 and below 1e-4, and an offset (such
+#: as -1e-3 above the axis) as soon as it saves 2 digits, so that tick labels stay short enough for the
+#: fixed margins of grid_layout (a signal settling at -0.001 with 1e-5 of ripple gave -0.0010125).
+PANEL_STYLE = {"axes.formatter.limits": (-4, 5), "axes.formatter.offset_threshold": 2}
 
 
 def pyplot():

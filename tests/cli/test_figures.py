@@ -105,19 +105,20 @@ def _overlaps(a, b) -> bool:
     return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
 
 
-@pytest.mark.parametrize("kind", ["run, 9 panels", "run, 4 panels", "comparison"])
+@pytest.mark.parametrize("kind", ["run, 9 panels", "run, 4 panels", "run, small ripple on an offset", "comparison"])
 def test_the_fixed_margins_keep_every_label_inside_the_figure_and_off_the_other_panels(figures, tmp_path, kind):
     """The margins are set in inches (grid_layout), not measured: check what tight_layout would ensure,
-    with wide tick labels (values of order -1e-4, -5e4 and -1e7) and the titles."""
+    with wide tick labels (values of order -1e-4, -5e4 and -1e7, a ripple of 1e-5 on -1e-3) and the titles."""
     if kind == "comparison":
         plots.comparison_figure({"smc": _run(1), "asmc": _run(2)}, TRACKING, tmp_path / "c", title="a title")
     else:
-        time, signals = _run(1, diagnostics=kind == "run, 9 panels")
+        time, signals = _run(1, diagnostics=kind != "run, 4 panels")
         signals["controller.tau_l"] = -1e3 * signals["controller.tau_l"]
         signals["plant.x"] = -1e7 * signals["plant.x"]
         for name, _ in plots.DIAGNOSTICS:
             if name in signals:
-                signals[name] = -1e-4 * abs(signals[name]) - 1e-3
+                signals[name] = (-1e-3 - 1e-5 * np.sin(time) if kind == "run, small ripple on an offset" else
+                                 -1e-4 * abs(signals[name]) - 1e-3)
         plots.run_figures(time, signals, TRACKING, tmp_path / "f", title="a title")
     fig, = figures
     from matplotlib.backends.backend_agg import FigureCanvasAgg
