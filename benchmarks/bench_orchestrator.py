@@ -13,7 +13,8 @@ End to end (what a user waits for, issue 14), each command a fresh process as
 typed: ``asmc-cosim run`` with figures against the bare direct simulator of the
 same variant (in this process; target <= 2.0); ``asmc-cosim compare`` of the three paper variants
 against the slowest variant's ``run`` (target <= 1.5); the CLI's start-up,
-import to the first step (a one-step run, target < 0.5 s).
+a one-step run as typed, which supervises a child process (target < 0.5 s), and the same run
+``--in-process``.
 """
 from __future__ import annotations
 
@@ -147,8 +148,9 @@ def _end_to_end(repeat: int) -> list[tuple]:
                 simulate(paper_plant("constant"), paper_controller(v), paper_reference(), 20.0, 1e-3)
                 times.setdefault(f"direct {v}", []).append(time.perf_counter() - start)
             times.setdefault("compare", []).append(_wall([*cli, "compare", paper, "--quiet", "--out", f"{tmp}/cmp"]))
-            times.setdefault("start-up", []).append(_wall([*cli, "run", paper, "--stop", "0.001", "--no-plots",
-                                                           "--quiet", "--in-process"]))
+            one_step = [*cli, "run", paper, "--stop", "0.001", "--no-plots", "--quiet"]
+            times.setdefault("start-up", []).append(_wall(one_step))  # as typed: a supervised child
+            times.setdefault("start-up in-process", []).append(_wall([*one_step, "--in-process"]))
             times.setdefault("imports", []).append(_wall([sys.executable, "-c", "import numpy, fmpy"]))
     med = {k: statistics.median(v) for k, v in times.items()}
     slowest = max(variants, key=lambda v: med[f"run {v}"])
@@ -159,7 +161,8 @@ def _end_to_end(repeat: int) -> list[tuple]:
             (f"compare / slowest single run ({slowest})", med["compare"] / med[f"run {slowest}"], 1.5),
             ("  floor: the three runs split over 2 cores / slowest run",
              two_core_makespan([med[f"run {v}"] for v in variants]) / med[f"run {slowest}"], None),
-            ("CLI start-up, import to the first step (one-step run) [s]", med["start-up"], 0.5),
+            ("CLI start-up, a one-step run as typed (supervised) [s]", med["start-up"], 0.5),
+            ("  the same --in-process (one process, no supervisor) [s]", med["start-up in-process"], None),
             ("  floor: python -c 'import numpy, fmpy' [s]", med["imports"], None)]
 
 

@@ -664,8 +664,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except (ValueError, AttributeError, io.UnsupportedOperation):
         pass  # stderr without a file descriptor (captured)
 
-    from .execution import SimulationFailed
-    from .observers import WriteFailed
+    from .errors import SimulationFailed, WriteFailed
     from .stop_signals import last_received
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -675,7 +674,10 @@ def _main(argv: Sequence[str] | None) -> int:
         return int(exc.code or 0)
     try:
         if getattr(args, "in_process", None) is False:
-            _check_inputs(args)  # bad input: exit 2 here, before any child process
+            if args.command != "run":
+                _check_inputs(args)  # bad input: exit 2 here, before any child process
+            # A run's child checks its input itself (its exit 2 passes through the supervisor), so the parent
+            # never loads fmpy and numpy: they were half of the CLI's start-up.
             if args.command == "compare" and args.out:
                 from .parallel_compare import compare_in_parallel, jobs_for
                 scenario = _load(args)
@@ -691,6 +693,9 @@ def _main(argv: Sequence[str] | None) -> int:
             from .supervisor import child_setup
             if args.timeout and not os.environ.get(HEARTBEAT_ENV):
                 raise InputError("--timeout needs the supervised mode: drop --in-process")
+            if getattr(args, "out", None):
+                from .results_folder import check_available
+                check_available(args.out)  # the clearest message on a folder that cannot be written: now
             child_setup()
         return args.func(args)
     except SimulationFailed as err:

@@ -21,7 +21,8 @@ from .manipulators import InputFeeds
 from .provenance import run_metadata
 from .realtime import RealTimePacer
 from .fmu import FmuError, Slave, TerminatedByFmu
-from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver, WriteFailed
+from .errors import SimulationFailed, WriteFailed
+from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver
 from .heartbeat import AFTER_RUN, FINISHED, TERMINATE, activity, heartbeat
 from .scenario import Scenario, configure
 from .stop_signals import INTERRUPTS, StopAtStepBoundary, StopRequested, deferred
@@ -71,14 +72,6 @@ class TimeLimit:
 
     def message(self, t: float) -> str:
         return f"timed out: the run exceeded {self.name} {self.seconds:g} s at t = {t:.9g} s; stopped at a step boundary"
-
-
-class SimulationFailed(RuntimeError):
-    """The run stopped early; ``result`` holds every completed step and the metadata."""
-
-    def __init__(self, message: str, result: "RunResult") -> None:
-        super().__init__(message)
-        self.result = result
 
 
 @dataclass

@@ -11,10 +11,9 @@ from __future__ import annotations
 import json
 import mmap
 import os
+import struct
 from pathlib import Path
 from typing import Optional, Sequence
-
-import numpy as np
 
 HEARTBEAT_ENV = "ASMC_COSIM_HEARTBEAT"
 SIZE = 1 << 16
@@ -78,9 +77,8 @@ def heartbeat() -> Heartbeat:
 
 def read_heartbeat(path: Path) -> dict:
     data = Path(path).read_bytes()
-    ints = np.frombuffer(data, dtype=np.int64, count=2)
-    last_time = float(np.frombuffer(data, dtype=np.float64, count=1, offset=16)[0])
+    steps, where, last_time = struct.unpack_from("<qqd", data)  # as Heartbeat writes them (native = little here)
     length = int.from_bytes(data[HEADER_AT:HEADER_AT + 8], "little")
     header = json.loads(data[HEADER_AT + 8:HEADER_AT + 8 + length]) if length else {}
-    return {"steps": int(ints[0]), "component": int(ints[1]) // 8 - 1, "call": int(ints[1]) % 8,
+    return {"steps": steps, "component": where // 8 - 1, "call": where % 8,
             "last_time": last_time, **header}

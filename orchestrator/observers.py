@@ -18,6 +18,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
+from .errors import WriteFailed
 
 
 class Observer:
@@ -29,14 +30,6 @@ class Observer:
 
     def finish(self, metadata: dict) -> None:
         """Called once at the end of the run, completed or not."""
-
-
-class WriteFailed(Exception):
-    """An observer could not write its file (disk full, quota, read-only): the run stops there."""
-
-    def __init__(self, path: Any, error: OSError) -> None:
-        super().__init__(f"cannot write {path}: {error.strerror or error}")
-        self.path, self.error = path, error
 
 
 class Observers:

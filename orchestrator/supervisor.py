@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from .heartbeat import CALLS, FINISHED, HEARTBEAT_ENV, SIZE, read_heartbeat
-from .observers import finish_partial, read_results, remove_partial_writes, write_json
 from .stop_signals import STOP_SIGNALS, block_stop_signals, deferred, signal_name
 
 TMP_ENV = "ASMC_COSIM_TMP"
@@ -215,7 +214,7 @@ def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = Non
                 running[index] = SupervisedChild(argv, left, timeout)
             if stopped and not running:
                 break
-            time.sleep(0.1)
+            _wait_any(running.values(), POLL_S)
             for index, child in list(running.items()):
                 if child.check():
                     codes[index] = child.finish()
@@ -229,6 +228,19 @@ def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = Non
         print(f"asmc-cosim: interrupted ({signal_name(stopped[0])}); not started: "
               f"{', '.join(' '.join(argv) for _, argv in pending)}", file=sys.stderr)
     return [code if code is not None else EXIT_NOT_RUN for code in codes]
+
+
+#: Seconds between two looks at the running children (their deadlines, the stop signals passed on).
+POLL_S = 0.1
+
+
+def _wait_any(children, seconds: float) -> None:
+    """Return after ``seconds``, or as soon as the first of ``children`` ends: a one-step run is then seen
+    at once, not after a polling interval (the others are looked at every ``seconds``)."""
+    try:
+        next(iter(children)).process.wait(timeout=seconds)
+    except subprocess.TimeoutExpired:
+        pass
 
 
 #: The exit code :func:`supervise_all` gives a command never started (a stop signal came first).
@@ -296,6 +308,8 @@ def _report(state: dict, pid: int, code: int, timed_out: bool, timeout: Optional
     print(f"asmc-cosim: {message}", file=sys.stderr)
     results = state.get("results")
     if results and state.get("metadata") is not None:
+        # imported here, not at the top: a supervising parent that finds nothing to repair never loads numpy
+        from .observers import finish_partial, read_results, remove_partial_writes, write_json
         final = Path(results)
         finish_partial(final)  # only complete steps: a block the crash cut short is dropped
         remove_partial_writes(final.parent, pid)

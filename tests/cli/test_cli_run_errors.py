@@ -313,7 +313,8 @@ def test_decompression_bomb_is_refused(c_fmus, write_scenario, tmp_path, capsys,
     import asmc_cosim.orchestrator.fmu as layer
     monkeypatch.setattr(layer, "MAX_UNCOMPRESSED_BYTES", 10_000)  # the real limit is 2 GiB; the rule is the same
     text = lag_scenario(c_fmus)
-    code, out, err = cli(capsys, "run", write_scenario(text))
+    # --in-process: the limit is patched in this process (a supervised run's child checks its input itself)
+    code, out, err = cli(capsys, "run", write_scenario(text), "--in-process")
     assert code == EXIT_BAD_INPUT and "more than 10000 bytes uncompressed" in err
 
 
