@@ -341,7 +341,6 @@ def _wait_until_no_process_mentions(text: str, timeout: float = 30.0) -> None:
 
 
 def test_sigkill_leaves_a_readable_partial_file_ending_in_a_complete_step(c_fmus, write_scenario, tmp_path):
-    import os
     import signal
     import subprocess
     import sys

@@ -11,7 +11,6 @@ from fmi_helpers import OK, LoggedSlave
 
 import asmc_cosim.fmus.model.control
 from asmc_cosim.fmus.build import FMUS, package_name
-from asmc_cosim.fmus.model.paper import paper_plant
 
 PIP = ["-m", "pip", "install", "--quiet", "--disable-pip-version-check"]
 
