@@ -7,6 +7,10 @@ measurement is a fresh process that imports that checkout's package instead of t
 (a ``sitecustomize`` strips the editable install's finder).  The two sides alternate, so the
 machine's load falls on both alike; medians are quoted, with the ratio after / before.
 
+``--sweep CASES`` also runs a Monte-Carlo sweep of CASES paper runs (mass and inertia sampled) on 1 and on
+2 local Dask workers per side, alternating, and prints the busy-time runs per second (runs / the busiest
+worker's summed run times: the cluster's start-up left out), issue 16's item 4.
+
 A second figure that no load can disturb: ``--instructions`` also counts the instructions per
 co-simulation step under valgrind's callgrind, between steps 200 and 1200 of one run (client requests
 zero and dump the counts there; two runs of the same code agree within 0.02 %, where the difference of
@@ -96,14 +100,18 @@ class Side:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(checkout), rev],
                            check=True)
             self.worktree = checkout
+        self.scenario = str(checkout / "scenarios" / "paper-constant.toml")  # as that revision reads it
         for package in ("fmus", "orchestrator"):
             (self.path / "asmc_cosim" / package).symlink_to(checkout / package)
         (self.path / "sitecustomize.py").write_text(_SITECUSTOMIZE)
         self.env = {**os.environ, "PYTHONPATH": str(self.path), "PYTHONHASHSEED": "0"}
 
     def python(self, code: str, *args: str, prefix: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
-        return subprocess.run([*prefix, sys.executable, "-c", code, *args], env=self.env, capture_output=True,
-                              text=True, check=True)
+        done = subprocess.run([*prefix, sys.executable, "-c", code, *args], env=self.env, capture_output=True,
+                              text=True)
+        if done.returncode:
+            sys.exit(f"bench_revisions: a measurement of {self.name} failed (exit {done.returncode}):\n{done.stderr}")
+        return done
 
     def instructions_per_step(self, scenario: str, first: int = 200, last: int = 1200) -> float:
         """Instructions per co-simulation step between steps ``first`` and ``last`` (callgrind)."""
@@ -124,6 +132,23 @@ class Side:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(self.worktree)], check=False)
 
 
+#: One sweep in a fresh process: argv = scenario, cases, workers; prints the busy-time runs per second.
+_SWEEP_MEASURE = '''
+import json, sys, tempfile
+from pathlib import Path
+from asmc_cosim.orchestrator.sweep import parse_sweep, run_sweep
+scenario, cases, workers = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+text = (f'[sweep]\\nname = "bench"\\nscenario = "{scenario}"\\nvariants = ["asmc"]\\nmethod = "lhs"\\n'
+        f'samples = {cases}\\nseed = 1\\n[parameters]\\n"plant.m" = {{ uniform = [6.0, 18.0] }}\\n'
+        '"plant.I" = { uniform = [1.0, 8.0] }\\n')
+with tempfile.TemporaryDirectory() as tmp:
+    run_sweep(parse_sweep(text, Path(tmp) / "bench.toml"), Path(tmp) / "out", workers=workers, plots=False)
+    rows = [json.loads(line) for line in (Path(tmp) / "out" / "cases.jsonl").read_text().splitlines()]
+busiest = max(sum(r["wall_s"] for r in rows if r["pid"] == pid) for pid in {r["pid"] for r in rows})
+print(json.dumps(len(rows) / busiest))
+'''
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("before", help="git revision measured as 'before'")
@@ -131,8 +156,9 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--stop", type=float, default=20.0, help="simulated time [s] of each run")
     parser.add_argument("--instructions", action="store_true", help="also count instructions per step (valgrind)")
+    parser.add_argument("--sweep", type=int, default=0, metavar="CASES",
+                        help="also a sweep of CASES runs on 1 and 2 local workers per side (runs per second)")
     args = parser.parse_args()
-    scenario = str(ROOT / "scenarios" / "paper-constant.toml")
     steps = round(args.stop / 1e-3)
     with tempfile.TemporaryDirectory(prefix="bench_revisions_") as tmp:
         sides = [Side("before", args.before, Path(tmp)), Side("after", args.after, Path(tmp))]
@@ -140,7 +166,7 @@ def main() -> None:
             times = {side.name: {"cosim": [], "direct": []} for side in sides}
             for k in range(args.repeat):
                 for side in (sides if k % 2 == 0 else sides[::-1]):  # alternate who goes first
-                    measured = json.loads(side.python(_MEASURE, scenario, str(args.stop)).stdout)
+                    measured = json.loads(side.python(_MEASURE, side.scenario, str(args.stop)).stdout)
                     for key, value in measured.items():
                         times[side.name][key].append(value)
             print(f"paper scenario, asmc, {args.stop:g} s at 1 ms; {args.repeat} fresh processes per side, "
@@ -155,8 +181,18 @@ def main() -> None:
                     ("overhead per step, co-sim - direct [us]",
                      (med["before"]["cosim"] - med["before"]["direct"]) / steps * 1e6,
                      (med["after"]["cosim"] - med["after"]["direct"]) / steps * 1e6)]
+            if args.sweep:
+                rates = {side.name: {1: [], 2: []} for side in sides}
+                for k in range(max(1, args.repeat // 2)):
+                    for workers in (1, 2):
+                        for side in (sides if k % 2 == 0 else sides[::-1]):
+                            out = side.python(_SWEEP_MEASURE, side.scenario, str(args.sweep), str(workers)).stdout
+                            rates[side.name][workers].append(json.loads(out.splitlines()[-1]))
+                for workers in (1, 2):
+                    rows.append((f"sweep, {workers} worker(s), runs/s (busy time)",
+                                 *(statistics.median(rates[s.name][workers]) for s in sides)))
             if args.instructions:
-                rows.append(("instructions per co-simulation step", *(s.instructions_per_step(scenario) for s in sides)))
+                rows.append(("instructions per co-simulation step", *(s.instructions_per_step(s.scenario) for s in sides)))
             for name, before, after in rows:
                 print(f"{name:<44} {before:>10.4g} {after:>10.4g} {after / before:>13.3f}")
         finally:
