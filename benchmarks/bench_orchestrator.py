@@ -147,7 +147,10 @@ def _end_to_end(repeat: int) -> list[tuple]:
                 start = time.perf_counter()  # the bare direct simulator, in this process
                 simulate(paper_plant("constant"), paper_controller(v), paper_reference(), 20.0, 1e-3)
                 times.setdefault(f"direct {v}", []).append(time.perf_counter() - start)
-            times.setdefault("compare", []).append(_wall([*cli, "compare", paper, "--quiet", "--out", f"{tmp}/cmp"]))
+            # the three paper variants the runs above measured (the scenario also has asmc-improved)
+            chosen = [arg for v in variants for arg in ("--variant", v)]
+            times.setdefault("compare", []).append(_wall([*cli, "compare", paper, *chosen, "--quiet", "--out",
+                                                          f"{tmp}/cmp"]))
             one_step = [*cli, "run", paper, "--stop", "0.001", "--no-plots", "--quiet"]
             times.setdefault("start-up", []).append(_wall(one_step))  # as typed: a supervised child
             times.setdefault("start-up in-process", []).append(_wall([*one_step, "--in-process"]))
