@@ -107,7 +107,7 @@ def _note_unrecordable(scenario, quiet: bool) -> None:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from .api import run_scenario
-    scenario = _load(args)
+    scenario = _check_inputs(args)  # a supervised run's parent checks nothing: every bad input is found here
     _note_unrecordable(scenario, args.quiet)
     result = run_scenario(scenario, variant=args.variant, overrides=args.set, out=args.out,
                           parquet=args.parquet, plots=not args.no_plots, strict=args.strict,
@@ -150,7 +150,7 @@ def _print_profile(profile: dict) -> None:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from .api import compare_scenario
-    scenario = _load(args)
+    scenario = _check_inputs(args)
     _note_unrecordable(scenario, args.quiet)
     results = compare_scenario(scenario, out=args.out, variants=args.variant, overrides=args.set,
                                plots=not args.no_plots, progress_factory=lambda name: _Progress(name, args.quiet),
@@ -172,8 +172,9 @@ def print_comparison(scenario, metrics: dict, out) -> None:
         print(f"results in {out}/ (comparison.png, metrics.json, one folder per variant)")
 
 
-def _check_inputs(args: argparse.Namespace) -> None:
-    """Everything that makes bad input (exit 2), without instantiating: scenario, variants, --set values."""
+def _check_inputs(args: argparse.Namespace):
+    """Everything that makes bad input (exit 2), without instantiating: scenario, variants, --set values,
+    then the --out folder; returns the scenario (with --stop and --step applied)."""
     from .scenario import configure
     from .scenario_files import override_pairs
     scenario = _load(args)
@@ -184,6 +185,7 @@ def _check_inputs(args: argparse.Namespace) -> None:
     if getattr(args, "out", None):
         from .results_folder import check_available
         check_available(args.out)  # another run writing there: exit 2 now, before a child starts
+    return scenario
 
 
 def _load(args: argparse.Namespace):
@@ -641,8 +643,8 @@ def main(argv: Sequence[str] | None = None, standalone: bool = False) -> int:
 def _command(argv: Sequence[str] | None) -> int:
     from .stop_signals import interrupt_on_stop_signals, last_received, unblock_stop_signals
     interrupt_on_stop_signals()  # Ctrl-C, SIGTERM, SIGHUP: "interrupted", exit 1, at any moment of any command
-    unblock_stop_signals()  # a supervised child starts with them blocked: one that came meanwhile arrives now
     try:
+        unblock_stop_signals()  # a supervised child starts with them blocked: one that came meanwhile raises here
         code = _main(argv)
     except INTERRUPTS:  # while the command set itself up, or already reporting
         print(f"asmc-cosim: interrupted ({last_received() or 'Ctrl-C'})", file=sys.stderr)
@@ -693,9 +695,6 @@ def _main(argv: Sequence[str] | None) -> int:
             from .supervisor import child_setup
             if args.timeout and not os.environ.get(HEARTBEAT_ENV):
                 raise InputError("--timeout needs the supervised mode: drop --in-process")
-            if getattr(args, "out", None):
-                from .results_folder import check_available
-                check_available(args.out)  # the clearest message on a folder that cannot be written: now
             child_setup()
         return args.func(args)
     except SimulationFailed as err:
@@ -709,9 +708,11 @@ def _main(argv: Sequence[str] | None) -> int:
               + (f" in {folder}/" if folder else ""), file=sys.stderr)
         return EXIT_SIMULATION_FAILED
     except INTERRUPTS:  # outside a run (a run stops at a step boundary and raises SimulationFailed)
+        from .results_folder import LOCKED_BY_THIS_PROCESS
+        # a folder only once this process locked it: before that it may hold an earlier run's files
+        written = getattr(args, "out", None) and LOCKED_BY_THIS_PROCESS
         print(f"asmc-cosim: interrupted ({last_received() or 'Ctrl-C'})"
-              + (f"; the files written so far are in {args.out}/" if getattr(args, "out", None) else ""),
-              file=sys.stderr)
+              + (f"; the files written so far are in {args.out}/" if written else ""), file=sys.stderr)
         return EXIT_SIMULATION_FAILED
     except InputError as err:
         print(f"asmc-cosim: error: {err}", file=sys.stderr)

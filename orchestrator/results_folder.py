@@ -29,6 +29,11 @@ class ResultsFolderError(InputError):
     """The folder cannot hold this run (busy with another run, or not a folder we can write)."""
 
 
+#: Every folder this process has locked (and so may have written into), in order: what an interrupted
+#: command may say holds its files.
+LOCKED_BY_THIS_PROCESS: list[Path] = []
+
+
 class ResultsFolder:
     """``with ResultsFolder(path):`` the folder, locked, and cleared of an earlier run's or compare's files
     (variant folders included, except those named in ``keep``)."""
@@ -73,6 +78,7 @@ class ResultsFolder:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()}\n".encode(), 0)
         self._fd = fd
+        LOCKED_BY_THIS_PROCESS.append(self.path)
 
     def clear(self) -> list[str]:
         """Remove the files an earlier run left (only ours, by name); say which on stderr."""

@@ -381,3 +381,39 @@ def test_soak_of_100k_steps_has_no_memory_growth_or_time_drift():
     figures = soak(100_000)
     assert figures["last_time_is_stop"] and figures["stop"] == 100.0
     assert figures["rss_growth_after_warmup_MiB"] < 5.0, figures
+
+
+def test_an_interrupt_before_the_folder_is_locked_claims_no_files_there(c_fmus, write_scenario, tmp_path, capsys,
+                                                                         monkeypatch):
+    """Ctrl-C while the scenario loads: the --out folder is not named as holding files (it may not exist, or
+    hold an earlier run's); once the run has locked it, it is."""
+    import asmc_cosim.orchestrator.cli as cli_module
+    import asmc_cosim.orchestrator.results_folder as folders
+    monkeypatch.setattr(folders, "LOCKED_BY_THIS_PROCESS", [])
+    scenario = write_scenario(lag_scenario(c_fmus))
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(cli_module, "_load", interrupted)
+    code, _, err = cli(capsys, "run", scenario, "--out", tmp_path / "out", "--in-process")
+    assert code == EXIT_SIMULATION_FAILED and err.strip() == "asmc-cosim: interrupted (Ctrl-C)", err
+    assert not (tmp_path / "out").exists()
+
+    held = folders.ResultsFolder(tmp_path / "out")
+
+    def interrupted_after_the_lock(args):
+        held.acquire()
+        raise KeyboardInterrupt
+    monkeypatch.setattr(cli_module, "_load", interrupted_after_the_lock)
+    try:
+        code, _, err = cli(capsys, "run", scenario, "--out", tmp_path / "out", "--in-process")
+    finally:
+        held.release()
+    assert code == EXIT_SIMULATION_FAILED and f"the files written so far are in {tmp_path / 'out'}/" in err, err
+
+
+def test_a_bad_scenario_is_named_before_a_bad_out_folder(tmp_path, capsys):
+    """The scenario is checked first, in the supervised child as in the parent of old."""
+    (tmp_path / "afile").write_text("")
+    code, _, err = cli(capsys, "run", tmp_path / "nope.toml", "--out", tmp_path / "afile")
+    assert code == EXIT_BAD_INPUT and "nope.toml" in err and "afile" not in err, err

@@ -193,3 +193,22 @@ def test_a_stop_signal_received_inside_a_callback_that_cannot_raise_still_stops_
     profiler_on = "True" if profiled else "-"
     assert done.returncode == 0 and done.stdout == f"interrupted {name} ['second'] {profiler_on}\n", done
     assert "StopRequested" not in done.stderr and "an ordinary unraisable error" in done.stderr, done.stderr
+
+
+def test_a_stop_signal_pending_when_the_child_starts_is_interrupted_and_names_no_unwritten_folder(tmp_path):
+    """A supervised child starts with the stop signals blocked; one that came before they are unblocked
+    raises there, before anything is set up: "interrupted", exit 1, no traceback, and no claim that files
+    were written in an --out folder this command never locked (review of the start-up change)."""
+    paper = Path(__file__).resolve().parents[2] / "scenarios" / "paper-constant.toml"
+    out = tmp_path / "never-written"
+
+    def blocked_and_pending() -> None:
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        os.kill(os.getpid(), signal.SIGINT)  # pending until the command unblocks it
+
+    proc = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "run", str(paper), "--out", str(out),
+                           "--in-process", "--quiet"], capture_output=True, text=True, timeout=120,
+                          preexec_fn=blocked_and_pending)
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.strip() == "asmc-cosim: interrupted (Ctrl-C)", proc.stderr
+    assert not out.exists()
