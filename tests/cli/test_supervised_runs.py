@@ -136,7 +136,7 @@ def test_timeout_needs_supervision(faulty_scenario, tmp_path, scratch):
     assert proc.returncode == 2 and "--timeout needs the supervised mode" in proc.stderr
 
 
-def test_bad_input_is_rejected_before_any_child_process(faulty_scenario, tmp_path, scratch):
+def test_bad_input_is_rejected_before_anything_is_instantiated_and_leaves_nothing(faulty_scenario, tmp_path, scratch):
     tag = uuid.uuid4().hex
     proc = _cli(["run", faulty_scenario(), "--set", "fault.mode=1.5"], scratch, tag)
     assert proc.returncode == 2 and "'mode' of 'fault' is Integer; got 1.5" in proc.stderr
