@@ -710,7 +710,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except INTERRUPTS:  # outside a run (a run stops at a step boundary and raises SimulationFailed)
         from .results_folder import LOCKED_BY_THIS_PROCESS
         # a folder only once this process locked it: before that it may hold an earlier run's files
-        written = getattr(args, "out", None) and LOCKED_BY_THIS_PROCESS
+        written = getattr(args, "out", None) and Path(args.out).resolve() in LOCKED_BY_THIS_PROCESS
         print(f"asmc-cosim: interrupted ({last_received() or 'Ctrl-C'})"
               + (f"; the files written so far are in {args.out}/" if written else ""), file=sys.stderr)
         return EXIT_SIMULATION_FAILED

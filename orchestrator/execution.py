@@ -310,32 +310,41 @@ class CoSimulation:
         except INTERRUPTS:
             status, message = "interrupted", _interrupted(stop_requested, last_time)
         finally:
-            stop_requested.restore()
-            self.runs += 1
-            beat.where[0] = activity(-1, AFTER_RUN)
-            if rows_in_block:  # the steps since the last full block (0 after a failed block write)
-                try:
-                    sinks.rows(block[:rows_in_block])
-                except WriteFailed as err:
-                    status, message = "failed", f"{err}; the run stopped at t = {last_time:.9g} s"
-            if status != "completed":
-                self.close()
-            wall = wallclock.perf_counter() - started
-            meta.update(status=status, message=message or "failed", completed=status == "completed",
-                        warnings=warnings, warning_count=warning_count, rows_recorded=sinks.rows_written,
-                        last_time=sinks.last_time, wall_time_s=wall)
-            if loop is not None:
-                meta["profile"] = _profile(loop, wall, pacer)
-            if pacer is not None:
-                meta["realtime"] = pacer.summary((last_time or exp.start) - exp.start)
+            stop_requested.finish()  # until the files are whole and described, a stop signal only sets the flag
             try:
-                sinks.finish(meta)
-            except WriteFailed as err:
-                kept = next((f.partial_path for f in files if f.partial_path.exists()), None)
-                finishing = f"{err} (finishing the results file" + (f"; the steps written are in {kept})"
-                                                                      if kept else ")")
-                status, message = "failed", f"{message}; then {finishing}" if status == "failed" else finishing
-                meta.update(status=status, message=message, completed=False)
+                self.runs += 1
+                beat.where[0] = activity(-1, AFTER_RUN)
+                if rows_in_block:  # the steps since the last full block (0 after a failed block write)
+                    try:
+                        sinks.rows(block[:rows_in_block])
+                    except WriteFailed as err:
+                        status, message = "failed", f"{err}; the run stopped at t = {last_time:.9g} s"
+                if status != "completed":
+                    self.close()
+                wall = wallclock.perf_counter() - started
+                meta.update(status=status, message=message or "failed", completed=status == "completed",
+                            warnings=warnings, warning_count=warning_count, rows_recorded=sinks.rows_written,
+                            last_time=sinks.last_time, wall_time_s=wall)
+                if loop is not None:
+                    meta["profile"] = _profile(loop, wall, pacer)
+                if pacer is not None:
+                    meta["realtime"] = pacer.summary((last_time or exp.start) - exp.start)
+                try:
+                    sinks.finish(meta)
+                except WriteFailed as err:
+                    kept = next((f.partial_path for f in files if f.partial_path.exists()), None)
+                    finishing = f"{err} (finishing the results file" + (f"; the steps written are in {kept})"
+                                                                          if kept else ")")
+                    status, message = "failed", f"{message}; then {finishing}" if status == "failed" else finishing
+                    meta.update(status=status, message=message, completed=False)
+                if stop_requested.flag and status in FINISHED:
+                    # a stop signal after the last step's check, while the FMUs terminated or the files were
+                    # finished: every step is on disk, and the command stops as asked
+                    status, message = "interrupted", _interrupted(stop_requested, last_time)
+                    meta.update(status=status, message=message, completed=False)
+                    self.close()  # as after any run that did not complete
+            finally:
+                stop_requested.restore()
         time_, signals = memory.arrays()
         result = RunResult(scenario, scenario.variant, status, message, time_, signals, meta, warnings)
         if status not in FINISHED:

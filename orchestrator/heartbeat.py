@@ -77,7 +77,7 @@ def heartbeat() -> Heartbeat:
 
 def read_heartbeat(path: Path) -> dict:
     data = Path(path).read_bytes()
-    steps, where, last_time = struct.unpack_from("<qqd", data)  # as Heartbeat writes them (native = little here)
+    steps, where, last_time = struct.unpack_from("=qqd", data)  # native order, as Heartbeat's memoryviews write
     length = int.from_bytes(data[HEADER_AT:HEADER_AT + 8], "little")
     header = json.loads(data[HEADER_AT + 8:HEADER_AT + 8 + length]) if length else {}
     return {"steps": steps, "component": where // 8 - 1, "call": where % 8,

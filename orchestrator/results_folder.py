@@ -29,9 +29,9 @@ class ResultsFolderError(InputError):
     """The folder cannot hold this run (busy with another run, or not a folder we can write)."""
 
 
-#: Every folder this process has locked (and so may have written into), in order: what an interrupted
-#: command may say holds its files.
-LOCKED_BY_THIS_PROCESS: list[Path] = []
+#: The folders this process has locked (and so may have written into): an interrupted command names its
+#: --out folder as holding its files only when it is one of them.
+LOCKED_BY_THIS_PROCESS: set[Path] = set()
 
 
 class ResultsFolder:
@@ -78,7 +78,7 @@ class ResultsFolder:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()}\n".encode(), 0)
         self._fd = fd
-        LOCKED_BY_THIS_PROCESS.append(self.path)
+        LOCKED_BY_THIS_PROCESS.add(self.path.resolve())
 
     def clear(self) -> list[str]:
         """Remove the files an earlier run left (only ours, by name); say which on stderr."""

@@ -136,18 +136,27 @@ class StopAtStepBoundary:
         #: A second signal raised StopRequested.  Python FMUs run in this interpreter, so it may have been
         #: raised inside one of their calls and come back as that FMU's fmi2Fatal instead.
         self.raised = False
+        #: The run is finishing its files: every signal is only noted (raising would cut them; see
+        #: :meth:`finish`).
+        self.finishing = False
         self._previous: dict = {}
         if threading.current_thread() is threading.main_thread():
             for signum in STOP_SIGNALS:
                 self._previous[signum] = signal.signal(signum, self._handler)
 
     def _handler(self, signum, frame) -> None:
-        if self.flag:
+        if self.flag and not self.finishing:
             _note(signum)
             self.raised = True
             raise StopRequested
+        if not self.flag:
+            self.received = _note(signum)
         self.flag = True
-        self.received = _note(signum)
+
+    def finish(self) -> None:
+        """From now on the run writes its last rows, closes its files and builds its metadata: a stop signal
+        only sets ``flag`` (a StopRequested raised there left ``results.csv.part`` and no metadata)."""
+        self.finishing = True
 
     def restore(self) -> None:
         for signum, previous in self._previous.items():

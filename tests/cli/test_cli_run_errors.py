@@ -389,7 +389,7 @@ def test_an_interrupt_before_the_folder_is_locked_claims_no_files_there(c_fmus, 
     hold an earlier run's); once the run has locked it, it is."""
     import asmc_cosim.orchestrator.cli as cli_module
     import asmc_cosim.orchestrator.results_folder as folders
-    monkeypatch.setattr(folders, "LOCKED_BY_THIS_PROCESS", [])
+    monkeypatch.setattr(folders, "LOCKED_BY_THIS_PROCESS", set())
     scenario = write_scenario(lag_scenario(c_fmus))
 
     def interrupted(args):

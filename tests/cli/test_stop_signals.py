@@ -212,3 +212,60 @@ def test_a_stop_signal_pending_when_the_child_starts_is_interrupted_and_names_no
     assert proc.returncode == 1, proc.stderr
     assert proc.stderr.strip() == "asmc-cosim: interrupted (Ctrl-C)", proc.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("when", ["rows", "finish"])
+def test_a_stop_signal_while_the_run_finishes_its_files_leaves_them_whole_and_the_run_interrupted(
+        c_fmus, tmp_path, when):
+    """A flake of test_interrupting_compare_at_any_moment (about 1 in 25): a signal that came as the run was
+    writing its last rows or closing its files raised there, leaving results.csv.part and no metadata.  Now
+    every signal is only noted until the files are whole; the run is then "interrupted" with every step."""
+    from asmc_cosim.orchestrator.errors import SimulationFailed
+    from asmc_cosim.orchestrator.execution import run
+    from asmc_cosim.orchestrator.observers import CsvObserver, Observer
+    from asmc_cosim.orchestrator.scenario_files import parse_scenario
+    from asmc_cosim.orchestrator.stop_signals import interrupt_on_stop_signals
+
+    class SignalOnce(Observer):
+        """Sends SIGINT to this process at its first ``when`` call of the run's finishing."""
+
+        def __init__(self) -> None:
+            self.sent = 0
+
+        def rows(self, block) -> None:
+            if when == "rows" and len(block) < 256 and not self.sent:  # the last, partial block: the finishing
+                self.sent += 1
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.01)  # the handler runs here
+
+        def finish(self, metadata) -> None:
+            if when == "finish" and not self.sent:
+                self.sent += 1
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.01)
+
+    scenario = parse_scenario(f'''
+connections = ["integ.y -> lag.u"]
+record = ["lag.y"]
+[experiment]
+stop = 1.0
+step = 0.001
+[components.integ]
+fmu = "{c_fmus['CIntegrator']}"
+parameters = {{ u = 1.0 }}
+[components.lag]
+fmu = "{c_fmus['CLag']}"
+''', tmp_path / "s.toml")
+    previous = signal.getsignal(signal.SIGINT)
+    interrupt_on_stop_signals()
+    csv = CsvObserver(tmp_path / "results.csv")
+    try:
+        with pytest.raises(SimulationFailed) as failure:
+            run(scenario, observers=[SignalOnce(), csv])
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    meta = failure.value.result.metadata
+    assert meta["status"] == "interrupted" and meta["message"] == "interrupted (Ctrl-C) at t = 1 s", meta
+    assert not (tmp_path / "results.csv.part").exists()
+    time_, _ = read_csv(tmp_path / "results.csv")
+    assert len(time_) == meta["rows_recorded"] == 1001 and time_[-1] == 1.0
