@@ -16,7 +16,7 @@ from .observers import CsvObserver, Observer, ParquetObserver, write_json
 from .results_folder import ResultsFolder
 from .scenario import Scenario, ScenarioError, check_name, configure
 from .scenario_files import load_scenario, override_pairs
-from .stop_signals import INTERRUPTS, last_received
+from .stop_signals import INTERRUPTS, deferred, last_received
 
 
 def _scenario(scenario: Scenario | str | Path, step: Optional[float] = None) -> Scenario:
@@ -67,22 +67,25 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
         result = run(base, observers=sinks, strict=strict, progress=progress, time_limit=time_limit, realtime=realtime)
     except SimulationFailed as failure:
         if folder is not None:
-            _write_failed_metadata(folder / "metadata.json", failure.result.metadata)
+            with deferred():  # a results file without its description would describe no run
+                _write_failed_metadata(folder / "metadata.json", failure.result.metadata)
         raise
-    result.metrics = tracking_metrics_of(result.time, result.signals, base.analysis.get("tracking"))
     if folder is not None:
-        write_json(folder / "metadata.json", result.metadata)
-        try:
-            if result.metrics is not None:
-                write_json(folder / "metrics.json", result.metrics)
-                if plots:
-                    title = f"{sc.name}" + (f" ({variant})" if variant else "")
-                    run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title)
-        except INTERRUPTS:  # the run is complete on disk; say what is missing rather than leave it unsaid
+        with deferred():  # the same, before anything else: a stop signal during the metrics left no metadata
+            write_json(folder / "metadata.json", result.metadata)
+    try:
+        result.metrics = tracking_metrics_of(result.time, result.signals, base.analysis.get("tracking"))
+        if folder is not None and result.metrics is not None:
+            write_json(folder / "metrics.json", result.metrics)
+            if plots:
+                title = f"{sc.name}" + (f" ({variant})" if variant else "")
+                run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title)
+    except INTERRUPTS:  # the run is complete on disk; say what is missing rather than leave it unsaid
+        if folder is not None:
             result.metadata["outputs"] = (f"interrupted ({last_received() or 'Ctrl-C'}) after the run completed: "
                                           "metrics.json or figures may be missing")
             write_json(folder / "metadata.json", result.metadata)
-            raise
+        raise
     return result
 
 

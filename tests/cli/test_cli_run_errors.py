@@ -417,3 +417,21 @@ def test_a_bad_scenario_is_named_before_a_bad_out_folder(tmp_path, capsys):
     (tmp_path / "afile").write_text("")
     code, _, err = cli(capsys, "run", tmp_path / "nope.toml", "--out", tmp_path / "afile")
     assert code == EXIT_BAD_INPUT and "nope.toml" in err and "afile" not in err, err
+
+
+def test_an_interrupt_while_the_metrics_are_computed_leaves_the_run_described(c_fmus, write_scenario, tmp_path,
+                                                                              capsys, monkeypatch):
+    """The run's metadata.json is written before its metrics are computed: a Ctrl-C there left results.csv
+    with no description at all."""
+    import asmc_cosim.orchestrator.api as api
+
+    def interrupted(*args):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(api, "tracking_metrics_of", interrupted)
+    out = tmp_path / "out"
+    code, _, err = cli(capsys, "run", write_scenario(lag_scenario(c_fmus)), "--out", out, "--in-process")
+    assert code == EXIT_SIMULATION_FAILED and "interrupted (Ctrl-C)" in err, err
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["status"] == "completed" and "interrupted (Ctrl-C) after the run completed" in meta["outputs"]
+    time_, _ = read_csv(out / "results.csv")
+    assert len(time_) == meta["rows_recorded"] == 101
