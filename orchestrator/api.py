@@ -6,13 +6,15 @@
 """
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
 
 from .analysis import comparison_figure, run_figures, tracking_metrics_of
 from .execution import RunResult, SimulationFailed, TimeLimit, run
-from .observers import CsvObserver, Observer, ParquetObserver, write_json
+from .heartbeat import FINISHED
+from .observers import CsvObserver, MetadataObserver, Observer, ParquetObserver, write_json
 from .results_folder import ResultsFolder
 from .scenario import Scenario, ScenarioError, check_name, configure
 from .scenario_files import load_scenario, override_pairs
@@ -63,30 +65,39 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
     variant = base.variant
     if folder is not None:
         sinks.append(ParquetObserver(folder / "results.parquet") if parquet else CsvObserver(folder / "results.csv"))
+        sinks.append(MetadataObserver(folder / "metadata.json"))  # written as the run finishes, after the results
     try:
         result = run(base, observers=sinks, strict=strict, progress=progress, time_limit=time_limit, realtime=realtime)
-    except SimulationFailed as failure:
-        if folder is not None:
-            with deferred():  # a results file without its description would describe no run
-                _write_failed_metadata(folder / "metadata.json", failure.result.metadata)
-        raise
-    if folder is not None:
-        with deferred():  # the same, before anything else: a stop signal during the metrics left no metadata
-            write_json(folder / "metadata.json", result.metadata)
-    try:
         result.metrics = tracking_metrics_of(result.time, result.signals, base.analysis.get("tracking"))
         if folder is not None and result.metrics is not None:
             write_json(folder / "metrics.json", result.metrics)
             if plots:
                 title = f"{sc.name}" + (f" ({variant})" if variant else "")
                 run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title)
-    except INTERRUPTS:  # the run is complete on disk; say what is missing rather than leave it unsaid
+    except SimulationFailed as failure:
         if folder is not None:
-            result.metadata["outputs"] = (f"interrupted ({last_received() or 'Ctrl-C'}) after the run completed: "
-                                          "metrics.json or figures may be missing")
-            write_json(folder / "metadata.json", result.metadata)
+            with deferred():  # the final word on the run (a results file that failed to finish, for one)
+                _write_failed_metadata(folder / "metadata.json", failure.result.metadata)
+        raise
+    except INTERRUPTS:  # after the run was complete on disk: say what is missing rather than leave it unsaid
+        if folder is not None:
+            _note_interrupted_after_the_run(folder / "metadata.json")
         raise
     return result
+
+
+def _note_interrupted_after_the_run(path: Path) -> None:
+    """A stop signal came after the run completed, with its results and metadata on disk (or before it began,
+    with neither): its metadata says that metrics.json or figures may be missing."""
+    with deferred():
+        try:
+            metadata = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return  # nothing was written: nothing to describe
+        if isinstance(metadata, dict) and metadata.get("status") in FINISHED:
+            metadata["outputs"] = (f"interrupted ({last_received() or 'Ctrl-C'}) after the run completed: "
+                                   "metrics.json or figures may be missing")
+            write_json(path, metadata)
 
 
 def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = None,

@@ -708,9 +708,11 @@ def _main(argv: Sequence[str] | None) -> int:
               + (f" in {folder}/" if folder else ""), file=sys.stderr)
         return EXIT_SIMULATION_FAILED
     except INTERRUPTS:  # outside a run (a run stops at a step boundary and raises SimulationFailed)
-        from .results_folder import LOCKED_BY_THIS_PROCESS
-        # a folder only once this process locked it: before that it may hold an earlier run's files
-        written = getattr(args, "out", None) and Path(args.out).resolve() in LOCKED_BY_THIS_PROCESS
+        # a folder only once this process locked it: before that it may hold an earlier run's files.  Not
+        # imported here: an interrupt during the first import of numpy would make that import fail
+        folders = sys.modules.get(f"{__package__}.results_folder")
+        written = (getattr(args, "out", None) and folders is not None
+                   and Path(args.out).resolve() in folders.LOCKED_BY_THIS_PROCESS)
         print(f"asmc-cosim: interrupted ({last_received() or 'Ctrl-C'})"
               + (f"; the files written so far are in {args.out}/" if written else ""), file=sys.stderr)
         return EXIT_SIMULATION_FAILED

@@ -212,10 +212,12 @@ class CoSimulation:
         stop_requested = StopAtStepBoundary()
         deadline = time_limit.deadline if time_limit is not None else None
         beat = heartbeat()  # where the run is, for a supervising parent (supervisor.py)
-        beat.begin(self.names, meta, str(files[0].path) if files else None)
-        beat_steps, beat_time = beat.steps, beat.time
-        sinks.start(columns, meta)
         try:
+            # inside the try: the handlers above are put back whatever fails, and no file is begun before
+            # a stop signal only sets the flag
+            beat.begin(self.names, meta, str(files[0].path) if files else None)
+            beat_steps, beat_time = beat.steps, beat.time
+            sinks.start(columns, meta)
             self._prepare(exp)
             for name in self.names:
                 slaves[name].call("enterInitializationMode")
@@ -250,6 +252,7 @@ class CoSimulation:
                     sinks.rows(block)
                 last_time = t  # the row at t is recorded: the metadata says so, whatever comes next
                 if stop_requested.flag:
+                    stop_requested.finish()  # a second signal cannot cut the finishing either
                     raise StopRequested  # at a step boundary: every sink holds whole steps
                 if deadline is not None and wallclock.monotonic() > deadline:
                     raise _PastDeadline  # a time limit: at a step boundary, like a stop signal
@@ -304,13 +307,17 @@ class CoSimulation:
         except NonFinite as err:
             message = str(err)
         except WriteFailed as err:
-            message = f"{err}; the run stopped at t = {last_time:.9g} s"
+            message = f"{err}; " + (f"the run stopped at t = {last_time:.9g} s" if last_time is not None else
+                                     "the run stopped before the first step")
         except _PastDeadline:
             status, message = "timed out", time_limit.message(last_time)
         except INTERRUPTS:
             status, message = "interrupted", _interrupted(stop_requested, last_time)
         finally:
-            stop_requested.finish()  # until the files are whole and described, a stop signal only sets the flag
+            try:
+                stop_requested.finish()  # until the files and their metadata are whole, a signal only sets the flag
+            except INTERRUPTS:  # a second signal just as the run stopped, before that: it has set the flag
+                stop_requested.finish()
             try:
                 self.runs += 1
                 beat.where[0] = activity(-1, AFTER_RUN)
@@ -319,32 +326,33 @@ class CoSimulation:
                         sinks.rows(block[:rows_in_block])
                     except WriteFailed as err:
                         status, message = "failed", f"{err}; the run stopped at t = {last_time:.9g} s"
+                if stop_requested.flag and status in FINISHED:
+                    # a stop signal after the last step's check, while the FMUs terminated: every step is on
+                    # disk, and the command stops as asked
+                    status, message = "interrupted", _interrupted(stop_requested, last_time)
                 if status != "completed":
                     self.close()
                 wall = wallclock.perf_counter() - started
                 meta.update(status=status, message=message or "failed", completed=status == "completed",
                             warnings=warnings, warning_count=warning_count, rows_recorded=sinks.rows_written,
                             last_time=sinks.last_time, wall_time_s=wall)
+                stop_requested.status_taken()
                 if loop is not None:
                     meta["profile"] = _profile(loop, wall, pacer)
                 if pacer is not None:
                     meta["realtime"] = pacer.summary((last_time or exp.start) - exp.start)
                 try:
-                    sinks.finish(meta)
+                    sinks.finish(meta)  # the results file, then (MetadataObserver) the metadata describing it
                 except WriteFailed as err:
                     kept = next((f.partial_path for f in files if f.partial_path.exists()), None)
                     finishing = f"{err} (finishing the results file" + (f"; the steps written are in {kept})"
                                                                           if kept else ")")
                     status, message = "failed", f"{message}; then {finishing}" if status == "failed" else finishing
                     meta.update(status=status, message=message, completed=False)
-                if stop_requested.flag and status in FINISHED:
-                    # a stop signal after the last step's check, while the FMUs terminated or the files were
-                    # finished: every step is on disk, and the command stops as asked
-                    status, message = "interrupted", _interrupted(stop_requested, last_time)
-                    meta.update(status=status, message=message, completed=False)
-                    self.close()  # as after any run that did not complete
             finally:
                 stop_requested.restore()
+        if stop_requested.late and status in FINISHED:
+            raise StopRequested  # after the run was complete and described: the command stops as asked
         time_, signals = memory.arrays()
         result = RunResult(scenario, scenario.variant, status, message, time_, signals, meta, warnings)
         if status not in FINISHED:

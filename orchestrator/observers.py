@@ -68,6 +68,17 @@ class Observers:
             raise failed
 
 
+class MetadataObserver(Observer):
+    """Writes the run's ``metadata.json`` as the run finishes, after the results file (observers finish in
+    order): the files and their description are whole together, before a stop signal may act again."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+
+    def finish(self, metadata) -> None:
+        write_json(self.path, metadata)
+
+
 class MemoryObserver(Observer):
     """Keeps everything in memory; :meth:`arrays` gives time and one array per column."""
 

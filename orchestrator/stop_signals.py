@@ -128,7 +128,8 @@ def unblock_stop_signals() -> None:
 
 class StopAtStepBoundary:
     """During a run, the first stop signal sets ``flag`` (the loop stops at the next step boundary;
-    ``received`` names it); a second one interrupts at once.  :meth:`restore` puts back the handlers."""
+    ``received`` names it); a second one interrupts at once.  Once the run stops, it finishes its files
+    (:meth:`finish`): from then on a signal is only noted, and :meth:`restore` puts back the handlers."""
 
     def __init__(self) -> None:
         self.flag = False
@@ -136,9 +137,11 @@ class StopAtStepBoundary:
         #: A second signal raised StopRequested.  Python FMUs run in this interpreter, so it may have been
         #: raised inside one of their calls and come back as that FMU's fmi2Fatal instead.
         self.raised = False
-        #: The run is finishing its files: every signal is only noted (raising would cut them; see
-        #: :meth:`finish`).
+        #: The run is stopping or finishing its files: every signal is only noted (raising would cut them).
         self.finishing = False
+        #: A signal noted while the files were finished, after the run took its status: see :meth:`restore`.
+        self.late = False
+        self._status_taken = False
         self._previous: dict = {}
         if threading.current_thread() is threading.main_thread():
             for signum in STOP_SIGNALS:
@@ -148,20 +151,35 @@ class StopAtStepBoundary:
         if self.flag and not self.finishing:
             _note(signum)
             self.raised = True
+            self.finishing = True  # the run stops now and finishes its files: a third signal cannot cut them
             raise StopRequested
         if not self.flag:
             self.received = _note(signum)
         self.flag = True
+        self.late = self.late or self._status_taken
 
     def finish(self) -> None:
-        """From now on the run writes its last rows, closes its files and builds its metadata: a stop signal
-        only sets ``flag`` (a StopRequested raised there left ``results.csv.part`` and no metadata)."""
+        """The loop stops, then the run writes its last rows, closes its files and writes its metadata: from
+        here on a stop signal only sets ``flag`` (a StopRequested raised there left ``results.csv.part``
+        and no metadata)."""
         self.finishing = True
 
+    def status_taken(self) -> None:
+        """The run's status is set (what the metadata will say): a signal from now on is ``late``."""
+        self._status_taken = True
+
     def restore(self) -> None:
-        for signum, previous in self._previous.items():
-            signal.signal(signum, previous)
-        self._previous = {}
+        """Put back the handlers.  Blocked meanwhile, a signal that comes while they are swapped is neither
+        lost nor half handled: it reaches the handler put back, once they are all back."""
+        if not self._previous:
+            return
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, list(STOP_SIGNALS))
+        try:
+            for signum, previous in self._previous.items():
+                signal.signal(signum, previous)
+            self._previous = {}
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 @contextlib.contextmanager

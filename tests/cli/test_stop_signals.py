@@ -215,16 +215,16 @@ def test_a_stop_signal_pending_when_the_child_starts_is_interrupted_and_names_no
 
 
 @pytest.mark.parametrize("when", ["rows", "finish"])
-def test_a_stop_signal_while_the_run_finishes_its_files_leaves_them_whole_and_the_run_interrupted(
-        c_fmus, tmp_path, when):
+def test_a_stop_signal_while_the_run_finishes_its_files_leaves_them_whole_and_described(c_fmus, tmp_path, when):
     """A flake of test_interrupting_compare_at_any_moment (about 1 in 25): a signal that came as the run was
     writing its last rows or closing its files raised there, leaving results.csv.part and no metadata.  Now
-    every signal is only noted until the files are whole; the run is then "interrupted" with every step."""
+    every signal is only noted until the files and their metadata are whole.  One that came before the run
+    took its status (the last rows) makes it "interrupted", with every step; one that came after (while the
+    files were finished) leaves it "completed" on disk, and the command then stops (StopRequested)."""
     from asmc_cosim.orchestrator.errors import SimulationFailed
     from asmc_cosim.orchestrator.execution import run
-    from asmc_cosim.orchestrator.observers import CsvObserver, Observer
-    from asmc_cosim.orchestrator.scenario_files import parse_scenario
-    from asmc_cosim.orchestrator.stop_signals import interrupt_on_stop_signals
+    from asmc_cosim.orchestrator.observers import CsvObserver, MetadataObserver, Observer
+    from asmc_cosim.orchestrator.stop_signals import StopRequested, interrupt_on_stop_signals
 
     class SignalOnce(Observer):
         """Sends SIGINT to this process at its first ``when`` call of the run's finishing."""
@@ -232,19 +232,42 @@ def test_a_stop_signal_while_the_run_finishes_its_files_leaves_them_whole_and_th
         def __init__(self) -> None:
             self.sent = 0
 
+        def _signal(self) -> None:
+            self.sent += 1
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)  # the handler runs here
+
         def rows(self, block) -> None:
             if when == "rows" and len(block) < 256 and not self.sent:  # the last, partial block: the finishing
-                self.sent += 1
-                os.kill(os.getpid(), signal.SIGINT)
-                time.sleep(0.01)  # the handler runs here
+                self._signal()
 
         def finish(self, metadata) -> None:
             if when == "finish" and not self.sent:
-                self.sent += 1
-                os.kill(os.getpid(), signal.SIGINT)
-                time.sleep(0.01)
+                self._signal()
 
-    scenario = parse_scenario(f'''
+    scenario = _one_second_of_c_fmus(c_fmus, tmp_path)
+    previous = signal.getsignal(signal.SIGINT)
+    interrupt_on_stop_signals()
+    sinks = [SignalOnce(), CsvObserver(tmp_path / "results.csv"), MetadataObserver(tmp_path / "metadata.json")]
+    try:
+        with pytest.raises(SimulationFailed if when == "rows" else StopRequested):
+            run(scenario, observers=sinks)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    meta = json.loads((tmp_path / "metadata.json").read_text())
+    if when == "rows":
+        assert meta["status"] == "interrupted" and meta["message"] == "interrupted (Ctrl-C) at t = 1 s", meta
+    else:
+        assert meta["status"] == "completed", meta
+    assert not (tmp_path / "results.csv.part").exists()
+    time_, _ = read_csv(tmp_path / "results.csv")
+    assert len(time_) == meta["rows_recorded"] == 1001 and time_[-1] == 1.0
+
+
+def _one_second_of_c_fmus(c_fmus, tmp_path):
+    """1 s at 1 ms of two C FMUs: 1001 recorded rows, fast."""
+    from asmc_cosim.orchestrator.scenario_files import parse_scenario
+    return parse_scenario(f'''
 connections = ["integ.y -> lag.u"]
 record = ["lag.y"]
 [experiment]
@@ -256,16 +279,65 @@ parameters = {{ u = 1.0 }}
 [components.lag]
 fmu = "{c_fmus['CLag']}"
 ''', tmp_path / "s.toml")
+
+
+def test_two_stop_signals_just_as_the_run_stops_leave_the_files_whole_and_the_handlers_back(c_fmus, tmp_path,
+                                                                                             monkeypatch):
+    """The second of two signals raises at once; when it came just as the run began to finish (review),
+    it skipped the finishing: results.csv.part, no metadata, and the run's handler left in place."""
+    from asmc_cosim.orchestrator import stop_signals
+    from asmc_cosim.orchestrator.errors import SimulationFailed
+    from asmc_cosim.orchestrator.execution import run
+    from asmc_cosim.orchestrator.observers import CsvObserver, MetadataObserver
+
+    finish, sent = stop_signals.StopAtStepBoundary.finish, []
+
+    def two_signals_first(self) -> None:
+        if not sent:
+            sent.append(1)
+            for _ in range(2):
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.005)
+        finish(self)
+    monkeypatch.setattr(stop_signals.StopAtStepBoundary, "finish", two_signals_first)
     previous = signal.getsignal(signal.SIGINT)
-    interrupt_on_stop_signals()
-    csv = CsvObserver(tmp_path / "results.csv")
+    stop_signals.interrupt_on_stop_signals()
     try:
         with pytest.raises(SimulationFailed) as failure:
-            run(scenario, observers=[SignalOnce(), csv])
+            run(_one_second_of_c_fmus(c_fmus, tmp_path),
+                observers=[CsvObserver(tmp_path / "results.csv"), MetadataObserver(tmp_path / "metadata.json")])
+        handler = signal.getsignal(signal.SIGINT)
     finally:
         signal.signal(signal.SIGINT, previous)
-    meta = failure.value.result.metadata
-    assert meta["status"] == "interrupted" and meta["message"] == "interrupted (Ctrl-C) at t = 1 s", meta
-    assert not (tmp_path / "results.csv.part").exists()
+    assert handler is stop_signals._interrupt
+    assert failure.value.result.status == "interrupted"
+    meta = json.loads((tmp_path / "metadata.json").read_text())
     time_, _ = read_csv(tmp_path / "results.csv")
-    assert len(time_) == meta["rows_recorded"] == 1001 and time_[-1] == 1.0
+    assert not (tmp_path / "results.csv.part").exists() and meta["status"] == "interrupted"
+    assert len(time_) == meta["rows_recorded"]
+
+
+def test_a_run_whose_observer_fails_to_start_puts_the_handlers_back(c_fmus, tmp_path):
+    """An observer that cannot start (a folder that cannot be written, say) ends the run: the command's own
+    handler is back, so a later Ctrl-C still interrupts (review: it was swallowed by the run's handler)."""
+    from asmc_cosim.orchestrator import stop_signals
+    from asmc_cosim.orchestrator.errors import SimulationFailed
+    from asmc_cosim.orchestrator.execution import run
+    from asmc_cosim.orchestrator.observers import Observer
+
+    class CannotStart(Observer):
+        path = "the results file"
+
+        def start(self, columns, metadata) -> None:
+            raise OSError(30, "Read-only file system")
+    previous = signal.getsignal(signal.SIGINT)
+    stop_signals.interrupt_on_stop_signals()
+    try:
+        with pytest.raises(SimulationFailed) as failure:
+            run(_one_second_of_c_fmus(c_fmus, tmp_path), observers=[CannotStart()])
+        handler = signal.getsignal(signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert handler is stop_signals._interrupt
+    assert str(failure.value) == ("cannot write the results file: Read-only file system; the run stopped before the "
+                                  "first step")
