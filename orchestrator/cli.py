@@ -676,13 +676,11 @@ def _main(argv: Sequence[str] | None) -> int:
         return int(exc.code or 0)
     try:
         if getattr(args, "in_process", None) is False:
-            if args.command != "run":
-                _check_inputs(args)  # bad input: exit 2 here, before any child process
             # A run's child checks its input itself (its exit 2 passes through the supervisor), so the parent
             # never loads fmpy and numpy: they were half of the CLI's start-up.
+            scenario = _check_inputs(args) if args.command != "run" else None  # bad input: exit 2, no child
             if args.command == "compare" and args.out:
                 from .parallel_compare import compare_in_parallel, jobs_for
-                scenario = _load(args)
                 if jobs_for(args, len(args.variant or scenario.variants)) > 1:  # each variant a supervised run
                     code, metrics = compare_in_parallel(args, scenario)
                     if metrics is not None and not args.quiet:

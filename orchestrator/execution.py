@@ -49,6 +49,11 @@ def _interrupted(stop_requested: StopAtStepBoundary, last_time: Optional[float])
             f"interrupted ({signal_name}) before the first step")
 
 
+def _stopped(last_time: Optional[float]) -> str:
+    return (f"the run stopped at t = {last_time:.9g} s" if last_time is not None else
+            "the run stopped before the first step")
+
+
 class _PastDeadline(Exception):
     """The run's time limit passed (checked at step boundaries)."""
 
@@ -307,8 +312,7 @@ class CoSimulation:
         except NonFinite as err:
             message = str(err)
         except WriteFailed as err:
-            message = f"{err}; " + (f"the run stopped at t = {last_time:.9g} s" if last_time is not None else
-                                     "the run stopped before the first step")
+            message = f"{err}; {_stopped(last_time)}"
         except _PastDeadline:
             status, message = "timed out", time_limit.message(last_time)
         except INTERRUPTS:
@@ -325,7 +329,7 @@ class CoSimulation:
                     try:
                         sinks.rows(block[:rows_in_block])
                     except WriteFailed as err:
-                        status, message = "failed", f"{err}; the run stopped at t = {last_time:.9g} s"
+                        status, message = "failed", f"{err}; {_stopped(last_time)}"
                 if stop_requested.flag and status in FINISHED:
                     # a stop signal after the last step's check, while the FMUs terminated: every step is on
                     # disk, and the command stops as asked
