@@ -91,6 +91,8 @@ fmu = "{gain}"
 
     end_to_end = [] if args.no_end_to_end else _end_to_end(args.repeat)
 
+    from asmc_cosim.fmus.model import wnn_kernel
+    print(f"WNN step in both the controller FMU and the direct simulator: {wnn_kernel.describe()}")
     print(f"{'figure':<62} {'median':>10} {'target':>10}  verdict")
     rows = [("paper scenario 20 s @ 1 ms, three FMUs, Gauss-Seidel [s]", c, None),
             ("direct simulator, same scenario [s]", d, None),

@@ -35,6 +35,7 @@ from typing import Iterable, Optional
 from xml.etree import ElementTree as ET
 
 from . import loader as c_loader
+from .cache import cache_root
 
 PYTHONFMU_VERSION = "0.7.0"
 PACKAGE_ROOT = Path(__file__).resolve().parent
@@ -50,11 +51,13 @@ class FmuSpec:
     adapter_module: str
     adapter_class: str
     stem: str
+    wnn_kernel: bool = False  # carries the compiled WNN kernel (model/wnn_kernel.c) in its resources
 
 
 FMUS = {
     "RobotPlant": FmuSpec("RobotPlant", "robot_plant_fmu", "RobotPlantSlave", "asmc_robot_plant"),
-    "AsmcController": FmuSpec("AsmcController", "asmc_controller_fmu", "AsmcControllerSlave", "asmc_controller"),
+    "AsmcController": FmuSpec("AsmcController", "asmc_controller_fmu", "AsmcControllerSlave", "asmc_controller",
+                              wnn_kernel=True),
     "ReferenceTrajectory": FmuSpec("ReferenceTrajectory", "reference_trajectory_fmu", "ReferenceTrajectorySlave",
                                    "asmc_reference_trajectory"),
 }
@@ -79,6 +82,8 @@ def _bundled_sources(spec: FmuSpec, fmi_version: str = "2.0") -> list[tuple[Path
     files = [(PACKAGE_ROOT / "__init__.py", "__init__.py"),
              (PACKAGE_ROOT / f"{spec.adapter_module}.py", f"{spec.adapter_module}.py")]
     files += [(p, f"model/{p.name}") for p in sorted((PACKAGE_ROOT / "model").glob("*.py"))]
+    if spec.wnn_kernel:
+        files.append((PACKAGE_ROOT / "model" / "wnn_kernel.c", "model/wnn_kernel.c"))
     files += [(p, f"fmi/{p.name}") for p in sorted((PACKAGE_ROOT / "fmi").glob("*.py"))
               if p.name not in _FLAVOURS.values()]
     files.append((PACKAGE_ROOT / "fmi" / _FLAVOURS[fmi_version], "fmi/flavour.py"))
@@ -139,6 +144,7 @@ def build_fmu(name: str, out_dir: Path, fmi_version: str = "2.0", loader: bool =
             target = pkg / inside
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(path, target)
+        kernel_note = _put_kernel(pkg / "model", spec) if spec.wnn_kernel else ""
         script = src / f"{package}_fmu.py"
         script.write_text(_entry_script(spec, package, fmi_version))
         requirements = src / "requirements.txt"
@@ -158,7 +164,7 @@ def build_fmu(name: str, out_dir: Path, fmi_version: str = "2.0", loader: bool =
             raise RuntimeError(f"pythonfmu failed to build {name}:\n{proc.stderr.strip()}")
         built = raw / f"{spec.model_identifier}.fmu"
         target = out_dir / f"{spec.model_identifier}.fmu"
-        _finish(built, target, spec, fmi_version, loader)
+        _finish(built, target, spec, fmi_version, loader, kernel_note)
     return target
 
 
@@ -179,6 +185,25 @@ def instantiation_token(spec: FmuSpec, fmi_version: str = "2.0") -> str:
     return "{%s}" % uuid.uuid5(_GUID_NAMESPACE, key)
 
 
+#: In generationTool: whether the controller carries the compiled WNN kernel.
+KERNEL_NOTE = "+ compiled WNN kernel"
+NUMPY_NOTE = "(WNN in numpy: no compiled kernel)"
+
+
+def _put_kernel(model_folder: Path, spec: FmuSpec) -> str:
+    """Compile the WNN kernel beside the bundled wnn_kernel.py; return the generationTool note.
+    Where it cannot be compiled, the FMU runs the numpy code; one line says so."""
+    from .kernel_cache import KernelNotCompiled, compile_kernel
+    from .model.wnn_kernel import LIBRARY_NAME  # imports the model (numpy): only when a controller is built
+    try:
+        (model_folder / LIBRARY_NAME).write_bytes(compile_kernel())
+    except KernelNotCompiled as why:
+        print(f"asmc-cosim build: {spec.model_identifier}: {why}; its WNN runs in numpy (about 3x slower, "
+              f"the same results to rounding)", file=sys.stderr)
+        return NUMPY_NOTE
+    return KERNEL_NOTE
+
+
 def _put_loader(entries: dict[str, bytes], spec: FmuSpec, fmi_version: str) -> str:
     """Make the C loader the Linux binary, pythonfmu's beside it; return the generationTool note.
     Where the loader cannot be compiled, leave pythonfmu's binary and say so in one line."""
@@ -194,11 +219,13 @@ def _put_loader(entries: dict[str, bytes], spec: FmuSpec, fmi_version: str) -> s
     return LOADER_NOTE
 
 
-def _finish(built: Path, target: Path, spec: FmuSpec, fmi_version: str = "2.0", loader: bool = True) -> None:
+def _finish(built: Path, target: Path, spec: FmuSpec, fmi_version: str = "2.0", loader: bool = True,
+            kernel_note: str = "") -> None:
     """Put the loader in, complete the modelDescription from the variable table, repack deterministically."""
     with zipfile.ZipFile(built) as zin:
         entries = {info.filename: zin.read(info) for info in zin.infolist() if not info.is_dir()}
     note = _put_loader(entries, spec, fmi_version) if loader else PLAIN_NOTE
+    note = f"{kernel_note} {note}" if kernel_note else note
     entries["modelDescription.xml"] = complete_model_description(entries["modelDescription.xml"], spec, note,
                                                                  fmi_version)
     entries.update(_bytecode(entries))
@@ -355,15 +382,6 @@ def build_all(out_dir: Path, names: Iterable[str] = tuple(FMUS), fmi_version: st
 
 
 # --- cache -----------------------------------------------------------------------------
-def cache_root() -> Path:
-    """Where built FMUs are cached: $ASMC_COSIM_CACHE, else ~/.cache/asmc-cosim/fmus."""
-    env = os.environ.get("ASMC_COSIM_CACHE")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "asmc-cosim" / "fmus"
-
-
 #: Entries kept in each cache (built FMUs per source version and kind; extracted SSP packages).
 CACHE_ENTRIES_KEPT = 24
 STALE_STAGING_S = 3600.0  # a staging folder this old belongs to a process that was killed

@@ -20,7 +20,10 @@ rate, by one of three laws (``adaptation``, docs/control.md section 5)::
 with grad_k = (Phi_k, (dPhi/dm) W_k, (dPhi/dd) W_k) and d >= d_min under every law.
 
 Both channels are stored in arrays of shape (2, n, N) so that one numpy
-operation serves every node of both networks.
+operation serves every node of both networks.  Where a C compiler is found, the
+forward pass and the adaptation step run in a compiled kernel on the same
+buffers (:mod:`.wnn_kernel`, about 3x faster); the numpy code is the reference
+and the fallback, and the two agree to rounding.
 """
 from __future__ import annotations
 
@@ -30,7 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import _checks
+from . import _checks, wnn_kernel
 
 N_INPUTS = 4
 #: The weight-update laws, the paper's sigma-modification first (the default).
@@ -138,9 +141,14 @@ class WaveletNetwork:
     (W_k, m_k, d_k); ``weights``, ``translations`` and ``dilations`` are views
     into it, so that the sigma-modification, the Euler step and the Lyapunov
     term each take one numpy operation for everything.
+
+    ``kernel``: "auto" (the default) uses the compiled kernel this process
+    found (:func:`.wnn_kernel.default`) or numpy where there is none; None
+    uses numpy; a :class:`.wnn_kernel.Kernel` uses that library.  The one in
+    use is ``self.kernel`` (None: numpy).
     """
 
-    def __init__(self, params: WnnParams | None = None) -> None:
+    def __init__(self, params: WnnParams | None = None, kernel: wnn_kernel.Kernel | None | str = "auto") -> None:
         self.params = p = params or WnnParams()
         n_nodes, size = p.nodes, N_INPUTS * p.nodes
         self._slices = (slice(0, n_nodes), slice(n_nodes, n_nodes + size), slice(n_nodes + size, n_nodes + 2 * size))
@@ -176,6 +184,19 @@ class WaveletNetwork:
         self._phi_rows = (phi[0], phi[1])
         self._cumprod_views = (psi[:, :-1], self._prefix[:, 1:], psi[:, :0:-1], self._suffix[:, -2::-1])
         self._bind_views()
+        self.kernel = wnn_kernel.default() if kernel == "auto" else kernel
+        self._compiled = None
+        if self.kernel is not None:
+            z, z2, gauss, psi, phi = self._pass
+            self._compiled = wnn_kernel.BoundStep(
+                self.kernel, n_nodes, p.adaptation, (p.dilation_min, p.dilation_max, p.translation_max, p.weight_max),
+                {"inv_scale": self._inv_scale, "theta": self.theta, "theta0": self.theta0, "z": z, "z2": z2,
+                 "gauss": gauss, "psi": psi, "phi": phi, "grad": self._grad})
+
+    def __reduce__(self):
+        # A copy or an unpickled network is built afresh and given the weights: its views and the
+        # kernel's pointers must refer to its own buffers, not to copies of this one's.
+        return _rebuilt, (self.params, self.theta.copy(), self.kernel is not None)
 
     def _bind_views(self) -> None:
         sw, sm, sd = self._slices
@@ -199,6 +220,13 @@ class WaveletNetwork:
         The pass lives in buffers owned by the network (no allocation on the
         hot path): it stays valid until the next call of ``evaluate``.
         """
+        compiled = self._compiled
+        if compiled is not None:
+            x = compiled.x
+            x[0], x[1], x[2], x[3] = inputs
+            compiled.evaluate(compiled.reference)
+            g_hat = compiled.g_hat
+            return WnnEvaluation((g_hat[0], g_hat[1]), *self._pass)
         z, z2, gauss, psi, phi = self._pass
         x = self._x
         x[0], x[1], x[2], x[3] = inputs  # into the buffer: no array made from the tuple
@@ -248,6 +276,8 @@ class WaveletNetwork:
         """
         if h != self._step_cached:
             self._cache_step(h)
+        if self._compiled is not None and ev.z is self._pass[0]:  # the kernel reads the pass from the buffers
+            return self._adapt_compiled(error)
         slope = self._activation_slope(ev)
         # h lambda_k e_k as Python floats: the same IEEE products numpy would form, without arrays
         lam_e, neg = self._lam_e, self._neg_lam_e
@@ -276,6 +306,18 @@ class WaveletNetwork:
             self.theta += self._grad
             self.project()
         return True
+
+    def _adapt_compiled(self, error: tuple[float, float]) -> bool:
+        """:meth:`adapt` in the kernel, with the same products formed in the same order."""
+        compiled = self._compiled
+        (h_lam1, h_lam2), (e1, e2) = self._h_lambda_floats, error
+        lam_e = compiled.h_lambda_e
+        lam_e[0], lam_e[1] = h_lam1 * e1, h_lam2 * e2
+        if self.params.adaptation == "e-modification":
+            rate1, rate2 = self._h_lambda_sigma[0] * abs(e1), self._h_lambda_sigma[1] * abs(e2)
+            decay, pull = compiled.decay, compiled.pull
+            decay[0], decay[1], pull[0], pull[1] = 1.0 - rate1, 1.0 - rate2, rate1, rate2
+        return bool(compiled.adapt(compiled.reference))
 
     def _leakage(self, rates: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
         """(1 - rate_k) and rate_k theta_k0 of a leakage step toward the start, in buffers (no allocation)."""
@@ -308,6 +350,11 @@ class WaveletNetwork:
         self._h_lambda_sigma = tuple(lam * self.params.sigma for lam in self._h_lambda_floats)
         self._decay = 1.0 - self._h_lambdas * self.params.sigma
         self._pull = (self._h_lambdas * self.params.sigma) * self.theta0
+        if self._compiled is not None:
+            # "sigma": theta <- decay theta + grad + pull theta0, the products of the numpy code; "projection"
+            # does not read these, "e-modification" sets them at each step
+            self._compiled.decay[:] = self._decay.ravel().tolist()
+            self._compiled.pull[:] = (self._h_lambdas * self.params.sigma).ravel().tolist()
 
     # --- diagnostics and state ------------------------------------------------------
     def weight_norms(self) -> tuple[float, float]:
@@ -341,3 +388,10 @@ class WaveletNetwork:
         if value.shape != self.theta.shape:
             raise ValueError(f"WNN state has shape {value.shape}, expected {self.theta.shape}")
         self.theta[:] = value
+
+
+def _rebuilt(params: WnnParams, theta: np.ndarray, with_kernel: bool) -> WaveletNetwork:
+    """A network of ``params`` with weights ``theta``, compiled where a kernel loads (copy and pickle)."""
+    network = WaveletNetwork(params, "auto" if with_kernel else None)
+    network.theta[:] = theta
+    return network

@@ -13,7 +13,9 @@ def test_direct_run_writes_metrics(tmp_path, capsys):
     table = json.loads((tmp_path / "metrics.json").read_text())
     assert set(table["constant"]) == {"smc", "asmc"}
     assert table["constant"]["smc"]["steady_window_end_s"] == 2.0
-    assert "rms_position_error_steady_m" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "rms_position_error_steady_m" in out
+    assert "WNN step: compiled kernel " in out  # CI has a compiler (tests/model/test_wnn_kernel.py)
 
 
 def test_bad_horizon_exits_2_with_a_message(capsys):

@@ -1,0 +1,14 @@
+"""Where the project caches what it builds: FMUs (:mod:`.build`), compiled WNN kernels (:mod:`.kernel_cache`)."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def cache_root() -> Path:
+    """Where built FMUs are cached: $ASMC_COSIM_CACHE, else ~/.cache/asmc-cosim/fmus."""
+    env = os.environ.get("ASMC_COSIM_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "asmc-cosim" / "fmus"

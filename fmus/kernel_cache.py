@@ -1,0 +1,116 @@
+"""Compile the WNN kernel (``model/wnn_kernel.c``): into a controller FMU when it is built, and into the
+user's cache for the installed package (the direct simulator, sweeps, the benchmarks).
+
+Not bundled into any FMU: an FMU only loads the library it was built with (``model/wnn_kernel.py``).
+The compiler is the loader's (``$CC``, else ``cc`` or ``gcc``); the flags keep numpy's rounding (no
+fused multiply-add, no fast-math), so the compiled step agrees with the numpy code to rounding.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from .cache import cache_root
+from .loader import find_compiler
+
+#: The kernel's source (model/wnn_kernel.py loads what is compiled from it; this module imports nothing
+#: of the model, which imports it).
+SOURCE = Path(__file__).resolve().parent / "model" / "wnn_kernel.c"
+
+
+class KernelNotCompiled(Exception):
+    """The kernel cannot be compiled or cached here; the message says why."""
+
+FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra", "-fPIC", "-shared")
+
+
+def _source() -> bytes:
+    try:
+        return SOURCE.read_bytes()
+    except OSError as why:
+        raise KernelNotCompiled(f"the WNN kernel's source cannot be read: {why}") from None
+
+
+def compile_kernel() -> bytes:
+    """The kernel's shared library for this machine, as bytes; raises :class:`KernelNotCompiled` saying why."""
+    if not sys.platform.startswith("linux"):
+        raise KernelNotCompiled(f"the kernel is compiled on Linux only (where it is tested), not {sys.platform}")
+    compiler = find_compiler()
+    if compiler is None:
+        raise KernelNotCompiled("no C compiler found ($CC, cc or gcc)")
+    with tempfile.TemporaryDirectory(prefix="asmc_kernel_") as tmp:
+        (Path(tmp) / "wnn_kernel.c").write_bytes(_source())
+        # Relative names and the temporary folder as cwd keep the library free of build paths
+        # (two builds of an FMU are byte-identical).
+        proc = subprocess.run([compiler, *FLAGS, "-o", "wnn_kernel.so", "wnn_kernel.c", "-lm"], cwd=tmp,
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            lines = [line.strip() for line in proc.stderr.splitlines() if line.strip()]
+            first = next((line for line in lines if "error" in line), lines[0] if lines else "no message")
+            raise KernelNotCompiled(f"{compiler} failed to compile the WNN kernel: {first}")
+        return (Path(tmp) / "wnn_kernel.so").read_bytes()
+
+
+def kernel_folder() -> Path:
+    """Where compiled kernels are cached: ``.kernels`` in the FMU cache (:func:`~.cache.cache_root`)."""
+    return cache_root() / ".kernels"
+
+
+def _key() -> str:
+    """What the library depends on: the source, the flags, the compiler (path, size, time), the platform."""
+    digest = hashlib.sha256(_source())
+    compiler = find_compiler() or ""
+    try:
+        stat = os.stat(os.path.realpath(compiler))
+        identity = f"{os.path.realpath(compiler)}:{stat.st_size}:{stat.st_mtime_ns}"
+    except OSError:
+        identity = compiler
+    digest.update(" ".join((*FLAGS, identity, sys.platform, os.uname().machine)).encode())
+    return digest.hexdigest()[:16]
+
+
+def cached_kernel() -> Path:
+    """The path of this machine's compiled kernel, compiled into :func:`kernel_folder` on first use.
+
+    Processes that compile it at once (the workers of a sweep) each write their own file and
+    rename it into place: the rename is atomic, every one of them loads a whole library."""
+    folder = kernel_folder()
+    target = folder / f"wnn_kernel-{_key()}.so"
+    if target.is_file():
+        return target
+    library = compile_kernel()
+    part = None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        handle, part = tempfile.mkstemp(dir=folder, prefix=".part-", suffix=".so")
+        with os.fdopen(handle, "wb") as file:
+            file.write(library)
+        os.replace(part, target)
+    except OSError as why:
+        if part is not None and os.path.exists(part):
+            os.unlink(part)
+        raise KernelNotCompiled(f"cannot write the compiled WNN kernel into {folder}: {why}") from None
+    _prune(folder)
+    return target
+
+
+#: Compiled kernels kept in the cache (one per source version and compiler; each about 16 kB).
+KERNELS_KEPT = 8
+
+
+def _prune(folder: Path) -> None:
+    """All but the newest :data:`KERNELS_KEPT` libraries go (a loaded one stays mapped after its unlink)."""
+    def age(path: Path) -> float:
+        try:
+            return path.stat().st_mtime
+        except OSError:
+            return 0.0
+    for old in sorted(folder.glob("wnn_kernel-*.so"), key=age, reverse=True)[KERNELS_KEPT:]:
+        try:
+            old.unlink()
+        except OSError:
+            pass

@@ -1,0 +1,136 @@
+"""The compiled WNN kernel (issue 16): where it comes from, that it agrees with the numpy code, and that
+a process without it runs the numpy code and says so.  Its step against the plain formulas of each law:
+tests/model/test_wnn.py::test_the_buffered_step_equals_the_laws_written_plainly."""
+import copy
+import os
+import pickle
+import subprocess
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+from asmc_cosim.fmus import kernel_cache
+from asmc_cosim.fmus.loader import find_compiler
+from asmc_cosim.fmus.model import WaveletNetwork, WnnParams, simulate, wnn_kernel
+from asmc_cosim.fmus.model.paper import STEP, T_STOP, paper_controller, paper_plant, paper_reference
+
+
+def _kernel() -> wnn_kernel.Kernel:
+    assert find_compiler() is not None, "CI installs gcc: the kernel must be testable"
+    kernel = wnn_kernel.default()
+    assert kernel is not None, wnn_kernel.describe()
+    return kernel
+
+
+def test_the_installed_package_compiles_the_kernel_once_into_the_cache_and_uses_it():
+    kernel = _kernel()
+    assert kernel.path.parent == kernel_cache.kernel_folder() and kernel.path.name.startswith("wnn_kernel-")
+    assert wnn_kernel.describe() == f"compiled kernel {kernel.path}"
+    assert WaveletNetwork().kernel is kernel and WaveletNetwork(kernel=None).kernel is None
+    assert kernel_cache.cached_kernel() == kernel.path  # found, not compiled again
+
+
+#: The paper's variants and the one law they do not cover, each over the paper's 20 s experiment.
+VARIANTS = {"asmc (sigma law)": ("asmc", {}), "asmc-literal (sigma, lambda 0.003)": ("asmc-literal", {}),
+            "asmc-improved (projection)": ("asmc-improved", {}),
+            "asmc with e-modification": ("asmc", {"adaptation": "e-modification"})}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_the_paper_experiment_with_the_kernel_stays_within_1e_12_of_numpy(variant):
+    """Issue 16: every recorded signal of the 20 s run, both implementations in this process."""
+    name, overrides = VARIANTS[variant]
+    runs = {}
+    for label, kernel in (("numpy", None), ("kernel", _kernel())):
+        with wnn_kernel.overridden(kernel):
+            controller = paper_controller(name, **overrides)
+            assert controller.network.kernel is kernel
+            runs[label] = simulate(paper_plant("constant"), controller, paper_reference(), T_STOP, STEP)
+    worst = max(float(np.max(np.abs(np.asarray(runs["numpy"][s], float) - np.asarray(runs["kernel"][s], float))))
+                for s in runs["numpy"].signals)
+    assert worst <= 1e-12, worst
+    assert len(runs["kernel"].time) == round(T_STOP / STEP) + 1
+
+
+def test_a_non_finite_increment_is_refused_by_the_kernel_and_changes_nothing():
+    net = WaveletNetwork(WnnParams(), kernel=_kernel())
+    ev = net.evaluate((0.3, -0.2, 1.0, 0.1))
+    assert net.adapt(ev, (0.5, 0.1), 1e-3)
+    before = net.theta.copy()
+    for error in ((float("nan"), 0.0), (0.0, float("inf"))):
+        assert not net.adapt(net.evaluate((0.3, -0.2, 1.0, 0.1)), error, 1e-3)
+        assert np.array_equal(net.theta, before)
+
+
+def test_a_copied_or_unpickled_network_steps_on_its_own_buffers():
+    """The kernel holds pointers to the network's arrays: a copy must get its own, not the original's."""
+    net = WaveletNetwork(WnnParams(seed=5), kernel=_kernel())
+    for k in range(20):
+        net.adapt(net.evaluate((0.1 * k, -0.2, 1.0, 0.3)), (0.4, -0.3), 1e-3)
+    for twin in (copy.deepcopy(net), pickle.loads(pickle.dumps(net))):
+        assert twin.kernel is net.kernel and np.array_equal(twin.theta, net.theta)
+        original = net.theta.copy()
+        ev = twin.evaluate((0.5, 0.5, 2.0, 0.0))
+        assert twin.adapt(ev, (1.0, 1.0), 1e-3)
+        assert np.array_equal(net.theta, original) and not np.array_equal(twin.theta, original)
+        assert np.shares_memory(twin.weights, twin.theta) and not np.shares_memory(twin.theta, net.theta)
+
+
+def test_a_library_of_another_version_is_refused_with_its_reason(tmp_path):
+    source = tmp_path / "old.c"
+    source.write_text("int wnn_kernel_version(void) { return 0; }\nint wnn_step_size(void) { return 8; }\n"
+                      "void wnn_evaluate(void *s) {}\nint wnn_adapt(void *s) { return 1; }\n")
+    library = tmp_path / "libold.so"
+    subprocess.run([find_compiler(), "-shared", "-fPIC", "-o", str(library), str(source)], check=True)
+    with pytest.raises(wnn_kernel.KernelUnavailable, match=r"libold\.so is version 0 \(8-byte step\), this code "
+                                                           rf"needs version {wnn_kernel.VERSION}"):
+        wnn_kernel.Kernel(library)
+    with pytest.raises(wnn_kernel.KernelUnavailable, match="does not load"):
+        wnn_kernel.Kernel(source)
+
+
+_DESCRIBE = "from asmc_cosim.fmus.model import wnn_kernel, WaveletNetwork; " \
+            "print(wnn_kernel.describe(), WaveletNetwork().kernel)"
+
+
+def _describe_in_a_fresh_process(tmp_path, **env) -> str:
+    done = subprocess.run([sys.executable, "-c", _DESCRIBE], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "ASMC_COSIM_CACHE": str(tmp_path / "cache"), **env})
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip()
+
+
+def test_the_environment_variable_turns_the_kernel_off(tmp_path):
+    assert _describe_in_a_fresh_process(tmp_path, ASMC_COSIM_WNN_KERNEL="numpy") == \
+        "numpy (ASMC_COSIM_WNN_KERNEL=numpy) None"
+    assert not (tmp_path / "cache").exists()  # nothing compiled
+
+
+def test_without_a_compiler_the_numpy_code_runs_and_says_why(tmp_path):
+    assert _describe_in_a_fresh_process(tmp_path, CC=str(tmp_path / "no-such-cc")) == \
+        "numpy (no C compiler found ($CC, cc or gcc)) None"
+
+
+def test_an_unwritable_cache_leaves_the_numpy_code_and_names_the_folder(tmp_path):
+    (tmp_path / "cache").write_text("a file where the cache folder should be")
+    described = _describe_in_a_fresh_process(tmp_path)
+    assert described.startswith(f"numpy (cannot write the compiled WNN kernel into {tmp_path / 'cache' / '.kernels'}:")
+    assert described.endswith(") None")
+
+
+def _compile_in_a_fresh_cache(cache: str) -> str:
+    return subprocess.run([sys.executable, "-c", _DESCRIBE], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "ASMC_COSIM_CACHE": cache}).stdout.strip()
+
+
+def test_processes_compiling_at_once_each_load_a_whole_library(tmp_path):
+    """The workers of a sweep all start with an empty cache: each writes its own file and renames it."""
+    cache = str(tmp_path / "cache")
+    with ProcessPoolExecutor(4) as pool:
+        described = list(pool.map(_compile_in_a_fresh_cache, [cache] * 4))
+    libraries = list((tmp_path / "cache" / ".kernels").iterdir())
+    assert [p.name for p in libraries] == [libraries[0].name] and libraries[0].name.startswith("wnn_kernel-")
+    assert described == [f"compiled kernel {libraries[0]} Kernel({str(libraries[0])!r})"] * 4
