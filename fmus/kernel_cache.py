@@ -73,22 +73,37 @@ def _key() -> str:
     return digest.hexdigest()[:16]
 
 
+def _whole(path: Path) -> bool:
+    """The library is the one its name says: its bytes hash to the name's last part.  A file cut short
+    (a crash before the data reached the disk) would kill the process that loads it (SIGBUS)."""
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()[:16] == path.stem.rsplit("-", 1)[-1]
+    except OSError:
+        return False
+
+
 def cached_kernel() -> Path:
     """The path of this machine's compiled kernel, compiled into :func:`kernel_folder` on first use.
 
-    Processes that compile it at once (the workers of a sweep) each write their own file and
-    rename it into place: the rename is atomic, every one of them loads a whole library."""
+    The file is named ``wnn_kernel-<key>-<hash of its bytes>.so`` and checked against that hash
+    before it is used; a damaged one is compiled again.  Processes that compile it at once (the
+    workers of a sweep) each write and flush their own file and rename it into place: the rename is
+    atomic, every one of them loads a whole library."""
     folder = kernel_folder()
-    target = folder / f"wnn_kernel-{_key()}.so"
-    if target.is_file():
-        return target
+    key = _key()
+    for found in sorted(folder.glob(f"wnn_kernel-{key}-*.so")):
+        if _whole(found):
+            return found
     library = compile_kernel()
+    target = folder / f"wnn_kernel-{key}-{hashlib.sha256(library).hexdigest()[:16]}.so"
     part = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
         handle, part = tempfile.mkstemp(dir=folder, prefix=".part-", suffix=".so")
         with os.fdopen(handle, "wb") as file:
             file.write(library)
+            file.flush()
+            os.fsync(file.fileno())
         os.replace(part, target)
     except OSError as why:
         if part is not None and os.path.exists(part):

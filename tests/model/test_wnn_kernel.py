@@ -134,3 +134,11 @@ def test_processes_compiling_at_once_each_load_a_whole_library(tmp_path):
     libraries = list((tmp_path / "cache" / ".kernels").iterdir())
     assert [p.name for p in libraries] == [libraries[0].name] and libraries[0].name.startswith("wnn_kernel-")
     assert described == [f"compiled kernel {libraries[0]} Kernel({str(libraries[0])!r})"] * 4
+
+
+def test_a_damaged_library_in_the_cache_is_compiled_again(tmp_path):
+    first = _describe_in_a_fresh_process(tmp_path)
+    library, = (tmp_path / "cache" / ".kernels").iterdir()
+    library.write_bytes(library.read_bytes()[:1000])  # cut short, as by a full disk
+    assert _describe_in_a_fresh_process(tmp_path) == first
+    assert library.stat().st_size > 1000
