@@ -1,12 +1,13 @@
-"""The compiled WNN kernel against the numpy code: how far the paper's experiment moves, and the ASMC step.
+"""The compiled WNN kernel against the numpy code: whether the paper's experiment moves, and the ASMC step.
 
     python benchmarks/bench_wnn_kernel.py [--plant constant] [--variant asmc] [--repeat 7]
 
 Both implementations of :mod:`asmc_cosim.fmus.model.wnn` run in this process (the kernel is the one the
 installed package compiled into the user's cache, see ``fmus/model/wnn_kernel.py``).  Prints (1) the
 largest difference over every recorded signal of the paper's experiment (20 s at 1 ms, direct simulator)
-and how many signals stay bit-identical; (2) the ASMC step (compute + advance, 16 nodes), numpy against
-the kernel, medians of interleaved batches, against issue 16's target.
+and how many signals stay bit-identical (all of them, by design: ``fmus/model/wnn_kernel.c``); (2) the
+ASMC step (compute + advance, 16 nodes), numpy against the kernel, medians of interleaved batches,
+against issue 16's target.
 """
 from __future__ import annotations
 
@@ -52,9 +53,10 @@ def main() -> None:
             worst, where = difference, signal
     print(f"kernel: {kernel.path}")
     print(f"paper experiment, {args.variant}, {args.plant} disturbance, {T_STOP:g} s at {STEP:g} s, direct:")
-    print(f"  largest difference kernel - numpy: {worst:.3e} (in {where}, whose largest value is "
-          f"{float(np.max(np.abs(reference[where]))):.4g}); {same} of {len(reference.signals)} signals "
-          f"bit-identical; {'meets' if worst <= 1e-12 else 'MISSES'} <= 1e-12")
+    difference = f"{worst:.3e} (in {where}, whose largest value is {float(np.max(np.abs(reference[where]))):.4g})" \
+        if where else "0"
+    print(f"  largest difference kernel - numpy: {difference}; {same} of {len(reference.signals)} signals "
+          f"bit-identical; {'meets' if worst == 0.0 else 'MISSES'} bit-identity")
     times = {"numpy": [], "kernel": []}
     for k in range(args.repeat):
         for name, used in sides if k % 2 == 0 else sides[::-1]:

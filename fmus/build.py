@@ -35,7 +35,7 @@ from typing import Iterable, Optional
 from xml.etree import ElementTree as ET
 
 from . import loader as c_loader
-from .cache import cache_root
+from .cache import STALE_STAGING_S, cache_root
 
 PYTHONFMU_VERSION = "0.7.0"
 PACKAGE_ROOT = Path(__file__).resolve().parent
@@ -194,13 +194,14 @@ def _put_kernel(model_folder: Path, spec: FmuSpec) -> str:
     """Compile the WNN kernel beside the bundled wnn_kernel.py; return the generationTool note.
     Where it cannot be compiled, the FMU runs the numpy code; one line says so."""
     from .kernel_cache import KernelNotCompiled, compile_kernel
-    from .model.wnn_kernel import LIBRARY_NAME  # imports the model (numpy): only when a controller is built
+    from .model.wnn_kernel import CARRIED_STEM, hashed_name  # imports the model: only for a controller
     try:
-        (model_folder / LIBRARY_NAME).write_bytes(compile_kernel())
+        library = compile_kernel()
     except KernelNotCompiled as why:
-        print(f"asmc-cosim build: {spec.model_identifier}: {why}; its WNN runs in numpy (about 3x slower, "
-              f"the same results to rounding)", file=sys.stderr)
+        print(f"asmc-cosim build: {spec.model_identifier}: {why}; its WNN runs in numpy (about 2.5x slower, "
+              f"the same results)", file=sys.stderr)
         return NUMPY_NOTE
+    (model_folder / hashed_name(CARRIED_STEM, library)).write_bytes(library)
     return KERNEL_NOTE
 
 
@@ -384,7 +385,6 @@ def build_all(out_dir: Path, names: Iterable[str] = tuple(FMUS), fmi_version: st
 # --- cache -----------------------------------------------------------------------------
 #: Entries kept in each cache (built FMUs per source version and kind; extracted SSP packages).
 CACHE_ENTRIES_KEPT = 24
-STALE_STAGING_S = 3600.0  # a staging folder this old belongs to a process that was killed
 
 
 def prune_cache(root: Path, in_use: Path, keep: int = CACHE_ENTRIES_KEPT) -> None:

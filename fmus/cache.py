@@ -4,6 +4,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+STALE_STAGING_S = 3600.0  # a staging folder or partial file this old belongs to a process that was killed
+
 
 def cache_root() -> Path:
     """Where built FMUs are cached: $ASMC_COSIM_CACHE, else ~/.cache/asmc-cosim/fmus."""

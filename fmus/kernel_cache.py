@@ -12,9 +12,10 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
-from .cache import cache_root
+from .cache import STALE_STAGING_S, cache_root
 from .loader import find_compiler
 
 #: The kernel's source (model/wnn_kernel.py loads what is compiled from it; this module imports nothing
@@ -52,7 +53,13 @@ def compile_kernel() -> bytes:
             lines = [line.strip() for line in proc.stderr.splitlines() if line.strip()]
             first = next((line for line in lines if "error" in line), lines[0] if lines else "no message")
             raise KernelNotCompiled(f"{compiler} failed to compile the WNN kernel: {first}")
-        return (Path(tmp) / "wnn_kernel.so").read_bytes()
+        try:
+            library = (Path(tmp) / "wnn_kernel.so").read_bytes()
+        except OSError:
+            library = b""
+        if not library.startswith(b"\x7fELF"):
+            raise KernelNotCompiled(f"{compiler} exited 0 but wrote no shared library for the WNN kernel")
+        return library
 
 
 def kernel_folder() -> Path:
@@ -73,27 +80,18 @@ def _key() -> str:
     return digest.hexdigest()[:16]
 
 
-def _whole(path: Path) -> bool:
-    """The library is the one its name says: its bytes hash to the name's last part.  A file cut short
-    (a crash before the data reached the disk) would kill the process that loads it (SIGBUS)."""
-    try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()[:16] == path.stem.rsplit("-", 1)[-1]
-    except OSError:
-        return False
+def cached_kernel(again: bool = False) -> Path:
+    """The path of this machine's compiled kernel, compiled into :func:`kernel_folder` on first use
+    (``again``: compiled even if the cache has it, to replace a damaged file).
 
-
-def cached_kernel() -> Path:
-    """The path of this machine's compiled kernel, compiled into :func:`kernel_folder` on first use.
-
-    The file is named ``wnn_kernel-<key>-<hash of its bytes>.so`` and checked against that hash
-    before it is used; a damaged one is compiled again.  Processes that compile it at once (the
-    workers of a sweep) each write and flush their own file and rename it into place: the rename is
-    atomic, every one of them loads a whole library."""
+    The file is named ``wnn_kernel-<key>-<hash of its bytes>.so`` (the loader checks the hash).
+    Processes that compile it at once (the workers of a sweep) each write and flush their own file
+    and rename it into place: the rename is atomic, every one of them loads a whole library."""
     folder = kernel_folder()
     key = _key()
-    for found in sorted(folder.glob(f"wnn_kernel-{key}-*.so")):
-        if _whole(found):
-            return found
+    found = sorted(folder.glob(f"wnn_kernel-{key}-*.so"))
+    if found and not again:
+        return found[0]
     library = compile_kernel()
     target = folder / f"wnn_kernel-{key}-{hashlib.sha256(library).hexdigest()[:16]}.so"
     part = None
@@ -104,6 +102,7 @@ def cached_kernel() -> Path:
             file.write(library)
             file.flush()
             os.fsync(file.fileno())
+        os.chmod(part, 0o644)  # mkstemp's 0600 would keep the other users of a shared cache out
         os.replace(part, target)
     except OSError as why:
         if part is not None and os.path.exists(part):
@@ -118,13 +117,16 @@ KERNELS_KEPT = 8
 
 
 def _prune(folder: Path) -> None:
-    """All but the newest :data:`KERNELS_KEPT` libraries go (a loaded one stays mapped after its unlink)."""
-    def age(path: Path) -> float:
+    """All but the newest :data:`KERNELS_KEPT` libraries go (a loaded one stays mapped after its unlink),
+    and the partial files of processes killed while they wrote one."""
+    def modified(path: Path) -> float:
         try:
             return path.stat().st_mtime
         except OSError:
             return 0.0
-    for old in sorted(folder.glob("wnn_kernel-*.so"), key=age, reverse=True)[KERNELS_KEPT:]:
+    now = time.time()
+    stale = [part for part in folder.glob(".part-*.so") if now - modified(part) > STALE_STAGING_S]
+    for old in sorted(folder.glob("wnn_kernel-*.so"), key=modified, reverse=True)[KERNELS_KEPT:] + stale:
         try:
             old.unlink()
         except OSError:

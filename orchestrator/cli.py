@@ -437,8 +437,9 @@ def _cmd_direct(args: argparse.Namespace) -> int:
                 continue
             table.setdefault(dist, {})[variant] = result_metrics(result)
     _print_table({f"{d}/{v}": m for d, vs in table.items() for v, m in vs.items()}, first="disturbance/variant")
-    from asmc_cosim.fmus.model import wnn_kernel
-    print(f"WNN step: {wnn_kernel.describe()}")
+    if any(paper_controller(variant).network is not None for variant in args.variant or DIRECT_VARIANTS):
+        from asmc_cosim.fmus.model import wnn_kernel
+        print(f"WNN step: {wnn_kernel.describe()}")
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

@@ -161,6 +161,7 @@ class WaveletNetwork:
         self.theta0 = theta0
         self.theta = theta0.copy()
         self._grad = np.empty_like(theta0)
+        self._grad_flat, self._zeros = self._grad.reshape(-1), np.zeros(theta0.size)
         self._inv_scale = 1.0 / np.asarray(p.input_scale)
         self._lambdas = np.asarray(p.lambdas).reshape(2, 1)
         self._inv_2lambdas = tuple(1.0 / (2.0 * lam) if lam > 0.0 else 0.0 for lam in p.lambdas)
@@ -189,7 +190,7 @@ class WaveletNetwork:
         if self.kernel is not None:
             z, z2, gauss, psi, phi = self._pass
             self._compiled = wnn_kernel.BoundStep(
-                self.kernel, n_nodes, p.adaptation, (p.dilation_min, p.dilation_max, p.translation_max, p.weight_max),
+                self.kernel, n_nodes, p.adaptation, (p.dilation_min, p.dilation_max, p.translation_max),
                 {"inv_scale": self._inv_scale, "theta": self.theta, "theta0": self.theta0, "z": z, "z2": z2,
                  "gauss": gauss, "psi": psi, "phi": phi, "grad": self._grad})
 
@@ -220,14 +221,16 @@ class WaveletNetwork:
         The pass lives in buffers owned by the network (no allocation on the
         hot path): it stays valid until the next call of ``evaluate``.
         """
+        z, z2, gauss, psi, phi = self._pass
         compiled = self._compiled
         if compiled is not None:
             x = compiled.x
             x[0], x[1], x[2], x[3] = inputs
-            compiled.evaluate(compiled.reference)
-            g_hat = compiled.g_hat
-            return WnnEvaluation((g_hat[0], g_hat[1]), *self._pass)
-        z, z2, gauss, psi, phi = self._pass
+            compiled.prepare(compiled.reference)
+            np.exp(gauss, out=gauss)  # numpy's own exp, whose last bit differs between CPUs, as below
+            compiled.activate(compiled.reference)
+            (w1, w2), (phi1, phi2) = self._weight_rows, self._phi_rows
+            return WnnEvaluation((float(w1.dot(phi1)), float(w2.dot(phi2))), z, z2, gauss, psi, phi)
         x = self._x
         x[0], x[1], x[2], x[3] = inputs  # into the buffer: no array made from the tuple
         x *= self._inv_scale
@@ -272,11 +275,17 @@ class WaveletNetwork:
         + h lambda sigma theta0 (the paper's law; bit-identical to every earlier
         release); "e-modification" the same with sigma |e_k| for sigma; "projection" adds
         the gradient term and projects onto the bounded set.  Returns False, and
-        changes nothing, when the increment is not finite.
+        changes nothing, when an element of the increment is not finite.
         """
         if h != self._step_cached:
             self._cache_step(h)
-        if self._compiled is not None and ev.z is self._pass[0]:  # the kernel reads the pass from the buffers
+        if ev.z is not self._pass[0]:
+            # A pass that is not in this network's buffers (a copy's sample): the slope's products and the
+            # kernel read the buffers, so its values go there first.
+            for buffer, values in zip(self._pass, ev[1:]):
+                buffer[...] = values
+            ev = WnnEvaluation(ev.g_hat, *self._pass)
+        if self._compiled is not None:
             return self._adapt_compiled(error)
         slope = self._activation_slope(ev)
         # h lambda_k e_k as Python floats: the same IEEE products numpy would form, without arrays
@@ -288,7 +297,7 @@ class WaveletNetwork:
         np.multiply(neg, self.weights, out=self._lam_w)
         np.multiply(slope, self._lam_w_wide, out=self._grad_m)
         np.multiply(self._grad_m, ev.z, out=self._grad_d)
-        if not math.isfinite(np.add.reduce(self._grad, axis=None)):  # ndarray.sum() behind no Python wrapper
+        if not math.isfinite(self._grad_flat.dot(self._zeros)):  # NaN when an element is NaN or infinite
             return False
         law = self.params.adaptation
         if law == "sigma":
@@ -317,7 +326,11 @@ class WaveletNetwork:
             rate1, rate2 = self._h_lambda_sigma[0] * abs(e1), self._h_lambda_sigma[1] * abs(e2)
             decay, pull = compiled.decay, compiled.pull
             decay[0], decay[1], pull[0], pull[1] = 1.0 - rate1, 1.0 - rate2, rate1, rate2
-        return bool(compiled.adapt(compiled.reference))
+        if not compiled.adapt(compiled.reference):
+            return False
+        if self.params.adaptation == "projection":
+            self._project_weights()  # the kernel projected onto the boxes
+        return True
 
     def _leakage(self, rates: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
         """(1 - rate_k) and rate_k theta_k0 of a leakage step toward the start, in buffers (no allocation)."""
@@ -338,6 +351,11 @@ class WaveletNetwork:
         p = self.params
         np.clip(self.translations, -p.translation_max, p.translation_max, out=self.translations)
         np.clip(self.dilations, p.dilation_min, p.dilation_max, out=self.dilations)
+        self._project_weights()
+
+    def _project_weights(self) -> None:
+        """The ball |W_k| <= weight_max of :meth:`project`."""
+        p = self.params
         for row in self._weight_rows:
             norm = math.sqrt(float(row.dot(row)))
             if norm > p.weight_max:

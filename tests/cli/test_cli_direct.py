@@ -33,6 +33,7 @@ def test_console_script_runs_as_a_module():
                            "--disturbance", "sinusoidal", "--stop", "1"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert "sinusoidal" in proc.stdout
+    assert "WNN step" not in proc.stdout  # no WNN ran (review of the kernel)
 
 
 def test_direct_offers_every_variant_of_the_model_and_the_improved_one_runs(tmp_path):

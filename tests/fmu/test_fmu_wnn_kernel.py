@@ -1,5 +1,5 @@
 """The controller FMU carries the compiled WNN kernel (issue 16); built without a compiler it runs the numpy
-code, says so, and gives the same results to within 1e-12."""
+code, says so, and gives bit-identical results."""
 import os
 import subprocess
 import sys
@@ -18,7 +18,7 @@ def test_the_controller_fmu_carries_the_kernel_and_the_others_do_not(fmu_paths, 
     for paths in (fmu_paths, fmi3_fmu_paths):
         for name, path in paths.items():
             with zipfile.ZipFile(path) as archive:
-                carried = [n for n in archive.namelist() if n.endswith("/model/libwnn_kernel.so")]
+                carried = [n for n in archive.namelist() if "/model/libwnn_kernel-" in n and n.endswith(".so")]
             tool = read_model_description(str(path)).generationTool
             if name == "AsmcController":
                 assert len(carried) == 1 and "+ compiled WNN kernel +" in tool, (carried, tool)
@@ -42,14 +42,14 @@ def _run_with_controller(controller: Path, out: Path) -> dict:
     return {"time": time_, **columns}
 
 
-def test_a_controller_built_without_a_compiler_runs_numpy_says_so_and_agrees_within_1e_12(tmp_path, fmu_paths):
+def test_a_controller_built_without_a_compiler_runs_numpy_says_so_and_gives_the_same_results(tmp_path, fmu_paths):
     env = {**os.environ, "CC": str(tmp_path / "no-such-cc")}
     built = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "build", "--out", str(tmp_path),
                             "AsmcController"], capture_output=True, text=True, env=env, timeout=300)
     assert built.returncode == 0, built.stderr
     assert built.stderr.splitlines()[0] == (
-        "asmc-cosim build: AsmcController: no C compiler found ($CC, cc or gcc); its WNN runs in numpy (about 3x "
-        "slower, the same results to rounding)")
+        "asmc-cosim build: AsmcController: no C compiler found ($CC, cc or gcc); its WNN runs in numpy (about 2.5x "
+        "slower, the same results)")
     numpy_fmu = tmp_path / "AsmcController.fmu"
     with zipfile.ZipFile(numpy_fmu) as archive:
         assert not [n for n in archive.namelist() if n.endswith(".so") and "wnn" in n]
@@ -57,6 +57,6 @@ def test_a_controller_built_without_a_compiler_runs_numpy_says_so_and_agrees_wit
         "PythonFMU 0.7.0 (WNN in numpy: no compiled kernel) (plain: no C loader, loads in Python hosts only)"
     compiled = _run_with_controller(fmu_paths["AsmcController"], tmp_path / "compiled")
     in_numpy = _run_with_controller(numpy_fmu, tmp_path / "numpy")
-    assert np.array_equal(compiled["time"], in_numpy["time"]) and len(compiled["time"]) == 2001
-    worst = max(float(np.max(np.abs(compiled[name] - in_numpy[name]))) for name in compiled)
-    assert 0.0 < worst <= 1e-12, worst  # not bit-identical: the two implementations did run
+    assert len(compiled["time"]) == 2001 and set(compiled) == set(in_numpy)
+    for name in compiled:
+        assert np.array_equal(compiled[name], in_numpy[name]), name

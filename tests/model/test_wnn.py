@@ -175,11 +175,10 @@ LAWS = {"sigma": WnnParams(lambdas=(1.0, 0.5), sigma=0.1),
 
 @pytest.mark.parametrize("law", LAWS)
 @pytest.mark.parametrize("implementation", ["numpy", "compiled kernel"])
-def test_the_buffered_step_equals_the_laws_written_plainly(law, implementation):
-    """The hot path reuses buffers and views; every value it produces, over 400 adapted steps with
-    varied inputs and errors, equals the plain formulation of its law (the module docstring): bit for bit
-    in numpy; in the compiled kernel (whose exp is the C library's and whose dot sums left to right) to
-    within a few ulps (1e-14) at each step, measured from the kernel's own weights so that nothing accumulates."""
+def test_the_buffered_step_is_bit_identical_to_the_laws_written_plainly(law, implementation):
+    """The hot path reuses buffers and views, or runs in the compiled kernel; every value it produces,
+    over 400 adapted steps with varied inputs and errors, equals the plain formulation of its law (the
+    module docstring) bit for bit."""
     kernel = None if implementation == "numpy" else wnn_kernel.default()
     if implementation != "numpy":
         assert kernel is not None, wnn_kernel.describe()  # CI has a compiler: the kernel must be in use
@@ -191,15 +190,11 @@ def test_the_buffered_step_equals_the_laws_written_plainly(law, implementation):
     for _ in range(400):
         inputs = tuple(rng.normal(size=4) * (2.0, 2.0, 3.0, 1.0))
         error = (float(rng.normal()), float(rng.normal()) * 10.0)
-        expected_g, theta = _plain_step(net, theta if kernel is None else net.theta.copy(), inputs, error, 1e-3)
+        expected_g, theta = _plain_step(net, theta, inputs, error, 1e-3)
         ev = net.evaluate(inputs)
+        assert ev.g_hat == expected_g
         assert net.adapt(ev, error, 1e-3)
-        if kernel is None:
-            assert ev.g_hat == expected_g
-            assert np.array_equal(net.theta, theta)
-        else:
-            assert ev.g_hat == pytest.approx(expected_g, rel=1e-14, abs=1e-15)
-            np.testing.assert_allclose(net.theta, theta, rtol=1e-14, atol=1e-15)
+        assert np.array_equal(net.theta, theta)
         at_bound += max(net.weight_norms()) >= LAWS[law].weight_max * (1 - 1e-12)
         at_bound += np.abs(net.translations).max() == 1.0 and net.dilations.max() == 2.001
     if law.startswith("projection"):

@@ -1,7 +1,9 @@
-"""The compiled WNN kernel (issue 16): where it comes from, that it agrees with the numpy code, and that
-a process without it runs the numpy code and says so.  Its step against the plain formulas of each law:
-tests/model/test_wnn.py::test_the_buffered_step_equals_the_laws_written_plainly."""
+"""The compiled WNN kernel (issue 16): where it comes from, that its results are bit-identical to the
+numpy code's, and that a process without it runs the numpy code and says so.  Its step against the
+plain formulas of each law: test_the_buffered_step_is_bit_identical_to_the_laws_written_plainly in
+tests/model/test_wnn.py."""
 import copy
+import math
 import os
 import pickle
 import subprocess
@@ -27,6 +29,7 @@ def _kernel() -> wnn_kernel.Kernel:
 def test_the_installed_package_compiles_the_kernel_once_into_the_cache_and_uses_it():
     kernel = _kernel()
     assert kernel.path.parent == kernel_cache.kernel_folder() and kernel.path.name.startswith("wnn_kernel-")
+    assert kernel.path.name == wnn_kernel.hashed_name(kernel.path.name.rsplit("-", 1)[0], kernel.path.read_bytes())
     assert wnn_kernel.describe() == f"compiled kernel {kernel.path}"
     assert WaveletNetwork().kernel is kernel and WaveletNetwork(kernel=None).kernel is None
     assert kernel_cache.cached_kernel() == kernel.path  # found, not compiled again
@@ -40,7 +43,7 @@ VARIANTS = {"asmc (sigma law)": ("asmc", {}), "asmc-literal (sigma, lambda 0.003
 
 @pytest.mark.slow
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_the_paper_experiment_with_the_kernel_stays_within_1e_12_of_numpy(variant):
+def test_the_paper_experiment_with_the_kernel_is_bit_identical_to_numpy(variant):
     """Issue 16: every recorded signal of the 20 s run, both implementations in this process."""
     name, overrides = VARIANTS[variant]
     runs = {}
@@ -49,10 +52,9 @@ def test_the_paper_experiment_with_the_kernel_stays_within_1e_12_of_numpy(varian
             controller = paper_controller(name, **overrides)
             assert controller.network.kernel is kernel
             runs[label] = simulate(paper_plant("constant"), controller, paper_reference(), T_STOP, STEP)
-    worst = max(float(np.max(np.abs(np.asarray(runs["numpy"][s], float) - np.asarray(runs["kernel"][s], float))))
-                for s in runs["numpy"].signals)
-    assert worst <= 1e-12, worst
     assert len(runs["kernel"].time) == round(T_STOP / STEP) + 1
+    for signal in runs["numpy"].signals:
+        assert np.array_equal(runs["numpy"][signal], runs["kernel"][signal]), signal
 
 
 def test_a_non_finite_increment_is_refused_by_the_kernel_and_changes_nothing():
@@ -79,17 +81,38 @@ def test_a_copied_or_unpickled_network_steps_on_its_own_buffers():
         assert np.shares_memory(twin.weights, twin.theta) and not np.shares_memory(twin.theta, net.theta)
 
 
+def _library(tmp_path, source_text: str):
+    source = tmp_path / "other.c"
+    source.write_text(source_text)
+    built = tmp_path / "built.so"
+    subprocess.run([find_compiler(), "-shared", "-fPIC", "-o", str(built), str(source)], check=True)
+    library = tmp_path / wnn_kernel.hashed_name("libother", built.read_bytes())
+    built.rename(library)
+    return library
+
+
 def test_a_library_of_another_version_is_refused_with_its_reason(tmp_path):
-    source = tmp_path / "old.c"
-    source.write_text("int wnn_kernel_version(void) { return 0; }\nint wnn_step_size(void) { return 8; }\n"
-                      "void wnn_evaluate(void *s) {}\nint wnn_adapt(void *s) { return 1; }\n")
-    library = tmp_path / "libold.so"
-    subprocess.run([find_compiler(), "-shared", "-fPIC", "-o", str(library), str(source)], check=True)
-    with pytest.raises(wnn_kernel.KernelUnavailable, match=r"libold\.so is version 0 \(8-byte step\), this code "
-                                                           rf"needs version {wnn_kernel.VERSION}"):
+    library = _library(tmp_path, "int wnn_kernel_version(void) { return 1; }\nint wnn_step_size(void) { return 8; }\n"
+                                 "void wnn_prepare(void *s) {}\nvoid wnn_activate(void *s) {}\n"
+                                 "int wnn_adapt(void *s) { return 1; }\n")
+    with pytest.raises(wnn_kernel.KernelUnavailable, match=rf"{library.name} is version 1 \(8-byte step\), this "
+                                                           rf"code needs version {wnn_kernel.VERSION}"):
         wnn_kernel.Kernel(library)
-    with pytest.raises(wnn_kernel.KernelUnavailable, match="does not load"):
-        wnn_kernel.Kernel(source)
+    without = _library(tmp_path, "int wnn_kernel_version(void) { return 2; }\n")
+    with pytest.raises(wnn_kernel.KernelUnavailable, match="does not load: .*undefined symbol: wnn_step_size"):
+        wnn_kernel.Kernel(without)
+
+
+def test_a_library_that_is_cut_short_or_not_named_by_its_hash_is_never_loaded(tmp_path):
+    """dlopen of a file cut short kills the process (SIGBUS): the hash in the name is checked first."""
+    library = tmp_path / _kernel().path.name
+    library.write_bytes(_kernel().path.read_bytes()[:8000])
+    with pytest.raises(wnn_kernel.KernelDamaged, match=r"is damaged: its 8000 bytes do not match the hash"):
+        wnn_kernel.Kernel(library)
+    plain = tmp_path / "libwnn_kernel.so"
+    plain.write_bytes(_kernel().path.read_bytes())
+    with pytest.raises(wnn_kernel.KernelUnavailable, match="is not named by the hash of its bytes"):
+        wnn_kernel.Kernel(plain)
 
 
 _DESCRIBE = "from asmc_cosim.fmus.model import wnn_kernel, WaveletNetwork; " \
@@ -107,11 +130,19 @@ def test_the_environment_variable_turns_the_kernel_off(tmp_path):
     assert _describe_in_a_fresh_process(tmp_path, ASMC_COSIM_WNN_KERNEL="numpy") == \
         "numpy (ASMC_COSIM_WNN_KERNEL=numpy) None"
     assert not (tmp_path / "cache").exists()  # nothing compiled
+    assert _describe_in_a_fresh_process(tmp_path, ASMC_COSIM_WNN_KERNEL="off") == \
+        "numpy (ASMC_COSIM_WNN_KERNEL='off', taken as 'numpy' (the values are 'numpy' and 'auto')) None"
+    assert _describe_in_a_fresh_process(tmp_path, ASMC_COSIM_WNN_KERNEL="auto").startswith("compiled kernel ")
 
 
 def test_without_a_compiler_the_numpy_code_runs_and_says_why(tmp_path):
     assert _describe_in_a_fresh_process(tmp_path, CC=str(tmp_path / "no-such-cc")) == \
         "numpy (no C compiler found ($CC, cc or gcc)) None"
+    silent = tmp_path / "silent-cc"  # exits 0 and writes nothing (review of the kernel)
+    silent.write_text("#!/bin/sh\nexit 0\n")
+    silent.chmod(0o755)
+    assert _describe_in_a_fresh_process(tmp_path, CC=str(silent)) == \
+        f"numpy ({silent} exited 0 but wrote no shared library for the WNN kernel) None"
 
 
 def test_an_unwritable_cache_leaves_the_numpy_code_and_names_the_folder(tmp_path):
@@ -142,3 +173,24 @@ def test_a_damaged_library_in_the_cache_is_compiled_again(tmp_path):
     library.write_bytes(library.read_bytes()[:1000])  # cut short, as by a full disk
     assert _describe_in_a_fresh_process(tmp_path) == first
     assert library.stat().st_size > 1000
+
+
+def test_adapting_from_a_pass_outside_the_networks_buffers_uses_that_pass():
+    """A copied controller's sample carries its own arrays, and the copy's buffers hold no pass yet: the
+    step must be the one the sample describes (the slope's products read the buffers; review finding)."""
+    for kernel in (None, _kernel()):
+        net = WaveletNetwork(WnnParams(seed=2), kernel=kernel)
+        twin = copy.deepcopy(net)
+        ev = net.evaluate((0.4, -0.1, 2.0, 0.2))
+        foreign = copy.deepcopy(ev)  # the same values in arrays of its own
+        assert net.adapt(ev, (0.7, -0.2), 1e-3) and twin.adapt(foreign, (0.7, -0.2), 1e-3)
+        assert np.array_equal(net.theta, twin.theta), kernel
+
+
+def test_an_increment_whose_elements_are_finite_is_taken_even_where_their_sum_overflows():
+    """The refusal is element by element in both implementations (a sum's overflow depends on its order)."""
+    for kernel in (None, _kernel()):
+        net = WaveletNetwork(WnnParams(sigma=0.0), kernel=kernel)
+        ev = net.evaluate((0.0, 0.0, 0.0, 0.0))
+        assert net.adapt(ev, (5e307, -5e307), 1.0), kernel  # h lambda e Phi_j near 5e307 for each of 16 nodes
+        assert np.all(np.isfinite(net.theta)) and math.isinf(sum(net.weights[0].tolist())), kernel
