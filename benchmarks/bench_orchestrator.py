@@ -67,6 +67,10 @@ def main() -> None:
     overheads = [(a - b) / STEPS * 1e6 for a, b in zip(cosim, direct)]
     floor_us = statistics.median(floor)
     asmc_us = per_call_us(asmc_step, 5000, 7)
+    from asmc_cosim.fmus.model import wnn_kernel
+    with wnn_kernel.overridden(None):  # the numpy code, as a yardstick of this machine's speed in this run
+        numpy_step = controller_step("asmc")
+    numpy_us = per_call_us(numpy_step, 5000, 7)
 
     from c_fmus.build import build_c_fmu
     with tempfile.TemporaryDirectory() as tmp:
@@ -91,7 +95,6 @@ fmu = "{gain}"
 
     end_to_end = [] if args.no_end_to_end else _end_to_end(args.repeat)
 
-    from asmc_cosim.fmus.model import wnn_kernel
     print(f"WNN step in both the controller FMU and the direct simulator: {wnn_kernel.describe()}")
     print(f"{'figure':<62} {'median':>10} {'target':>10}  verdict")
     rows = [("paper scenario 20 s @ 1 ms, three FMUs, Gauss-Seidel [s]", c, None),
@@ -102,6 +105,7 @@ fmu = "{gain}"
             (f"  floor: the step's {len(mix)} calls on NullSlave [us]", floor_us, None),
             ("FMI-layer overhead / floor", statistics.median(overheads) / floor_us, 1.25),
             ("ASMC controller step, 16 nodes (compute + advance) [us]", asmc_us, 30.0),
+            ("  the same step in the numpy code [us]", numpy_us, None),
             ("master cost per step, 2 trivial C FMUs [us]", statistics.median(per_step), None),
             *end_to_end]
     for name, value, target in rows:
