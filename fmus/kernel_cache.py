@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from .cache import STALE_STAGING_S, cache_root
-from .loader import find_compiler
+from .loader import find_compiler, no_compiler_reason
 
 #: The kernel's source (model/wnn_kernel.py loads what is compiled from it; this module imports nothing
 #: of the model, which imports it).
@@ -42,7 +42,7 @@ def compile_kernel() -> bytes:
         raise KernelNotCompiled(f"the kernel is compiled on Linux only (where it is tested), not {sys.platform}")
     compiler = find_compiler()
     if compiler is None:
-        raise KernelNotCompiled("no C compiler found ($CC, cc or gcc)")
+        raise KernelNotCompiled(no_compiler_reason())
     with tempfile.TemporaryDirectory(prefix="asmc_kernel_") as tmp:
         (Path(tmp) / "wnn_kernel.c").write_bytes(_source())
         # Relative names and the temporary folder as cwd keep the library free of build paths

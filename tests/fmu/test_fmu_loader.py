@@ -61,7 +61,8 @@ def test_without_a_compiler_the_build_gives_the_plain_fmu_and_says_so_in_one_lin
                           capture_output=True, text=True, env=env)
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr.splitlines() == [
-        "asmc-cosim build: RobotPlant: no C compiler found ($CC, cc or gcc); built the plain pythonfmu FMU, which "
+        "asmc-cosim build: RobotPlant: $CC (/nonexistent/cc) names no program, and $CC overrides cc and gcc; built "
+        "the plain pythonfmu FMU, which "
         "loads in Python hosts only"]
     path = tmp_path / "RobotPlant.fmu"
     assert read_model_description(str(path)).generationTool == \

@@ -48,8 +48,8 @@ def test_a_controller_built_without_a_compiler_runs_numpy_says_so_and_gives_the_
                             "AsmcController"], capture_output=True, text=True, env=env, timeout=300)
     assert built.returncode == 0, built.stderr
     assert built.stderr.splitlines()[0] == (
-        "asmc-cosim build: AsmcController: no C compiler found ($CC, cc or gcc); its WNN runs in numpy (about 2.5x "
-        "slower, the same results)")
+        f"asmc-cosim build: AsmcController: $CC ({env['CC']}) names no program, and $CC overrides cc and gcc; its "
+        "WNN runs in numpy (about 2.5x slower, the same results)")
     numpy_fmu = tmp_path / "AsmcController.fmu"
     with zipfile.ZipFile(numpy_fmu) as archive:
         assert not [n for n in archive.namelist() if n.endswith(".so") and "wnn" in n]

@@ -137,6 +137,8 @@ def test_the_environment_variable_turns_the_kernel_off(tmp_path):
 
 def test_without_a_compiler_the_numpy_code_runs_and_says_why(tmp_path):
     assert _describe_in_a_fresh_process(tmp_path, CC=str(tmp_path / "no-such-cc")) == \
+        f"numpy ($CC ({tmp_path / 'no-such-cc'}) names no program, and $CC overrides cc and gcc) None"
+    assert _describe_in_a_fresh_process(tmp_path, CC="", PATH=str(tmp_path)) == \
         "numpy (no C compiler found ($CC, cc or gcc)) None"
     silent = tmp_path / "silent-cc"  # exits 0 and writes nothing (review of the kernel)
     silent.write_text("#!/bin/sh\nexit 0\n")
