@@ -630,10 +630,15 @@ def entry() -> None:
 
 def main(argv: Sequence[str] | None = None, standalone: bool = False) -> int:
     """The command line; the exit code (0 done, 1 failed or interrupted, 2 bad input).  ``standalone``:
-    this process ends when it returns (:func:`entry`), so stop signals are ignored from then on."""
+    this process ends when it returns (:func:`entry`), so stop signals are ignored from then on; else
+    (a caller's process) the caller's stop-signal handlers are put back."""
+    from .stop_signals import current_stop_handlers, restore_stop_handlers
+    callers = None if standalone else current_stop_handlers()
     try:
         return _command(argv)
     finally:
+        if callers is not None:
+            restore_stop_handlers(callers)
         while standalone:
             try:
                 from .stop_signals import ignore_stop_signals

@@ -107,6 +107,23 @@ def interrupt_on_stop_signals() -> None:
             signal.signal(signum, _interrupt)
 
 
+def current_stop_handlers() -> tuple:
+    """The stop signals' handlers and the unraisable hook, as :func:`interrupt_on_stop_signals` finds
+    them: for :func:`restore_stop_handlers`."""
+    return {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}, sys.unraisablehook
+
+
+def restore_stop_handlers(saved: tuple) -> None:
+    """Put back what :func:`current_stop_handlers` returned (a command run inside a caller's process
+    leaves it the caller's handlers)."""
+    handlers, hook = saved
+    if threading.current_thread() is threading.main_thread():
+        for signum, handler in handlers.items():
+            if handler is not None:  # None: a handler installed from C, which Python cannot put back
+                signal.signal(signum, handler)
+    sys.unraisablehook = hook
+
+
 def ignore_stop_signals() -> None:
     """When the program is about to exit: nothing left to stop, and its exit must not be interrupted."""
     if threading.current_thread() is threading.main_thread():

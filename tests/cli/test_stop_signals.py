@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from asmc_cosim.orchestrator.observers import read_csv
+from asmc_cosim.orchestrator.stop_signals import current_stop_handlers, restore_stop_handlers
 from fault_fmu.fault_injector import HANG_MARKER_ENV
 from process_helpers import assert_nothing_left
 
@@ -246,14 +247,14 @@ def test_a_stop_signal_while_the_run_finishes_its_files_leaves_them_whole_and_de
                 self._signal()
 
     scenario = _one_second_of_c_fmus(c_fmus, tmp_path)
-    previous = signal.getsignal(signal.SIGINT)
+    previous = current_stop_handlers()
     interrupt_on_stop_signals()
     sinks = [SignalOnce(), CsvObserver(tmp_path / "results.csv"), MetadataObserver(tmp_path / "metadata.json")]
     try:
         with pytest.raises(SimulationFailed if when == "rows" else StopRequested):
             run(scenario, observers=sinks)
     finally:
-        signal.signal(signal.SIGINT, previous)
+        restore_stop_handlers(previous)
     meta = json.loads((tmp_path / "metadata.json").read_text())
     if when == "rows":
         assert meta["status"] == "interrupted" and meta["message"] == "interrupted (Ctrl-C) at t = 1 s", meta
@@ -300,7 +301,7 @@ def test_two_stop_signals_just_as_the_run_stops_leave_the_files_whole_and_the_ha
                 time.sleep(0.005)
         finish(self)
     monkeypatch.setattr(stop_signals.StopAtStepBoundary, "finish", two_signals_first)
-    previous = signal.getsignal(signal.SIGINT)
+    previous = current_stop_handlers()
     stop_signals.interrupt_on_stop_signals()
     try:
         with pytest.raises(SimulationFailed) as failure:
@@ -308,7 +309,7 @@ def test_two_stop_signals_just_as_the_run_stops_leave_the_files_whole_and_the_ha
                 observers=[CsvObserver(tmp_path / "results.csv"), MetadataObserver(tmp_path / "metadata.json")])
         handler = signal.getsignal(signal.SIGINT)
     finally:
-        signal.signal(signal.SIGINT, previous)
+        restore_stop_handlers(previous)
     assert handler is stop_signals._interrupt
     assert failure.value.result.status == "interrupted"
     meta = json.loads((tmp_path / "metadata.json").read_text())
@@ -330,14 +331,34 @@ def test_a_run_whose_observer_fails_to_start_puts_the_handlers_back(c_fmus, tmp_
 
         def start(self, columns, metadata) -> None:
             raise OSError(30, "Read-only file system")
-    previous = signal.getsignal(signal.SIGINT)
+    previous = current_stop_handlers()
     stop_signals.interrupt_on_stop_signals()
     try:
         with pytest.raises(SimulationFailed) as failure:
             run(_one_second_of_c_fmus(c_fmus, tmp_path), observers=[CannotStart()])
         handler = signal.getsignal(signal.SIGINT)
     finally:
-        signal.signal(signal.SIGINT, previous)
+        restore_stop_handlers(previous)
     assert handler is stop_signals._interrupt
     assert str(failure.value) == ("cannot write the results file: Read-only file system; the run stopped before the "
                                   "first step")
+
+
+def test_a_command_run_inside_a_callers_process_gives_back_its_stop_signal_handlers(tmp_path, capsys):
+    """``main([...])`` from a caller's program (a notebook, a test) installs the command's handlers for the
+    command only: afterwards a SIGTERM is the caller's again, not a StopRequested raised in whatever runs
+    (found when a SIGTERM to pytest did not stop it)."""
+    from asmc_cosim.orchestrator.cli import main
+    from asmc_cosim.orchestrator.stop_signals import STOP_SIGNALS
+    def callers_handler(signum, frame):
+        pass
+    before = current_stop_handlers()
+    try:
+        for signum in STOP_SIGNALS:
+            signal.signal(signum, callers_handler)
+        hook = sys.unraisablehook
+        assert main(["direct", "--variant", "smc", "--stop", "0.01"]) == 0
+        assert all(signal.getsignal(signum) is callers_handler for signum in STOP_SIGNALS)
+        assert sys.unraisablehook is hook
+    finally:
+        restore_stop_handlers(before)
