@@ -2,8 +2,9 @@
 user's cache for the installed package (the direct simulator, sweeps, the benchmarks).
 
 Not bundled into any FMU: an FMU only loads the library it was built with (``model/wnn_kernel.py``).
-The compiler is the loader's (``$CC``, else ``cc`` or ``gcc``); the flags keep numpy's rounding (no
-fused multiply-add, no fast-math), so the compiled step agrees with the numpy code to rounding.
+The compiler is the loader's (``$CC`` where it is set, else ``cc`` or ``gcc``); the flags keep IEEE
+arithmetic as numpy does it (no fused multiply-add, no fast-math), so that the compiled step's results
+are bit-identical to the numpy code's (``model/wnn_kernel.c``).
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ SOURCE = Path(__file__).resolve().parent / "model" / "wnn_kernel.c"
 
 class KernelNotCompiled(Exception):
     """The kernel cannot be compiled or cached here; the message says why."""
+
 
 FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra", "-fPIC", "-shared")
 

@@ -22,8 +22,8 @@ with grad_k = (Phi_k, (dPhi/dm) W_k, (dPhi/dd) W_k) and d >= d_min under every l
 Both channels are stored in arrays of shape (2, n, N) so that one numpy
 operation serves every node of both networks.  Where a C compiler is found, the
 forward pass and the adaptation step run in a compiled kernel on the same
-buffers (:mod:`.wnn_kernel`, about 3x faster); the numpy code is the reference
-and the fallback, and the two agree to rounding.
+buffers (:mod:`.wnn_kernel`; the ASMC step about 2.5x faster); the numpy code
+is the reference and the fallback, and the two give bit-identical results.
 """
 from __future__ import annotations
 
