@@ -33,11 +33,12 @@ BLOCK_ROWS = 256  # rows handed to the observers at a time (and on failure, the 
 
 def _profile(loop: Executor, wall_s: float, pacer: Optional[RealTimePacer]) -> dict:
     """Where the run's wall time went [s]: each FMU's calls in the step loop, the real-time sleeps, and the
-    master (everything else: setup, initialization, exchange bookkeeping, observers, the FMUs' other calls)."""
+    master (everything else: setup, initialization, exchange bookkeeping, observers, the FMUs' other calls);
+    and which step loop made the calls (compiled or Python: :mod:`.step_loop`)."""
     fmus = loop.profile()
     in_fmus = sum(sum(calls.values()) for calls in fmus.values())
     slept = pacer.slept if pacer is not None else 0.0
-    out = {"fmus": fmus, "master_s": wall_s - in_fmus - slept, "wall_s": wall_s}
+    out = {"fmus": fmus, "master_s": wall_s - in_fmus - slept, "wall_s": wall_s, "step_loop": loop.step_loop}
     if pacer is not None:
         out["realtime_sleep_s"] = slept
     return out
@@ -246,8 +247,7 @@ class CoSimulation:
                 t = t0 + k * h if k < n else stop  # integer step counter; the last time is the stop time exactly
                 if feeds:
                     feeds.apply(k)
-                loop.exchange(t)
-                loop.record(t, rows_in_block)
+                loop.exchange_and_record(t, rows_in_block)
                 rows_in_block += 1
                 rows_recorded = k + 1
                 beat_steps[0] = rows_recorded

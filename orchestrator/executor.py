@@ -3,16 +3,24 @@
 Every transfer of the plan becomes a prebuilt call of the instance's raw ctypes function on
 a preallocated buffer: values read by a get land in their slots, every set reads its slice,
 the recorded row is gathered from the slots.  Nothing is allocated per step.
+
+The calls are made by the compiled step loop (:mod:`.step_loop`: one call into C makes a communication
+point's exchange and recorded row, another every doStep) where it is available and every instance's
+functions are C functions (FMI 2.0); otherwise from Python, one ctypes call each.  Both make the same
+calls in the same order on the same buffers, and a status other than OK is handled here, in Python, in
+both: the results, errors and warnings are the same.
 """
 from __future__ import annotations
 
 import ctypes
 import math
 from time import perf_counter
+from typing import Optional
 
 import numpy as np
 
 from . import fmu as fmu_layer
+from . import step_loop as compiled
 from .algorithms import ExchangePlan, Transfer
 from .fmu import FmuError, Slave, TerminatedByFmu
 from .heartbeat import DO_STEP, GET, SET, activity
@@ -39,6 +47,7 @@ class Executor:
 
     def __init__(self, plan: ExchangePlan, slaves: dict[str, Slave], block: np.ndarray, where: memoryview,
                  columns: list[str], extrapolate: bool = False) -> None:
+        """``where``: a one-item memoryview of int64 (the heartbeat); the compiled loop stores into it too."""
         self.plan = plan
         self.slaves = slaves
         self.where = where
@@ -75,13 +84,28 @@ class Executor:
         # A recorded Real read after the exchange is not covered by the exchange's finiteness check.
         self._check_row = any(t.kind == "Real" for t in plan.record_after)
         self.steppers = [(slaves[n].raw.loop_function("do_step"), ctypes.c_void_p(slaves[n].raw.component), n,
-                          activity(index[n], DO_STEP), 3 * index[n] + _DO_STEP) for n in plan.steps]
+                          activity(index[n], DO_STEP), 3 * index[n] + _DO_STEP, slaves[n].raw.c_function("do_step"))
+                         for n in plan.steps]
         # doStep's times as C doubles set in place: converting two Python floats per call costs more
         self._step_t, self._step_h = ctypes.c_double(), ctypes.c_double()
         self._step_flag = ctypes.c_int(1)  # noSetFMUStatePriorToCurrentPoint
         self._pending_errors = fmu_layer.PENDING_ERRORS
         #: Wall time [s] in each component's doStep, get and set calls: slot 3 i + (0, 1, 2) for component i.
-        self.spent = [0.0] * (3 * len(slaves))
+        self.spent = (ctypes.c_double * (3 * len(slaves)))()
+        self._where_word = ctypes.c_int64.from_buffer(where)
+        self._row_addresses = [ctypes.c_void_p(block.ctypes.data + i * block.strides[0]) for i in range(len(block))]
+        self._compiled = self._compile(compiled.library())
+        #: Which loop makes the calls: "compiled <library>" or "python (<why>)".
+        self.step_loop = (compiled.describe() if self._compiled is not None or compiled.library() is None
+                          else "python (an instance's calls are Python adapters: FMI 3.0)")
+
+    def _compile(self, found: "compiled.StepLoopLibrary | None") -> "_Programs | None":
+        """The plan's programs for the compiled loop, or None where it cannot make every call."""
+        calls = [*self._first, *self._later, *self._later_gets, *getattr(self, "_later_sets", ()),
+                 *self._record_after, *self.steppers]
+        if found is None or any(c[-1] is None for c in calls):
+            return None
+        return _Programs(self, compiled.Loop(found, self._where_word, self.spent, self.buffers))
 
     def profile(self) -> dict[str, dict[str, float]]:
         """Wall time [s] each component spent in its FMI calls of the step loop."""
@@ -90,17 +114,18 @@ class Executor:
 
     def _call(self, transfer: Transfer, index: dict[str, int], buffer: np.ndarray | None = None) -> tuple:
         """(raw function, instance, value references, count, address, component, FMI call name, activity code,
-        profile slot)."""
+        profile slot, the raw function's C address or None)."""
         slave = self.slaves[transfer.component]
         raw = slave.raw
         n = len(transfer.variables)
         buffer = self.buffers[transfer.kind] if buffer is None else buffer
         vrs = (ctypes.c_uint * n)(*[slave.vr[v] for v in transfer.variables])
         code = activity(index[transfer.component], GET if transfer.op == "get" else SET)
-        return (raw.loop_function(_RAW[(transfer.op, transfer.kind)]), ctypes.c_void_p(raw.component), vrs,
+        function = _RAW[(transfer.op, transfer.kind)]
+        return (raw.loop_function(function), ctypes.c_void_p(raw.component), vrs,
                 ctypes.c_size_t(n), ctypes.c_void_p(buffer.ctypes.data + buffer.itemsize * transfer.slot),
                 transfer.component, f"fmi2{transfer.op.capitalize()}{transfer.kind}", code,
-                3 * index[transfer.component] + (_GET if transfer.op == "get" else _SET))
+                3 * index[transfer.component] + (_GET if transfer.op == "get" else _SET), raw.c_function(function))
 
     def _status(self, status: int, name: str, call: str, t: float) -> None:
         slave = self.slaves[name]
@@ -117,7 +142,7 @@ class Executor:
 
     def _run(self, calls: list, t: float) -> None:
         where, spent = self.where, self.spent
-        for function, component, vrs, n, address, name, call, code, slot in calls:
+        for function, component, vrs, n, address, name, call, code, slot, _ in calls:
             where[0] = code
             start = perf_counter()
             status = function(component, vrs, n, address)
@@ -125,16 +150,38 @@ class Executor:
             if status:
                 self._status(status, name, call, t)
 
-    def exchange(self, t: float) -> None:
-        """The plan's exchange at communication point ``t`` (the first one in dependency order)."""
+    def exchange_and_record(self, t: float, row: int) -> None:
+        """The plan's exchange at communication point ``t`` (the first one in dependency order), then the
+        recorded values at ``t`` into row ``row`` of the block."""
+        programs = self._compiled
+        if programs is None:
+            self._exchange(t)
+            self.record(t, row)
+            return
+        if self._extrapolate and self._started:
+            self._execute(programs.extrapolated_gets, t)
+            self._extrapolated()
+            self._execute(programs.extrapolated_sets, t, row)
+        else:
+            self._execute(programs.later if self._started else programs.first, t, row)
+            if self._extrapolate:
+                self._previous[:] = self.buffers["Real"]  # the values at t0: the first extrapolation's previous point
+        self._started = True
+
+    def _extrapolated(self) -> None:
+        """``_fed`` = value + (value - previous value) / 2, from the values just read."""
+        real, fed, previous = self.buffers["Real"], self._fed, self._previous
+        np.subtract(real, previous, out=fed)
+        fed *= 0.5
+        fed += real
+        previous[:] = real
+
+    def _exchange(self, t: float) -> None:
+        """The Python loop's exchange at ``t``."""
         real = self.buffers["Real"]
         if self._extrapolate and self._started:
             self._run(self._later_gets, t)
-            fed, previous = self._fed, self._previous
-            np.subtract(real, previous, out=fed)
-            fed *= 0.5
-            fed += real
-            previous[:] = real
+            self._extrapolated()
             self._run(self._later_sets, t)
         else:
             self._run(self._later if self._started else self._first, t)
@@ -142,6 +189,32 @@ class Executor:
                 self._previous[:] = real  # the values at t0: the first extrapolation's previous point
         self._started = True
         self._check_finite(t)
+
+    def _execute(self, program: "_Program", t: float, row: Optional[int] = None) -> None:
+        """Makes a compiled program at ``t``; each status other than OK, and each non-finite value, is
+        handled as the Python loop handles it, after which the program resumes (a Warning) or stops."""
+        loop = program.loop.struct
+        loop.t = t
+        address = self._row_addresses[row] if row is not None else None
+        resume = 0
+        while True:
+            why = program.run(address, resume)
+            if why == compiled.DONE:
+                break
+            if why == compiled.CALL_STATUS:
+                name, call = program.described[loop.stopped_at]
+                if call == "fmi2DoStep":
+                    self._step_status(loop.status, name, t)
+                else:
+                    self._status(loop.status, name, call, t)
+                resume = loop.stopped_at + 1  # a Warning: the next call
+            elif why == compiled.NONFINITE_SLOT:
+                self._check_finite(t)
+                raise RuntimeError(f"the compiled step loop found a non-finite slot {loop.bad} that is finite")
+            else:
+                self._row_not_finite(t, self._rows[row], loop.bad)
+        if row is not None and self._pending_errors:
+            self._check_logged_errors(t)
 
     def _check_finite(self, t: float) -> None:
         """NonFinite, naming the FMU and output, when a Real exchanged at ``t`` is NaN or infinite."""
@@ -156,7 +229,11 @@ class Executor:
                             "the run stops at this step")
 
     def record(self, t: float, row: int) -> None:
-        """Recorded values at ``t`` into row ``row`` of the block."""
+        """Recorded values at ``t`` into row ``row`` of the block (the exchange made: only what it did not
+        read is read)."""
+        if self._compiled is not None:
+            self._execute(self._compiled.record, t, row)
+            return
         if self._record_after:
             self._run(self._record_after, t)
         line = self._rows[row]
@@ -169,11 +246,13 @@ class Executor:
         for kind, cols, slots in self._int_columns:
             line[cols] = self.buffers[kind][slots]
         if self._check_row and not math.isfinite(line.sum()) and not np.isfinite(line).all():
-            bad = int(np.flatnonzero(~np.isfinite(line))[0])
-            raise NonFinite(f"recorded value {self._columns[bad - 1]} is not finite ({float(line[bad])!r}) at "
-                            f"t = {t:.9g} s; the run stops at this step")
+            self._row_not_finite(t, line, int(np.flatnonzero(~np.isfinite(line))[0]))
         if self._pending_errors:
             self._check_logged_errors(t)
+
+    def _row_not_finite(self, t: float, line: np.ndarray, bad: int) -> None:
+        raise NonFinite(f"recorded value {self._columns[bad - 1]} is not finite ({float(line[bad])!r}) at "
+                        f"t = {t:.9g} s; the run stops at this step")
 
     def _check_logged_errors(self, t: float) -> None:
         for name, slave in self.slaves.items():
@@ -183,25 +262,64 @@ class Executor:
 
     def read_outputs(self, t: float) -> None:
         """The plan's gets only, no set: what a master may still call after an FMU ended the simulation."""
-        self._run(self._later_gets, t)
+        if self._compiled is not None:
+            self._execute(self._compiled.read_outputs, t)
+        else:
+            self._run(self._later_gets, t)
 
     def step(self, t: float, h: float) -> None:
         """Every component steps over [t, t + h]; :class:`TerminatedByFmu` when one ends the simulation."""
+        if self._compiled is not None:
+            self._compiled.loop.struct.h = h
+            self._execute(self._compiled.steps, t)
+            return
         where, spent = self.where, self.spent
         step_t, step_h, flag = self._step_t, self._step_h, self._step_flag
         step_t.value, step_h.value = t, h
-        for do_step, component, name, code, slot in self.steppers:
+        for do_step, component, name, code, slot, _ in self.steppers:
             where[0] = code
             start = perf_counter()
             status = do_step(component, step_t, step_h, flag)
             spent[slot] += perf_counter() - start
             if status:
-                slave = self.slaves[name]
-                # A Discard with an Error logged is a refusal, whatever the status query answers: pythonfmu
-                # answers fmi2Terminated = true after every do_step that returned False.
-                if status in (fmu_layer.DISCARD, fmu_layer.TERMINATION_REQUESTED) and slave.error_logged is None:
-                    ended = slave.raw.termination()
-                    if ended is not None:
-                        raise TerminatedByFmu(name, ended, pythonfmu=slave.archive.kind != "other")
-                self._status(status, name, "fmi2DoStep", t)
+                self._step_status(status, name, t)
 
+    def _step_status(self, status: int, name: str, t: float) -> None:
+        """A doStep's status other than OK: TerminatedByFmu, FmuError, or (a Warning) noted."""
+        slave = self.slaves[name]
+        # A Discard with an Error logged is a refusal, whatever the status query answers: pythonfmu
+        # answers fmi2Terminated = true after every do_step that returned False.
+        if status in (fmu_layer.DISCARD, fmu_layer.TERMINATION_REQUESTED) and slave.error_logged is None:
+            ended = slave.raw.termination()
+            if ended is not None:
+                raise TerminatedByFmu(name, ended, pythonfmu=slave.archive.kind != "other")
+        self._status(status, name, "fmi2DoStep", t)
+
+
+class _Program(compiled.Program):
+    """A compiled program with, per call, the (component, FMI call name) its status is reported with."""
+
+    def __init__(self, loop: compiled.Loop, calls: list, check_at: Optional[int], columns=None,
+                 check_row: bool = False) -> None:
+        native = [(c[-1], c[1].value, c[2], c[3].value, c[4].value, c[7], c[8], compiled.TRANSFER) if len(c) == 10
+                  else (c[-1], c[1].value, None, 0, None, c[3], c[4], compiled.STEP) for c in calls]
+        super().__init__(loop, native, check_at, columns, check_row)
+        self.described = [(c[5], c[6]) if len(c) == 10 else (c[2], "fmi2DoStep") for c in calls]
+
+
+class _Programs:
+    """An executor's programs for the compiled loop, built once per run."""
+
+    def __init__(self, executor: Executor, loop: compiled.Loop) -> None:
+        e = executor
+        self.loop = loop
+        columns = [(col + 1, kind, slot) for col, (kind, slot) in enumerate(e.plan.record)]
+        record = dict(columns=columns, check_row=e._check_row)
+        self.first = _Program(loop, [*e._first, *e._record_after], len(e._first), **record)
+        self.later = _Program(loop, [*e._later, *e._record_after], len(e._later), **record)
+        if e._extrapolate:
+            self.extrapolated_gets = _Program(loop, e._later_gets, None)
+            self.extrapolated_sets = _Program(loop, [*e._later_sets, *e._record_after], len(e._later_sets), **record)
+        self.record = _Program(loop, e._record_after, None, **record)
+        self.read_outputs = _Program(loop, e._later_gets, None)
+        self.steps = _Program(loop, e.steppers, None)

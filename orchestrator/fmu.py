@@ -511,7 +511,11 @@ class RawCalls:
         only (c_void_p, c_double, the value-reference array, c_size_t, c_int): the same C function without
         argument types, so nothing is converted (measured with callgrind: a quarter fewer instructions
         per call)."""
-        return _PLAIN_INT_FUNCTION(ctypes.cast(getattr(self, name), ctypes.c_void_p).value)
+        return _PLAIN_INT_FUNCTION(self.c_function(name))
+
+    def c_function(self, name: str) -> Optional[int]:
+        """The address of the FMI function behind ``name``, for the compiled step loop (orchestrator/step_loop.c)."""
+        return ctypes.cast(getattr(self, name), ctypes.c_void_p).value
 
     def termination(self) -> Optional[float]:
         """After a Discard from doStep: the FMU's last successful time [s] when it asks to end the
@@ -582,6 +586,10 @@ class RawCalls3:
         """The function ``name`` for the step loop (:meth:`RawCalls.loop_function`): the adapters above,
         whose argument types take the loop's ctypes objects as they are."""
         return getattr(self, name)
+
+    def c_function(self, name: str) -> Optional[int]:
+        """None: these calls are Python adapters, which the compiled step loop cannot make."""
+        return None
 
     def termination(self) -> Optional[float]:
         """After doStep: lastSuccessfulTime [s] when its terminateSimulation output is true, else None."""

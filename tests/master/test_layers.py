@@ -8,7 +8,9 @@ PACKAGES = ("orchestrator", "fmus")
 #: The generic master: knows FMUs, variables and scenarios, nothing about robots.
 CORE = {f"asmc_cosim.orchestrator.{name}" for name in (
     "scenario", "builder", "fmu", "algorithms", "executor", "observers", "execution", "manipulators", "provenance",
-    "heartbeat", "errors", "stop_signals", "extras", "realtime")}
+    "heartbeat", "errors", "stop_signals", "extras", "realtime", "step_loop")}
+#: Outside the core, what it may use: compiling and caching a C library (its step loop's), nothing robot-specific.
+GENERIC = {"asmc_cosim.fmus.kernel_cache"}
 
 
 def _modules() -> dict[str, Path]:
@@ -75,8 +77,8 @@ def test_no_import_cycle_among_the_project_modules():
 
 def test_the_master_core_imports_nothing_robot_specific():
     for name in sorted(CORE):
-        outside = sorted(t for t in GRAPH[name] if t not in CORE)
-        assert not outside, f"{name} imports {outside}: the core may import only the core"
+        outside = sorted(t for t in GRAPH[name] if t not in CORE | GENERIC)
+        assert not outside, f"{name} imports {outside}: the core may import only the core (and {sorted(GENERIC)})"
 
 
 def test_the_fmus_never_import_the_master():
