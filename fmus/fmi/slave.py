@@ -31,8 +31,9 @@ from __future__ import annotations
 import math
 import sys
 import traceback
+from math import isfinite
 from _thread import get_ident
-from operator import le
+from operator import itemgetter, le
 from typing import Any, ClassVar, Optional, Sequence
 
 from .flavour import FMI_VERSION
@@ -81,21 +82,26 @@ class GuardedSlave(SlaveBase):
         self._output_slice = (slice(outs[0], outs[-1] + 1) if outs and list(outs) == list(range(outs[0], outs[-1] + 1))
                               else None)
         self._numeric_outputs = all(variables[i].type != "String" for i in self._output_vrs)
+        self._output_count = len(outs)
         self._vrs_of_type = {t: frozenset(i for i, v in enumerate(variables) if v.type == t) for t in _CASTS}
         # Fast path of fmi2SetReal for inputs: (lowest, highest) accepted value; NaN and +-inf
         # fail the chained comparison and fall back to the fully guarded path.
         self._real_input_bounds = {
-            i: (_LOWEST if v.min is None else v.min, _HIGHEST if v.max is None else v.max)
+            i: (_LOWEST if v.min is None else max(v.min, _LOWEST), _HIGHEST if v.max is None else min(v.max, _HIGHEST))
             for i, v in enumerate(variables) if v.causality == "input" and v.type == "Real"}
         self._invalid_inputs: dict[int, float] = {}
         # Value references a get or set of the step loop checked once (a host asks for the same ones at
         # every step): the last valid get per type, and per set of Real inputs its bounds and where it goes
         self._checked_gets: dict[str, list] = {}
+        # The last valid getReal's references and how its values are picked from _values (a slice when they
+        # are contiguous and ascending): the fast path of get_real
+        self._real_get: tuple[list, Any] = ([None], None)
         self._input_sets: dict[tuple, Optional[tuple]] = {}
         self._state = INSTANTIATED
         self._setup_done = False
         self._start_time = 0.0
         self._stop_time: Optional[float] = None
+        self._last_end = math.inf  # the latest end of a step that stopTime allows [s]
         self._time = 0.0
         self._outputs_stale = True
         self._model_built = False
@@ -177,8 +183,12 @@ class GuardedSlave(SlaveBase):
             return self._refuse(f"{_P}SetupExperiment", f"stopTime {stop_time!r} is not a finite time >= startTime")
         self._setup_done = True
         self._start_time = float(start_time)
-        self._stop_time = None if stop_time is None else float(stop_time)
+        self._set_stop_time(None if stop_time is None else float(stop_time))
         self._time = self._start_time
+
+    def _set_stop_time(self, stop_time: Optional[float]) -> None:
+        self._stop_time = stop_time
+        self._last_end = math.inf if stop_time is None else stop_time + TIME_TOLERANCE * max(1.0, abs(stop_time))
 
     def enter_initialization_mode(self) -> None:
         if self._state != INSTANTIATED:
@@ -212,13 +222,15 @@ class GuardedSlave(SlaveBase):
         if not 0.0 < step_size < math.inf:
             return self._step_refused(current_time, step_size, "communicationStepSize must be finite and > 0")
         expected = self._time
-        if not abs(current_time - expected) <= TIME_TOLERANCE * max(1.0, abs(expected)):  # NaN fails too
+        # |gap| <= TIME_TOLERANCE * max(1, |expected|), without calls; NaN fails both tests
+        gap = current_time - expected
+        if not (-TIME_TOLERANCE <= gap <= TIME_TOLERANCE or abs(gap) <= TIME_TOLERANCE * abs(expected)):
             return self._step_refused(current_time, step_size, "currentCommunicationPoint must continue the "
                                       f"previous step: expected {expected!r}, got {current_time!r}")
         end = current_time + step_size
-        stop = self._stop_time
-        if stop is not None and end > stop + TIME_TOLERANCE * max(1.0, abs(stop)):
-            return self._step_refused(current_time, step_size, f"the step would end at {end!r}, past stopTime {stop!r}")
+        if end > self._last_end:
+            return self._step_refused(current_time, step_size,
+                                      f"the step would end at {end!r}, past stopTime {self._stop_time!r}")
         if self._invalid_inputs:
             bad = ", ".join(f"{self._spec[vr].name} = {value!r}" for vr, value in self._invalid_inputs.items())
             return self._step_refused(current_time, step_size,
@@ -249,16 +261,36 @@ class GuardedSlave(SlaveBase):
     # --- outputs ----------------------------------------------------------------------
     def _refresh_outputs(self) -> None:
         if not self._model_built:
-            if self._state != INITIALIZATION_MODE:
-                return  # before initialisation the placeholders stand
-            try:  # initial="calculated" outputs from the parameters set so far
-                self.build_model()
-            except ValueError:
-                return
-            values = self.compute_outputs()
-            self._outputs_stale = True  # exitInitializationMode rebuilds with the final parameters
+            return self._refresh_initial_outputs()
+        values = self.compute_outputs()
+        if len(values) != self._output_count or not self._numeric_outputs or not isfinite(sum(values)):
+            self._check_outputs(values)  # raises unless the values are good (a String output, a sum's overflow)
+        if self._output_slice is not None:
+            self._values[self._output_slice] = values
         else:
-            values = self.compute_outputs()
+            self._store_outputs(values)
+        self._outputs_stale = False
+
+    def _refresh_initial_outputs(self) -> None:
+        """In InitializationMode, before the model is built: initial="calculated" outputs from the
+        parameters set so far."""
+        if self._state != INITIALIZATION_MODE:
+            return  # before initialisation the placeholders stand
+        try:
+            self.build_model()
+        except ValueError:
+            return
+        values = self.compute_outputs()
+        self._check_outputs(values)
+        self._store_outputs(values)
+        self._outputs_stale = True  # exitInitializationMode rebuilds with the final parameters
+
+    def _store_outputs(self, values: Sequence[Any]) -> None:
+        for vr, value in zip(self._output_vrs, values):
+            self._values[vr] = value
+
+    def _check_outputs(self, values: Sequence[Any]) -> None:
+        """Raises (-> fmi2Fatal) unless ``values`` are one per output and the Real ones finite."""
         if len(values) != len(self._output_vrs):  # a slice assignment of another length would shift every variable
             names = ", ".join(self._spec[vr].name for vr in self._output_vrs)
             message = (f"{type(self).__name__}.compute_outputs returned {len(values)} values for "
@@ -268,22 +300,16 @@ class GuardedSlave(SlaveBase):
             raise RuntimeError(message)  # -> fmi2Fatal: an adapter defect, no value can be trusted
         numeric = values if self._numeric_outputs else [
             v for vr, v in zip(self._output_vrs, values) if self._types[vr] != "String"]
-        if not math.isfinite(sum(numeric)):
-            vr, value = next((vr, v) for vr, v in zip(self._output_vrs, values)
-                             if self._types[vr] == "Real" and not math.isfinite(v))
+        bad = None if math.isfinite(sum(numeric)) else next(
+            ((vr, v) for vr, v in zip(self._output_vrs, values) if self._types[vr] == "Real" and not math.isfinite(v)),
+            None)  # None: finite values whose sum overflows
+        if bad is not None:
+            vr, value = bad
             message = (f"output {self._spec[vr].name!r} is not finite ({value!r}) at t = {self._time!r}; "
                        "it is never published")
             self._error(message)
             self._state = ERROR
             raise ArithmeticError(message)  # -> fmi2Fatal: no honest value to return
-        store = self._values
-        if self._output_slice is not None:
-            store[self._output_slice] = values
-        else:
-            for vr, value in zip(self._output_vrs, values):
-                store[vr] = value
-        if self._model_built:
-            self._outputs_stale = False
 
     # --- get --------------------------------------------------------------------------
     def _get(self, vrs: Sequence[int], type_name: str, call: str) -> list:
@@ -291,6 +317,8 @@ class GuardedSlave(SlaveBase):
             pass  # the same references as the last valid get of this type (pythonfmu passes lists)
         elif self._vrs_of_type[type_name].issuperset(vrs):
             self._checked_gets[type_name] = list(vrs)
+            if type_name == "Real" and type(vrs) is list:
+                self._real_get = (list(vrs), _picker(vrs))
         else:
             # Refused, never Fatal: the loader returns Error for it; placeholders fill the values, which a host
             # must not read after an Error (a plain pythonfmu build returns OK with the error logged)
@@ -318,6 +346,11 @@ class GuardedSlave(SlaveBase):
         self._set(vrs, values, "Integer", f"{_P}SetInt32")
 
     def get_real(self, vrs: Sequence[int]) -> list:
+        references, pick = self._real_get
+        if type(vrs) is list and vrs == references:  # those of the last valid getReal (a host asks for the same)
+            if self._outputs_stale:
+                self._refresh_outputs()
+            return pick(self._values)
         return self._get(vrs, "Real", f"{_P}GetReal")
 
     def get_integer(self, vrs: Sequence[int]) -> list:
@@ -371,7 +404,8 @@ class GuardedSlave(SlaveBase):
 
     def set_real(self, vrs: Sequence[int], values: Sequence[float], call: str = f"{_P}SetReal") -> None:
         if self._state == STEP_COMPLETE and not self._invalid_inputs:
-            # Fast path: Real inputs only, every value within its bounds (NaN and +-inf fail the test);
+            # Fast path: Real inputs only, every value within its bounds (NaN fails the test, and so does
+            # +-inf: every bound is finite);
             # anything else goes to the guarded path, which decides value by value
             key = tuple(vrs)
             plan = self._input_sets.get(key, False)
@@ -381,7 +415,8 @@ class GuardedSlave(SlaveBase):
                 lows, highs, where = plan
                 if type(values) is not list:
                     values = list(values)
-                if len(values) == len(key) and all(map(le, lows, values)) and all(map(le, values, highs)):
+                if len(values) == len(key) and (all(map(le, map(abs, values), highs)) if lows is None else
+                                                all(map(le, lows, values)) and all(map(le, values, highs))):
                     store = self._values
                     if where is not None:
                         store[where] = values
@@ -393,14 +428,16 @@ class GuardedSlave(SlaveBase):
         self._set(vrs, values, "Real", call)
 
     def _input_set_plan(self, vrs: tuple) -> Optional[tuple]:
-        """(lowest values, highest values, slice or None) of a set of Real inputs, remembered; None (also
-        remembered) when a reference is not a Real input or repeats.  At most 64 remembered."""
+        """(lowest values or None, highest values, slice or None) of a set of Real inputs, remembered; None
+        (also remembered) when a reference is not a Real input or repeats.  At most 64 remembered.  The
+        lowest values are None when each is minus the highest: one test of |value| then does."""
         bounds = self._real_input_bounds
         plan = None
         if vrs and all(vr in bounds for vr in vrs) and len(set(vrs)) == len(vrs):
             contiguous = list(vrs) == list(range(vrs[0], vrs[0] + len(vrs)))
-            plan = (tuple(bounds[vr][0] for vr in vrs), tuple(bounds[vr][1] for vr in vrs),
-                    slice(vrs[0], vrs[0] + len(vrs)) if contiguous else None)
+            lows, highs = tuple(bounds[vr][0] for vr in vrs), tuple(bounds[vr][1] for vr in vrs)
+            symmetric = all(low == -high for low, high in zip(lows, highs))
+            plan = (None if symmetric else lows, highs, slice(vrs[0], vrs[0] + len(vrs)) if contiguous else None)
         if len(self._input_sets) < 64:
             self._input_sets[vrs] = plan
         return plan
@@ -422,8 +459,9 @@ class GuardedSlave(SlaveBase):
 
     def _set_fmu_state(self, state: dict) -> None:
         self._values = list(state["values"])
-        (self._state, self._setup_done, self._start_time, self._stop_time, self._time,
+        (self._state, self._setup_done, self._start_time, stop_time, self._time,
          invalid, self._model_built) = state["machine"]
+        self._set_stop_time(stop_time)
         self._invalid_inputs = {int(vr): v for vr, v in invalid}
         if self._model_built:
             self.build_model()
@@ -433,6 +471,18 @@ class GuardedSlave(SlaveBase):
 
 #: What a refused get returns in place of values (never read by a host that checks the status).
 _PLACEHOLDERS = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}
+
+
+def _picker(vrs: Sequence[int]):
+    """A function of the value list that returns a new list of the values at ``vrs``: one slice when they
+    are contiguous and ascending."""
+    vrs = list(vrs)
+    if vrs and vrs == list(range(vrs[0], vrs[0] + len(vrs))):
+        return itemgetter(slice(vrs[0], vrs[0] + len(vrs)))
+    if len(vrs) == 1:
+        return lambda values, vr=vrs[0]: [values[vr]]
+    pick = itemgetter(*vrs)
+    return lambda values: list(pick(values))
 
 
 def _range_problem(spec: Variable, value: Any) -> str:
