@@ -96,6 +96,44 @@ def test_a_set_in_the_error_state_after_a_served_set_is_refused(primed):
     assert "no variable can be set in this state" in primed.errors()[-1]
 
 
+def test_a_get_of_other_references_after_a_served_get_returns_those_in_the_order_asked(primed):
+    names = ["tau_r", "S1", "tau_l"]  # not contiguous, not ascending: picked one by one
+    first = primed.get(*names)
+    assert primed.get("tau_l", "tau_r") == [first[2], first[0]]
+    assert primed.get(*names) == first and primed.get("S1") == [first[1]]
+
+
+@pytest.mark.parametrize("time, gap, taken", [(0.5, 0.9e-12, True), (0.5, 1.1e-12, False), (0.5, -1.1e-12, False),
+                                              (2000.0, 1.9e-9, True), (2000.0, -2.1e-9, False),
+                                              (0.5, math.nan, False)])
+def test_a_step_must_continue_the_previous_one_within_1e_12_relative_to_max_1_t(tmp_path, time, gap, taken):
+    """currentCommunicationPoint may differ from where the previous step ended by 1e-12 max(1, |t|)."""
+    from asmc_cosim.fmus.reference_trajectory_fmu import ReferenceTrajectorySlave
+    slave = ReferenceTrajectorySlave(instance_name="reference", resources=str(tmp_path), visible=False)
+    slave.setup_experiment(time - 1e-3, None)
+    slave.enter_initialization_mode()
+    slave.exit_initialization_mode()
+    assert slave.do_step(time - 1e-3, 1e-3)
+    assert slave.do_step(slave._time + gap, 1e-3) is taken
+
+
+def test_the_stop_time_comes_with_a_restored_state(fmu_paths):
+    """A state serialized by an instance whose stopTime is 2 ms, restored into one without a stopTime: the
+    restored instance refuses to step past 2 ms."""
+    short, free = LoggedSlave(fmu_paths["AsmcController"]), LoggedSlave(fmu_paths["AsmcController"])
+    try:
+        short.initialize(stop_time=0.002)
+        free.initialize()
+        assert short.status("doStep", 0.0, 1e-3) == OK
+        state = short.fmu.serializeFMUstate(short.fmu.getFMUstate())
+        assert free.status("doStep", 0.0, 1e-3) == OK and free.status("doStep", 1e-3, 1e-3) == OK
+        free.fmu.setFMUstate(free.fmu.deSerializeFMUstate(state))
+        assert free.status("doStep", 1e-3, 1e-3) == OK  # from the restored time, up to stopTime
+        assert free.status("doStep", 2e-3, 1e-3) == DISCARD and "past stopTime 0.002" in free.errors()[-1]
+    finally:
+        short.close(), free.close()
+
+
 def _chain(c_fmus, stop: float, integrator: str, gain: str):
     """The C chain integ.y -> gain.u, both outputs recorded, with the given parameter tables."""
     from asmc_cosim.orchestrator.scenario_files import parse_scenario
