@@ -96,8 +96,12 @@ class Executor:
         self._row_addresses = [ctypes.c_void_p(block.ctypes.data + i * block.strides[0]) for i in range(len(block))]
         self._compiled = self._compile(compiled.library())
         #: Which loop makes the calls: "compiled <library>" or "python (<why>)".
-        self.step_loop = (compiled.describe() if self._compiled is not None or compiled.library() is None
-                          else "python (an instance's calls are Python adapters: FMI 3.0)")
+        if self._compiled is not None:
+            self.step_loop = compiled.describe() + (", keeping the GIL (every FMU runs Python)"
+                                                    if self._compiled.loop.holds_gil else "")
+        else:
+            self.step_loop = (compiled.describe() if compiled.library() is None
+                              else "python (an instance's calls are Python adapters: FMI 3.0)")
 
     def _compile(self, found: "compiled.StepLoopLibrary | None") -> "_Programs | None":
         """The plan's programs for the compiled loop, or None where it cannot make every call."""
@@ -105,7 +109,9 @@ class Executor:
                  *self._record_after, *self.steppers]
         if found is None or any(c[-1] is None for c in calls):
             return None
-        return _Programs(self, compiled.Loop(found, self._where_word, self.spent, self.buffers))
+        # Every FMU runs Python in its calls (pythonfmu's, behind our loader or not): the GIL is kept
+        hold_gil = all(slave.archive.kind != "other" for slave in self.slaves.values())
+        return _Programs(self, compiled.Loop(found, self._where_word, self.spent, self.buffers, hold_gil))
 
     def profile(self) -> dict[str, dict[str, float]]:
         """Wall time [s] each component spent in its FMI calls of the step loop."""
@@ -158,6 +164,13 @@ class Executor:
             self._exchange(t)
             self.record(t, row)
             return
+        if self._started and not self._extrapolate:  # the hot path: one call into C
+            programs.loop.struct.t = t
+            run, loop, program, zero, _ = programs.later_call
+            why = run(loop, program, zero, self._row_addresses[row])
+            if why != compiled.DONE or self._pending_errors:
+                self._execute(programs.later, t, row, why)
+            return
         if self._extrapolate and self._started:
             self._execute(programs.extrapolated_gets, t)
             self._extrapolated()
@@ -190,15 +203,17 @@ class Executor:
         self._started = True
         self._check_finite(t)
 
-    def _execute(self, program: "_Program", t: float, row: Optional[int] = None) -> None:
+    def _execute(self, program: "_Program", t: float, row: Optional[int] = None, why: Optional[int] = None) -> None:
         """Makes a compiled program at ``t``; each status other than OK, and each non-finite value, is
-        handled as the Python loop handles it, after which the program resumes (a Warning) or stops."""
+        handled as the Python loop handles it, after which the program resumes (a Warning) or stops.
+        ``why``: the program was just run (its hot path in the callers), and returned this."""
         loop = program.loop.struct
         loop.t = t
         address = self._row_addresses[row] if row is not None else None
         resume = 0
         while True:
-            why = program.run(address, resume)
+            if why is None:
+                why = program.run(address, resume)
             if why == compiled.DONE:
                 break
             if why == compiled.CALL_STATUS:
@@ -213,6 +228,7 @@ class Executor:
                 raise RuntimeError(f"the compiled step loop found a non-finite slot {loop.bad} that is finite")
             else:
                 self._row_not_finite(t, self._rows[row], loop.bad)
+            why = None
         if row is not None and self._pending_errors:
             self._check_logged_errors(t)
 
@@ -269,9 +285,13 @@ class Executor:
 
     def step(self, t: float, h: float) -> None:
         """Every component steps over [t, t + h]; :class:`TerminatedByFmu` when one ends the simulation."""
-        if self._compiled is not None:
-            self._compiled.loop.struct.h = h
-            self._execute(self._compiled.steps, t)
+        programs = self._compiled
+        if programs is not None:
+            struct = programs.loop.struct
+            struct.t, struct.h = t, h
+            why = programs.steps_run(*programs.steps_arguments)
+            if why != compiled.DONE:
+                self._execute(programs.steps, t, why=why)
             return
         where, spent = self.where, self.spent
         step_t, step_h, flag = self._step_t, self._step_h, self._step_flag
@@ -323,3 +343,6 @@ class _Programs:
         self.record = _Program(loop, e._record_after, None, **record)
         self.read_outputs = _Program(loop, e._later_gets, None)
         self.steps = _Program(loop, e.steppers, None)
+        # The two calls of every step, ready to make: (run, its four arguments)
+        self.later_call = (loop.run, *self.later.arguments())
+        self.steps_run, self.steps_arguments = loop.run, self.steps.arguments()

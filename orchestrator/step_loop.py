@@ -55,9 +55,12 @@ class LoopStruct(ctypes.Structure):
 
 
 _MIRRORS = (CallStruct, ColumnStruct, ProgramStruct, LoopStruct)  # in step_loop_size_of's order
-#: run_program(loop, program, resume, row), its arguments passed as the ctypes objects given.  A CDLL function:
-#: the GIL is released during the calls, as for the Python loop's calls (a Dask worker's other threads run).
+#: run_program(loop, program, resume, row), its arguments passed as the ctypes objects given: releasing the GIL
+#: during the calls, as the Python loop's calls do (a Dask worker's other threads run meanwhile); or keeping it,
+#: where every FMU runs Python in its calls (which take the GIL back at once; their Python code still lets the
+#: process's other threads run, at the interpreter's switch interval).
 _RUN = ctypes.CFUNCTYPE(_i64)
+_RUN_HOLDING_GIL = ctypes.PYFUNCTYPE(_i64)
 
 
 class StepLoopUnavailable(Exception):
@@ -75,7 +78,8 @@ class StepLoopLibrary:
             size_of = library.step_loop_size_of
             size_of.restype = ctypes.c_size_t
             sizes = [size_of(i) for i in range(len(_MIRRORS))]
-            self.run_program = _RUN(ctypes.cast(library.run_program, _ptr).value)
+            address = ctypes.cast(library.run_program, _ptr).value
+            self.run_program, self.run_program_holding_gil = _RUN(address), _RUN_HOLDING_GIL(address)
         except (OSError, AttributeError) as why:
             raise StepLoopUnavailable(f"{self.path} does not load: {why}") from None
         expected = [ctypes.sizeof(m) for m in _MIRRORS]
@@ -139,8 +143,12 @@ def overridden(found: Optional[StepLoopLibrary]) -> Iterator[None]:
 class Loop:
     """The state one executor's programs share with C: heartbeat word, profile slots, buffers, t and h."""
 
-    def __init__(self, found: StepLoopLibrary, where: ctypes.c_int64, spent: ctypes.Array, buffers: dict) -> None:
+    def __init__(self, found: StepLoopLibrary, where: ctypes.c_int64, spent: ctypes.Array, buffers: dict,
+                 hold_gil: bool = False) -> None:
+        """``hold_gil``: the programs keep the GIL (every FMU's calls run Python: see ``_RUN_HOLDING_GIL``)."""
         self.found = found
+        self.run = found.run_program_holding_gil if hold_gil else found.run_program
+        self.holds_gil = hold_gil
         self.struct = s = LoopStruct()
         self._where = where  # the objects whose memory the struct points into stay alive with it
         self._buffers = buffers
@@ -175,14 +183,17 @@ class Program:
         p.columns = ctypes.addressof(self._columns) if columns is not None else None
         p.column_count, p.check_row = len(columns or ()), int(check_row)
         self.reference = ctypes.byref(p)
-        self._run, self._loop_reference = loop.found.run_program, loop.reference
-        self._zero = _i64(0)
+        self._run, self._loop_reference = loop.run, loop.reference
 
-    def run(self, row: Optional[ctypes.c_void_p], resume: int = 0) -> int:
+    def run(self, row: Optional[ctypes.c_void_p] = None, resume: int = 0) -> int:
         """Makes the calls from ``resume`` on (and the row at ``row``): DONE, or why it stopped, with the call
         and status, or the slot or column, in the loop's struct."""
-        return self._run(self._loop_reference, self.reference, _i64(resume) if resume else self._zero,
-                         row if row is not None else _NULL)
+        return self._run(self._loop_reference, self.reference, _i64(resume) if resume else ZERO,
+                         row if row is not None else NULL)
+
+    def arguments(self) -> tuple:
+        """run_program's arguments from the start, without a row (for a hot loop that calls ``loop.run``)."""
+        return self._loop_reference, self.reference, ZERO, NULL
 
 
-_NULL = ctypes.c_void_p(None)
+ZERO, NULL = _i64(0), ctypes.c_void_p(None)

@@ -50,8 +50,14 @@ def assert_same(scenario, **kwargs):
 
 def test_the_paper_scenario_through_our_fmus_gives_the_same_rows_bit_for_bit():
     scenario = configure(load_scenario(ROOT / "scenarios" / "paper-constant.toml"), stop=0.5)
-    status, _, _, time, signals, _ = assert_same(scenario, variant="asmc")
+    status, _, _, time, signals, loop = assert_same(scenario, variant="asmc")
     assert status == "completed" and len(time) == 501 and len(signals) == 25
+    assert loop.endswith(", keeping the GIL (every FMU runs Python)")  # our FMUs take it back at every call
+
+
+def test_the_gil_is_released_during_the_calls_when_an_fmu_is_not_a_python_one(c_fmus):
+    """A C FMU's call may be long: the process's other threads (a Dask worker's) must run meanwhile."""
+    assert not outcome(parse_scenario(chain(c_fmus, stop=0.02)), compiled_library())[-1].endswith("Python)")
 
 
 @pytest.mark.parametrize("algorithm, extrapolation", [("gauss-seidel", "none"), ("jacobi", "none"),
