@@ -56,7 +56,7 @@ def main() -> None:
         null_step = NullCalls(build_null_slave(Path(tmp))).step(mix)
         for _ in range(args.repeat):
             start = time.perf_counter()
-            run(scenario, variant="asmc")
+            step_loop = run(scenario, variant="asmc").metadata["profile"]["step_loop"]
             cosim.append(time.perf_counter() - start)
             start = time.perf_counter()
             simulate(paper_plant("constant"), paper_controller("asmc"), paper_reference(), 20.0, 1e-3)
@@ -96,6 +96,7 @@ fmu = "{gain}"
     end_to_end = [] if args.no_end_to_end else _end_to_end(args.repeat)
 
     print(f"WNN step in both the controller FMU and the direct simulator: {wnn_kernel.describe()}")
+    print(f"the master's step loop: {step_loop}")
     print(f"{'figure':<62} {'median':>10} {'target':>10}  verdict")
     rows = [("paper scenario 20 s @ 1 ms, three FMUs, Gauss-Seidel [s]", c, None),
             ("direct simulator, same scenario [s]", d, None),

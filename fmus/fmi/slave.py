@@ -95,7 +95,7 @@ class GuardedSlave(SlaveBase):
         self._checked_gets: dict[str, list] = {}
         # The last valid getReal's references and how its values are picked from _values (a slice when they
         # are contiguous and ascending): the fast path of get_real
-        self._real_get: tuple[list, Any] = ([None], None)
+        self._real_get: tuple[Optional[list], Any] = (None, None)
         self._input_sets: dict[tuple, Optional[tuple]] = {}
         self._state = INSTANTIATED
         self._setup_done = False
@@ -300,9 +300,10 @@ class GuardedSlave(SlaveBase):
             raise RuntimeError(message)  # -> fmi2Fatal: an adapter defect, no value can be trusted
         numeric = values if self._numeric_outputs else [
             v for vr, v in zip(self._output_vrs, values) if self._types[vr] != "String"]
+        # None: finite values whose sum overflows (an Integer or Boolean output given inf is not finite either)
+        outputs = zip(self._output_vrs, values)
         bad = None if math.isfinite(sum(numeric)) else next(
-            ((vr, v) for vr, v in zip(self._output_vrs, values) if self._types[vr] == "Real" and not math.isfinite(v)),
-            None)  # None: finite values whose sum overflows
+            ((vr, v) for vr, v in outputs if self._types[vr] != "String" and not math.isfinite(v)), None)
         if bad is not None:
             vr, value = bad
             message = (f"output {self._spec[vr].name!r} is not finite ({value!r}) at t = {self._time!r}; "
@@ -477,7 +478,9 @@ def _picker(vrs: Sequence[int]):
     """A function of the value list that returns a new list of the values at ``vrs``: one slice when they
     are contiguous and ascending."""
     vrs = list(vrs)
-    if vrs and vrs == list(range(vrs[0], vrs[0] + len(vrs))):
+    if not vrs:
+        return lambda values: []
+    if vrs == list(range(vrs[0], vrs[0] + len(vrs))):
         return itemgetter(slice(vrs[0], vrs[0] + len(vrs)))
     if len(vrs) == 1:
         return lambda values, vr=vrs[0]: [values[vr]]

@@ -103,6 +103,40 @@ def test_a_get_of_other_references_after_a_served_get_returns_those_in_the_order
     assert primed.get(*names) == first and primed.get("S1") == [first[1]]
 
 
+def test_a_get_of_no_value_is_ok_before_and_after_a_served_get(primed):
+    assert primed.status("getReal", []) == OK
+    assert primed.status("getReal", [primed.vr["tau_l"]]) == OK and primed.status("getReal", []) == OK
+    assert primed.fmu.getReal([]) == [] and primed.errors() == []
+
+
+def _python_controller(tmp_path, slave_class=None):
+    """A controller slave made in this process, as a Python host makes one, in StepComplete."""
+    from asmc_cosim.fmus.asmc_controller_fmu import AsmcControllerSlave
+    slave = (slave_class or AsmcControllerSlave)(instance_name="controller", resources=str(tmp_path), visible=False)
+    slave.setup_experiment(0.0, None)
+    slave.enter_initialization_mode()
+    slave.exit_initialization_mode()
+    return slave
+
+
+def test_a_get_of_a_reference_that_is_not_an_int_is_refused_before_any_get_was_served(tmp_path):
+    slave = _python_controller(tmp_path)
+    assert slave.get_real([None]) == [math.nan] and slave._state == "Error"
+    assert "value reference None is not a Real variable" in slave._get_log_queue()[-1].msg
+
+
+def test_an_integer_output_given_a_non_finite_value_by_its_adapter_is_never_published(tmp_path):
+    from asmc_cosim.fmus.asmc_controller_fmu import AsmcControllerSlave
+
+    class Broken(AsmcControllerSlave):
+        def compute_outputs(self):
+            return (*super().compute_outputs()[:-1], math.inf)  # guard_count, an Integer
+
+    slave = _python_controller(tmp_path, Broken)
+    with pytest.raises(ArithmeticError, match="output 'guard_count' is not finite"):
+        slave.get_integer([slave.vr["guard_count"]])
+
+
 @pytest.mark.parametrize("time, gap, taken", [(0.5, 0.9e-12, True), (0.5, 1.1e-12, False), (0.5, -1.1e-12, False),
                                               (2000.0, 1.9e-9, True), (2000.0, -2.1e-9, False),
                                               (0.5, math.nan, False)])
