@@ -152,3 +152,26 @@ def test_a_library_of_another_version_is_refused_naming_both(tmp_path):
     (tmp_path / "step_loop.so").write_bytes(kernel_cache.compile_library(tmp_path / "step_loop.c", "step loop"))
     with pytest.raises(step_loop.StepLoopUnavailable, match="is version 99 .* needs version 1"):
         step_loop.StepLoopLibrary(tmp_path / "step_loop.so")
+
+
+def _describe_in_a_fresh_process(tmp_path, **env):
+    import os
+    import subprocess
+    code = "from asmc_cosim.orchestrator import step_loop; print(step_loop.describe())"
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                          env={**os.environ, "ASMC_COSIM_CACHE": str(tmp_path / "cache"), **env}).stdout.strip()
+
+
+def test_without_a_compiler_the_python_loop_runs_and_the_reason_is_named(tmp_path):
+    assert _describe_in_a_fresh_process(tmp_path, CC=str(tmp_path / "no-such-cc")) == \
+        f"python ($CC ({tmp_path / 'no-such-cc'}) names no program, and $CC overrides cc and gcc)"
+
+
+def test_a_library_cut_short_in_the_cache_is_compiled_again_before_it_is_loaded(tmp_path):
+    first = _describe_in_a_fresh_process(tmp_path)
+    library = Path(first.removeprefix("compiled "))
+    assert first.startswith("compiled ") and library.parent == tmp_path / "cache" / ".kernels"
+    whole = library.read_bytes()
+    library.write_bytes(whole[:len(whole) // 2])  # loading this would kill the process (SIGBUS)
+    again = _describe_in_a_fresh_process(tmp_path)
+    assert again.startswith("compiled ") and Path(again.removeprefix("compiled ")).read_bytes() == whole
