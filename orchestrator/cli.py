@@ -113,6 +113,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                           parquet=args.parquet, plots=not args.no_plots, strict=args.strict,
                           progress=_Progress(args.variant or "run", args.quiet), time_limit=_time_limit(args),
                           realtime=args.realtime)
+    if args.profile:  # asked for, so printed even with --quiet
+        _print_profile(result.metadata["profile"])
     if not args.quiet:
         simulated = (result.metadata.get("last_time") or result.scenario.experiment.start) - \
             result.scenario.experiment.start
@@ -120,8 +122,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if "realtime" in result.metadata:
             from .realtime import describe
             print(describe(result.metadata["realtime"]))
-        if args.profile:
-            _print_profile(result.metadata["profile"])
         for warning in result.warnings[:5]:
             print(f"warning: {warning}", file=sys.stderr)
         more = result.metadata.get("warning_count", 0) - 5
@@ -139,13 +139,19 @@ def _print_profile(profile: dict) -> None:
     """Where the run's wall time went, one line per FMU and one for the master (--profile)."""
     wall = profile["wall_s"]
     rows = [(name, calls["doStep_s"], calls["get_s"], calls["set_s"]) for name, calls in profile["fmus"].items()]
-    width = max([len("master")] + [len(r[0]) for r in rows])
-    print(f"{'wall time':<{width}} {'doStep [s]':>11} {'get [s]':>9} {'set [s]':>9} {'share':>7}")
+    width = max([len("sleeping")] + [len(r[0]) for r in rows])
+    print(f"{'wall time':<{width}} {'doStep [s]':>11} {'get [s]':>9} {'set [s]':>9} {'total [s]':>10} {'share':>7}")
     for name, do_step, get, set_ in rows:
-        print(f"{name:<{width}} {do_step:>11.3f} {get:>9.3f} {set_:>9.3f} {(do_step + get + set_) / wall:>7.1%}")
-    print(f"{'master':<{width}} {profile['master_s']:>31.3f} {profile['master_s'] / wall:>7.1%}")
+        total = do_step + get + set_
+        print(f"{name:<{width}} {do_step:>11.3f} {get:>9.3f} {set_:>9.3f} {total:>10.3f} {total / wall:>7.1%}")
+    blank = " " * 31
+    print(f"{'master':<{width}} {blank} {profile['master_s']:>10.3f} {profile['master_s'] / wall:>7.1%}")
     if "realtime_sleep_s" in profile:
-        print(f"{'sleeping':<{width}} {profile['realtime_sleep_s']:>31.3f} {profile['realtime_sleep_s'] / wall:>7.1%}")
+        slept = profile["realtime_sleep_s"]
+        print(f"{'sleeping':<{width}} {blank} {slept:>10.3f} {slept / wall:>7.1%}")
+    print("An FMU whose outputs depend on its inputs computes them when they are read: its model's work is in get.")
+    if "step_loop" in profile:
+        print(f"Step loop: {profile['step_loop']}")
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:

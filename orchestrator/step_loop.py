@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import sys
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, Optional, Sequence
@@ -120,6 +121,8 @@ def describe() -> str:
 
 def _find() -> tuple[Optional[StepLoopLibrary], str]:
     choice, why = _environment()
+    if choice == "python" and "taken as" in why:  # a mistyped value must not turn the compiled loop off unseen
+        print(f"asmc-cosim: warning: {why}: the master's step loop runs in Python", file=sys.stderr)
     if choice == "python":
         return None, why
     from asmc_cosim.fmus import kernel_cache

@@ -76,3 +76,13 @@ def test_the_profile_names_the_slow_fmu_and_adds_up_to_the_wall_time(slow_run):
 def test_realtime_takes_a_positive_factor(tmp_path):
     proc = asmc_cosim("run", "scenarios/paper-constant.toml", "--realtime", "0")
     assert proc.returncode == 2 and "--realtime: must be > 0, got 0" in proc.stderr
+
+
+def test_profile_is_printed_even_with_quiet_and_names_the_step_loop(tmp_path):
+    proc = asmc_cosim("run", "scenarios/paper-constant.toml", "--variant", "asmc", "--stop", "0.05", "--no-plots",
+                      "--quiet", "--profile", "--out", tmp_path / "out")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert lines[0].split() == ["wall", "time", "doStep", "[s]", "get", "[s]", "set", "[s]", "total", "[s]", "share"]
+    assert [line.split()[0] for line in lines[1:5]] == ["plant", "controller", "reference", "master"]
+    assert lines[-1].startswith("Step loop: compiled ") and "rms_position_error" not in proc.stdout  # quiet otherwise

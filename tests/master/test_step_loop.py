@@ -134,12 +134,14 @@ def test_the_heartbeat_and_the_profile_are_kept_by_the_compiled_loop(c_fmus):
     assert seen[compiled_library()] == seen[None] == [activity(2, DO_STEP)] * 20 + [activity(2, SET)]
 
 
-def test_the_environment_variable_chooses_the_python_loop_and_names_a_value_it_does_not_know(monkeypatch):
-    for value, why in (("python", "python (ASMC_COSIM_STEP_LOOP=python)"),
-                       ("off", "python (ASMC_COSIM_STEP_LOOP='off', taken as 'python'")):
+def test_the_environment_variable_chooses_the_python_loop_and_names_a_value_it_does_not_know(monkeypatch, capsys):
+    for value, why, warned in (("python", "python (ASMC_COSIM_STEP_LOOP=python)", False),
+                               ("off", "python (ASMC_COSIM_STEP_LOOP='off', taken as 'python'", True)):
         monkeypatch.setenv(step_loop.ENV, value)
         monkeypatch.setattr(step_loop, "_found", None)
         assert step_loop.library() is None and step_loop.describe().startswith(why)
+        err = capsys.readouterr().err  # a mistyped value is said at once, on stderr
+        assert ("warning: ASMC_COSIM_STEP_LOOP='off', taken as 'python'" in err) is warned, err
     monkeypatch.setenv(step_loop.ENV, "auto")
     monkeypatch.setattr(step_loop, "_found", None)
     assert step_loop.library() is not None
