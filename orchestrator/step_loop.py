@@ -2,7 +2,7 @@
 
 :func:`library` finds it once per process: none when ``ASMC_COSIM_STEP_LOOP=python`` is set (the
 executor then makes its calls from Python; any other value than ``python``, ``auto`` or empty is taken as
-``python`` and :func:`describe` names it); else the library compiled from ``step_loop.c`` into the user's
+``python``, with a warning on stderr, and :func:`describe` names it); else the library compiled from ``step_loop.c`` into the user's
 cache, once per source, compiler and platform (:mod:`asmc_cosim.fmus.kernel_cache`).  Without a compiler
 the Python loop runs, and :func:`describe` says why.  The two make the same calls on the same buffers in
 the same order, so their results are bit-identical (``tests/master/test_step_loop.py``).
