@@ -2,7 +2,9 @@
 
 Run on demand: ``python benchmarks/bench_orchestrator.py [--repeat N] [--no-end-to-end]``.  Runs are
 interleaved (co-simulation, direct, floor, co-simulation, ...) and medians quoted, because the machine is
-shared.  Issue 16's targets: co-simulation at most 1.5x the direct simulator; the 20 s paper scenario at
+shared.  Issue 16's targets: co-simulation at most 1.5x the direct simulator (not reachable while the
+direct simulator takes less than twice the floor below: the row after it says how far the floor allows
+the ratio to fall); the 20 s paper scenario at
 least 15x faster than real time; the FMI layer's overhead per step (co-simulation minus direct, per step)
 at most 1.25x its floor, the same step's FMI calls (as many, with as many values) made on NullSlave, a
 pythonfmu FMU that does nothing (benchmarks/null_slave.py); the ASMC controller step (16 nodes) at most
@@ -95,12 +97,16 @@ fmu = "{gain}"
 
     end_to_end = [] if args.no_end_to_end else _end_to_end(args.repeat)
 
+    from asmc_cosim.fmus.model import robot_kernel
     print(f"WNN step in both the controller FMU and the direct simulator: {wnn_kernel.describe()}")
+    print(f"plant step and sliding surface, likewise: {robot_kernel.describe()}")
     print(f"the master's step loop: {step_loop}")
     print(f"{'figure':<62} {'median':>10} {'target':>10}  verdict")
     rows = [("paper scenario 20 s @ 1 ms, three FMUs, Gauss-Seidel [s]", c, None),
             ("direct simulator, same scenario [s]", d, None),
             ("co-simulation / direct (per interleaved pair)", statistics.median(ratios), 1.5),
+            ("  the least the floor allows, (direct + floor) / direct", statistics.median(
+                (b + f * 1e-6 * STEPS) / b for b, f in zip(direct, floor)), None),
             ("real-time factor of the co-simulation (20 s / wall time)", 20.0 / c, -15.0),
             ("FMI-layer overhead per step, co-simulation - direct [us]", statistics.median(overheads), None),
             (f"  floor: the step's {len(mix)} calls on NullSlave [us]", floor_us, None),

@@ -51,15 +51,16 @@ class FmuSpec:
     adapter_module: str
     adapter_class: str
     stem: str
-    wnn_kernel: bool = False  # carries the compiled WNN kernel (model/wnn_kernel.c) in its resources
+    #: The model's C sources whose compiled library it carries in its resources (model/<name>.c, KERNELS)
+    kernels: tuple[str, ...] = ("robot_kernel",)
 
 
 FMUS = {
     "RobotPlant": FmuSpec("RobotPlant", "robot_plant_fmu", "RobotPlantSlave", "asmc_robot_plant"),
     "AsmcController": FmuSpec("AsmcController", "asmc_controller_fmu", "AsmcControllerSlave", "asmc_controller",
-                              wnn_kernel=True),
+                              kernels=("wnn_kernel", "robot_kernel")),
     "ReferenceTrajectory": FmuSpec("ReferenceTrajectory", "reference_trajectory_fmu", "ReferenceTrajectorySlave",
-                                   "asmc_reference_trajectory"),
+                                   "asmc_reference_trajectory", kernels=()),
 }
 
 #: SI base-unit exponents of every unit the FMUs declare.
@@ -82,8 +83,7 @@ def _bundled_sources(spec: FmuSpec, fmi_version: str = "2.0") -> list[tuple[Path
     files = [(PACKAGE_ROOT / "__init__.py", "__init__.py"),
              (PACKAGE_ROOT / f"{spec.adapter_module}.py", f"{spec.adapter_module}.py")]
     files += [(p, f"model/{p.name}") for p in sorted((PACKAGE_ROOT / "model").glob("*.py"))]
-    if spec.wnn_kernel:
-        files.append((PACKAGE_ROOT / "model" / "wnn_kernel.c", "model/wnn_kernel.c"))
+    files += [(PACKAGE_ROOT / "model" / f"{kernel}.c", f"model/{kernel}.c") for kernel in spec.kernels]
     files += [(p, f"fmi/{p.name}") for p in sorted((PACKAGE_ROOT / "fmi").glob("*.py"))
               if p.name not in _FLAVOURS.values()]
     files.append((PACKAGE_ROOT / "fmi" / _FLAVOURS[fmi_version], "fmi/flavour.py"))
@@ -144,7 +144,7 @@ def build_fmu(name: str, out_dir: Path, fmi_version: str = "2.0", loader: bool =
             target = pkg / inside
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(path, target)
-        kernel_note = _put_kernel(pkg / "model", spec) if spec.wnn_kernel else ""
+        kernel_note = " ".join(_put_kernel(pkg / "model", spec, kernel) for kernel in spec.kernels)
         script = src / f"{package}_fmu.py"
         script.write_text(_entry_script(spec, package, fmi_version))
         requirements = src / "requirements.txt"
@@ -185,24 +185,28 @@ def instantiation_token(spec: FmuSpec, fmi_version: str = "2.0") -> str:
     return "{%s}" % uuid.uuid5(_GUID_NAMESPACE, key)
 
 
-#: In generationTool: whether the controller carries the compiled WNN kernel.
-KERNEL_NOTE = "+ compiled WNN kernel"
-NUMPY_NOTE = "(WNN in numpy: no compiled kernel)"
+#: Each kernel an FMU may carry: (its name in messages and in generationTool's "+ compiled <name>", what the
+#: build says runs without it, generationTool's note then, how much slower that is).
+KERNELS = {"wnn_kernel": ("WNN kernel", "its WNN runs in numpy", "(WNN in numpy: no compiled kernel)",
+                          "about 2.5x slower"),
+           "robot_kernel": ("robot kernel", "its robot model runs in Python",
+                            "(robot model in Python: no compiled kernel)", "about 1.3x slower")}
 
 
-def _put_kernel(model_folder: Path, spec: FmuSpec) -> str:
-    """Compile the WNN kernel beside the bundled wnn_kernel.py; return the generationTool note.
-    Where it cannot be compiled, the FMU runs the numpy code; one line says so."""
-    from .kernel_cache import KernelNotCompiled, compile_kernel
-    from .model.wnn_kernel import CARRIED_STEM, hashed_name  # imports the model: only for a controller
+def _put_kernel(model_folder: Path, spec: FmuSpec, kernel: str) -> str:
+    """Compile the model's C source ``kernel`` beside the bundled Python module that loads it; return the
+    generationTool note.  Where it cannot be compiled, the FMU runs the Python code; one line says so."""
+    from . import kernel_cache
+    from .model.compiled import hashed_name  # imports the model package's loader only
+    label, runs, note, slower = KERNELS[kernel]
     try:
-        library = compile_kernel()
-    except KernelNotCompiled as why:
-        print(f"asmc-cosim build: {spec.model_identifier}: {why}; its WNN runs in numpy (about 2.5x slower, "
-              f"the same results)", file=sys.stderr)
-        return NUMPY_NOTE
-    (model_folder / hashed_name(CARRIED_STEM, library)).write_bytes(library)
-    return KERNEL_NOTE
+        library = kernel_cache.compile_library(PACKAGE_ROOT / "model" / f"{kernel}.c", label)
+    except kernel_cache.KernelNotCompiled as why:
+        print(f"asmc-cosim build: {spec.model_identifier}: {why}; {runs} ({slower}, the same results)",
+              file=sys.stderr)
+        return note
+    (model_folder / hashed_name(f"lib{kernel}", library)).write_bytes(library)
+    return f"+ compiled {label}"
 
 
 def _put_loader(entries: dict[str, bytes], spec: FmuSpec, fmi_version: str) -> str:

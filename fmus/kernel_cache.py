@@ -1,6 +1,7 @@
-"""Compile the project's C kernels and cache them: the WNN step (``model/wnn_kernel.c``), into a controller
-FMU when it is built and into the user's cache for the installed package (the direct simulator, sweeps, the
-benchmarks); and the master's step loop (``orchestrator/step_loop.c``), into the cache.
+"""Compile the project's C kernels and cache them: the WNN step (``model/wnn_kernel.c``) and the plant step
+and sliding surface (``model/robot_kernel.c``), into the FMUs when they are built and into the user's cache
+for the installed package (the direct simulator, sweeps, the benchmarks); and the master's step loop
+(``orchestrator/step_loop.c``), into the cache.
 
 Not bundled into any FMU: an FMU only loads the library it was built with (``model/wnn_kernel.py``).
 The compiler is the loader's (``$CC`` where it is set, else ``cc`` or ``gcc``); the flags keep IEEE
@@ -31,6 +32,14 @@ class KernelNotCompiled(Exception):
 
 
 FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra", "-fPIC", "-shared")
+#: Flags of one source beyond FLAGS: robot_kernel.c's sin and cos of one angle must stay two calls, as in
+#: Python (gcc would make them one sincos, which is glibc's own code).
+SOURCE_FLAGS = {"robot_kernel.c": ("-fno-builtin-sin", "-fno-builtin-cos")}
+
+
+def flags(source: Path) -> tuple[str, ...]:
+    """The compiler flags of ``source``."""
+    return FLAGS + SOURCE_FLAGS.get(source.name, ())
 
 
 #: What is compiled from each source, as error messages name it.
@@ -56,7 +65,7 @@ def compile_library(source: Path, label: str) -> bytes:
         (Path(tmp) / source.name).write_bytes(_source(source, label))
         # Relative names and the temporary folder as cwd keep the library free of build paths
         # (two builds of an FMU are byte-identical).
-        proc = subprocess.run([compiler, *FLAGS, "-o", "library.so", source.name, "-lm"], cwd=tmp,
+        proc = subprocess.run([compiler, *flags(source), "-o", "library.so", source.name, "-lm"], cwd=tmp,
                               capture_output=True, text=True)
         if proc.returncode != 0:
             lines = [line.strip() for line in proc.stderr.splitlines() if line.strip()]
@@ -90,7 +99,7 @@ def _key(source: Path, label: str) -> str:
         identity = f"{os.path.realpath(compiler)}:{stat.st_size}:{stat.st_mtime_ns}"
     except OSError:
         identity = compiler
-    digest.update(" ".join((*FLAGS, identity, sys.platform, os.uname().machine)).encode())
+    digest.update(" ".join((*flags(source), identity, sys.platform, os.uname().machine)).encode())
     return digest.hexdigest()[:16]
 
 

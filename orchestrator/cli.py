@@ -446,6 +446,8 @@ def _cmd_direct(args: argparse.Namespace) -> int:
     if any(paper_controller(variant).network is not None for variant in args.variant or DIRECT_VARIANTS):
         from asmc_cosim.fmus.model import wnn_kernel
         print(f"WNN step: {wnn_kernel.describe()}")
+    from asmc_cosim.fmus.model import robot_kernel
+    print(f"Plant step and sliding surface: {robot_kernel.describe()}")
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

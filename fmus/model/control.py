@@ -22,7 +22,7 @@ import warnings
 from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
-from . import _checks
+from . import _checks, robot_kernel
 from .quantity import GREATER_THAN_ZERO as _POS
 from .quantity import check_declared, declare
 from .robot import RobotParams
@@ -148,6 +148,9 @@ class TrackingController:
     def __init__(self, params: ControllerParams | None = None) -> None:
         self.params = p = params or ControllerParams()
         self._surface = p.surface_params()
+        #: The compiled kernel of the sliding surface (:mod:`.robot_kernel`), or None (Python).
+        self.kernel = robot_kernel.default()
+        self._sliding_surface = robot_kernel.surface_function(self.kernel, self._surface, sliding_surface)
         nominal = p.nominal_model()
         self._H0 = nominal.inertia_matrix()
         self._nominal = nominal
@@ -155,6 +158,19 @@ class TrackingController:
         self.network = WaveletNetwork(p.wnn_params()) if self._adaptive else None
         self._wnn_error_uses_AT = p.invert_A
         self.reset()
+
+    def __getstate__(self) -> dict:
+        # A copy or an unpickled controller is compiled, or not, as this one is, with its own process's library
+        saved = {name: value for name, value in self.__dict__.items() if name != "_sliding_surface"}
+        saved["kernel"] = self.kernel is not None
+        return saved
+
+    def __setstate__(self, saved: dict) -> None:
+        saved = dict(saved)
+        compiled = saved.pop("kernel")
+        self.__dict__.update(saved)
+        self.kernel = robot_kernel.default() if compiled else None
+        self._sliding_surface = robot_kernel.surface_function(self.kernel, self._surface, sliding_surface)
 
     def reset(self) -> None:
         """Weights back to their seeded initial values, guard counter to zero."""
@@ -167,7 +183,7 @@ class TrackingController:
                 vdot_r: float, wdot_r: float) -> ControlOutput:
         """Torques for the current robot state and reference; changes no state."""
         p = self.params
-        st = sliding_surface(self._surface, x, y, theta, v, w, x_r, y_r, theta_r, v_r, w_r, vdot_r, wdot_r)
+        st = self._sliding_surface(x, y, theta, v, w, x_r, y_r, theta_r, v_r, w_r, vdot_r, wdot_r)
         S1, S2 = st.S1, st.S2
         r1 = -p.q1 * S1 - p.p1 * saturation(S1, p.phi_b) - st.Phi0_1
         r2 = -p.q2 * S2 - p.p2 * saturation(S2, p.phi_b) - st.Phi0_2

@@ -11,14 +11,15 @@ with kinematics ``xdot = v cos(theta)``, ``ydot = v sin(theta)``,
 (m, m, rad, m/s, rad/s): Cartesian coordinates have no singularity.
 
 Hot path: :meth:`RobotPlant.step` is called every communication step, so it is
-written in plain floats (several times faster than small numpy arrays here).
+written in plain floats (several times faster than small numpy arrays here), and runs in
+``robot_kernel.c`` where that library loads (:mod:`.robot_kernel`; bit-identical, about 10x faster).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
 
-from . import _checks
+from . import _checks, robot_kernel
 from .quantity import GREATER_THAN_ZERO, check_declared, declare
 
 #: Order of the plant state vector.
@@ -127,7 +128,9 @@ class RobotPlant:
 
     ``step(t, h, tau_l, tau_r)`` advances the state from t to t + h with the
     torques held constant over the step (zero-order hold) and the disturbance
-    evaluated at every RK4 stage time.
+    evaluated at every RK4 stage time.  It runs in the compiled kernel this process
+    found (:func:`.robot_kernel.default`), or in Python where there is none; ``kernel``
+    (``self.kernel``) says which.
     """
 
     params: RobotParams = field(default_factory=RobotParams)
@@ -149,7 +152,27 @@ class RobotPlant:
         self._b_over_r = self.options.wheel_friction / p.r
         self._R = p.R
         self._tau_max = self.options.torque_limit
+        self.kernel = robot_kernel.default()
+        self._compiled = None if self.kernel is None else robot_kernel.CompiledPlantStep(self.kernel, {
+            "inv_rm": self._inv_rm, "R_over_rI": self._R_over_rI, "md_over_I": self._md_over_I, "d": self._d,
+            "b_over_r": self._b_over_r, "R": self._R, "tau_max": self._tau_max})
+        self._compiled_disturbance = None  # the disturbance the kernel was last given
         self.reset()
+
+    def __getstate__(self) -> dict:
+        # A copy or an unpickled plant is compiled, or not, as this one is, with its own process's library
+        return {"compiled": self.kernel is not None,
+                **{name: getattr(self, name) for name in ("params", "disturbance", "options", "initial_state",
+                                                          "state")}}
+
+    def __setstate__(self, saved: dict) -> None:
+        saved = dict(saved)
+        state, compiled = saved.pop("state"), saved.pop("compiled")
+        self.__dict__.update(saved)
+        self.__post_init__()
+        if not compiled:
+            self.kernel = self._compiled = None
+        self.state = state
 
     def reset(self) -> None:
         """Back to the initial state."""
@@ -173,9 +196,18 @@ class RobotPlant:
 
     def step(self, t: float, h: float, tau_l: float, tau_r: float) -> tuple[float, ...]:
         """Advance from t to t + h [s] with torques (tau_l, tau_r) [N m] held; return the new state."""
-        tau_l, tau_r = self.applied_torque(tau_l, tau_r)
         n_sub = max(1, math.ceil(h / self.options.max_internal_step - 1e-9))
         dt = h / n_sub
+        compiled = self._compiled
+        if compiled is not None and n_sub < 1 << 53:  # the kernel counts sub-steps in a double
+            if self.disturbance is not self._compiled_disturbance:
+                compiled.set_disturbance(self.disturbance)
+                self._compiled_disturbance = self.disturbance
+            s = compiled(self.state, t, dt, n_sub, tau_l, tau_r)
+            if s is not None:
+                self.state = s
+                return s
+        tau_l, tau_r = self.applied_torque(tau_l, tau_r)
         f = self.derivative
         s = self.state
         for i in range(n_sub):

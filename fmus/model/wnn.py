@@ -161,6 +161,8 @@ class WaveletNetwork:
         self.theta0 = theta0
         self.theta = theta0.copy()
         self._grad = np.empty_like(theta0)
+        self._deviation = np.empty_like(theta0)  # theta - theta0, of the Lyapunov term
+        self._deviation_rows = (self._deviation[0], self._deviation[1])
         self._grad_flat, self._zeros = self._grad.reshape(-1), np.zeros(theta0.size)
         self._inv_scale = 1.0 / np.asarray(p.input_scale)
         self._lambdas = np.asarray(p.lambdas).reshape(2, 1)
@@ -377,7 +379,7 @@ class WaveletNetwork:
     # --- diagnostics and state ------------------------------------------------------
     def weight_norms(self) -> tuple[float, float]:
         """Euclidean norms |W_1|, |W_2| of the output weights."""
-        w1, w2 = self.weights
+        w1, w2 = self._weight_rows
         return math.sqrt(w1.dot(w1)), math.sqrt(w2.dot(w2))
 
     def lyapunov_weight_term(self) -> float:
@@ -388,7 +390,8 @@ class WaveletNetwork:
         the projection set).  Channels
         with lambda_k = 0 do not adapt and contribute nothing.
         """
-        dev1, dev2 = self.theta - self.theta0
+        np.subtract(self.theta, self.theta0, out=self._deviation)
+        dev1, dev2 = self._deviation_rows
         c1, c2 = self._inv_2lambdas
         return float(dev1.dot(dev1) * c1 + dev2.dot(dev2) * c2)
 

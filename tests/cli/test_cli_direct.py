@@ -16,6 +16,7 @@ def test_direct_run_writes_metrics(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "rms_position_error_steady_m" in out
     assert "WNN step: compiled kernel " in out  # CI has a compiler (tests/model/test_wnn_kernel.py)
+    assert "Plant step and sliding surface: compiled " in out  # tests/model/test_robot_kernel.py
 
 
 def test_bad_horizon_exits_2_with_a_message(capsys):
@@ -34,6 +35,7 @@ def test_console_script_runs_as_a_module():
     assert proc.returncode == 0, proc.stderr
     assert "sinusoidal" in proc.stdout
     assert "WNN step" not in proc.stdout  # no WNN ran (review of the kernel)
+    assert "Plant step and sliding surface: compiled " in proc.stdout
 
 
 def test_direct_offers_every_variant_of_the_model_and_the_improved_one_runs(tmp_path):

@@ -28,6 +28,7 @@ def test_a_built_wheel_installs_only_asmc_cosim(tmp_path):
     assert {n.split("/", 1)[0] for n in names} == {"asmc_cosim", wheel.name.split("-py")[0] + ".dist-info"}
     assert "asmc_cosim/orchestrator/cli.py" in names and "asmc_cosim/fmus/loader/loader.c" in names
     assert "asmc_cosim/fmus/model/wnn_kernel.c" in names  # compiled by the installed package and FMU builds
+    assert "asmc_cosim/fmus/model/robot_kernel.c" in names
     assert "asmc_cosim/orchestrator/step_loop.c" in names  # the master's step loop, compiled at first use
     assert "asmc_cosim/__init__.py" not in names  # a namespace package: nothing else can live in it by accident
     entry = zipfile.ZipFile(wheel).read(wheel.name.split("-py")[0] + ".dist-info/entry_points.txt").decode()
@@ -92,8 +93,9 @@ def test_the_base_install_says_in_one_line_which_extra_a_command_needs(tmp_path)
     assert done.returncode == 0 and (tmp_path / "r" / "results.csv").is_file(), done.stderr
     step_loop = json.loads((tmp_path / "r" / "metadata.json").read_text())["profile"]["step_loop"]
     assert step_loop.startswith("compiled ") and "/.kernels/step_loop-" in step_loop, step_loop
-    # The installed package compiles the WNN kernel from its own copy of the source, into the cache
+    # The installed package compiles the WNN and robot kernels from its own copies of the sources, into the cache
     done = subprocess.run([*cli, "direct", "--stop", "0.1", "--variant", "asmc"], capture_output=True, text=True,
                           cwd=tmp_path, timeout=600, env={**os.environ, "ASMC_COSIM_CACHE": str(tmp_path / "cache")})
     assert done.returncode == 0, done.stderr
     assert f"WNN step: compiled kernel {tmp_path / 'cache' / '.kernels'}/wnn_kernel-" in done.stdout, done.stdout
+    assert f"Plant step and sliding surface: compiled {tmp_path / 'cache' / '.kernels'}/robot_kernel-" in done.stdout
