@@ -190,7 +190,8 @@ def instantiation_token(spec: FmuSpec, fmi_version: str = "2.0") -> str:
 KERNELS = {"wnn_kernel": ("WNN kernel", "its WNN runs in numpy", "(WNN in numpy: no compiled kernel)",
                           "about 2.5x slower"),
            "robot_kernel": ("robot kernel", "its robot model runs in Python",
-                            "(robot model in Python: no compiled kernel)", "about 1.3x slower")}
+                            "(robot model in Python: no compiled kernel)",
+                            "the co-simulated paper run about 1.4x slower")}
 
 
 def _put_kernel(model_folder: Path, spec: FmuSpec, kernel: str) -> str:

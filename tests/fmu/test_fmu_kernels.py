@@ -50,6 +50,9 @@ def _run_with(controller: Path, plant: Path, out: Path) -> dict:
     return {"time": time_, **columns}
 
 
+ROBOT_MODEL_IN_PYTHON = "its robot model runs in Python (the co-simulated paper run about 1.4x slower, the same results)"
+
+
 def test_fmus_built_without_a_compiler_run_the_python_code_say_so_and_give_the_same_results(tmp_path, fmu_paths):
     env = {**os.environ, "CC": str(tmp_path / "no-such-cc")}
     built = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "build", "--out", str(tmp_path),
@@ -59,10 +62,8 @@ def test_fmus_built_without_a_compiler_run_the_python_code_say_so_and_give_the_s
     said = built.stderr.splitlines()
     assert said[:2] == [
         f"asmc-cosim build: AsmcController: {no_compiler}; its WNN runs in numpy (about 2.5x slower, the same results)",
-        f"asmc-cosim build: AsmcController: {no_compiler}; its robot model runs in Python (about 1.3x slower, the "
-        "same results)"], said
-    assert f"asmc-cosim build: RobotPlant: {no_compiler}; its robot model runs in Python (about 1.3x slower, the same " \
-           "results)" in said
+        f"asmc-cosim build: AsmcController: {no_compiler}; {ROBOT_MODEL_IN_PYTHON}"], said
+    assert f"asmc-cosim build: RobotPlant: {no_compiler}; {ROBOT_MODEL_IN_PYTHON}" in said
     python_fmus = {name: tmp_path / f"{name}.fmu" for name in ("AsmcController", "RobotPlant")}
     for path in python_fmus.values():
         with zipfile.ZipFile(path) as archive:
