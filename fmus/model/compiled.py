@@ -5,7 +5,8 @@ One :class:`CompiledCode` per C source finds its library once per process; the f
 1. ``<ENV>=<fallback>`` in the environment (``ASMC_COSIM_WNN_KERNEL=numpy``,
    ``ASMC_COSIM_ROBOT_KERNEL=python``): none; the Python code runs (to compare the two, or to rule the
    library out).  Unset, empty or ``auto``: the steps below.  Any other value is taken as the fallback,
-   and :meth:`CompiledCode.reason` names it.
+   with a warning on stderr (once per process and copy of this module), and :meth:`CompiledCode.reason`
+   names it.
 2. ``lib<stem>-<hash>.so`` beside this module: the one an FMU carries in its resources (``fmus/build.py``
    compiles it when it builds the FMU), loaded as the code's module is imported.
 3. In the installed package only (``asmc_cosim.fmus.model``): the library compiled from the source into
@@ -21,6 +22,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import sys
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Generic, Iterator, Optional, TypeVar
@@ -128,6 +130,9 @@ class CompiledCode(Generic[Loaded]):
 
     def _find(self) -> tuple[Optional[Loaded], str]:
         choice, why = self.environment()
+        if "taken as" in why:  # a mistyped value must not turn the library off unseen
+            print(f"asmc-cosim: warning: {why}: the {self.fallback} code runs in place of the compiled {self.label}",
+                  file=sys.stderr)
         if choice != "auto":
             return None, why
         if self._carried is not None:

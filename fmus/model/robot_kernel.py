@@ -109,9 +109,9 @@ class CompiledPlantStep:
         self._call, self._reference = kernel.plant_step, ctypes.byref(self.struct)
 
     def set_disturbance(self, disturbance) -> None:
-        struct = self.struct
-        struct.constant[:], struct.amplitude[:] = disturbance.constant, disturbance.amplitude
-        struct.omega[:], struct.phase[:] = disturbance.omega, disturbance.phase
+        fields = self.struct
+        fields.constant[:], fields.amplitude[:] = disturbance.constant, disturbance.amplitude
+        fields.omega[:], fields.phase[:] = disturbance.omega, disturbance.phase
 
     def __call__(self, state: tuple, t: float, dt: float, n_sub: int, tau_l: float,
                  tau_r: float) -> Optional[tuple]:
@@ -126,8 +126,7 @@ class CompiledPlantStep:
         return None if self._call(self._reference) else _STATE_OUT(self.struct, self._io)
 
 
-def surface_function(kernel: Optional[RobotKernel], params,
-                     python: Callable) -> Callable:
+def surface_function(kernel: Optional[RobotKernel], params, python: Callable) -> Callable:
     """``python`` (:func:`~.surface.sliding_surface`) bound to ``params``, computed in ``kernel`` where
     it is given: a callable of the twelve inputs that returns the same SurfaceTerms, bit for bit."""
     if kernel is None:
@@ -140,11 +139,13 @@ def _surface_again(params, python: Callable) -> Callable:
 
 
 class _CompiledSurface:
+    """The sliding surface of one controller in the kernel: its parameters set once."""
+
     def __init__(self, kernel: RobotKernel, params, python: Callable) -> None:
         from .surface import SurfaceTerms
         self.kernel, self.params, self._python = kernel, params, python
-        self.struct = SurfaceStruct(k0=params.k0, k1=params.k1, k2=params.k2, k3=params.k3,
-                                             eps_e=params.eps_e, eps_t=params.eps_t, rho_min=params.rho_min)
+        self.struct = SurfaceStruct(k0=params.k0, k1=params.k1, k2=params.k2, k3=params.k3, eps_e=params.eps_e,
+                                    eps_t=params.eps_t, rho_min=params.rho_min)
         self._in, self._out = SurfaceStruct.in_.offset, SurfaceStruct.out.offset
         self._call, self._reference = kernel.surface, ctypes.byref(self.struct)
         self._terms = SurfaceTerms

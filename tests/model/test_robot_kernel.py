@@ -235,10 +235,11 @@ _DESCRIBE = "from asmc_cosim.fmus.model import robot_kernel, RobotPlant; print(r
             "RobotPlant().kernel)"
 
 
-def _describe_in_a_fresh_process(tmp_path, **env) -> str:
+def _describe_in_a_fresh_process(tmp_path, warning: str = "", **env) -> str:
     done = subprocess.run([sys.executable, "-c", _DESCRIBE], capture_output=True, text=True, timeout=120,
                           env={**os.environ, "ASMC_COSIM_CACHE": str(tmp_path / "cache"), **env})
     assert done.returncode == 0, done.stderr
+    assert done.stderr == warning
     return done.stdout.strip()
 
 
@@ -246,8 +247,10 @@ def test_the_environment_variable_turns_the_kernel_off_and_a_process_without_a_c
     assert _describe_in_a_fresh_process(tmp_path, ASMC_COSIM_ROBOT_KERNEL="python") == \
         "python (ASMC_COSIM_ROBOT_KERNEL=python) None"
     assert not (tmp_path / "cache").exists()  # nothing compiled
-    assert _describe_in_a_fresh_process(tmp_path, ASMC_COSIM_ROBOT_KERNEL="C") == \
-        "python (ASMC_COSIM_ROBOT_KERNEL='C', taken as 'python' (the values are 'python' and 'auto')) None"
+    mistyped = "ASMC_COSIM_ROBOT_KERNEL='C', taken as 'python' (the values are 'python' and 'auto')"
+    assert _describe_in_a_fresh_process(
+        tmp_path, f"asmc-cosim: warning: {mistyped}: the python code runs in place of the compiled robot kernel\n",
+        ASMC_COSIM_ROBOT_KERNEL="C") == f"python ({mistyped}) None"
     assert _describe_in_a_fresh_process(tmp_path, CC=str(tmp_path / "no-such-cc")) == \
         f"python ($CC ({tmp_path / 'no-such-cc'}) names no program, and $CC overrides cc and gcc) None"
     described = _describe_in_a_fresh_process(tmp_path, ASMC_COSIM_ROBOT_KERNEL="auto")

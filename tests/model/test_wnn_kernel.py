@@ -119,10 +119,11 @@ _DESCRIBE = "from asmc_cosim.fmus.model import wnn_kernel, WaveletNetwork; " \
             "print(wnn_kernel.describe(), WaveletNetwork().kernel)"
 
 
-def _describe_in_a_fresh_process(tmp_path, **env) -> str:
+def _describe_in_a_fresh_process(tmp_path, warning: str = "", **env) -> str:
     done = subprocess.run([sys.executable, "-c", _DESCRIBE], capture_output=True, text=True, timeout=120,
                           env={**os.environ, "ASMC_COSIM_CACHE": str(tmp_path / "cache"), **env})
     assert done.returncode == 0, done.stderr
+    assert done.stderr == warning
     return done.stdout.strip()
 
 
@@ -130,8 +131,10 @@ def test_the_environment_variable_turns_the_kernel_off(tmp_path):
     assert _describe_in_a_fresh_process(tmp_path, ASMC_COSIM_WNN_KERNEL="numpy") == \
         "numpy (ASMC_COSIM_WNN_KERNEL=numpy) None"
     assert not (tmp_path / "cache").exists()  # nothing compiled
-    assert _describe_in_a_fresh_process(tmp_path, ASMC_COSIM_WNN_KERNEL="off") == \
-        "numpy (ASMC_COSIM_WNN_KERNEL='off', taken as 'numpy' (the values are 'numpy' and 'auto')) None"
+    mistyped = "ASMC_COSIM_WNN_KERNEL='off', taken as 'numpy' (the values are 'numpy' and 'auto')"
+    assert _describe_in_a_fresh_process(
+        tmp_path, f"asmc-cosim: warning: {mistyped}: the numpy code runs in place of the compiled WNN kernel\n",
+        ASMC_COSIM_WNN_KERNEL="off") == f"numpy ({mistyped}) None"
     assert _describe_in_a_fresh_process(tmp_path, ASMC_COSIM_WNN_KERNEL="auto").startswith("compiled kernel ")
 
 
