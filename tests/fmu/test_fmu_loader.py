@@ -55,18 +55,18 @@ def test_the_loader_exports_every_fmi_function_and_nothing_else(fmu_paths, fmi3_
         assert len(ours) == (44 if version == "2.0" else 75)
 
 
-def test_without_a_compiler_the_build_gives_the_plain_fmu_and_says_so_in_one_line(tmp_path):
+def test_without_a_compiler_the_build_gives_the_plain_fmu_and_says_so_in_one_line_per_part(tmp_path):
     env = {**os.environ, "CC": "/nonexistent/cc"}
     proc = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "build", "--out", str(tmp_path), "RobotPlant"],
                           capture_output=True, text=True, env=env)
     assert proc.returncode == 0, proc.stderr
+    no_compiler = "asmc-cosim build: RobotPlant: $CC (/nonexistent/cc) names no program, and $CC overrides cc and gcc"
     assert proc.stderr.splitlines() == [
-        "asmc-cosim build: RobotPlant: $CC (/nonexistent/cc) names no program, and $CC overrides cc and gcc; built "
-        "the plain pythonfmu FMU, which "
-        "loads in Python hosts only"]
+        f"{no_compiler}; its robot model runs in Python (the co-simulated paper run about 1.4x slower, the same results)",
+        f"{no_compiler}; built the plain pythonfmu FMU, which loads in Python hosts only"]
     path = tmp_path / "RobotPlant.fmu"
     assert read_model_description(str(path)).generationTool == \
-        "PythonFMU 0.7.0 (plain: no C loader, loads in Python hosts only)"
+        "PythonFMU 0.7.0 (robot model in Python: no compiled kernel) (plain: no C loader, loads in Python hosts only)"
     with zipfile.ZipFile(path) as archive:
         assert "binaries/linux64/libpythonfmu-export.so" not in archive.namelist()
     info = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "validate", str(path)], capture_output=True,
