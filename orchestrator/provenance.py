@@ -30,7 +30,9 @@ def run_metadata(scenario: Scenario, extra: Optional[dict] = None) -> dict:
             "parameters": {n: dict(c.parameters) for n, c in scenario.components.items()},
             "fmus": {n: {"path": str(c.archive.path), "sha256": c.archive.sha256,
                          "model_identifier": c.archive.model_identifier,
-                         "guid": c.archive.model_description.guid}
+                         "guid": c.archive.model_description.guid,
+                         # which tool built it, and with what (ours: the loader, the compiled kernels)
+                         "generation_tool": c.archive.model_description.generationTool or ""}
                      for n, c in scenario.components.items()},
             "inputs": [{"file": str(i.path), "sha256": i.sha256,
                         "connect": [f"{t.column} -> {t.component}.{t.variable}" for t in i.targets],

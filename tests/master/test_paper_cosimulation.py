@@ -47,6 +47,12 @@ def test_our_plant_can_be_swapped_for_a_c_unicycle_with_the_same_interface(c_fmu
     ours = run(load_scenario(SCENARIOS["constant"]).with_experiment(stop=STOP), variant="asmc")
     theirs = run(load_scenario(tmp_path / "swapped.toml").with_experiment(stop=STOP), variant="asmc")
     assert theirs.metadata["fmus"]["plant"]["model_identifier"] == "CUnicycle"
+    # The run metadata names what built each FMU: ours says which compiled kernels it carries
+    assert theirs.metadata["fmus"]["plant"]["generation_tool"] == "asmc-cosim tests"
+    tools = {name: fmu["generation_tool"] for name, fmu in ours.metadata["fmus"].items()}
+    assert " + compiled robot kernel + " in tools["plant"] and "WNN" not in tools["plant"]
+    assert " + compiled WNN kernel + compiled robot kernel + " in tools["controller"]
+    assert "kernel" not in tools["reference"]
     for name in ("plant.x", "plant.y", "plant.theta", "controller.tau_l", "controller.g_hat1"):
         assert np.abs(ours[name] - theirs[name]).max() <= 1e-9, name
 
