@@ -3,7 +3,7 @@ and sliding surface (``model/robot_kernel.c``), into the FMUs when they are buil
 for the installed package (the direct simulator, sweeps, the benchmarks); and the master's step loop
 (``orchestrator/step_loop.c``), into the cache.
 
-Not bundled into any FMU: an FMU only loads the library it was built with (``model/wnn_kernel.py``).
+Not bundled into any FMU: an FMU only loads the libraries it was built with (``model/compiled.py``).
 The compiler is the loader's (``$CC`` where it is set, else ``cc`` or ``gcc``); the flags keep IEEE
 arithmetic as numpy does it (no fused multiply-add, no fast-math), so that the compiled step's results
 are bit-identical to the numpy code's (``model/wnn_kernel.c``).  Nothing here is specific to the robot:

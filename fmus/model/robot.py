@@ -12,7 +12,7 @@ with kinematics ``xdot = v cos(theta)``, ``ydot = v sin(theta)``,
 
 Hot path: :meth:`RobotPlant.step` is called every communication step, so it is
 written in plain floats (several times faster than small numpy arrays here), and runs in
-``robot_kernel.c`` where that library loads (:mod:`.robot_kernel`; bit-identical, about 10x faster).
+``robot_kernel.c`` where that library loads (:mod:`.robot_kernel`; bit-identical, about 6x faster).
 """
 from __future__ import annotations
 
