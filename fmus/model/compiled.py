@@ -57,21 +57,22 @@ def check_hash(path: Path) -> None:
         raise LibraryDamaged(f"{path} is damaged: its {len(data)} bytes do not match the hash in its name")
 
 
-def open_library(path: Path, version: tuple[str, int], size: tuple[str, int], thing: str) -> ctypes.PyDLL:
+def open_library(path: Path, version: tuple[str, int], size: tuple[str, int], thing: str,
+                 functions: tuple[str, ...]) -> tuple[ctypes.PyDLL, list]:
     """The library at ``path``, hash-checked, whose function ``version[0]()`` returns ``version[1]`` and
-    ``size[0]()`` the size ``size[1]`` of its ``thing`` (the struct ctypes mirrors); else
-    :class:`LibraryUnavailable`.  A PyDLL: its calls keep the GIL (each takes a few microseconds,
+    ``size[0]()`` the size ``size[1]`` of its ``thing`` (the struct ctypes mirrors), and its ``functions``;
+    else :class:`LibraryUnavailable`.  A PyDLL: its calls keep the GIL (each takes a few microseconds,
     releasing the GIL would cost more)."""
     check_hash(path)  # before dlopen, which a file cut short would crash
     try:
         library = ctypes.PyDLL(str(path))
         found_version, found_size = getattr(library, version[0])(), getattr(library, size[0])()
+        if (found_version, found_size) != (version[1], size[1]):
+            raise LibraryUnavailable(f"{path} is version {found_version} ({found_size}-byte {thing}), this code "
+                                     f"needs version {version[1]} ({size[1]}-byte {thing})")
+        return library, [getattr(library, name) for name in functions]
     except (OSError, AttributeError) as why:
         raise LibraryUnavailable(f"{path} does not load: {why}") from None
-    if (found_version, found_size) != (version[1], size[1]):
-        raise LibraryUnavailable(f"{path} is version {found_version} ({found_size}-byte {thing}), this code needs "
-                                 f"version {version[1]} ({size[1]}-byte {thing})")
-    return library
 
 
 class CompiledCode(Generic[Loaded]):

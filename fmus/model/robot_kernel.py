@@ -47,13 +47,10 @@ class RobotKernel:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        library = compiled.open_library(self.path, ("robot_kernel_version", VERSION),
-                                        ("robot_plant_size", ctypes.sizeof(PlantStruct)), "plant struct")
-        try:
-            surface_size = library.robot_surface_size()
-            self.plant_step, self.surface = library.robot_plant_step, library.robot_surface
-        except AttributeError as why:
-            raise compiled.LibraryUnavailable(f"{self.path} does not load: {why}") from None
+        library, (surface_size, self.plant_step, self.surface) = compiled.open_library(
+            self.path, ("robot_kernel_version", VERSION), ("robot_plant_size", ctypes.sizeof(PlantStruct)),
+            "plant struct", ("robot_surface_size", "robot_plant_step", "robot_surface"))
+        surface_size = surface_size()
         if surface_size != ctypes.sizeof(SurfaceStruct):
             raise compiled.LibraryUnavailable(f"{self.path} has a {surface_size}-byte surface struct, this code "
                                               f"needs {ctypes.sizeof(SurfaceStruct)} bytes")

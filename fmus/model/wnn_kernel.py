@@ -48,12 +48,9 @@ class Kernel:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        library = compiled.open_library(self.path, ("wnn_kernel_version", VERSION),
-                                        ("wnn_step_size", ctypes.sizeof(StepStruct)), "step")
-        try:
-            self.prepare, self.activate, self.adapt = library.wnn_prepare, library.wnn_activate, library.wnn_adapt
-        except AttributeError as why:
-            raise KernelUnavailable(f"{self.path} does not load: {why}") from None
+        library, (self.prepare, self.activate, self.adapt) = compiled.open_library(
+            self.path, ("wnn_kernel_version", VERSION), ("wnn_step_size", ctypes.sizeof(StepStruct)), "step",
+            ("wnn_prepare", "wnn_activate", "wnn_adapt"))
         self.prepare.restype, self.activate.restype, self.adapt.restype = None, None, ctypes.c_int
         self._library = library  # the functions need it loaded
 

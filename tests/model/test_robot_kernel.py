@@ -6,15 +6,13 @@ import ctypes
 import decimal
 import functools
 import math
-import os
 import pickle
 import random
 import struct
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from kernel_helpers import describe_in_a_fresh_process, foreign_library
 
 from asmc_cosim.fmus import kernel_cache
 from asmc_cosim.fmus.loader import find_compiler
@@ -206,13 +204,7 @@ def test_the_paper_experiment_with_the_kernel_is_bit_identical_to_the_python_cod
 
 
 def _library(tmp_path, source_text: str):
-    source = tmp_path / "other.c"
-    source.write_text(source_text)
-    built = tmp_path / "built.so"
-    subprocess.run([find_compiler(), "-shared", "-fPIC", "-o", str(built), str(source)], check=True)
-    library = tmp_path / robot_kernel.compiled.hashed_name("librobot_kernel", built.read_bytes())
-    built.rename(library)
-    return library
+    return foreign_library(tmp_path, source_text, "librobot_kernel")
 
 
 def test_a_library_of_another_version_or_layout_is_refused_with_its_reason(tmp_path):
@@ -236,11 +228,7 @@ _DESCRIBE = "from asmc_cosim.fmus.model import robot_kernel, RobotPlant; print(r
 
 
 def _describe_in_a_fresh_process(tmp_path, warning: str = "", **env) -> str:
-    done = subprocess.run([sys.executable, "-c", _DESCRIBE], capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "ASMC_COSIM_CACHE": str(tmp_path / "cache"), **env})
-    assert done.returncode == 0, done.stderr
-    assert done.stderr == warning
-    return done.stdout.strip()
+    return describe_in_a_fresh_process(_DESCRIBE, tmp_path, warning, **env)
 
 
 def test_the_environment_variable_turns_the_kernel_off_and_a_process_without_a_compiler_says_why(tmp_path):

@@ -12,6 +12,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
+from kernel_helpers import describe_in_a_fresh_process, foreign_library
 
 from asmc_cosim.fmus import kernel_cache
 from asmc_cosim.fmus.loader import find_compiler
@@ -82,13 +83,7 @@ def test_a_copied_or_unpickled_network_steps_on_its_own_buffers():
 
 
 def _library(tmp_path, source_text: str):
-    source = tmp_path / "other.c"
-    source.write_text(source_text)
-    built = tmp_path / "built.so"
-    subprocess.run([find_compiler(), "-shared", "-fPIC", "-o", str(built), str(source)], check=True)
-    library = tmp_path / wnn_kernel.hashed_name("libother", built.read_bytes())
-    built.rename(library)
-    return library
+    return foreign_library(tmp_path, source_text, "libother")
 
 
 def test_a_library_of_another_version_is_refused_with_its_reason(tmp_path):
@@ -120,11 +115,7 @@ _DESCRIBE = "from asmc_cosim.fmus.model import wnn_kernel, WaveletNetwork; " \
 
 
 def _describe_in_a_fresh_process(tmp_path, warning: str = "", **env) -> str:
-    done = subprocess.run([sys.executable, "-c", _DESCRIBE], capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "ASMC_COSIM_CACHE": str(tmp_path / "cache"), **env})
-    assert done.returncode == 0, done.stderr
-    assert done.stderr == warning
-    return done.stdout.strip()
+    return describe_in_a_fresh_process(_DESCRIBE, tmp_path, warning, **env)
 
 
 def test_the_environment_variable_turns_the_kernel_off(tmp_path):
