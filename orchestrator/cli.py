@@ -371,7 +371,8 @@ def _cmd_conform(args: argparse.Namespace) -> int:
         except OSError as err:
             raise InputError(f"cannot write the report to {report}: {err.strerror or err}") from None
     reports = run_checks(args.fmu, inputs=args.inputs, timeout=args.timeout, jobs=args.jobs, steps=args.steps,
-                         step_size=args.step, only=args.check or (), progress=progress)
+                         step_size=args.step, only=args.check or (), progress=progress,
+                         in_process=args.in_process)
     code = exit_code(reports, args.strict)
     if args.json:
         options = [*(["--inputs", str(Path(args.inputs).resolve())] if args.inputs else []),
@@ -479,6 +480,10 @@ def _whole_number_from(minimum: int, meaning: str = ""):
 
 _positive_int = _whole_number_from(1)
 _non_negative_int = _whole_number_from(0, " (0: serially in this process)")
+
+
+#: The commands that co-simulate in a supervised child unless given --in-process.
+SUPERVISED_COMMANDS = ("run", "compare")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -596,6 +601,9 @@ def build_parser() -> argparse.ArgumentParser:
                               "horizon, else 0.001)")
     conform.add_argument("--check", action="append", metavar="ID", help="run only this check (repeatable)")
     conform.add_argument("--jobs", type=int, help="checks run at once (default: the CPU count, at most 4)")
+    conform.add_argument("--in-process", action="store_true",
+                         help="run the checks one after another in this process (no --timeout; an FMU that "
+                              "crashes, hangs or forks takes the command with it): for debuggers and FMUs you trust")
     conform.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     conform.set_defaults(func=_cmd_conform)
 
@@ -691,7 +699,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except SystemExit as exc:  # argparse exits 2 on bad usage, 0 on --help
         return int(exc.code or 0)
     try:
-        if getattr(args, "in_process", None) is False:
+        if args.command in SUPERVISED_COMMANDS and not args.in_process:
             # A run's child checks its input itself (its exit 2 passes through the supervisor), so the parent
             # never loads fmpy and numpy: they were half of the CLI's start-up.
             scenario = _check_inputs(args) if args.command != "run" else None  # bad input: exit 2, no child
@@ -704,7 +712,7 @@ def _main(argv: Sequence[str] | None) -> int:
                     return code
             from .supervisor import supervise
             return supervise(argv, args.timeout)
-        if getattr(args, "in_process", False):
+        if args.command in SUPERVISED_COMMANDS:  # and --in-process
             from .heartbeat import HEARTBEAT_ENV
             from .supervisor import child_setup
             if args.timeout and not os.environ.get(HEARTBEAT_ENV):

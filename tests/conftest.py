@@ -1,9 +1,56 @@
-"""Shared fixtures: the paper's experiment runs once per session and feeds many tests."""
+"""The tiers (tiers.py), and shared fixtures: the paper's experiment runs once per session and feeds many
+tests; the FMUs are built once per session into a cache folder of the session's own."""
+import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the c_fmus helper package
 import pytest
+from tiers import DEFAULT_PROCESSES, FULL_PROCESSES, PROCESSES_ENV
+
+#: The session's FMU and kernel cache (ASMC_COSIM_CACHE), made in pytest_configure: never the user's ~/.cache.
+SESSION_CACHE_ENV = "ASMC_COSIM_TEST_SESSION_CACHE"
+
+
+def pytest_addoption(parser):
+    parser.addoption("--full", action="store_true",
+                     help=f"the whole suite (what .ci/run runs): the tests marked slow too, and every repeated "
+                          f"check at its full count of fresh processes ({FULL_PROCESSES}; ${PROCESSES_ENV} "
+                          f"overrides either tier's count)")
+
+
+def pytest_configure(config):
+    full = config.getoption("--full")
+    os.environ.setdefault(PROCESSES_ENV, str(FULL_PROCESSES if full else DEFAULT_PROCESSES))
+    count = os.environ[PROCESSES_ENV]
+    if not (count.isdigit() and int(count) >= 1):
+        raise pytest.UsageError(f"${PROCESSES_ENV} must be a whole number >= 1, not {count!r}")
+    if not hasattr(config, "workerinput"):  # the controller (or a run without xdist): its workers share it
+        os.environ[SESSION_CACHE_ENV] = tempfile.mkdtemp(prefix="asmc_cosim_test_cache_")
+    # <session>/fmus, as ~/.cache/asmc-cosim/fmus: the SSP cache is its sibling (cache_root().parent / "ssp")
+    os.environ["ASMC_COSIM_CACHE"] = os.path.join(os.environ[SESSION_CACHE_ENV], "fmus")
+
+
+def pytest_unconfigure(config):
+    if not hasattr(config, "workerinput"):
+        shutil.rmtree(os.environ.pop(SESSION_CACHE_ENV, ""), ignore_errors=True)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The default tier leaves out the tests marked slow, unless -m chooses otherwise."""
+    if config.getoption("--full") or config.getoption("-m"):
+        return
+    slow = [item for item in items if item.get_closest_marker("slow")]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if not item.get_closest_marker("slow")]
+
+
+def pytest_report_header(config):
+    tier = "full (--full)" if config.getoption("--full") else "default (not slow; --full runs every test)"
+    return f"asmc-cosim tier: {tier}; {os.environ[PROCESSES_ENV]} fresh processes per repeated check"
 
 from asmc_cosim.fmus.model import simulate
 from asmc_cosim.fmus.model.paper import STEP, T_STOP, paper_controller, paper_plant, paper_reference
@@ -17,17 +64,17 @@ def paper_runs():
 
 
 @pytest.fixture(scope="session")
-def fmu_paths(tmp_path_factory):
-    """The three FMUs, freshly built from the working tree for this test session."""
-    from asmc_cosim.fmus.build import build_all
-    return build_all(tmp_path_factory.mktemp("fmus"))
+def fmu_paths():
+    """The three FMUs built from the working tree into the session's cache: the ones every CLI run uses."""
+    from asmc_cosim.fmus.build import FMUS, cached_fmu
+    return {name: cached_fmu(name) for name in FMUS}
 
 
 @pytest.fixture(scope="session")
-def fmi3_fmu_paths(tmp_path_factory):
-    """The three FMUs built for FMI 3.0 (pythonfmu3) from the working tree for this test session."""
-    from asmc_cosim.fmus.build import build_all
-    return build_all(tmp_path_factory.mktemp("fmi3"), fmi_version="3.0")
+def fmi3_fmu_paths():
+    """The three FMUs built for FMI 3.0 (pythonfmu3) from the working tree into the session's cache."""
+    from asmc_cosim.fmus.build import FMUS, cached_fmu
+    return {name: cached_fmu(name, "3.0") for name in FMUS}
 
 
 @pytest.fixture(scope="session")

@@ -28,10 +28,13 @@ class CallLog(list):
         self._file.write(json.dumps(call.as_dict()) + "\n")
         self._file.flush()
 
+    def close(self) -> None:
+        self._file.close()
 
-def main(plan_path: str) -> int:
-    plan = json.loads(Path(plan_path).read_text())
-    folder = Path(plan["folder"])
+
+def run_check(plan: dict, calls: list) -> tuple[str, str]:
+    """Run the check ``plan["check"]`` as the plan says, appending each FMI call to ``calls``; return
+    (verdict, what the FMU did).  Shared by the child process and the runner's in-process mode."""
     from fmpy import read_model_description
 
     from .checks import CHECKS_BY_ID, Context, InputTable, NotApplicable, Outcome, Violation
@@ -39,8 +42,7 @@ def main(plan_path: str) -> int:
     try:
         md = read_model_description(plan["fmu"], validate=False)
         ctx = Context(md, plan["unzip_dir"], InputTable(md, Path(plan["inputs"]) if plan["inputs"] else None),
-                      plan["start_time"], plan["step_size"], plan["steps"], Path(plan["fmu"]),
-                      calls=CallLog(folder / "calls.jsonl"))
+                      plan["start_time"], plan["step_size"], plan["steps"], Path(plan["fmu"]), calls=calls)
         outcome = check.run(ctx)
     except NotApplicable as reason:
         outcome = Outcome("not applicable", str(reason))
@@ -52,7 +54,14 @@ def main(plan_path: str) -> int:
         import traceback
         traceback.print_exc()
         outcome = Outcome("checker error", f"{type(err).__name__}: {err}")
-    (folder / "result.json").write_text(json.dumps({"verdict": outcome.verdict, "observed": outcome.observed}))
+    return outcome.verdict, outcome.observed
+
+
+def main(plan_path: str) -> int:
+    plan = json.loads(Path(plan_path).read_text())
+    folder = Path(plan["folder"])
+    verdict, observed = run_check(plan, CallLog(folder / "calls.jsonl"))
+    (folder / "result.json").write_text(json.dumps({"verdict": verdict, "observed": observed}))
     return 0
 
 

@@ -85,13 +85,9 @@ class _Running:
 
     def __init__(self, check, fmu: Path, plan: Plan, root: Path) -> None:
         self.check = check
-        self.folder = Path(tempfile.mkdtemp(prefix=f"{check.id}_", dir=root))
-        unzip_dir = self.folder / "fmu"
-        with zipfile.ZipFile(fmu) as archive:
-            archive.extractall(unzip_dir)  # entries already checked by open_fmu
+        self.folder, check_plan = _check_folder(check, fmu, plan, root)
         plan_file = self.folder / "plan.json"
-        plan_file.write_text(json.dumps({"check": check.id, "fmu": str(fmu), "unzip_dir": str(unzip_dir),
-                                         "folder": str(self.folder), **asdict(plan)}))
+        plan_file.write_text(json.dumps(check_plan))
         self.stderr = open(self.folder / "stderr.txt", "wb")
         self.started = time.monotonic()
         self.process = subprocess.Popen(
@@ -135,6 +131,34 @@ class _Running:
                            round(seconds, 3), calls, stderr if verdict in (CRASHED, CHECKER_ERROR) else "")
 
 
+def _check_folder(check, fmu: Path, plan: Plan, root: Path) -> tuple[Path, dict]:
+    """A folder of the check's own under ``root`` holding a fresh extraction of the FMU; the check's plan."""
+    folder = Path(tempfile.mkdtemp(prefix=f"{check.id}_", dir=root))
+    unzip_dir = folder / "fmu"
+    with zipfile.ZipFile(fmu) as archive:
+        archive.extractall(unzip_dir)  # entries already checked by open_fmu
+    return folder, {"check": check.id, "fmu": str(fmu), "unzip_dir": str(unzip_dir), "folder": str(folder),
+                    **asdict(plan)}
+
+
+def _run_in_process(check, fmu: Path, plan: Plan, root: Path) -> CheckReport:
+    """One check in this process: the same verdicts as in a child, with no timeout and no protection from an
+    FMU that crashes, hangs or forks (``run_checks(in_process=True)``)."""
+    import contextlib
+    import io
+    from .child import run_check
+    folder, check_plan = _check_folder(check, fmu, plan, root)
+    started, stderr, calls = time.monotonic(), io.StringIO(), []
+    try:
+        with contextlib.redirect_stderr(stderr):  # the checker's traceback, as a child's stderr file holds it
+            verdict, observed = run_check(check_plan, calls)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return CheckReport(check.id, check.group, check.requirement, verdict, observed,
+                       round(time.monotonic() - started, 3), [call.as_dict() for call in calls],
+                       stderr.getvalue()[-2000:] if verdict == CHECKER_ERROR else "")
+
+
 def _json_lines(path: Path) -> list[dict]:
     """The call log's records; a last line cut short by a kill is left out."""
     records = []
@@ -149,10 +173,12 @@ def _json_lines(path: Path) -> list[dict]:
 
 def run_checks(fmu: Path | str, *, inputs: Optional[Path | str] = None, timeout: float = DEFAULT_TIMEOUT_S,
                jobs: Optional[int] = None, steps: int = DEFAULT_STEPS, step_size: Optional[float] = None,
-               only: Sequence[str] = (), progress=None) -> "Reports":
+               only: Sequence[str] = (), progress=None, in_process: bool = False) -> "Reports":
     """Every check (or those named in ``only``) on ``fmu``; raise InputError for a file that is not an FMU,
     an unknown check or a bad inputs file.  ``timeout`` [s] per check, ``jobs`` children at once (default:
-    the CPU count, at most 4); ``progress(report)`` is called as each check ends."""
+    the CPU count, at most 4); ``progress(report)`` is called as each check ends.  ``in_process``: every
+    check in this process, one after another, with the same verdicts and calls but no timeout: an FMU that
+    crashes or hangs takes the caller with it (for debuggers, and for FMUs known not to)."""
     fmu = Path(fmu).resolve()
     unknown = [c for c in only if c not in CHECKS_BY_ID]
     if unknown:
@@ -175,6 +201,9 @@ def run_checks(fmu: Path | str, *, inputs: Optional[Path | str] = None, timeout:
             read_input_csv(Path(inputs_path), inputs_of(md))
         except (OSError, ValueError) as err:
             raise InputError(str(err)) from None
+    if in_process and getattr(md.coSimulation, "canBeInstantiatedOnlyOncePerProcess", False):
+        raise InputError("the FMU declares canBeInstantiatedOnlyOncePerProcess: its checks need a process "
+                         "each (drop --in-process)")
     plan = stepping_plan(md, step_size, steps, inputs_path)
     selected = [c for c in CHECKS if not only or c.id in only]
     reports: dict[str, CheckReport] = {}
@@ -190,6 +219,11 @@ def run_checks(fmu: Path | str, *, inputs: Optional[Path | str] = None, timeout:
     root = Path(tempfile.mkdtemp(prefix=f"{FOLDER_PREFIX}{os.getpid()}_"))
     running: list[_Running] = []
     try:
+        while in_process and queue:
+            check = queue.pop(0)
+            reports[check.id] = report = _run_in_process(check, fmu, plan, root)
+            if progress:
+                progress(report)
         while queue or running:
             while queue and len(running) < jobs:
                 running.append(_Running(queue.pop(0), fmu, plan, root))

@@ -6,9 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiers import require_extra
+import tiers
 
 from asmc_cosim.orchestrator.api import run_scenario
-from asmc_cosim.orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, main
+from asmc_cosim.orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK
 from asmc_cosim.orchestrator.observers import read_csv
 from asmc_cosim.orchestrator.scenario import ScenarioError
 from asmc_cosim.orchestrator.scenario_files import load_scenario
@@ -17,9 +19,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def cli(capsys, *args):
-    code = main([str(a) for a in args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    """The command in this process (run and compare with --in-process)."""
+    return tuple(tiers.cli(*args))
 
 
 def test_validate_reports_valid_fmus(fmu_paths, c_fmus, capsys):
@@ -70,7 +71,7 @@ def test_bad_set_and_unknown_variant_exit_2(write_scenario, capsys):
 
 
 def test_parquet_output_holds_the_same_numbers_as_csv(write_scenario, tmp_path):
-    import pyarrow.parquet as pq
+    pq = require_extra("pyarrow.parquet")
     path = write_scenario(short("paper-sinusoidal.toml", stop=0.5))
     a = run_scenario(path, variant="asmc", out=tmp_path / "csv", plots=False)
     run_scenario(path, variant="asmc", out=tmp_path / "pq", parquet=True, plots=False)

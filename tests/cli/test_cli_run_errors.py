@@ -5,6 +5,7 @@ import zipfile
 
 import numpy as np
 import pytest
+import tiers
 
 from asmc_cosim.orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_SIMULATION_FAILED, main
 from asmc_cosim.orchestrator.observers import read_csv
@@ -20,9 +21,8 @@ def private_tmp(tmp_path, monkeypatch):
 
 
 def cli(capsys, *args):
-    code = main([str(a) for a in args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    """The command in this process (run with --in-process): what it says, not how it is supervised."""
+    return tuple(tiers.cli(*args))
 
 
 def lag_scenario(c_fmus, extra_params="", stop=1.0, step=0.01, record='["lag.y", "integ.y"]'):

@@ -6,9 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pyarrow as pa
-import pyarrow.parquet as pq
 import pytest
+from tiers import require_extra
 
 from asmc_cosim.orchestrator.observers import read_csv
 
@@ -46,6 +45,7 @@ def test_a_full_disk_stops_a_run_with_whole_steps_and_metadata(full_disk):
 
 
 def test_a_full_disk_with_parquet_keeps_the_complete_blocks_readable(full_disk):
+    pa, pq = require_extra("pyarrow"), require_extra("pyarrow.parquet")
     out = full_disk / "out"
     done = _cli("run", ROOT / "scenarios" / "paper-constant.toml", "--out", out, "--quiet", "--parquet")
     assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr

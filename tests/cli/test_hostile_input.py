@@ -1,20 +1,18 @@
-"""Issue 13, the silently-wrong cases of scenario settings, through the CLI as a subprocess: a value that
+"""Issue 13, the silently-wrong cases of scenario settings, through the CLI: a value that
 cannot be honoured exactly is exit 2 naming it, before anything starts; a value that is honoured shows in
 the results and the metadata."""
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+import tiers
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "scenarios" / "paper-constant.toml"
 
 
 def _cli(*args, cwd: Path):
-    return subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", *map(str, args)],
-                          capture_output=True, text=True, cwd=cwd, timeout=600)
+    return tiers.cli(*args, cwd=cwd)  # in this process: these are the command's checks, not its supervision
 
 
 @pytest.mark.parametrize("setting, message", [

@@ -8,14 +8,15 @@ import time
 from pathlib import Path
 
 import pytest
+import tiers
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "scenarios" / "paper-constant.toml"
 
 
 def _cli(*args, **kwargs):
-    return subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=600, **kwargs)
+    """The command in this process, or (``supervised=True``) whole, for a crash and the supervisor's own refusal."""
+    return tiers.cli(*args, **kwargs)
 
 
 def test_a_crash_into_the_folder_of_a_successful_run_describes_only_the_crash(faulty_scenario, tmp_path):
@@ -25,7 +26,8 @@ def test_a_crash_into_the_folder_of_a_successful_run_describes_only_the_crash(fa
     assert first.returncode == 0, first.stderr
     assert {p.name for p in out.iterdir()} >= {"results.csv", "metadata.json", "metrics.json", "figure.png"}
     old = json.loads((out / "metadata.json").read_text())
-    crash = _cli("run", scenario, "--out", out, "--quiet", "--set", "fault.mode=7")  # a segfault at t = 0.3 s
+    crash = _cli("run", scenario, "--out", out, "--quiet", "--set", "fault.mode=7",  # a segfault at t = 0.3 s
+                 supervised=True)
     assert crash.returncode == 1, crash.stderr
     assert "cleared an earlier run's files in" in crash.stderr and "metrics.json" in crash.stderr
     meta = json.loads((out / "metadata.json").read_text())
@@ -54,7 +56,7 @@ def test_a_second_run_into_a_folder_being_written_is_refused_naming_the_holder(f
         while not (out / "results.csv.part").exists() and time.monotonic() < deadline:
             time.sleep(0.1)  # the first run is stepping
         assert (out / "results.csv.part").exists()
-        second = _cli("run", scenario, "--out", out, "--quiet")
+        second = _cli("run", scenario, "--out", out, "--quiet", supervised=True)
         assert second.returncode == 2 and "another run is writing there (pid " in second.stderr, second.stderr
         in_process = _cli("run", scenario, "--out", out, "--quiet", "--in-process")
         assert in_process.returncode == 2 and "another run is writing there" in in_process.stderr

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiers import require_extra
 
 from asmc_cosim.orchestrator.observers import read_csv
 from process_helpers import assert_nothing_left, tagged_processes
@@ -74,7 +75,7 @@ def test_parquet_after_a_crash_is_readable_and_described_like_csv(faulty_scenari
                                                                   on_disk):
     """Issue 13 item 12: never an unreadable results.parquet; the complete blocks are kept and the metadata
     describes them exactly, as for CSV."""
-    import pyarrow.parquet as pq
+    pq = require_extra("pyarrow.parquet")
     tag = uuid.uuid4().hex
     out = tmp_path / "out"
     proc = _cli(["run", faulty_scenario(stop=0.6, fault_time=FAULT_AT), "--out", out, "--quiet", "--no-plots",

@@ -30,10 +30,13 @@ def conform_fmus(tmp_path_factory):
     return {variant: build_conform_fmu(variant, folder) for variant in CONFORM_VARIANTS}
 
 
-def conform(tmp_path, fmu, *options):
-    """Run the command; (exit code, the JSON report's checks by id)."""
+def conform(tmp_path, fmu, *options, in_process=True):
+    """Run the command; (exit code, the JSON report's checks by id).  The checks run in this process (their
+    verdicts and calls are those of child processes: test_in_process_checks_are_the_child_processes_checks)
+    unless ``in_process`` is False: the tests of crashes, hangs, forks and timeouts run a child per check."""
     report = tmp_path / "report.json"
-    code = main(["conform", str(fmu), "--json", str(report), "--quiet", *options])
+    code = main(["conform", str(fmu), "--json", str(report), "--quiet", *options,
+                 *(["--in-process"] if in_process else [])])
     return code, {c["id"]: c for c in json.loads(report.read_text())["checks"]}
 
 
@@ -52,7 +55,7 @@ def test_our_fmi2_fmus_pass_every_applicable_check_strictly(fmu_paths, tmp_path,
 
 @pytest.mark.parametrize("name", sorted(NOT_APPLICABLE))
 def test_our_fmi3_fmus_pass_every_applicable_check_strictly(fmi3_fmu_paths, name):
-    reports = run_checks(fmi3_fmu_paths[name])
+    reports = run_checks(fmi3_fmu_paths[name], in_process=True)
     got = {r.id: r.verdict for r in reports}
     assert got == {c: "not applicable" if c in NOT_APPLICABLE[name] else "pass" for c in ALL_CHECKS}, \
         {r.id: r.observed for r in reports if r.verdict not in ("pass", "not applicable")}
@@ -80,6 +83,31 @@ def test_a_correct_c_fmu_passes_every_check(conform_fmus, tmp_path):
     assert code == 0
 
 
+@pytest.mark.parametrize("variant", ["", "step-before-init"])
+def test_in_process_checks_are_the_child_processes_checks(conform_fmus, tmp_path, variant):
+    """--in-process (the tests' fast way) gives every check the verdict, the observation and the calls that
+    a child process per check gives."""
+    def comparable(checks):
+        return {c: {k: v for k, v in check.items() if k != "seconds"} for c, check in checks.items()}
+    in_child = conform(tmp_path, conform_fmus[variant], in_process=False)
+    here = conform(tmp_path, conform_fmus[variant], in_process=True)
+    assert here[0] == in_child[0] and comparable(here[1]) == comparable(in_child[1])
+
+
+def test_in_process_is_refused_for_an_fmu_that_may_be_instantiated_once_per_process(conform_fmus, tmp_path,
+                                                                                    capsys):
+    import zipfile
+    once = tmp_path / "Once.fmu"
+    with zipfile.ZipFile(conform_fmus[""]) as source, zipfile.ZipFile(once, "w") as target:
+        for item in source.infolist():
+            data = source.read(item)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b"<CoSimulation", b"<CoSimulation canBeInstantiatedOnlyOncePerProcess=\"true\"")
+            target.writestr(item, data)
+    assert main(["conform", str(once), "--in-process"]) == 2
+    assert "canBeInstantiatedOnlyOncePerProcess" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("variant, check_id, verdict, said", [
     ("step-before-init", "step-before-init", "fail", "OK, and nothing logged: the call was accepted"),
     ("reset-keeps-state", "reset-determinism", "fail", "after reset, the same inputs give other outputs: y after step 1"),
@@ -87,7 +115,7 @@ def test_a_correct_c_fmu_passes_every_check(conform_fmus, tmp_path):
     ("crash-second", "two-instances", "crashed", "the process died (signal SIGSEGV) in instance2: fmi2Instantiate"),
 ])
 def test_each_broken_rule_is_the_one_failure_reported(conform_fmus, tmp_path, variant, check_id, verdict, said):
-    code, checks = conform(tmp_path, conform_fmus[variant])
+    code, checks = conform(tmp_path, conform_fmus[variant], in_process=variant != "crash-second")
     assert code == 1
     assert checks[check_id]["verdict"] == verdict and said in checks[check_id]["observed"]
     others = {c: v for c, v in verdicts(checks).items() if c not in (check_id, "early-termination")}
@@ -104,7 +132,7 @@ def test_a_published_nan_fails_the_stepping_checks(conform_fmus, tmp_path):
 
 def test_a_hang_is_timed_out_naming_the_call_and_the_runner_goes_on(conform_fmus, tmp_path):
     code, checks = conform(tmp_path, conform_fmus["hang"], "--timeout", "10", "--check", "lifecycle",
-                           "--check", "step-before-init")
+                           "--check", "step-before-init", in_process=False)
     assert code == 1
     assert checks["lifecycle"]["verdict"] == "timed out"
     hung = "instance1: fmi2DoStep(currentCommunicationPoint=0.30000000000000004, communicationStepSize=0.1, " \
@@ -252,11 +280,12 @@ def test_no_process_or_folder_is_left_behind(conform_fmus, tmp_path, variant, ti
     """A hung check is killed; what an FMU forks is killed with its check's process group."""
     import glob
     import tempfile
-    before = set(glob.glob(f"{tempfile.gettempdir()}/asmc_conform_*"))
+    import os
+    ours = f"{tempfile.gettempdir()}/asmc_conform_{os.getpid()}_*"  # not another test process's (pytest -n)
     code, checks = conform(tmp_path, conform_fmus[variant], "--timeout", timeout, "--check", "lifecycle",
-                           "--check", "two-instances")
+                           "--check", "two-instances", in_process=False)
     assert code == (1 if variant == "hang" else 0), checks
-    assert set(glob.glob(f"{tempfile.gettempdir()}/asmc_conform_*")) == before
+    assert glob.glob(ours) == []
     assert not _conform_processes()
 
 

@@ -5,7 +5,10 @@ destructor, then its __attribute__((destructor))), corrupting the heap at random
 empties the pointer from an exit handler that runs first; the master does the same for plain
 pythonfmu binaries.  Each check starts many fresh processes, because the corruption shows only
 at exit and only sometimes.  The deterministic evidence is valgrind's: the invalid read in
-pythonfmu's own binary (the control), none in ours."""
+pythonfmu's own binary (the control), none in ours.
+
+The repeated checks start fresh_processes() processes per FMU or command: 50 in the full tier (.ci/run),
+a handful in the default tier (tiers.py)."""
 import os
 import shutil
 import subprocess
@@ -17,11 +20,11 @@ from pathlib import Path
 import pytest
 import numpy as np
 from c_host import build_c_host, host_environment, hosted, run_host
+from tiers import fresh_processes
 
 from asmc_cosim.fmus.build import FMUS
 
 ROOT = Path(__file__).resolve().parents[2]
-PROCESSES = 50
 SITE = str(Path(np.__file__).resolve().parent.parent)
 LIBPYTHON = str(Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("INSTSONAME"))
 
@@ -41,23 +44,21 @@ def failures(results: list[subprocess.CompletedProcess]) -> list[str]:
     return [f"exit {r.returncode}: {(r.stderr or r.stdout)[-300:]}" for r in results if r.returncode != 0]
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("fmi_version", ["2.0", "3.0"])
-def test_fifty_python_processes_per_fmu_run_free_and_exit_without_an_abort(fmi_version, fmu_paths, fmi3_fmu_paths):
+def test_many_python_processes_per_fmu_run_free_and_exit_without_an_abort(fmi_version, fmu_paths, fmi3_fmu_paths):
     paths = fmu_paths if fmi_version == "2.0" else fmi3_fmu_paths
-    commands = [[sys.executable, "-c", FMPY_RUN, str(paths[name])] for name in FMUS for _ in range(PROCESSES)]
+    commands = [[sys.executable, "-c", FMPY_RUN, str(paths[name])] for name in FMUS for _ in range(fresh_processes())]
     results = run_many(commands)
-    assert len(results) == 3 * PROCESSES and failures(results) == []
+    assert len(results) == 3 * fresh_processes() and failures(results) == []
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("command", ["run", "compare"])
-def test_fifty_cli_runs_exit_without_an_abort(command, tmp_path):
+def test_many_cli_runs_exit_without_an_abort(command, tmp_path):
     """The supervised child used to report "crashed (SIGABRT) in termination" after every step was done."""
     scenario = str(ROOT / "scenarios" / "paper-constant.toml")
     cli = [sys.executable, "-m", "asmc_cosim.orchestrator.cli", command, scenario, "--stop", "0.02", "--no-plots", "--quiet"]
-    results = run_many([cli + ["--out", str(tmp_path / str(k))] for k in range(PROCESSES)])
-    assert failures(results) == []
+    results = run_many([cli + ["--out", str(tmp_path / str(k))] for k in range(fresh_processes())])
+    assert len(results) == fresh_processes() and failures(results) == []
     assert all("crashed" not in (r.stdout + r.stderr) for r in results)
 
 
@@ -66,15 +67,14 @@ def c_host(tmp_path_factory):
     return build_c_host(tmp_path_factory.mktemp("c_host"))
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("fmi_version", ["2.0", "3.0"])
-def test_fifty_c_host_processes_per_fmu_exit_without_an_abort(fmi_version, c_host, fmu_paths, fmi3_fmu_paths,
+def test_many_c_host_processes_per_fmu_exit_without_an_abort(fmi_version, c_host, fmu_paths, fmi3_fmu_paths,
                                                                tmp_path):
     paths = fmu_paths if fmi_version == "2.0" else fmi3_fmu_paths
     fmus = [hosted(paths[name], tmp_path / name) for name in FMUS]
     with ThreadPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(lambda f: run_host(c_host, [f], 20, 1e-3), [f for f in fmus for _ in range(PROCESSES)]))
-    assert failures(results) == []
+        results = list(pool.map(lambda f: run_host(c_host, [f], 20, 1e-3), [f for f in fmus for _ in range(fresh_processes())]))
+    assert len(results) == 3 * fresh_processes() and failures(results) == []
 
 
 def test_a_host_that_embeds_python_without_starting_it_runs_and_exits_cleanly(c_host, fmu_paths, tmp_path):

@@ -1,12 +1,12 @@
 """FMI 3.0: the same three FMUs built with pythonfmu3 from the same adapters, and the master running them."""
 import json
-import subprocess
 import sys
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tiers
 
 from asmc_cosim.fmus.build import FMUS
 from asmc_cosim.orchestrator.cli import EXIT_OK, main
@@ -70,9 +70,8 @@ def test_a_mixed_fmi2_fmi3_scenario_runs_through_the_cli_and_equals_the_fmi2_one
     versions = {n: c.archive.fmi_version for n, c in load_scenario(SCENARIOS / "mixed-fmi2-fmi3.toml").components.items()}
     assert versions == {"plant": "2.0", "controller": "3.0", "reference": "2.0"}
     for name in ("mixed-fmi2-fmi3", "paper-constant"):
-        proc = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "run", str(SCENARIOS / f"{name}.toml"),
-                               "--variant", "asmc", "--stop", "3", "--out", str(tmp_path / name), "--quiet",
-                               "--no-plots"], capture_output=True, text=True, timeout=300)
+        proc = tiers.cli("run", SCENARIOS / f"{name}.toml", "--variant", "asmc", "--stop", "3", "--out", tmp_path / name,
+                         "--quiet", "--no-plots")
         assert proc.returncode == 0, proc.stderr
     t_mixed, mixed = read_csv(tmp_path / "mixed-fmi2-fmi3" / "results.csv")
     t_ref, ref = read_csv(tmp_path / "paper-constant" / "results.csv")

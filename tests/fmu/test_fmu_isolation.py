@@ -74,6 +74,7 @@ print(json.dumps({"plant_x": plant["x"][-1], "ref_x": ref["x_r"][-1], "tau_l": c
 """
 
 
+@pytest.mark.slow  # a virtual environment of its own (15 s)
 def test_each_fmu_runs_in_an_environment_without_the_project(bare_python, fmu_paths):
     proc = subprocess.run([str(bare_python), "-c", RUNNER, json.dumps({k: str(v) for k, v in fmu_paths.items()})],
                           capture_output=True, text=True, cwd="/")
@@ -88,6 +89,7 @@ def test_each_fmu_runs_in_an_environment_without_the_project(bare_python, fmu_pa
     assert math.isfinite(got["tau_l"]) and got["W_norm1"] > 0.0
 
 
+@pytest.mark.slow  # pip installs into a virtual environment (10 s)
 def test_pythonfmu_deploy_installs_the_fmus_requirements(tmp_path, fmu_paths):
     python = _make_venv(tmp_path / "venv-deploy", "pythonfmu==0.7.0")
     check = [str(python), "-c", "import numpy"]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiers import require_extra
 from fmpy import read_model_description
 
 from asmc_cosim.fmus.build import FMUS
@@ -101,6 +102,8 @@ def test_our_master_gives_bit_identical_results_with_the_loader(packages, algori
 
 @pytest.mark.parametrize("master", ["ecospy", "libcosimpy", "fmucontainer"])
 def test_third_party_masters_give_bit_identical_results_with_the_loader(packages, master):
+    from asmc_cosim.orchestrator.extras import MASTER_MODULES
+    require_extra(MASTER_MODULES[master])
     outputs = {}
     for kind, (scenario, package) in packages.items():
         compared, _ = compared_signals(scenario)

@@ -11,15 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from c_host import build_c_host, host_environment, hosted, log_lines, rows, run_host
+from tiers import require_extra
 
-import ecospy
 from asmc_cosim.fmus.build import FMUS
 from asmc_cosim.orchestrator.execution import run
 from asmc_cosim.orchestrator.scenario_files import load_scenario
 from asmc_cosim.orchestrator.ssp import PARAMETER_SET, export_ssp, load_ssp
 
 ROOT = Path(__file__).resolve().parents[2]
-ECOS = Path(ecospy.__file__).parent / "binaries" / "ecos"
 STEPS, STEP = 50, 1e-3
 RUNS = ("a", "b", "a2", "c")  # two instances at once, a after reset, c after every instance was freed
 
@@ -208,6 +207,7 @@ def short_paper(tmp_path_factory):
 
 def test_the_ecos_cpp_program_runs_our_ssp_without_any_preload_like_our_master(short_paper, tmp_path):
     package = export_ssp(short_paper, tmp_path / "paper.ssp", variant="asmc")
+    ECOS = Path(require_extra("ecospy").__file__).parent / "binaries" / "ecos"  # the Ecos C++ program
     ECOS.chmod(0o755)
     proc = subprocess.run([str(ECOS), "simulate", "--path", package.name, "--stopTime", "1", "--stepSize", "0.001",
                            "--parameterSet", PARAMETER_SET, "-l", "warn"], cwd=package.parent,

@@ -3,7 +3,10 @@ import math
 
 import numpy as np
 import pytest
-from ecospy import EcosSimulation, EcosSimulationStructure
+from tiers import require_extra
+
+ecospy = require_extra("ecospy")  # the whole file runs under Ecos
+EcosSimulation, EcosSimulationStructure = ecospy.EcosSimulation, ecospy.EcosSimulationStructure
 
 from asmc_cosim.fmus.model import simulate
 from asmc_cosim.fmus.model.paper import ROBOT_START_POLAR, paper_controller, paper_plant, paper_reference

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiers import require_extra
 
 from asmc_cosim.orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, main
 from asmc_cosim.orchestrator.execution import run
@@ -179,7 +180,7 @@ def test_ecos_runs_our_ssp_and_agrees_with_our_jacobi_master(short_paper, tmp_pa
     (Ecos accumulates time in floating point, we count steps).  Ecos reports a feedthrough output re-read
     after the new inputs; we record the value actually applied over the next step, so torques are not compared.
     """
-    from ecospy import EcosSimulation
+    EcosSimulation = require_extra("ecospy").EcosSimulation
     package = export_ssp(short_paper, tmp_path / "paper.ssp", variant="asmc")
     names = ("x", "y", "theta", "v", "w")
     sim = EcosSimulation(ssp_path=str(package), step_size=1e-3)
@@ -200,8 +201,8 @@ def test_ecos_runs_our_ssp_and_agrees_with_our_jacobi_master(short_paper, tmp_pa
 def test_libcosim_runs_our_ssp_and_agrees_with_our_jacobi_master(short_paper, tmp_path):
     """libcosim (OSP) loads the SSP, applies its parameter bindings, and exchanges Jacobi-style after a
     consistent initialisation; it keeps time in integer nanoseconds."""
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimObserver import CosimObserver
+    CosimExecution = require_extra("libcosimpy.CosimExecution").CosimExecution
+    CosimObserver = require_extra("libcosimpy.CosimObserver").CosimObserver
     package = export_ssp(short_paper, tmp_path / "paper.ssp", variant="asmc")
     execution = CosimExecution.from_ssp_file(str(package), step_size=1_000_000)  # ns
     observer = CosimObserver.create_last_value()
@@ -217,6 +218,8 @@ def test_libcosim_runs_our_ssp_and_agrees_with_our_jacobi_master(short_paper, tm
 
 
 def test_crosscheck_command_agrees_with_every_third_party_master(short_paper, capsys):
+    for module in ("ecospy", "libcosimpy", "fmu_manipulation_toolbox"):
+        require_extra(module)
     code = main(["crosscheck", str(short_paper.path), "--variant", "asmc", "--stop", "1.0"])
     out = capsys.readouterr().out
     assert code == EXIT_OK, out
@@ -236,6 +239,7 @@ def test_crosscheck_reports_a_master_that_cannot_run(short_paper, capsys):
 def test_the_paper_experiment_in_an_fmucontainer_equals_our_jacobi_master(scenario):
     """The whole 20 s paper loop as one container FMU (fmu-manipulation-toolbox) run by fmpy: its parallel
     scheduling is our Jacobi algorithm, and the states agree bit for bit."""
+    require_extra("fmu_manipulation_toolbox")
     from asmc_cosim.orchestrator.crosscheck import crosscheck
     from asmc_cosim.orchestrator.scenario_files import load_scenario
     sc = load_scenario(SCENARIOS / f"{scenario}.toml")
@@ -246,6 +250,7 @@ def test_the_paper_experiment_in_an_fmucontainer_equals_our_jacobi_master(scenar
 
 
 def test_ecos_and_libcosim_built_through_their_apis_agree_with_our_jacobi_master(short_paper):
+    require_extra("ecospy"), require_extra("libcosimpy")
     from asmc_cosim.orchestrator.crosscheck import crosscheck
     results, compared, _ = crosscheck(short_paper.with_experiment(stop=1.0), variant="smc",
                                       masters=["ecospy-api", "libcosimpy-api"])

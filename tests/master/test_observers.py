@@ -4,7 +4,7 @@ import json
 import math
 
 import numpy as np
-import pyarrow.parquet as pq
+from tiers import require_extra
 
 from asmc_cosim.orchestrator.observers import (CsvObserver, MemoryObserver, ParquetObserver, read_csv,
                                               remove_partial_writes, replacing, write_json)
@@ -71,6 +71,7 @@ def test_an_empty_run_gives_a_header_only_csv(tmp_path):
 
 
 def test_parquet_observer_holds_every_block_as_a_row_group(tmp_path):
+    pq = require_extra("pyarrow.parquet")
     data, blocks = _blocks()
     path = tmp_path / "results.parquet"
     _feed(ParquetObserver(path), blocks)
@@ -80,6 +81,7 @@ def test_parquet_observer_holds_every_block_as_a_row_group(tmp_path):
 
 
 def test_a_parquet_stream_cut_by_a_kill_gives_the_complete_blocks_and_never_the_final_name(tmp_path):
+    pq = require_extra("pyarrow.parquet")
     """While a run goes, Parquet rows go to an Arrow stream (.part); a kill mid-block loses that block only."""
     from asmc_cosim.orchestrator.observers import finish_partial
     data, blocks = _blocks()

@@ -5,11 +5,10 @@ row by row), an Enumeration and a String output, and switches to end the simulat
 step.  fmpy's ``simulate_fmu`` on the same FMU is the second opinion.
 """
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+import tiers
 from fmpy import simulate_fmu
 
 from asmc_cosim.orchestrator.observers import read_results
@@ -24,8 +23,7 @@ def stair(tmp_path_factory):
 
 
 def asmc_cosim(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", *map(str, args)],
-                          capture_output=True, text=True, cwd=cwd, stdin=subprocess.DEVNULL)
+    return tiers.cli(*args, cwd=cwd)  # in this process: no FMU here crashes or hangs
 
 
 def scenario(tmp_path, stair, extra="", parameters="", algorithm="gauss-seidel"):

@@ -3,7 +3,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
+from tiers import require_extra
 
 from asmc_cosim.fmus.model import Disturbance, PlantOptions, RobotParams, RobotPlant
 
@@ -86,6 +86,7 @@ def test_rk4_is_fourth_order_against_a_tight_reference_solution():
     x0 = (1.0, -2.0, 0.4, 0.5, -0.3)
     plant = RobotPlant(params=params, disturbance=dist, initial_state=x0,
                        options=PlantOptions(max_internal_step=1.0))
+    solve_ivp = require_extra("scipy.integrate").solve_ivp  # the independent integrator
     ref = solve_ivp(lambda t, s: plant.derivative(t, s, *tau), (0.0, 1.0), x0, method="DOP853",
                     rtol=1e-13, atol=1e-13).y[:, -1]
     errors = [np.abs(_integrate(plant, 1.0, h, tau) - ref).max() for h in (0.04, 0.02, 0.01)]

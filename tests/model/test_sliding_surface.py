@@ -3,7 +3,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
+from tiers import require_extra
 
 from asmc_cosim.fmus.model import ArcReference, FigureEightReference, SurfaceParams, sliding_surface
 from asmc_cosim.fmus.model.polar import polar_rates, surface_map, to_polar, wrap_angle
@@ -46,6 +46,7 @@ def unicycle_path(state0, accel, delta):
         return [s[3] * math.cos(s[2]), s[3] * math.sin(s[2]), s[4], accel[0], accel[1]]
     out = []
     for t_end in (-delta, delta):
+        solve_ivp = require_extra("scipy.integrate").solve_ivp  # the independent integrator
         sol = solve_ivp(rhs, (0.0, t_end), state0, method="DOP853", rtol=1e-13, atol=1e-15)
         out.append(sol.y[:, -1])
     return out

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from tiers import require_extra
 
 from asmc_cosim.orchestrator.cli import main
 from asmc_cosim.orchestrator.sweep import load_sweep, run_sweep
@@ -108,7 +109,7 @@ def test_serial_local_cluster_and_external_cluster_give_the_same_summary_row_for
     assert [(r["case"], r["variant"]) for r in rows] == [(c, v) for c in range(3) for v in ("smc", "asmc")]
     assert columns[:4] == ["case", "variant", "plant.m", "plant.I"]
     assert all(r["status"] == "completed" and r["rms_position_error_m"] > 0 for r in rows)
-    import pyarrow.parquet as pq
+    pq = require_extra("pyarrow.parquet")
     table = pq.read_table(outs["external"] / "summary.parquet").to_pylist()
     assert [r["plant.m"] for r in table] == [r["plant.m"] for r in rows]
     # Each worker process instantiated the FMUs once and reused them (reset) for its later cases.
@@ -198,6 +199,7 @@ def test_a_crashing_or_hanging_fmu_costs_its_case_only(tmp_path, faulty_scenario
         assert status[(5, m)]["status"] == "timed out" and "case_timeout 4 s" in status[(5, m)]["message"]
 
 
+@pytest.mark.slow  # 20 s of time-outs; the default tier keeps the crashing and hanging cases' test
 def test_a_case_over_its_timeout_is_timed_out_and_only_that_case(tmp_path, faulty_scenario):
     """Issue 13 item 16: a slow case (50 ms per step from 0.3 s: 15 s) stops at a step boundary as
     "timed out" without ending its worker; a hung one is ended after the grace; every other case on
