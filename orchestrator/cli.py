@@ -641,7 +641,12 @@ def entry() -> None:
     """The program (console script and ``python -m``): :func:`main`, then exit with its code.  Once the
     command is done a stop signal is ignored: interrupting the exit would skip the FMU exit guards among
     the atexit callbacks (measured: "Fatal Python error ... finalizing", 1 run in 60 with SIGTERM)."""
-    sys.exit(main(standalone=True))
+    code = main(standalone=True)
+    from .heartbeat import HEARTBEAT_ENV
+    if os.environ.get(HEARTBEAT_ENV):  # a supervised child: its supervisor learns that the command finished
+        from .heartbeat import heartbeat
+        heartbeat().finish(code)
+    sys.exit(code)
 
 
 def main(argv: Sequence[str] | None = None, standalone: bool = False) -> int:

@@ -24,6 +24,7 @@ import shutil
 import sys
 import tempfile
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
@@ -287,7 +288,7 @@ def open_fmu(path: Path | str, master_types: bool = True) -> FmuArchive:
             if declares_dtd(xml):
                 # fmpy parses with lxml, which resolves entities: refuse before it sees the file.
                 raise FmuLoadError(f"{path}: modelDescription.xml declares a DOCTYPE or entities; refused")
-    except zipfile.BadZipFile as err:
+    except (zipfile.BadZipFile, zlib.error, EOFError) as err:  # a damaged deflate stream raises zlib's own error
         raise FmuLoadError(f"corrupt FMU archive {path}: {err}") from None
     try:
         md = read_model_description(str(path), validate=False)

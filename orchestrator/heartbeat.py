@@ -2,9 +2,11 @@
 
 A small memory-mapped file holds the completed steps, the time of the last
 completed step, and the component and FMI call in progress as one integer
-(:func:`activity`), written by the step loop with single stores; and a JSON
-header with the run's components, metadata and partial results file, written
-at the start of each run.  Without supervision it is plain memory.
+(:func:`activity`), written by the step loop with single stores; the exit code
+the command finished with (:meth:`Heartbeat.finish`: a child that ends without
+it did not finish, whatever its exit status); and a JSON header with the run's
+components, metadata and partial results file, written at the start of each run.
+Without supervision it is plain memory.
 """
 from __future__ import annotations
 
@@ -54,7 +56,12 @@ class Heartbeat:
         self.steps = whole[0:8].cast("q")
         self.where = whole[8:16].cast("q")
         self.time = whole[16:24].cast("d")
+        self._finished = whole[24:32].cast("q")  # the command's exit code + 1; 0 while it has not finished
         self._buffer = buffer
+
+    def finish(self, exit_code: int) -> None:
+        """The command is done and its process exits with ``exit_code`` now (supervisor.py checks both)."""
+        self._finished[0] = exit_code + 1
 
     def begin(self, components: Sequence[str], metadata: dict, results: Optional[str]) -> None:
         """At the start of a run: its components, metadata and partial results file."""
@@ -77,8 +84,8 @@ def heartbeat() -> Heartbeat:
 
 def read_heartbeat(path: Path) -> dict:
     data = Path(path).read_bytes()
-    steps, where, last_time = struct.unpack_from("=qqd", data)  # native order, as Heartbeat's memoryviews write
+    steps, where, last_time, finished = struct.unpack_from("=qqdq", data)  # native order, as the memoryviews
     length = int.from_bytes(data[HEADER_AT:HEADER_AT + 8], "little")
     header = json.loads(data[HEADER_AT + 8:HEADER_AT + 8 + length]) if length else {}
     return {"steps": steps, "component": where // 8 - 1, "call": where % 8,
-            "last_time": last_time, **header}
+            "last_time": last_time, "finished_with": finished - 1 if finished else None, **header}

@@ -254,8 +254,11 @@ def _outcome(beat: str, pid: int, code: int, timed_out: bool, timeout: Optional[
     if not killed_after and code < 0 and any(name == signal_name(-code) for name, _ in received):
         # ended by the default action of the very signal passed on (before its handlers were up): a stop
         return _report(read_heartbeat(beat), pid, code, False, timeout, signal_name(-code), killed=False)
-    if timed_out or killed_after or code not in (0, 1, 2):
-        return _report(read_heartbeat(beat), pid, code, timed_out, timeout, killed_after)
+    state = read_heartbeat(beat)
+    if timed_out or killed_after or code not in (0, 1, 2) or state["finished_with"] != code:
+        # an exit status of 0, 1 or 2 is the command's only when the command said it finished with it: an
+        # FMU that calls exit() or _exit() ends the process with a status of its own choosing
+        return _report(state, pid, code, timed_out, timeout, killed_after)
     return code
 
 
@@ -303,6 +306,9 @@ def _report(state: dict, pid: int, code: int, timed_out: bool, timeout: Optional
     elif timed_out:
         status, message = "timed out", (f"timed out: the run exceeded --timeout {timeout:g} s and was killed "
                                         f"{GRACE_S:g} s later, {where}: {who} had not returned")
+    elif state.get("finished_with") is None and code >= 0:
+        status, message = "crashed", (f"the process ended ({describe_exit(code)}) before the command finished: "
+                                      f"{who} ended it {where}")
     else:
         status, message = "crashed", f"{who} crashed the run ({describe_exit(code)}) {where}"
     print(f"asmc-cosim: {message}", file=sys.stderr)

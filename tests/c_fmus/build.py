@@ -41,7 +41,8 @@ MODELS = {
 def _model_description(name: str) -> str:
     _, reals, deps = MODELS[name]
     variables = [(n, c, "Real", s, u, d) for n, c, s, u, d in reals + FAULTS]
-    variables += [("fail_status", "parameter", "Integer", 3, None, "1 Warning, 2 Discard, 3 Error, 4 Fatal"),
+    variables += [("fail_status", "parameter", "Integer", 3, None,
+                   "1 Warning, 2 Discard, 3 Error, 4 Fatal; 10-12 exit(0-2), 20 _Exit(0) in fmi2DoStep"),
                   ("n_in", "input", "Integer", 0, None, "integer input"),
                   ("n_out", "output", "Integer", None, None, "2 n_in (CGain only)"),
                   ("terminate_marker", "parameter", "String", "", None, "file written by fmi2Terminate")]

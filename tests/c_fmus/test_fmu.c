@@ -1,6 +1,7 @@
 /* Small FMI 2.0 co-simulation FMUs for testing the master: MODEL_LAG, MODEL_INTEGRATOR, MODEL_GAIN,
  * MODEL_UNICYCLE (compile with -DMODEL_...).  Every model has fault switches:
- *   fail_time (Real, < 0: never), fail_status (Integer: 1 Warning, 2 Discard, 3 Error, 4 Fatal)
+ *   fail_time (Real, < 0: never), fail_status (Integer: 1 Warning, 2 Discard, 3 Error, 4 Fatal; 10, 11, 12:
+ *     the process ends in fmi2DoStep with exit(0), exit(1), exit(2); 20: with _Exit(0), no exit handler)
  *   nan_time (Real, < 0: never): outputs become NaN from that time on
  *   terminate_marker (String): a file written when fmi2Terminate is called
  * Value references: see the modelDescription written by tests/c_fmus/build.py (same order as below). */
@@ -172,7 +173,10 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet) {
     Instance *s = c;
     if (s->r[FAIL_TIME] >= 0.0 && t >= s->r[FAIL_TIME] - 1e-12) {
-        fmi2Status st = (fmi2Status)s->i[FAIL_STATUS - NREAL];
+        int code = s->i[FAIL_STATUS - NREAL];
+        if (code >= 10 && code <= 12) exit(code - 10);  /* a foreign FMU ending its host's process */
+        if (code == 20) _Exit(0);
+        fmi2Status st = (fmi2Status)code;
         char msg[128]; snprintf(msg, sizeof msg, "injected status %d at t = %g", (int)st, t);
         logmsg(s, st, msg);
         if (st != fmi2Warning) return st;

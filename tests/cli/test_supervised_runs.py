@@ -42,7 +42,8 @@ def scratch(tmp_path):
     (5, ["--timeout", "6"], "timed out",
      ["timed out: the run exceeded --timeout 6 s and was killed 3 s later, in fmi2DoStep after 301 completed "
       "steps (last t = 0.3 s): FMU 'fault' had not returned"], 256),
-    (6, [], "crashed", ["FMU 'fault' crashed the run (exit code 3) in fmi2DoStep after 301 completed steps"], 256),
+    (6, [], "crashed", ["the process ended (exit code 3) before the command finished: FMU 'fault' ended it in "
+                        "fmi2DoStep after 301 completed steps"], 256),
     (7, [], "crashed", ["FMU 'fault' crashed the run (signal SIGSEGV) in fmi2DoStep after 301 completed steps"],
      256),
 ], ids=["discard", "raise", "nan", "inf", "warning-strict", "hang", "hard-exit", "segfault"])
