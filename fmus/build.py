@@ -420,13 +420,19 @@ def prune_cache(root: Path, in_use: Path, keep: int = CACHE_ENTRIES_KEPT) -> Non
             shutil.rmtree(entry, ignore_errors=True)
 
 
+def interpreter_key() -> str:
+    """The building Python, in the cache key: an FMU points at the environment that built it (its loader
+    finds that environment's Python and packages), so two virtual environments never share one."""
+    return hashlib.sha256(f"{sys.executable}\0{sys.version}".encode()).hexdigest()[:8]
+
+
 def cached_fmu(name: str, fmi_version: str = "2.0") -> Path:
     """Path of the named FMU built from the current source, building it on first use."""
     spec = FMUS[name]
     # The kind of FMU is part of the key: installing a compiler later gives the loader FMU.
     kind = f"loader-{c_loader.sources_hash()[:8]}" \
         if c_loader.supported_platform() and c_loader.find_compiler() else "plain"
-    folder = cache_root() / f"{source_hash(spec, fmi_version)[:16]}-{kind}"
+    folder = cache_root() / f"{source_hash(spec, fmi_version)[:16]}-{kind}-{interpreter_key()}"
     path = folder / f"{spec.model_identifier}.fmu"
     if path.is_file():
         prune_cache(cache_root(), folder)

@@ -186,9 +186,12 @@ class Fmi3Variable:
 
     def __init__(self, variable) -> None:
         self._variable = variable
-        # An FMI 3.0 Enumeration is an Int64, not the FMI 2.0 Integer the master moves: named apart.
+        # An FMI 3.0 Enumeration is an Int64, not the FMI 2.0 Integer the master moves: named apart; so is an
+        # array, whose calls move all its elements (the master moves scalars)
         self.type = FMI3_TYPES.get(variable.type, "Enumeration (Int64)" if variable.type == "Enumeration"
                                    else variable.type)
+        if getattr(variable, "dimensions", None):
+            self.type = f"{variable.type} array"
         self.fmi3_type = variable.type
 
     def __getattr__(self, name: str):
@@ -264,9 +267,11 @@ def _check_binary(path: Path, names: list[str], fmi_version: str, model_identifi
         raise FmuUnusableError(f"{path}: {expected} is not a loadable shared library (no ELF header)")
 
 
-def open_fmu(path: Path | str, master_types: bool = True) -> FmuArchive:
+def open_fmu(path: Path | str) -> FmuArchive:
     """Check an FMU archive and read its modelDescription; raise FmuLoadError naming path and reason.
-    ``master_types``: refuse FMI 3.0 variable types this master cannot exchange (``conform`` takes any)."""
+    Variables of a type the master does not exchange are no reason to refuse the FMU: they are left out of
+    the results (:func:`~.scenario.unrecordable_outputs`), and naming one in a connection, ``--set``,
+    ``record`` or an input file is refused there."""
     path = Path(path)
     if not path.exists():
         raise FmuLoadError(f"FMU not found: {path}")
@@ -296,13 +301,12 @@ def open_fmu(path: Path | str, master_types: bool = True) -> FmuArchive:
         raise FmuLoadError(f"cannot read the modelDescription of {path}: {err}") from None
     if md.fmiVersion not in ("2.0", "3.0"):
         raise FmuLoadError(f"{path}: FMI {md.fmiVersion} is not supported by this master (FMI 2.0 and 3.0)")
-    if md.fmiVersion == "3.0" and master_types:
-        unsupported = sorted({v.type for v in md.modelVariables if v.causality != "independent"} - set(FMI3_TYPES))
-        if unsupported:
-            raise FmuLoadError(f"{path}: FMI 3.0 variables of type {', '.join(unsupported)} are not supported "
-                               f"(supported: {', '.join(FMI3_TYPES)})")
     if md.coSimulation is None:
-        raise FmuLoadError(f"{path}: the FMU has no co-simulation interface")
+        others = [kind for kind, interface in (("Model Exchange", md.modelExchange),
+                                               ("ScheduledExecution", getattr(md, "scheduledExecution", None)))
+                  if interface is not None]
+        raise FmuLoadError(f"{path}: the FMU has no co-simulation interface"
+                           + (f" (only {' and '.join(others)}, which this master does not run)" if others else ""))
     token = md.guid if md.fmiVersion == "2.0" else getattr(md, "instantiationToken", None)
     if not token:
         raise FmuUnusableError(f"{path}: the modelDescription has no "

@@ -66,7 +66,7 @@ def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = No
         element = ET.SubElement(elements, _q(SSD, "Component"),
                                 {"name": name, "type": "application/x-fmu-sharedlibrary", "source": source})
         connectors = ET.SubElement(element, _q(SSD, "Connectors"))
-        for v in comp.archive.model_description.modelVariables:
+        for v in comp.archive.variables.values():  # FMI 3.0 Float64 and Int32 read as Real and Integer
             if v.causality in _KINDS and v.type in _TYPES:
                 connector = ET.SubElement(connectors, _q(SSD, "Connector"), {"name": v.name, "kind": _KINDS[v.causality]})
                 ET.SubElement(connector, _q(SSC, "Integer" if v.type == "Enumeration" else v.type))

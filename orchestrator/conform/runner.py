@@ -189,7 +189,7 @@ def run_checks(fmu: Path | str, *, inputs: Optional[Path | str] = None, timeout:
         raise InputError(f"--jobs must be at least 1, not {jobs}")
     unusable = None
     try:
-        archive = open_fmu(fmu, master_types=False)  # not an FMU at all: FmuLoadError, an InputError (exit 2)
+        archive = open_fmu(fmu)  # not an FMU at all: FmuLoadError, an InputError (exit 2)
         md = archive.model_description
     except FmuUnusableError as err:  # an FMU whose binary cannot run here: the archive check says why
         unusable = str(err)
@@ -291,7 +291,7 @@ def report_json(fmu: Path | str, reports: list[CheckReport], strict: bool, timeo
     import shlex
     path = Path(fmu).resolve()
     try:
-        archive = open_fmu(path, master_types=False)
+        archive = open_fmu(path)
         meta = {"fmi_version": archive.fmi_version, "model_identifier": archive.model_identifier,
                 "sha256": archive.sha256}
     except Exception:

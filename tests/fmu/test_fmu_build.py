@@ -2,6 +2,7 @@
 import hashlib
 import importlib.util
 import os
+import subprocess
 import sys
 import zipfile
 
@@ -109,6 +110,30 @@ def test_cache_builds_on_first_use_only(tmp_path, monkeypatch):
     assert first == second and os.stat(second).st_mtime_ns == stamp
     assert validate_fmu(str(first)) == []
     assert not [p for p in first.parent.iterdir() if p.name.startswith(".staging_")]
+
+
+def test_two_pythons_on_one_machine_get_an_fmu_each_built_for_it(tmp_path, monkeypatch):
+    """Issue 39: the loader records the Python that built the FMU (python=sys.executable), so a second
+    virtual environment must not reuse the first one's FMU."""
+    import site
+    import sysconfig
+    import venv
+    import zipfile
+    from pathlib import Path
+    monkeypatch.setenv("ASMC_COSIM_CACHE", str(tmp_path / "cache"))
+    ours = cached_fmu("ReferenceTrajectory")
+    venv.create(tmp_path / "other-venv", symlinks=True)  # a second environment (no pip: it borrows our packages)
+    other = tmp_path / "other-venv" / "bin" / "python"
+    purelib = Path(subprocess.run([str(other), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+                                  capture_output=True, text=True, check=True).stdout.strip())
+    (purelib / "borrowed.pth").write_text("\n".join([*site.getsitepackages(), sysconfig.get_path("purelib")]) + "\n")
+    monkeypatch.setattr(sys, "executable", str(other))
+    theirs = cached_fmu("ReferenceTrajectory")
+    assert theirs != ours and ours.is_file() and theirs.is_file()
+    assert len([e for e in (tmp_path / "cache").iterdir() if not e.name.startswith(".")]) == 2
+    binary = "binaries/linux64/ReferenceTrajectory.so"  # the C loader, which holds the building Python's path
+    with zipfile.ZipFile(theirs) as z, zipfile.ZipFile(ours) as o:
+        assert str(other).encode() in z.read(binary) and str(other).encode() not in o.read(binary)
 
 
 def test_cli_build_writes_all_three(tmp_path, capsys):

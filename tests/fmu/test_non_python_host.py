@@ -196,17 +196,22 @@ def test_a_plain_pythonfmu_binary_cannot_even_be_loaded_by_a_c_host(c_host, plai
 
 
 # --- third-party C and C++ hosts -----------------------------------------------------------------
-@pytest.fixture(scope="module")
-def short_paper(tmp_path_factory):
-    text = (ROOT / "scenarios" / "paper-constant.toml").read_text()
-    folder = tmp_path_factory.mktemp("nph")
+def paper_for_one_second(folder: Path, name: str = "paper-constant"):
+    """The shipped paper scenario ``name`` (FMI 2.0, or FMI 3.0 FMUs) cut to 1 s."""
+    text = (ROOT / "scenarios" / f"{name}.toml").read_text()
     (folder / "paper.toml").write_text(text.replace("stop = 20.0", "stop = 1.0").replace("steady_start = 10.0",
                                                                                          "steady_start = 0.5"))
     return load_scenario(folder / "paper.toml")
 
 
-def test_the_ecos_cpp_program_runs_our_ssp_without_any_preload_like_our_master(short_paper, tmp_path):
-    package = export_ssp(short_paper, tmp_path / "paper.ssp", variant="asmc")
+@pytest.fixture(scope="module")
+def short_paper(tmp_path_factory):
+    return paper_for_one_second(tmp_path_factory.mktemp("nph"))
+
+
+@pytest.mark.parametrize("name", ["paper-constant", "paper-constant-fmi3"])
+def test_the_ecos_cpp_program_runs_our_ssp_without_any_preload_like_our_master(name, tmp_path):
+    package = export_ssp(paper_for_one_second(tmp_path, name), tmp_path / "paper.ssp", variant="asmc")
     ECOS = Path(require_extra("ecospy").__file__).parent / "binaries" / "ecos"  # the Ecos C++ program
     ECOS.chmod(0o755)
     proc = subprocess.run([str(ECOS), "simulate", "--path", package.name, "--stopTime", "1", "--stepSize", "0.001",

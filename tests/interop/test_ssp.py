@@ -257,3 +257,20 @@ def test_ecos_and_libcosim_built_through_their_apis_agree_with_our_jacobi_master
     for result in results[1:]:
         assert result.error == "" and result.passed, result.master
         assert max(result.max_rel.values()) < 1e-9
+
+
+@pytest.mark.parametrize("name", ["paper-constant", "paper-constant-fmi3", "mixed-fmi2-fmi3"])
+def test_every_package_we_write_is_valid_ssp_and_connects_declared_connectors(tmp_path, name):
+    """Issue 39 item 4: the SSD validates against the SSP 1.0 schemas fmpy ships, and each connection's
+    ends are connectors of the element, outputs to inputs (FMI 3.0 Float64 and Int32 variables included)."""
+    import zipfile as zf
+    from fmpy.ssp.ssd import read_ssd
+    package = export_ssp(load_scenario(SCENARIOS / f"{name}.toml"), tmp_path / f"{name}.ssp", variant="asmc")
+    ssd = read_ssd(str(package), validate=True)  # raises on a schema violation
+    connectors = {(element.name, c.name): c.kind for element in ssd.system.elements for c in element.connectors}
+    assert ssd.system.connections
+    for c in ssd.system.connections:
+        assert connectors.get((c.startElement, c.startConnector)) == "output", (c.startElement, c.startConnector)
+        assert connectors.get((c.endElement, c.endConnector)) == "input", (c.endElement, c.endConnector)
+    with zf.ZipFile(package) as z:
+        assert "SystemStructure.ssd" in z.namelist()
