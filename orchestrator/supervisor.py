@@ -255,9 +255,9 @@ def _outcome(beat: str, pid: int, code: int, timed_out: bool, timeout: Optional[
         # ended by the default action of the very signal passed on (before its handlers were up): a stop
         return _report(read_heartbeat(beat), pid, code, False, timeout, signal_name(-code), killed=False)
     state = read_heartbeat(beat)
-    if timed_out or killed_after or code not in (0, 1, 2) or state["finished_with"] != code:
-        # an exit status of 0, 1 or 2 is the command's only when the command said it finished with it: an
-        # FMU that calls exit() or _exit() ends the process with a status of its own choosing
+    if timed_out or killed_after or state["finished_with"] != code:
+        # an exit status is the command's only when the command said it finished with it: an FMU that calls
+        # exit() or _exit() ends the process with a status of its own choosing, and a signal says nothing
         return _report(state, pid, code, timed_out, timeout, killed_after)
     return code
 

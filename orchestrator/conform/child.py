@@ -28,9 +28,6 @@ class CallLog(list):
         self._file.write(json.dumps(call.as_dict()) + "\n")
         self._file.flush()
 
-    def close(self) -> None:
-        self._file.close()
-
 
 def run_check(plan: dict, calls: list) -> tuple[str, str]:
     """Run the check ``plan["check"]`` as the plan says, appending each FMI call to ``calls``; return
