@@ -482,8 +482,16 @@ _positive_int = _whole_number_from(1)
 _non_negative_int = _whole_number_from(0, " (0: serially in this process)")
 
 
-#: The commands that co-simulate in a supervised child unless given --in-process.
-SUPERVISED_COMMANDS = ("run", "compare")
+#: The commands that co-simulate in a supervised child unless given --in-process (a sweep only when it runs
+#: serially: Dask's workers are processes of their own, whose deaths Dask reports).
+SUPERVISED_COMMANDS = ("run", "compare", "sweep")
+
+
+def _supervised(args: argparse.Namespace) -> bool:
+    """True when this command co-simulates in a supervised child (:data:`SUPERVISED_COMMANDS`)."""
+    if args.command not in SUPERVISED_COMMANDS or args.in_process:
+        return False
+    return args.command != "sweep" or (args.workers == 0 and not args.scheduler)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -565,6 +573,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--resume", action="store_true", help="continue a sweep in --out: run only missing cases")
     sweep.add_argument("--no-plots", action="store_true", help="skip the report figures")
     sweep.add_argument("--quiet", action="store_true", help="no progress line, no table")
+    sweep.add_argument("--in-process", action="store_true",
+                       help="with --workers 0: run the cases in this process instead of a supervised child "
+                            "(debuggers); an FMU that ends the process then ends the sweep unreported")
     sweep.set_defaults(func=_cmd_sweep)
 
     xc = sub.add_parser("export-crosscheck", help="write FMI Cross-Check folders (FMU, _in.csv, _ref.csv, "
@@ -704,10 +715,10 @@ def _main(argv: Sequence[str] | None) -> int:
     except SystemExit as exc:  # argparse exits 2 on bad usage, 0 on --help
         return int(exc.code or 0)
     try:
-        if args.command in SUPERVISED_COMMANDS and not args.in_process:
+        if _supervised(args):
             # A run's child checks its input itself (its exit 2 passes through the supervisor), so the parent
             # never loads fmpy and numpy: they were half of the CLI's start-up.
-            scenario = _check_inputs(args) if args.command != "run" else None  # bad input: exit 2, no child
+            scenario = _check_inputs(args) if args.command == "compare" else None  # bad input: exit 2, no child
             if args.command == "compare" and args.out:
                 from .parallel_compare import compare_in_parallel, jobs_for
                 if jobs_for(args, len(args.variant or scenario.variants)) > 1:  # each variant a supervised run
@@ -716,11 +727,11 @@ def _main(argv: Sequence[str] | None) -> int:
                         print_comparison(scenario, metrics, args.out)
                     return code
             from .supervisor import supervise
-            return supervise(argv, args.timeout)
-        if args.command in SUPERVISED_COMMANDS:  # and --in-process
+            return supervise(argv, getattr(args, "timeout", None))
+        if args.command in SUPERVISED_COMMANDS and args.in_process:
             from .heartbeat import HEARTBEAT_ENV
             from .supervisor import child_setup
-            if args.timeout and not os.environ.get(HEARTBEAT_ENV):
+            if getattr(args, "timeout", None) and not os.environ.get(HEARTBEAT_ENV):
                 raise InputError("--timeout needs the supervised mode: drop --in-process")
             child_setup()
         return args.func(args)

@@ -58,6 +58,13 @@ class Heartbeat:
         self.time = whole[16:24].cast("d")
         self._finished = whole[24:32].cast("q")  # the command's exit code + 1; 0 while it has not finished
         self._buffer = buffer
+        self._header: dict = {}
+
+    def note(self, **context) -> None:
+        """What the command is doing beyond one run (a serial sweep: its folder and the case in progress),
+        kept in the header through every later :meth:`begin`, for the supervisor's crash report."""
+        self._header.update(context)
+        self._write_header()
 
     def finish(self, exit_code: int) -> None:
         """The command is done and its process exits with ``exit_code`` now (supervisor.py checks both)."""
@@ -65,11 +72,19 @@ class Heartbeat:
 
     def begin(self, components: Sequence[str], metadata: dict, results: Optional[str]) -> None:
         """At the start of a run: its components, metadata and partial results file."""
-        header = json.dumps({"components": list(components), "metadata": metadata, "results": results},
-                            default=str).encode()[:SIZE - HEADER_AT - 8]
-        self._buffer[HEADER_AT:HEADER_AT + 8] = len(header).to_bytes(8, "little")
-        self._buffer[HEADER_AT + 8:HEADER_AT + 8 + len(header)] = header
+        self._header.update(components=list(components), metadata=metadata, results=results)
+        self._write_header()
         self.steps[0], self.where[0], self.time[0] = 0, activity(-1, INIT), float("nan")
+
+    def _write_header(self) -> None:
+        header = json.dumps(self._header, default=str).encode()
+        if len(header) > SIZE - HEADER_AT - 8:  # a cut header is no JSON: the supervisor would read nothing
+            header = json.dumps({k: v for k, v in self._header.items() if k != "metadata"}, default=str).encode()
+            if len(header) > SIZE - HEADER_AT - 8:
+                header = b"{}"
+        self._buffer[HEADER_AT:HEADER_AT + 8] = (0).to_bytes(8, "little")  # a reader never sees half a header
+        self._buffer[HEADER_AT + 8:HEADER_AT + 8 + len(header)] = header
+        self._buffer[HEADER_AT:HEADER_AT + 8] = len(header).to_bytes(8, "little")
 
 
 _CURRENT: list[Heartbeat] = []

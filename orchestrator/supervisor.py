@@ -309,9 +309,18 @@ def _report(state: dict, pid: int, code: int, timed_out: bool, timeout: Optional
     elif state.get("finished_with") is None and code >= 0:
         status, message = "crashed", (f"the process ended ({describe_exit(code)}) before the command finished: "
                                       f"{who} ended it {where}")
+    elif code == -signal.SIGKILL:  # no fault in a call raises SIGKILL: another process or the kernel sent it
+        status, message = "crashed", (f"the run was killed (signal SIGKILL, sent from outside: another process, or "
+                                      f"the kernel's out-of-memory killer) {where}, while {who} was in it")
     else:
         status, message = "crashed", f"{who} crashed the run ({describe_exit(code)}) {where}"
     print(f"asmc-cosim: {message}", file=sys.stderr)
+    if state.get("sweep"):  # a serial sweep: its journal, summary and sweep.json say how it ended
+        from .sweep.engine import record_crash
+        record_crash(state["sweep"], status, message)
+        print(f"asmc-cosim: the sweep's cases done are in {state['sweep']['folder']}/ (rerun with --resume)",
+              file=sys.stderr)
+        return 1
     results = state.get("results")
     if results and state.get("metadata") is not None:
         # imported here, not at the top: a supervising parent that finds nothing to repair never loads numpy

@@ -63,7 +63,7 @@ class Completed:
 
 def cli(*args, cwd: Optional[Path] = None, env: Optional[dict] = None, supervised: bool = False,
         timeout: float = 600) -> Completed:
-    """Run ``asmc-cosim ARGS``.  In this process (``run`` and ``compare`` with ``--in-process``) unless
+    """Run ``asmc-cosim ARGS``.  In this process (``run``, ``compare``, ``sweep`` with ``--in-process``) unless
     ``supervised``: then as a whole command in a fresh Python, through its supervised child, for the tests
     of supervision, signals, crashes and the command's own exit code.  ``env``: variables added."""
     argv = [str(a) for a in args]

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from ..analysis.tracking import TRACKING_SIGNALS
+from ..heartbeat import heartbeat
 from ..observers import WriteFailed, write_json
 from ..provenance import versions
 from ..stop_signals import INTERRUPTS, deferred
@@ -134,7 +135,7 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
         if todo:
             scenario = case_scenario(sweep)
             if workers == 0 and not scheduler:
-                _run_serial(todo, scenario, on_result)
+                _run_serial(todo, scenario, on_result, folder, values, sweep)
             else:
                 _run_dask(todo, scenario, on_result, workers, scheduler, scheduler_timeout_s)
         status = "completed"
@@ -178,12 +179,39 @@ def _write_meta(path: Path, meta: dict) -> None:
     write_json(path, {**meta, "versions": versions()})  # atomic
 
 
-def _run_serial(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None]) -> None:
+def _run_serial(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None], folder: Path,
+                values: dict[int, dict], sweep: Sweep) -> None:
+    beat = heartbeat()
     try:
         for job in jobs:
+            # what a supervising parent journals if an FMU ends this process in the case (record_crash)
+            beat.note(sweep={"folder": str(folder), "variants": sweep.variants,
+                             "columns": summary_columns(sweep.columns, sweep.metrics),
+                             "row": {**_crash_row(job, "crashed", ""), **values[job.case]}})
             on_result(run_case(job, scenario))
+            beat.note(sweep=None)
     finally:
         close_sessions()
+
+
+def record_crash(context: dict, status: str, message: str) -> None:
+    """In the supervisor of a serial sweep whose process ended inside a case (:func:`_run_serial`'s note):
+    the case journaled with ``status`` and ``message``, the summary written from the journal, and
+    ``sweep.json`` saying the sweep ended ``status`` (never "running"); ``--resume`` runs the cases left."""
+    folder = Path(context["folder"])
+    journal = Journal(folder)
+    row = context["row"]
+    case = f"case {row['case']}" + (f" ({row['variant']})" if row["variant"] else "")
+    journal.append({**row, "status": status, "message": f"{case}: {message}"})
+    journal.close()
+    rows = summary_rows(journal.read(), context["variants"])
+    meta_path = folder / META
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    meta.pop("versions", None)
+    meta.update(status=status, message=f"{case}: {message}; rerun with --resume to run the cases left",
+                jobs_done=len(rows), jobs_failed=sum(r["status"] != "completed" for r in rows))
+    write_summary(folder, rows, context["columns"])
+    _write_meta(meta_path, meta)
 
 
 def _crash_row(job: CaseJob, status: str, message: str) -> dict:
@@ -258,9 +286,9 @@ def _classify(client, job: CaseJob, error: BaseException) -> tuple[str, str]:
     if name == "KilledWorker":
         for _, event in client.get_events(TIMEOUT_EVENT):
             if event.get("case") == job.case and event.get("variant") == job.variant:
-                return "timed out", (f"case {job.case} ({job.variant}) exceeded case_timeout {event['timeout']:g} s "
+                return "timed out", (f"case {job.case} ({job.variant or 'base'}) exceeded case_timeout {event['timeout']:g} s "
                                      f"in a call that did not return within {HANG_GRACE_S:g} s more; its worker "
                                      "process was ended")
-        return "crashed", (f"the worker process died while running case {job.case} ({job.variant}): an FMU "
+        return "crashed", (f"the worker process died while running case {job.case} ({job.variant or 'base'}): an FMU "
                            "crashed it (segfault or hard exit)")
     return "failed", f"{name}: {error}"

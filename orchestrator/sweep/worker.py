@@ -186,7 +186,7 @@ def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]
         watchdog.cancel()
     if limit is not None and (status == "timed out" or (status == "completed" and limit.passed())):
         # one rule whatever the moment it passed: a case longer than case_timeout is "timed out", never completed
-        message = f"case {job.case} ({job.variant}) " + (message if status == "timed out" else
+        message = f"case {job.case} ({job.variant or 'base'}) " + (message if status == "timed out" else
                                                          f"exceeded case_timeout {job.timeout:g} s")
         status = "timed out"
     metrics = {}

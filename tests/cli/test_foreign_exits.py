@@ -67,3 +67,97 @@ def test_a_compare_whose_fmu_ends_the_process_reports_each_variant_crashed(c_fmu
             assert_crashed(out / variant, "before the command finished")
     else:  # one child runs the variants in turn: the crash of the first ends it
         assert_crashed(out / "fast", "before the command finished")
+
+
+def sweep_file(c_fmus, tmp_path, fail_status: int):
+    """Three cases of the scenario above; the middle one's FMU ends the process at t = 0.5 s."""
+    base = scenario(c_fmus, tmp_path, fail_status)
+    base.write_text(base.read_text() + '''
+[analysis.tracking]
+x = "integ.y"
+y = "lag.y"
+theta = "lag.y"
+x_r = "integ.y"
+y_r = "lag.y"
+theta_r = "lag.y"
+tau_l = "lag.y"
+tau_r = "lag.y"
+steady_start = 0.1
+''')
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'''
+[sweep]
+name = "ends"
+scenario = "{base}"
+method = "grid"
+[parameters]
+"lag.fail_time" = {{ values = [2.0, 0.5, 3.0] }}
+''')
+    return path
+
+
+def sweep_state(out):
+    from asmc_cosim.orchestrator.sweep.results import read_summary
+    meta = json.loads((out / "sweep.json").read_text())
+    _, rows = read_summary(out / "summary.csv")
+    return meta, {r["case"]: r for r in rows}
+
+
+@pytest.mark.parametrize("how", ["exit(0)", "exit(2)", "_Exit(0)"])
+def test_a_serial_sweep_whose_fmu_ends_the_process_is_a_crash_and_resumes(c_fmus, tmp_path, how):
+    fail_status, status_said = EXITS[how]
+    out, path = tmp_path / "out", sweep_file(c_fmus, tmp_path, fail_status)
+    done = tiers.cli("sweep", path, "--workers", "0", "--out", out, "--quiet", "--no-plots", supervised=True)
+    said = f"the process ended ({status_said}) before the command finished: FMU 'lag' ended it in fmi2DoStep"
+    assert done.returncode == 1 and said in done.stderr and "Traceback" not in done.stderr, done.stderr
+    meta, rows = sweep_state(out)
+    assert meta["status"] == "crashed" and said in meta["message"] and "--resume" in meta["message"], meta
+    assert rows[0]["status"] == "completed" and rows[1]["status"] == "crashed" and 2 not in rows
+    assert rows[1]["lag.fail_time"] == 0.5 and said in rows[1]["message"]
+    # --resume runs the case the crash left, and keeps the crashed one as it is (as a Dask sweep does)
+    done = tiers.cli("sweep", path, "--workers", "0", "--out", out, "--quiet", "--no-plots", "--resume",
+                     supervised=True)
+    assert done.returncode == 0, done.stderr
+    meta, rows = sweep_state(out)
+    assert meta["status"] == "completed" and [rows[c]["status"] for c in range(3)] == ["completed", "crashed",
+                                                                                      "completed"]
+
+
+@pytest.mark.slow  # a local Dask cluster: 10 s
+def test_a_dask_sweep_whose_fmu_ends_its_worker_costs_that_case_only(c_fmus, tmp_path):
+    tiers.require_extra("distributed")
+    out = tmp_path / "out"
+    done = tiers.cli("sweep", sweep_file(c_fmus, tmp_path, EXITS["exit(0)"][0]), "--workers", "2", "--out", out,
+                     "--quiet", "--no-plots", supervised=True)
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
+    meta, rows = sweep_state(out)
+    assert meta["status"] == "completed" and [rows[c]["status"] for c in range(3)] == ["completed", "crashed",
+                                                                                      "completed"]
+    assert "worker process died while running case 1 (base)" in rows[1]["message"]
+
+
+def test_a_run_killed_from_outside_says_killed_not_an_fmu_crash(c_fmus, tmp_path):
+    """SIGKILL to the supervised child (as the out-of-memory killer sends it): no FMU call raises it."""
+    import subprocess
+    import sys
+    import time
+    path = scenario(c_fmus, tmp_path, 0)
+    path.write_text(path.read_text().replace("stop = 1.0", "stop = 30.0").replace("fail_time = 0.5", "fail_time = 99"))
+    out = tmp_path / "out"
+    parent = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "run", str(path), "--out",
+                               str(out), "--quiet", "--no-plots", "--realtime", "10"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "results.csv.part").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)
+        children = subprocess.run(["pgrep", "-P", str(parent.pid)], capture_output=True, text=True).stdout.split()
+        assert len(children) == 1, children
+        subprocess.run(["kill", "-KILL", children[0]], check=True)
+        _, stderr = parent.communicate(timeout=60)
+    finally:
+        parent.kill()
+    assert parent.returncode == 1 and "the run was killed (signal SIGKILL, sent from outside" in stderr, stderr
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["status"] == "crashed" and "killed (signal SIGKILL" in meta["message"]
