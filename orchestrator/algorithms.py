@@ -23,6 +23,7 @@ from collections import defaultdict
 from dataclasses import dataclass
 from typing import Callable, Optional
 
+from .fmi import NUMERIC_KINDS
 from .scenario import Connection, Scenario, ScenarioError
 
 
@@ -89,8 +90,10 @@ def batches(order: list[Connection]) -> list[tuple[str, str, list[Connection]]]:
 
 
 # --- the exchange plan -----------------------------------------------------------------------------
-#: Types the exchange moves; an Enumeration travels as an Integer.
-KINDS = ("Real", "Integer", "Boolean")
+#: Types the exchange moves (:data:`.fmi.NUMERIC_KINDS`, Real first); an Enumeration travels as the integer
+#: its FMI version sets it as (FMI 2.0: Integer, FMI 3.0: Int64).
+KINDS = tuple(k for k in NUMERIC_KINDS if not k.startswith("Enumeration"))
+_AS = {"Enumeration": "Integer", "Enumeration (Int64)": "Int64"}
 
 
 @dataclass(frozen=True)
@@ -168,7 +171,7 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
     """
     def kind(component: str, variable: str) -> str:
         k = kind_of(component, variable)
-        return "Integer" if k == "Enumeration" else k
+        return _AS.get(k, k)
 
     layout = _Layout()
     order = component_order(scenario)

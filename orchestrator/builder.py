@@ -21,8 +21,10 @@ from typing import Any, Mapping, Optional, Sequence
 import numpy as np
 
 from .algorithms import exchange_order
+from .fmi import KINDS
+from .fmi.types import integer_range
 from .fmu import FmuLoadError, open_fmu
-from .scenario import (INT32_MAX, INT32_MIN, NUMERIC_NAMES, NUMERIC_TYPES, Component, Connection, Experiment,
+from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, Component, Connection, Experiment,
                        FrozenMap, InputSignals, Scenario, ScenarioError, SignalTarget, check_name, frozen)
 
 
@@ -114,7 +116,7 @@ class ScenarioBuilder:
 
     def add_input_signals(self, name: str, path: Path, pairs: Optional[Sequence[tuple[str, str, str, str]]] = None,
                           where: Optional[str] = None) -> None:
-        """Feed columns of a CSV file (see :func:`read_signals`) to Real, Integer, Boolean or Enumeration inputs.
+        """Feed columns of a CSV file (see :func:`read_signals`) to numeric inputs (:data:`NUMERIC_NAMES`).
 
         ``pairs``: (column, component, variable, where) for each fed input;
         None feeds every column to the input of that name of the one component
@@ -136,12 +138,17 @@ class ScenarioBuilder:
                                     f"a {NUMERIC_NAMES} input (it is a {v.type} {v.causality})")
             _check_signal_values(v, time_, columns[column], f"{item}: input signal {column!r} of {path.name}")
             self._feed(comp, var, f"column {column!r} of {path.name}", f"by column {column!r} of {path.name}", item)
-            targets.append(SignalTarget(column, comp, var, v.type, v.type != "Real" or v.variability == "discrete"))
-        self.inputs.append(InputSignals(name, path, time_, FrozenMap(columns), tuple(targets),
+            continuous = v.type in ("Real", "Float32") and v.variability != "discrete"
+            targets.append(SignalTarget(column, comp, var, v.type, not continuous))
+        # each column as its first target's type holds it (a column feeding inputs of two types: as floats)
+        kinds = {t.column: t.type for t in targets}
+        arrays = {c: signal_column(kinds[c] if all(t.type == kinds[c] for t in targets if t.column == c) else "Real",
+                                   values) for c, values in columns.items() if c in kinds}
+        self.inputs.append(InputSignals(name, path, time_, FrozenMap(arrays), tuple(targets),
                                         hashlib.sha256(path.read_bytes()).hexdigest()))
 
     @staticmethod
-    def read(path: Path, where: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def read(path: Path, where: str) -> tuple[np.ndarray, dict[str, list]]:
         """The time column and the other columns of an input-signal file; errors name the file."""
         if not path.is_file():
             raise ScenarioError(f"{where}: input file not found: {path}")
@@ -210,28 +217,45 @@ class ScenarioBuilder:
 
 
 def _check_signal_values(variable, row_times: np.ndarray, values: np.ndarray, where: str) -> None:
-    """An Integer or Enumeration column holds whole numbers of FMI's 32-bit range (an Enumeration one of
-    its items), a Boolean column 0 or 1; the first bad row is named (row 2 is the first after the header)."""
+    """An integer or Enumeration column holds whole numbers of its type's range (an Enumeration one of its
+    items), a Boolean column 0 or 1, a Float32 one numbers a float can hold; the first bad row is named (row 2
+    is the first after the header).  ``values``: floats, or Python ints where the file wrote whole numbers."""
     kind = variable.type
     if kind == "Real":
         return
+    numbers = np.array([float(x) for x in values])
     if kind == "Boolean":
-        bad, wanted = ~np.isin(values, (0.0, 1.0)), "0 or 1 (a Boolean)"
+        bad, wanted = ~np.isin(numbers, (0.0, 1.0)), "0 or 1 (a Boolean)"
+    elif kind == "Float32":
+        bad, wanted = np.abs(numbers) > float(np.finfo(np.float32).max), "a number a Float32 can hold"
     else:
-        bad, wanted = (values != np.round(values)) | (values < INT32_MIN) | (values > INT32_MAX), \
-            f"a whole number in [{INT32_MIN}, {INT32_MAX}] (an {kind})"
+        low, high = integer_range(kind)
+        bad = np.array([not (isinstance(x, int) or float(x).is_integer()) or not low <= int(x) <= high
+                        for x in values], dtype=bool)
+        wanted = f"a whole number in [{low}, {high}] (an {kind})"
         items = getattr(getattr(variable, "declaredType", None), "items", None)
-        if kind == "Enumeration" and items and not bad.any():
+        if kind.startswith("Enumeration") and items and not bad.any():
             allowed = sorted(int(item.value) for item in items)
-            bad, wanted = ~np.isin(values, allowed), f"one of the items {allowed} of {variable.declaredType.name}"
+            bad, wanted = ~np.isin(numbers, allowed), f"one of the items {allowed} of {variable.declaredType.name}"
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
-        raise ScenarioError(f"{where}: row {row + 2} (t = {row_times[row]:g}) holds {values[row]:g}; the input "
+        raise ScenarioError(f"{where}: row {row + 2} (t = {row_times[row]:g}) holds {values[row]!r}; the input "
                             f"{variable.name!r} takes {wanted}")
 
 
-def read_signals(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """A CSV with a header row (optionally quoted names), "time" first and strictly increasing."""
+def signal_column(kind: str, values: list) -> np.ndarray:
+    """A checked column (:func:`_check_signal_values`) as the array the inputs are fed from: the kind's own
+    integer type for integers (a 64-bit value above 2**53 stays exact), floats otherwise."""
+    k = KINDS[kind]
+    if k.integer or kind == "Boolean":
+        return np.array([int(x) for x in values], dtype=k.dtype)
+    return np.array([float(x) for x in values], dtype=np.float64)
+
+
+def read_signals(path: Path) -> tuple[np.ndarray, dict[str, list]]:
+    """A CSV with a header row (optionally quoted names), "time" first and strictly increasing.  Each column
+    is a list of its values: a whole number written without a point or exponent as a Python int (exact at
+    any size: a UInt64 above 2**53 too), any other as a float."""
     with open(path, newline="") as f:
         reader = csv.reader(f)
         try:
@@ -242,10 +266,11 @@ def read_signals(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     if not header or header[0] != "time":
         raise ValueError(f"the first column must be 'time' (got {header[0] if header else 'nothing'!r})")
     try:
-        data = np.array([[float(x) for x in line] for line in rows], dtype=float).reshape(len(rows), -1)
-    except ValueError as err:
+        cells = [[_number(x) for x in line] for line in rows]
+        data = np.array(cells, dtype=float).reshape(len(rows), -1)
+    except (ValueError, OverflowError) as err:
         raise ValueError(f"not a table of numbers: {err}") from None
-    if data.shape[0] < 1 or data.shape[1] != len(header):
+    if data.shape[0] < 1 or data.shape[1] != len(header) or any(len(line) != len(header) for line in cells):
         raise ValueError(f"expected {len(header)} values per row")
     if not np.all(np.isfinite(data)):
         row = int(np.flatnonzero(~np.all(np.isfinite(data), axis=1))[0])
@@ -253,4 +278,12 @@ def read_signals(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     if np.any(np.diff(data[:, 0]) <= 0):
         row = int(np.flatnonzero(np.diff(data[:, 0]) <= 0)[0])
         raise ValueError(f"time must increase strictly (row {row + 3})")
-    return data[:, 0].copy(), {h: data[:, i].copy() for i, h in enumerate(header) if i > 0}
+    return data[:, 0].copy(), {h: [line[i] for line in cells] for i, h in enumerate(header) if i > 0}
+
+
+def _number(text: str) -> "int | float":
+    text = text.strip()
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)

@@ -15,6 +15,7 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from . import fmu as fmu_layer
+from .fmi import ERROR, FATAL, WARNING
 from .algorithms import exchange_plan
 from .executor import Executor, NonFinite
 from .manipulators import InputFeeds
@@ -105,12 +106,6 @@ def _type_of(slave: Slave, var: str) -> str:
     return slave.variables[var].type
 
 
-def _setter(slave: Slave, var: str) -> str:
-    """The FMI 2.0 name of the set call for a variable (Slave.call maps it for FMI 3.0)."""
-    return {"Real": "setReal", "Integer": "setInteger", "Enumeration": "setInteger", "Boolean": "setBoolean",
-            "String": "setString"}[_type_of(slave, var)]
-
-
 def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
         strict: bool = False, progress: Optional[Callable[[int, int], None]] = None,
         metadata: Optional[dict] = None, keep_in_memory: bool = True,
@@ -186,7 +181,7 @@ class CoSimulation:
             for name in self.names:
                 self.slaves[name].call("reset")
         for name in self.names:
-            self.slaves[name].call("setupExperiment", startTime=exp.start, stopTime=exp.stop)
+            self.slaves[name].call("setup_experiment", exp.start, exp.stop)
 
     def run(self, scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
             strict: bool = False, progress: Optional[Callable[[int, int], None]] = None,
@@ -208,6 +203,9 @@ class CoSimulation:
         sinks = Observers([*observers, memory] if keep_in_memory else list(observers))
         columns = [f"{c}.{v}" for c, v in scenario.record]
         meta = run_metadata(scenario, metadata)
+        column_types = {f"{c}.{v}": scenario.components[c].archive.variables[v].type for c, v in scenario.record}
+        if any(kind != "Real" for kind in column_types.values()):  # how to read each column (observers.py)
+            meta["column_types"] = {name: kind for name, kind in column_types.items() if kind != "Real"}
         slaves = self.slaves
         status, message, warnings, warning_count = "failed", "", [], 0
         rows_recorded, last_time = 0, None
@@ -226,14 +224,14 @@ class CoSimulation:
             sinks.start(columns, meta)
             self._prepare(exp)
             for name in self.names:
-                slaves[name].call("enterInitializationMode")
+                slaves[name].call("enter_initialization_mode")
                 for var, value in scenario.components[name].parameters.items():
-                    slaves[name].call(_setter(slaves[name], var), [slaves[name].vr[var]], [value])
+                    slaves[name].call("set", _type_of(slaves[name], var), [slaves[name].vr[var]], [value])
             t0, h, n = exp.start, exp.step, exp.steps
             feeds = InputFeeds(scenario, slaves, t0, h, n, exp.stop)
             feeds.apply(0)  # the inputs' values at t0, before the initial unknowns are computed
             for name in self.names:
-                slaves[name].call("exitInitializationMode")
+                slaves[name].call("exit_initialization_mode")
 
             plan = exchange_plan(scenario, lambda component, variable: _type_of(slaves[component], variable))
             loop = Executor(plan, slaves, block, beat.where, columns, extrapolate=exp.extrapolation == "linear")
@@ -285,7 +283,7 @@ class CoSimulation:
                         if len(warnings) < MAX_WARNINGS_KEPT:
                             warnings.append(text)
                         if strict:
-                            raise FmuError(name, "a call (Warning is a failure under --strict)", fmu_layer.WARNING,
+                            raise FmuError(name, "a call (Warning is a failure under --strict)", WARNING,
                                            t, text)
                     loop.warnings.clear()
                 if progress is not None and (k % report_every == 0 or k == n):
@@ -301,11 +299,11 @@ class CoSimulation:
         except FmuError as err:
             message = str(err)
             failed = slaves.get(err.component)
-            if failed is not None and err.status >= fmu_layer.FATAL:
+            if failed is not None and err.status >= FATAL:
                 failed.mark_dead()
-            if failed is not None and err.status >= fmu_layer.ERROR:
+            if failed is not None and err.status >= ERROR:
                 failed.terminate_allowed = False
-            if stop_requested.raised and err.status >= fmu_layer.FATAL and "StopRequested" in err.detail:
+            if stop_requested.raised and err.status >= FATAL and "StopRequested" in err.detail:
                 # the second stop signal, raised inside that FMU's Python (its Fatal names the exception):
                 # the user's stop, not the FMU's failure
                 status, message = "interrupted", _interrupted(stop_requested, last_time)

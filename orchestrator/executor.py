@@ -22,13 +22,10 @@ import numpy as np
 from . import fmu as fmu_layer
 from . import step_loop as compiled
 from .algorithms import ExchangePlan, Transfer
+from .fmi import DISCARD, ERROR, KINDS, TERMINATION_REQUESTED, WARNING
 from .fmu import FmuError, Slave, TerminatedByFmu
 from .heartbeat import DO_STEP, GET, SET, activity
 
-#: numpy type of each kind's buffer (FMI 2.0 Integer and Boolean are C ints; RawCalls3 adapts FMI 3.0).
-_DTYPE = {"Real": np.float64, "Integer": np.int32, "Boolean": np.int32}
-_RAW = {("get", "Real"): "get_real", ("set", "Real"): "set_real", ("get", "Integer"): "get_integer",
-        ("set", "Integer"): "set_integer", ("get", "Boolean"): "get_boolean", ("set", "Boolean"): "set_boolean"}
 
 
 _DO_STEP, _GET, _SET = range(3)  # profile slots of a component
@@ -54,7 +51,8 @@ class Executor:
         self.warnings: list[tuple[str, str]] = []
         self._block = block
         self._columns = columns
-        self.buffers = {kind: np.zeros(max(1, len(slots)), dtype=_DTYPE[kind]) for kind, slots in plan.layout.items()}
+        self.buffers = {kind: np.zeros(max(1, len(slots)), dtype=KINDS[kind].dtype)
+                        for kind, slots in plan.layout.items()}
         index = {name: i for i, name in enumerate(slaves)}
         self._first = [self._call(t, index) for t in plan.first]
         self._later = [self._call(t, index) for t in plan.later]
@@ -76,16 +74,24 @@ class Executor:
         # Each row of the block and its Real columns as views made once: a view costs more than the copy
         self._rows = list(block)
         self._real_rows = [row[1:1 + len(real)] for row in self._rows]
+        self._floats32 = self.buffers["Float32"] if plan.layout.get("Float32") else None
         self._ones = np.ones_like(self.buffers["Real"])  # real.dot(ones): the finiteness test, twice as fast as sum()
+        # The other recorded kinds, copied as floats (exact: :attr:`.fmi.Kind.exact_in_float64`) or, 64-bit
+        # integers, as their bits (observers.py decodes them by the column types)
         self._int_columns = [(kind, np.array([col + 1 for col, (k, _) in enumerate(plan.record) if k == kind],
                                              dtype=np.intp),
-                              np.array([s for k, s in plan.record if k == kind], dtype=np.intp))
-                             for kind in ("Integer", "Boolean") if any(k == kind for k, _ in plan.record)]
-        # A recorded Real read after the exchange is not covered by the exchange's finiteness check.
-        self._check_row = any(t.kind == "Real" for t in plan.record_after)
+                              np.array([s for k, s in plan.record if k == kind], dtype=np.intp),
+                              not KINDS[kind].exact_in_float64)
+                             for kind in dict.fromkeys(k for k, _ in plan.record) if kind != "Real"]
+        # A recorded Real (or Float32) read after the exchange is not covered by the exchange's finiteness check.
+        self._check_row = any(t.kind in ("Real", "Float32") for t in plan.record_after)
+        bits = {col + 1 for col, (k, _) in enumerate(plan.record) if not KINDS[k].exact_in_float64}
+        self._number_columns = (np.array([c for c in range(len(columns) + 1) if c not in bits], dtype=np.intp)
+                                if bits else None)
         self.steppers = [(slaves[n].raw.loop_function("do_step"), ctypes.c_void_p(slaves[n].raw.component), n,
                           activity(index[n], DO_STEP), 3 * index[n] + _DO_STEP, slaves[n].raw.c_function("do_step"))
                          for n in plan.steps]
+        self._step_names = {n: slaves[n].raw.function_name("do_step") for n in plan.steps}
         # doStep's times as C doubles set in place: converting two Python floats per call costs more
         self._step_t, self._step_h = ctypes.c_double(), ctypes.c_double()
         self._step_flag = ctypes.c_int(1)  # noSetFMUStatePriorToCurrentPoint
@@ -127,16 +133,15 @@ class Executor:
         buffer = self.buffers[transfer.kind] if buffer is None else buffer
         vrs = (ctypes.c_uint * n)(*[slave.vr[v] for v in transfer.variables])
         code = activity(index[transfer.component], GET if transfer.op == "get" else SET)
-        function = _RAW[(transfer.op, transfer.kind)]
-        return (raw.loop_function(function), ctypes.c_void_p(raw.component), vrs,
+        return (raw.loop_function(transfer.op, transfer.kind), ctypes.c_void_p(raw.component), vrs,
                 ctypes.c_size_t(n), ctypes.c_void_p(buffer.ctypes.data + buffer.itemsize * transfer.slot),
-                transfer.component, f"fmi2{transfer.op.capitalize()}{transfer.kind}", code,
-                3 * index[transfer.component] + (_GET if transfer.op == "get" else _SET), raw.c_function(function))
+                transfer.component, raw.value_function_name(transfer.op.capitalize(), transfer.kind), code,
+                3 * index[transfer.component] + (_GET if transfer.op == "get" else _SET),
+                raw.c_function(transfer.op, transfer.kind))
 
     def _status(self, status: int, name: str, call: str, t: float) -> None:
         slave = self.slaves[name]
-        call = fmu_layer.version_call_name(call, slave.fmi3)
-        if status == fmu_layer.WARNING:
+        if status == WARNING:
             text = slave.messages[-1].text if slave.messages else ""
             self.warnings.append((name, f"FMU {name!r}: {call} returned Warning at t = {t:.9g} s: {text}"))
             return
@@ -218,7 +223,7 @@ class Executor:
                 break
             if why == compiled.CALL_STATUS:
                 name, call = program.described[loop.stopped_at]
-                if call == "fmi2DoStep":
+                if call == "DoStep":  # a doStep of the program (_Program.described)
                     self._step_status(loop.status, name, t)
                 else:
                     self._status(loop.status, name, call, t)
@@ -233,16 +238,22 @@ class Executor:
             self._check_logged_errors(t)
 
     def _check_finite(self, t: float) -> None:
-        """NonFinite, naming the FMU and output, when a Real exchanged at ``t`` is NaN or infinite."""
+        """NonFinite, naming the FMU and output, when a Real (or Float32) exchanged at ``t`` is NaN or infinite."""
         real = self.buffers["Real"]
         if not math.isfinite(real.dot(self._ones)):
-            bad_slots = np.flatnonzero(~np.isfinite(real))
-            if not len(bad_slots):
-                return  # finite values whose sum overflows
-            bad = int(bad_slots[0])
-            comp, var = self.plan.layout["Real"][bad]
-            raise NonFinite(f"FMU {comp!r} output {var!r} is not finite ({float(real[bad])!r}) at t = {t:.9g} s; "
-                            "the run stops at this step")
+            self._not_finite("Real", t)
+        if self._floats32 is not None and not np.isfinite(self._floats32).all():
+            self._not_finite("Float32", t)
+
+    def _not_finite(self, kind: str, t: float) -> None:
+        values = self.buffers[kind]
+        bad_slots = np.flatnonzero(~np.isfinite(values))
+        if not len(bad_slots):
+            return  # finite values whose sum overflows
+        bad = int(bad_slots[0])
+        comp, var = self.plan.layout[kind][bad]
+        raise NonFinite(f"FMU {comp!r} output {var!r} is not finite ({float(values[bad])!r}) at t = {t:.9g} s; "
+                        "the run stops at this step")
 
     def record(self, t: float, row: int) -> None:
         """Recorded values at ``t`` into row ``row`` of the block (the exchange made: only what it did not
@@ -259,10 +270,16 @@ class Executor:
             real.take(self._real_slots, out=self._real_rows[row])
         else:
             line[self._real_cols] = real[self._real_slots]
-        for kind, cols, slots in self._int_columns:
-            line[cols] = self.buffers[kind][slots]
-        if self._check_row and not math.isfinite(line.sum()) and not np.isfinite(line).all():
-            self._row_not_finite(t, line, int(np.flatnonzero(~np.isfinite(line))[0]))
+        for kind, cols, slots, as_bits in self._int_columns:
+            if as_bits:
+                line.view(np.int64)[cols] = self.buffers[kind][slots].view(np.int64)
+            else:
+                line[cols] = self.buffers[kind][slots]
+        if self._check_row:
+            numbers = line if self._number_columns is None else line[self._number_columns]
+            if not math.isfinite(numbers.sum()) and not np.isfinite(numbers).all():
+                bad = int(np.flatnonzero(~np.isfinite(numbers))[0])
+                self._row_not_finite(t, line, bad if self._number_columns is None else int(self._number_columns[bad]))
         if self._pending_errors:
             self._check_logged_errors(t)
 
@@ -273,7 +290,7 @@ class Executor:
     def _check_logged_errors(self, t: float) -> None:
         for name, slave in self.slaves.items():
             if slave.error_logged is not None:
-                raise FmuError(name, "an FMI call", fmu_layer.ERROR, t,
+                raise FmuError(name, "an FMI call", ERROR, t,
                                "the FMU logged an error: " + slave.take_logged_error().text)
 
     def read_outputs(self, t: float) -> None:
@@ -309,11 +326,11 @@ class Executor:
         slave = self.slaves[name]
         # A Discard with an Error logged is a refusal, whatever the status query answers: pythonfmu
         # answers fmi2Terminated = true after every do_step that returned False.
-        if status in (fmu_layer.DISCARD, fmu_layer.TERMINATION_REQUESTED) and slave.error_logged is None:
+        if status in (DISCARD, TERMINATION_REQUESTED) and slave.error_logged is None:
             ended = slave.raw.termination()
             if ended is not None:
                 raise TerminatedByFmu(name, ended, pythonfmu=slave.archive.kind != "other")
-        self._status(status, name, "fmi2DoStep", t)
+        self._status(status, name, self._step_names[name], t)
 
 
 class _Program(compiled.Program):
@@ -324,7 +341,7 @@ class _Program(compiled.Program):
         native = [(c[-1], c[1].value, c[2], c[3].value, c[4].value, c[7], c[8], compiled.TRANSFER) if len(c) == 10
                   else (c[-1], c[1].value, None, 0, None, c[3], c[4], compiled.STEP) for c in calls]
         super().__init__(loop, native, check_at, columns, check_row)
-        self.described = [(c[5], c[6]) if len(c) == 10 else (c[2], "fmi2DoStep") for c in calls]
+        self.described = [(c[5], c[6]) if len(c) == 10 else (c[2], "DoStep") for c in calls]
 
 
 class _Programs:

@@ -17,7 +17,6 @@ import atexit
 import ctypes
 import hashlib
 import itertools
-import math
 import platform
 import re
 import shutil
@@ -31,24 +30,18 @@ from typing import Callable, Optional
 from xml.parsers import expat
 
 from fmpy import calloc, free, read_model_description
-from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.logging import addLoggerProxy
 
 from .errors import InputError
+from .fmi import ERROR, FATAL, WARNING, Binding, binding_for, kind_name, status_name
 from .stop_signals import deferred
 
 #: Limits for every archive the master opens, FMU or SSP: total uncompressed size (a decompression-bomb
 #: guard) and number of entries.
 MAX_UNCOMPRESSED_BYTES = 2 * 1024 ** 3
 MAX_ENTRIES = 20_000
-STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
-OK, WARNING, DISCARD, ERROR, FATAL = range(5)
-#: What an FMI 3.0 doStep's wrapper returns for an OK step whose terminateSimulation output is true
-#: (FMI 2.0 says the same with Discard and fmi2Terminated); not an FMI status.
-TERMINATION_REQUESTED = -1
-_FMI2_LAST_SUCCESSFUL_TIME, _FMI2_TERMINATED = 2, 3  # fmi2StatusKind
 
 
 class FmuLoadError(InputError):
@@ -76,7 +69,7 @@ class FmuError(RuntimeError):
 
     def __init__(self, component: str, call: str, status: int, time: Optional[float], detail: str = "") -> None:
         when = "" if time is None else f" at t = {time:.9g} s"
-        text = f"FMU {component!r}: {call} returned {STATUS_NAMES.get(status, status)}{when}"
+        text = f"FMU {component!r}: {call} returned {status_name(status)}{when}"
         super().__init__(text + (f": {detail}" if detail else ""))
         self.component, self.call, self.status, self.time, self.detail = component, call, status, time, detail
 
@@ -177,19 +170,14 @@ class FmuArchive:
         return cached
 
 
-#: FMI 3.0 types and the FMI 2.0 type the master handles them as.
-FMI3_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
-
-
 class Fmi3Variable:
-    """An FMI 3.0 variable of fmpy's modelDescription, with ``type`` as its FMI 2.0 counterpart."""
+    """An FMI 3.0 variable of fmpy's modelDescription, with ``type`` its kind (:func:`.fmi.kind_name`:
+    Float64 reads as Real, Int32 as Integer, Enumeration as "Enumeration (Int64)"), or "<type> array" for
+    an array (the master moves scalars); ``fmi3_type`` keeps the modelDescription's name."""
 
     def __init__(self, variable) -> None:
         self._variable = variable
-        # An FMI 3.0 Enumeration is an Int64, not the FMI 2.0 Integer the master moves: named apart; so is an
-        # array, whose calls move all its elements (the master moves scalars)
-        self.type = FMI3_TYPES.get(variable.type, "Enumeration (Int64)" if variable.type == "Enumeration"
-                                   else variable.type)
+        self.type = kind_name(variable.type, fmi3=True)
         if getattr(variable, "dimensions", None):
             self.type = f"{variable.type} array"
         self.fmi3_type = variable.type
@@ -414,36 +402,39 @@ class Slave:
         raise FmuError(self.name, call, message.status, None, message.text)
 
     # --- calls -------------------------------------------------------------------------
-    def call(self, method: str, *args, **kwargs):
-        """Call an FMU2Slave method (FMI 2.0 names, mapped for FMI 3.0); raise FmuError on Discard/Error/Fatal
-        or an Error-status log line."""
+    def call(self, what: str, *args):
+        """``what`` of the instance's :class:`~.fmi.Binding` ("setup_experiment", "enter_initialization_mode",
+        "exit_initialization_mode", "set", "terminate", "reset"); raise FmuError on Discard, Error or Fatal
+        or an Error-status log line.  FMI 3.0 has no setupExperiment: its times are kept for
+        fmi3EnterInitializationMode."""
+        name = self._call_name(what, *args)
         if self._dead:
-            raise FmuError(self.name, method, FATAL, None, "the FMU returned Fatal before; it is not called again")
-        if self.fmi3:
-            if method == "setupExperiment":  # FMI 3.0 passes the times to fmi3EnterInitializationMode
-                self._experiment = kwargs
-                return None
-            if method == "enterInitializationMode":
-                kwargs = dict(getattr(self, "_experiment", {}))
-            method = _FMI3_METHODS.get(method, method)
-        try:
-            result = getattr(self.fmu, method)(*args, **kwargs)
-        except FMICallException as exc:
-            if exc.status >= FATAL:
+            raise FmuError(self.name, name, FATAL, None, "the FMU returned Fatal before; it is not called again")
+        if what == "setup_experiment":
+            self._experiment = args
+        elif what == "enter_initialization_mode":
+            args = getattr(self, "_experiment", (0.0, None))
+        status = getattr(self.raw, what)(*args)
+        if status > WARNING:
+            if status >= FATAL:
                 self._dead = True
             logged = self.take_logged_error()
-            detail = logged.text if logged else ""
-            raise FmuError(self.name, self._call_name(method), exc.status, None, detail) from None
+            raise FmuError(self.name, name, status, None, logged.text if logged else "")
         if self.error_logged is not None:
-            self._raise_logged_error(self._call_name(method))
-        if method in ("terminate", "reset"):
-            self.terminated = method == "terminate"  # fmi2Terminate twice is an error: free() must know
-        return result
+            self._raise_logged_error(name)
+        if what in ("terminate", "reset"):
+            self.terminated = what == "terminate"  # fmi2Terminate twice is an error: free() must know
+        return status
 
-    def _call_name(self, method: str) -> str:
-        return f"{'fmi3' if self.fmi3 else 'fmi2'}{method[0].upper()}{method[1:]}"
+    def _call_name(self, what: str, *args) -> str:
+        """The FMI function ``what`` makes, for messages (fmi2SetReal, fmi3EnterInitializationMode, ...)."""
+        if what == "set":
+            return self.raw.value_function_name("Set", args[0])
+        return self.raw.function_name(what)
 
     def instantiate(self, logging_on: bool = True) -> None:
+        """fmpy instantiates (it builds the callbacks and the resource location); every call after this goes
+        through :attr:`raw`, the instance's :class:`~.fmi.Binding`."""
         try:
             if self.fmi3:
                 self.fmu.instantiate(loggingOn=logging_on, logMessage=self._log_callback)
@@ -451,10 +442,11 @@ class Slave:
                 self.fmu.instantiate(loggingOn=logging_on, callbacks=self._callbacks)
         except Exception:
             detail = "; ".join(m.text for m in self.messages if m.status >= ERROR)
-            raise FmuError(self.name, "fmi2Instantiate", ERROR, None, detail or "the FMU returned NULL") from None
+            raise FmuError(self.name, "fmi3InstantiateCoSimulation" if self.fmi3 else "fmi2Instantiate", ERROR,
+                           None, detail or "the FMU returned NULL") from None
         self._instantiated = True
         guard_pythonfmu_exit(self.fmu.dll)
-        self.raw = RawCalls3(self.fmu) if self.fmi3 else RawCalls(self.fmu)
+        self.raw: Binding = binding_for(self.archive.fmi_version, self.fmu.dll, self.fmu.component)
 
     def free(self, terminate: bool) -> None:
         """Terminate (if asked and allowed) and free the instance; never raises; removes the folder.
@@ -467,13 +459,10 @@ class Slave:
             if self._instantiated and not self._dead:
                 if terminate and self.terminate_allowed and not self.terminated:
                     try:
-                        self.fmu.terminate()
+                        self.raw.terminate()
                     except Exception:
                         pass
-                if self.fmi3:
-                    self.fmu.fmi3FreeInstance(self.fmu.component)
-                else:
-                    self.fmu.fmi2FreeInstance(self.fmu.component)  # the library stays loaded (pythonfmu)
+                self.raw.free_instance()  # the library stays loaded (pythonfmu)
         finally:
             self._instantiated = False
             release_callbacks(getattr(self, "_environment", -1))
@@ -484,134 +473,3 @@ class Slave:
 
     def mark_dead(self) -> None:
         self._dead = True
-
-
-#: A C function returning int whose arguments are passed as the ctypes objects given (no conversion)
-_PLAIN_INT_FUNCTION = ctypes.CFUNCTYPE(ctypes.c_int)
-
-
-class RawCalls:
-    """The raw ctypes FMI functions of an instance, for the step loop (no per-call wrapper)."""
-
-    def __init__(self, fmu: FMU2Slave) -> None:
-        self.component = fmu.component
-        dll = fmu.dll
-        self.do_step = dll.fmi2DoStep
-        self.do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
-        self.do_step.restype = ctypes.c_int
-        self.get_real = dll.fmi2GetReal
-        self.set_real = dll.fmi2SetReal
-        self.get_integer = dll.fmi2GetInteger
-        self.set_integer = dll.fmi2SetInteger
-        self.get_boolean = dll.fmi2GetBoolean
-        self.set_boolean = dll.fmi2SetBoolean
-        for f in (self.get_real, self.set_real, self.get_integer, self.set_integer, self.get_boolean,
-                  self.set_boolean):
-            f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
-            f.restype = ctypes.c_int
-        self._dll = dll
-
-    def loop_function(self, name: str):
-        """The function ``name`` ("do_step", "get_real", ...) for the step loop, which passes ctypes objects
-        only (c_void_p, c_double, the value-reference array, c_size_t, c_int): the same C function without
-        argument types, so nothing is converted (measured with callgrind: a quarter fewer instructions
-        per call)."""
-        return _PLAIN_INT_FUNCTION(self.c_function(name))
-
-    def c_function(self, name: str) -> Optional[int]:
-        """The address of the FMI function behind ``name``, for the compiled step loop (orchestrator/step_loop.c)."""
-        return ctypes.cast(getattr(self, name), ctypes.c_void_p).value
-
-    def termination(self) -> Optional[float]:
-        """After a Discard from doStep: the FMU's last successful time [s] when it asks to end the
-        simulation (fmi2Terminated), else None (a status query that fails counts as no)."""
-        terminated, last = ctypes.c_int(0), ctypes.c_double(math.nan)
-        query = self._dll.fmi2GetBooleanStatus
-        query.argtypes, query.restype = [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p], ctypes.c_int
-        if query(self.component, _FMI2_TERMINATED, ctypes.byref(terminated)) != OK or not terminated.value:
-            return None
-        real = self._dll.fmi2GetRealStatus
-        real.argtypes, real.restype = [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p], ctypes.c_int
-        if real(self.component, _FMI2_LAST_SUCCESSFUL_TIME, ctypes.byref(last)) != OK or not math.isfinite(last.value):
-            return None
-        return last.value
-
-
-def version_call_name(name: str, fmi3: bool) -> str:
-    """An FMI 2.0 function name as an instance of the FMU's version calls it (fmi2SetReal: fmi3SetFloat64)."""
-    if not fmi3 or not name.startswith("fmi2"):
-        return name
-    rest = name[4:]
-    if rest[:3] in ("Get", "Set"):
-        rest = rest[:3] + {"Real": "Float64", "Integer": "Int32"}.get(rest[3:], rest[3:])
-    return "fmi3" + rest
-
-
-_FMI3_METHODS = {"setReal": "setFloat64", "getReal": "getFloat64", "setInteger": "setInt32",
-                 "getInteger": "getInt32"}
-
-
-class RawCalls3:
-    """The FMI 3.0 functions behind the same call signatures as :class:`RawCalls` (the loops use both).
-
-    fmi3GetFloat64 takes the value count twice and fmi3DoStep returns four
-    more values; small wrappers adapt them.  fmi3Boolean is one byte, so
-    Boolean values go through a C bool buffer.
-    """
-
-    def __init__(self, fmu) -> None:
-        self.component = fmu.component
-        dll = fmu.dll
-        do_step = dll.fmi3DoStep
-        do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_bool] + [ctypes.c_void_p] * 4
-        do_step.restype = ctypes.c_int
-        # The FMU writes these four outputs at every doStep: they must live as long as the instance.
-        self._step_outputs = outputs = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double())
-        refs = tuple(ctypes.addressof(x) for x in outputs)
-
-        def step(c, t, h, flag):
-            status = do_step(c, t, h, True, *refs)
-            return TERMINATION_REQUESTED if status == OK and outputs[1].value else status
-        self.do_step = step
-        typed = {}
-        for name in ("fmi3GetFloat64", "fmi3SetFloat64", "fmi3GetInt32", "fmi3SetInt32", "fmi3GetBoolean",
-                     "fmi3SetBoolean"):
-            f = getattr(dll, name)
-            f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p, ctypes.c_size_t]
-            f.restype = ctypes.c_int
-            typed[name] = f
-        self.get_real = lambda c, v, n, a, f=typed["fmi3GetFloat64"]: f(c, v, n, a, n)
-        self.set_real = lambda c, v, n, a, f=typed["fmi3SetFloat64"]: f(c, v, n, a, n)
-        self.get_integer = lambda c, v, n, a, f=typed["fmi3GetInt32"]: f(c, v, n, a, n)
-        self.set_integer = lambda c, v, n, a, f=typed["fmi3SetInt32"]: f(c, v, n, a, n)
-        self.get_boolean = lambda c, v, n, a: self._booleans(typed["fmi3GetBoolean"], c, v, n, a, read=True)
-        self.set_boolean = lambda c, v, n, a: self._booleans(typed["fmi3SetBoolean"], c, v, n, a, read=False)
-
-    def loop_function(self, name: str):
-        """The function ``name`` for the step loop (:meth:`RawCalls.loop_function`): the adapters above,
-        whose argument types take the loop's ctypes objects as they are."""
-        return getattr(self, name)
-
-    def c_function(self, name: str) -> Optional[int]:
-        """None: these calls are Python adapters, which the compiled step loop cannot make."""
-        return None
-
-    def termination(self) -> Optional[float]:
-        """After doStep: lastSuccessfulTime [s] when its terminateSimulation output is true, else None."""
-        _, terminate, _, last = self._step_outputs
-        return last.value if terminate.value and math.isfinite(last.value) else None
-
-    @staticmethod
-    def _booleans(f, component, vrs, n, address, read: bool) -> int:
-        count = n.value if isinstance(n, ctypes.c_size_t) else int(n)
-        if isinstance(address, ctypes.Array):
-            ints = address
-        else:
-            ints = (ctypes.c_int * count).from_address(address.value if isinstance(address, ctypes.c_void_p)
-                                                       else int(address))
-        flags = (ctypes.c_bool * count)(*([] if read else [bool(x) for x in ints]))
-        status = f(component, vrs, count, flags, count)
-        if read:
-            for i in range(count):
-                ints[i] = int(flags[i])
-        return status

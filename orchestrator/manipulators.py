@@ -9,14 +9,9 @@ import ctypes
 
 import numpy as np
 
-from .fmu import FmuError, Slave, version_call_name
+from .fmi import KINDS, NUMERIC_KINDS
+from .fmu import FmuError, Slave
 from .scenario import Scenario
-
-
-#: The raw setter and the buffer type of each FMI type an input signal feeds (FMI 2.0 Boolean is a C int).
-_SETTERS = {"Real": ("set_real", np.float64, "fmi2SetReal"), "Integer": ("set_integer", np.int32, "fmi2SetInteger"),
-            "Enumeration": ("set_integer", np.int32, "fmi2SetInteger"),
-            "Boolean": ("set_boolean", np.int32, "fmi2SetBoolean")}
 
 
 class InputFeeds:
@@ -31,17 +26,17 @@ class InputFeeds:
         times = t0 + h * np.arange(n + 1)
         times[-1] = stop
         for signals in scenario.inputs:
-            for kind, (setter, dtype, call) in _SETTERS.items():
+            for kind in NUMERIC_KINDS:
                 chosen, values = signals.sampled(times, kind)
                 targets = [signals.targets[j] for j in chosen]
                 for comp in dict.fromkeys(t.component for t in targets):
                     cols = [i for i, t in enumerate(targets) if t.component == comp]
-                    matrix = np.ascontiguousarray(values[:, cols], dtype=dtype)
+                    matrix = np.ascontiguousarray(values[:, cols], dtype=KINDS[kind].dtype)
                     raw = slaves[comp].raw
                     vrs = (ctypes.c_uint * len(cols))(*[slaves[comp].vr[targets[i].variable] for i in cols])
-                    self.feeds.append((getattr(raw, setter), ctypes.c_void_p(raw.component), vrs, len(cols), matrix,
-                                       matrix.ctypes.data, matrix.strides[0], comp, times,
-                                       version_call_name(call, slaves[comp].fmi3)))
+                    self.feeds.append((raw.loop_function("set", kind), ctypes.c_void_p(raw.component), vrs,
+                                       ctypes.c_size_t(len(cols)), matrix, matrix.ctypes.data, matrix.strides[0],
+                                       comp, times, raw.value_function_name("Set", kind)))
 
     def __bool__(self) -> bool:
         return bool(self.feeds)

@@ -19,9 +19,30 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from .errors import WriteFailed
+from .fmi import KINDS
+
+
+#: The kinds a block carries as bits, not as floats: 64-bit integers, which a double cannot hold exactly
+#: above 2**53.  ``metadata["column_types"]`` names each column that is not a Real.
+BIT_KINDS = {name: kind.dtype for name, kind in KINDS.items() if kind.dtype is not None and not kind.exact_in_float64}
+
+
+def bit_columns(columns: Sequence[str], metadata: dict) -> dict[int, type]:
+    """Block column (time is 0) -> integer type, for each column of ``columns`` held as bits (:data:`BIT_KINDS`)."""
+    types = metadata.get("column_types") or {}
+    return {i + 1: BIT_KINDS[types[name]] for i, name in enumerate(columns) if types.get(name) in BIT_KINDS}
+
+
+def block_columns(block: np.ndarray, bits: dict[int, type]) -> list[np.ndarray]:
+    """Each column of ``block`` as its values: floats, and the exact integers of the columns held as bits."""
+    return [block[:, i].copy().view(bits[i]) if i in bits else block[:, i] for i in range(block.shape[1])]
 
 
 class Observer:
+    """A result sink.  Every column of a block is a float, except a 64-bit integer column (``metadata
+    ["column_types"]`` says Int64, UInt64 or "Enumeration (Int64)"), which holds its integer's bits:
+    :func:`block_columns` gives the values."""
+
     def start(self, columns: Sequence[str], metadata: dict) -> None:
         """Called once before the first row; ``columns`` excludes time."""
 
@@ -85,17 +106,21 @@ class MemoryObserver(Observer):
     def __init__(self) -> None:
         self.columns: list[str] = []
         self._blocks: list[np.ndarray] = []
+        self._bits: dict[int, type] = {}
 
     def start(self, columns, metadata) -> None:
         self.columns = list(columns)
         self._blocks = []
+        self._bits = bit_columns(columns, metadata)
 
     def rows(self, block) -> None:
         self._blocks.append(block.copy())
 
     def arrays(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Time and each column: floats, 64-bit integer columns as int64 or uint64 (exact)."""
         data = np.vstack(self._blocks) if self._blocks else np.empty((0, len(self.columns) + 1))
-        return data[:, 0].copy(), {name: data[:, i + 1].copy() for i, name in enumerate(self.columns)}
+        values = block_columns(data, self._bits)
+        return data[:, 0].copy(), {name: values[i + 1].copy() for i, name in enumerate(self.columns)}
 
 
 class CsvObserver(Observer):
@@ -123,10 +148,16 @@ class CsvObserver(Observer):
         header = io.StringIO()
         csv.writer(header, quoting=csv.QUOTE_ALL, lineterminator="\n").writerow(["time", *columns])
         self._write(header.getvalue().encode())
+        self._bits = bit_columns(columns, metadata)
 
     def rows(self, block) -> None:
         text = io.StringIO()
-        np.savetxt(text, block, fmt="%.17g", delimiter=",")
+        if self._bits:  # 64-bit integers written exactly, as integers
+            values = block_columns(block, self._bits)
+            fmt = ",".join("%d" if i in self._bits else "%.17g" for i in range(len(values)))
+            np.savetxt(text, np.rec.fromarrays(values), fmt=fmt)
+        else:
+            np.savetxt(text, block, fmt="%.17g", delimiter=",")
         self._write(text.getvalue().encode())
 
     def _write(self, data: bytes) -> None:
@@ -169,16 +200,17 @@ class ParquetObserver(Observer):
         import pyarrow as pa
         self._names = ["time", *columns]
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._bits = bit_columns(columns, metadata)
+        types = [pa.from_numpy_dtype(self._bits[i]) if i in self._bits else pa.float64() for i in range(len(self._names))]
         self._sink = pa.OSFile(str(self.partial_path), "wb")
-        self._writer = pa.ipc.new_stream(self._sink, pa.schema([(n, pa.float64()) for n in self._names]))
+        self._writer = pa.ipc.new_stream(self._sink, pa.schema(list(zip(self._names, types))))
         self._sink.flush()
         self._size, self._broken = self._sink.tell(), False
 
     def rows(self, block) -> None:
         import pyarrow as pa
         try:
-            self._writer.write_batch(pa.record_batch([block[:, i] for i in range(len(self._names))],
-                                                     names=self._names))
+            self._writer.write_batch(pa.record_batch(block_columns(block, self._bits), names=self._names))
             self._sink.flush()  # each block reaches the file as it comes (a crash loses at most the one in progress)
         except OSError:  # disk full: the stream is taken back to its last whole block
             self._broken = True

@@ -18,6 +18,8 @@ from typing import Any, Mapping, NamedTuple, Optional
 import numpy as np
 
 from .errors import InputError
+from .fmi import KINDS, NUMERIC_KINDS
+from .fmi.types import integer_range
 from .fmu import FmuArchive
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
@@ -25,11 +27,9 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 #: value extrapolated to the middle of the step from the last two values read.
 EXTRAPOLATIONS = ("none", "linear")
 EPSILON = 2.0 ** -52  # the double's machine epsilon
-#: Variable types a master can record or exchange (an FMI 2.0 Enumeration travels as an Integer).
-NUMERIC_TYPES = ("Real", "Integer", "Boolean", "Enumeration")
+#: Variable types a master can record or exchange: every number of FMI 2.0 and 3.0 (:mod:`.fmi.types`).
+NUMERIC_TYPES = NUMERIC_KINDS
 NUMERIC_NAMES = ", ".join(NUMERIC_TYPES[:-1]) + " or " + NUMERIC_TYPES[-1]  # for messages
-#: fmi2Integer and fmi3Int32 are 32-bit.
-INT32_MIN, INT32_MAX = -2 ** 31, 2 ** 31 - 1
 
 
 class ScenarioError(InputError):
@@ -189,8 +189,8 @@ class SignalTarget(NamedTuple):
 class InputSignals:
     """Input signals from a CSV file (time first), fed to FMU inputs at every communication point.
 
-    A continuous Real input is interpolated linearly between rows; a discrete one (variability
-    "discrete") and every Integer, Boolean and Enumeration input is held piecewise constant, from the
+    A continuous Real or Float32 input is interpolated linearly between rows; a discrete one (variability
+    "discrete") and every integer, Boolean and Enumeration input is held piecewise constant, from the
     row at or before the communication time, as fmpy feeds them.  Before the first row and after
     the last the values are held.  ``targets`` lists the inputs fed (:class:`SignalTarget`).
     """
@@ -204,7 +204,8 @@ class InputSignals:
     def sampled(self, times: np.ndarray, kind: str) -> tuple[list[int], np.ndarray]:
         """(indices of the targets of FMI type ``kind``, len(times) x that many values, C-contiguous)."""
         chosen = [j for j, target in enumerate(self.targets) if target.type == kind]
-        out = np.empty((len(times), len(chosen)))
+        integer = KINDS[kind].integer or kind == "Boolean"  # held, exact (a UInt64 above 2**53 too)
+        out = np.empty((len(times), len(chosen)), dtype=KINDS[kind].dtype if integer else np.float64)
         for i, j in enumerate(chosen):
             target = self.targets[j]
             column = self.columns[target.column]
@@ -237,23 +238,36 @@ def check_start_value(component: Component, var: str, value: Any, where: str, wh
     if v.causality not in ("parameter", "input") or v.variability == "constant":
         raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} has causality {v.causality!r} and "
                             f"variability {v.variability!r}: only parameters and inputs take start values")
-    ok = {"Real": lambda x: isinstance(x, (int, float)) and not isinstance(x, bool),
-          "Integer": lambda x: isinstance(x, int) and not isinstance(x, bool),
-          "Enumeration": lambda x: isinstance(x, int) and not isinstance(x, bool),
-          "Boolean": lambda x: isinstance(x, bool), "String": lambda x: isinstance(x, str)}.get(v.type)
-    if ok is None:
+    kind = KINDS.get(v.type)
+    if kind is None:
         raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is of type {v.type}, which this master "
-                            "cannot set (Real, Integer, Boolean, String and FMI 2.0 Enumeration)")
-    if not ok(value):
-        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is {v.type}; got {shown(value)}")
-    if v.type == "Real" and not is_finite_number(value):
-        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} must be a finite number a double can "
-                            f"hold, got {shown(value)}")
-    if v.type in ("Integer", "Enumeration") and not INT32_MIN <= value <= INT32_MAX:
-        # fmi2SetInteger takes a 32-bit int: a larger value would arrive wrapped, silently
-        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} = {shown(value)} does not fit FMI's "
-                            f"32-bit Integer [{INT32_MIN}, {INT32_MAX}]")
-    if v.type in ("Real", "Integer"):
+                            f"cannot set (it sets {', '.join(KINDS)})")
+    whole = lambda x: isinstance(x, int) and not isinstance(x, bool)  # noqa: E731
+    ok = (isinstance(value, bool) if v.type == "Boolean" else isinstance(value, str) if kind.dtype is None
+          else whole(value) if kind.integer else isinstance(value, (int, float)) and not isinstance(value, bool))
+    if not ok:
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is {v.type}; got {shown(value)}"
+                            + ("; a Binary value is written as hex digits, e.g. \"666f6f\"" if v.type == "Binary"
+                               else ""))
+    if v.type == "Binary":
+        try:
+            bytes.fromhex(value)
+        except ValueError:
+            raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is Binary, written as pairs of hex "
+                                f"digits; got {shown(value)}") from None
+    if kind.dtype is not None and not kind.integer and v.type != "Boolean":
+        limit = float(np.finfo(kind.dtype).max)
+        if not is_finite_number(value) or abs(value) > limit:
+            raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} must be a finite number a "
+                                f"{'double' if v.type == 'Real' else v.type} can hold, got {shown(value)}")
+    if kind.integer:
+        low, high = integer_range(v.type)
+        if not low <= value <= high:
+            # the FMI setter takes a fixed-width integer: a larger value would arrive wrapped, silently
+            size = "32-bit Integer" if kind.fmi2 is not None else v.type
+            raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} = {shown(value)} does not fit FMI's "
+                                f"{size} [{low}, {high}]")
+    if kind.dtype is not None and v.type != "Boolean":
         low, high = _bound(v.min), _bound(v.max)
         if (low is not None and value < low) or (high is not None and value > high):
             opening = "(-inf" if low is None else "(0" if low == math.ulp(0.0) else f"[{low:g}"  # min 5e-324: > 0
@@ -270,8 +284,8 @@ def _bound(text: Any) -> Optional[float]:
 
 
 def unrecordable_outputs(scenario: "Scenario") -> list[str]:
-    """"component.variable (Type)" of every output whose type cannot be recorded (String, FMI 3.0 types
-    beyond Float64, Int32 and Boolean): left out of every results file, so the user is told."""
+    """"component.variable (Type)" of every output whose type cannot be recorded (String, Binary, arrays):
+    left out of every results file, so the user is told."""
     return [f"{name}.{v.name} ({v.type})" for name, c in scenario.components.items()
             for v in c.archive.variables.values() if v.causality == "output" and v.type not in NUMERIC_TYPES]
 
@@ -282,7 +296,7 @@ def enumeration_items(scenario: "Scenario") -> dict[str, dict[str, str]]:
     for comp, var in scenario.record:
         v = scenario.components[comp].archive.variables[var]
         declared = getattr(v, "declaredType", None)
-        if v.type == "Enumeration" and declared is not None:
+        if v.type.startswith("Enumeration") and declared is not None:
             out[f"{comp}.{var}"] = {str(item.value): item.name for item in getattr(declared, "items", [])}
     return out
 

@@ -14,34 +14,24 @@ import struct
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
+from ..fmi import DISCARD, ERROR, FATAL, OK, PENDING, STATUS_NAMES, WARNING, KINDS, Binding, binding_for, kind_name
+from ..fmi import status_name as fmi_status_name
+from ..fmi.binding import python_values
 from ..fmu import guard_pythonfmu_exit, logging_callbacks, release_callbacks
 
-OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
-STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+__all__ = ["DISCARD", "ERROR", "FATAL", "OK", "PENDING", "STATUS_NAMES", "WARNING", "NULL_INSTANCE", "Call", "Host",
+           "status_name", "value_text", "same_bits"]
 #: Not an FMI status: instantiate returned NULL.
 NULL_INSTANCE = -1
 
 _C = ctypes
 _CPTR = _C.c_void_p
 _SIZE = _C.c_size_t
-#: ctypes type of one value, per variable type (FMI 2.0 names and FMI 3.0 names).
-VALUE_TYPES = {
-    "2.0": {"Real": _C.c_double, "Integer": _C.c_int, "Enumeration": _C.c_int, "Boolean": _C.c_int,
-            "String": _C.c_char_p},
-    "3.0": {"Float64": _C.c_double, "Float32": _C.c_float, "Int8": _C.c_int8, "UInt8": _C.c_uint8,
-            "Int16": _C.c_int16, "UInt16": _C.c_uint16, "Int32": _C.c_int32, "UInt32": _C.c_uint32,
-            "Int64": _C.c_int64, "UInt64": _C.c_uint64, "Enumeration": _C.c_int64, "Boolean": _C.c_bool,
-            "String": _C.c_char_p},
-}
-_FMI2_FUNCTION = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean",
-                  "String": "String"}
 _FMI2_TERMINATED, _FMI2_LAST_SUCCESSFUL_TIME = 3, 2  # fmi2StatusKind
 
 
 def status_name(status: int) -> str:
-    if status == NULL_INSTANCE:
-        return "NULL"
-    return STATUS_NAMES[status] if 0 <= status < len(STATUS_NAMES) else f"status {status}"
+    return "NULL" if status == NULL_INSTANCE else fmi_status_name(status)
 
 
 def value_text(value: Any) -> str:
@@ -96,6 +86,7 @@ class Host:
                                   modelIdentifier=model_description.coSimulation.modelIdentifier,
                                   instanceName=instance_name)
         self.dll = self._slave.dll
+        self.binding: Binding = binding_for(model_description.fmiVersion, self.dll, None)
 
     # --- recording ------------------------------------------------------------------------
     def _on_message(self, status: int, category: str, text: str) -> None:
@@ -113,23 +104,20 @@ class Host:
         self.calls.append(call)
         return call
 
-    def _call(self, name: str, arguments: str, argtypes: list, *args, result=None) -> int:
+    def _call(self, name: str, arguments: str, *args, result=None) -> int:
         """One FMI call on this instance, recorded as ``name(arguments)``, with `` -> result()`` when it
         succeeded; a function the binary does not export counts as Error."""
         text = f"{name}({arguments})"
         self._begin(text)
-        function = getattr(self.dll, name, None)
+        function = self.binding.function(name)
         if function is None:
             self._pending_log.append((ERROR, f"the binary does not export {name}"))
             status = ERROR
         else:
-            function.argtypes, function.restype = [_CPTR] + argtypes, _C.c_int
             status = function(self.component, *args)
         self._record(text + (f" -> {result()}" if result is not None and status <= WARNING else ""), status)
         return status
 
-    def _prefix(self) -> str:
-        return "fmi3" if self.fmi3 else "fmi2"
 
     # --- lifecycle ------------------------------------------------------------------------
     def instantiate(self) -> bool:
@@ -165,7 +153,6 @@ class Host:
             return OK
         return self._call("fmi2SetupExperiment", f"toleranceDefined=False, startTime={start!r}, "
                           f"stopTimeDefined={stop is not None}, stopTime={stop!r}",
-                          [_C.c_int, _C.c_double, _C.c_double, _C.c_int, _C.c_double],
                           0, 0.0, start, stop is not None, 0.0 if stop is None else stop)
 
     def enter_initialization_mode(self) -> int:
@@ -173,29 +160,26 @@ class Host:
             start, stop = getattr(self, "_experiment", (0.0, None))
             return self._call("fmi3EnterInitializationMode", f"toleranceDefined=False, startTime={start!r}, "
                               f"stopTimeDefined={stop is not None}, stopTime={stop!r}",
-                              [_C.c_bool, _C.c_double, _C.c_double, _C.c_bool, _C.c_double],
                               False, 0.0, start, stop is not None, 0.0 if stop is None else stop)
-        return self._simple("EnterInitializationMode")
+        return self._simple("enter_initialization_mode")
 
     def exit_initialization_mode(self) -> int:
-        return self._simple("ExitInitializationMode")
+        return self._simple("exit_initialization_mode")
 
     def terminate(self) -> int:
-        return self._simple("Terminate")
+        return self._simple("terminate")
 
     def reset(self) -> int:
-        return self._simple("Reset")
+        return self._simple("reset")
 
-    def _simple(self, what: str) -> int:
-        return self._call(f"{self._prefix()}{what}", "", [])
+    def _simple(self, operation: str) -> int:
+        return self._call(self.binding.function_name(operation), "")
 
     def free(self) -> None:
         if self.component:
-            name = f"{self._prefix()}FreeInstance"
+            name = self.binding.function_name("free_instance")
             self._begin(f"{name}()")
-            function = getattr(self.dll, name)
-            function.argtypes, function.restype = [_CPTR], None
-            function(self.component)
+            self.binding.function(name)(self.component)
             self._record(f"{name}()", OK)
             self.component = None
         if self._environment is not None:
@@ -211,14 +195,13 @@ class Host:
         if self.fmi3:
             flags = [_C.c_bool() for _ in range(3)]
             last = _C.c_double(math.nan)
-            status = self._call("fmi3DoStep", arguments, [_C.c_double, _C.c_double, _C.c_bool] + [_CPTR] * 4,
-                                time, step, False, *(_C.byref(f) for f in flags), _C.byref(last),
+            status = self._call("fmi3DoStep", arguments, time, step, False, *(_C.byref(f) for f in flags), _C.byref(last),
                                 result=lambda: f"eventHandlingNeeded={flags[0].value}, terminateSimulation="
                                                f"{flags[1].value}, earlyReturn={flags[2].value}, "
                                                f"lastSuccessfulTime={last.value!r}")
             self.terminate_requested, self.last_successful_time = flags[1].value, last.value
             return status
-        return self._call("fmi2DoStep", arguments, [_C.c_double, _C.c_double, _C.c_int], time, step, 0)
+        return self._call("fmi2DoStep", arguments, time, step, 0)
 
     def end_requested(self, status: int) -> Optional[float]:
         """After a doStep that returned ``status``: the FMU's last successful time [s] when it asked to end
@@ -236,22 +219,24 @@ class Host:
         if self.fmi3:
             return OK, self.terminate_requested, self.last_successful_time
         terminated, last = _C.c_int(0), _C.c_double(math.nan)
-        status = self._call("fmi2GetBooleanStatus", "s=fmi2Terminated", [_C.c_int, _CPTR], _FMI2_TERMINATED,
+        status = self._call("fmi2GetBooleanStatus", "s=fmi2Terminated", _FMI2_TERMINATED,
                             _C.byref(terminated), result=lambda: repr(bool(terminated.value)))
         if status > WARNING or not terminated.value:
             return status, bool(terminated.value), math.nan
-        status = self._call("fmi2GetRealStatus", "s=fmi2LastSuccessfulTime", [_C.c_int, _CPTR],
-                            _FMI2_LAST_SUCCESSFUL_TIME, _C.byref(last), result=lambda: repr(last.value))
+        status = self._call("fmi2GetRealStatus", "s=fmi2LastSuccessfulTime", _FMI2_LAST_SUCCESSFUL_TIME, _C.byref(last), result=lambda: repr(last.value))
         return status, True, last.value
 
     # --- values ---------------------------------------------------------------------------
     def _value_function(self, type_name: str, direction: str) -> tuple[str, Any]:
-        version = "3.0" if self.fmi3 else "2.0"
-        c_type = VALUE_TYPES[version].get(type_name)
-        if c_type is None:
+        """The FMI function and C value type for a modelDescription type (the binding's: an FMI 3.0
+        Enumeration is set with fmi3SetInt64); NotImplementedError for one the binding has no calls for."""
+        kind = kind_name(type_name, self.fmi3)
+        if kind not in KINDS or kind == "Binary":
             raise NotImplementedError(f"variables of type {type_name}")
-        kind = type_name if self.fmi3 else _FMI2_FUNCTION[type_name]
-        return f"{self._prefix()}{direction}{kind}", c_type
+        try:
+            return self.binding.value_function_name(direction, kind), self.binding.value_ctype(kind)
+        except KeyError:
+            raise NotImplementedError(f"variables of type {type_name} in FMI {self.md.fmiVersion}") from None
 
     def _values_call(self, direction: str, type_name: str, vrs: list[int], data, names: str, result=None) -> int:
         name, _ = self._value_function(type_name, direction)
@@ -261,11 +246,10 @@ class Host:
         arguments = f"vr={listing} ({names}), nvr={n}"
         if direction == "Set":
             arguments += f", value={value_text(_python_values(type_name, data))}"
-        extra, extra_args = ([_SIZE], [n]) if self.fmi3 else ([], [])
+        extra_args = [n] if self.fmi3 else []
         if self.fmi3:
             arguments += f", nValues={n}"
-        return self._call(name, arguments, [_CPTR, _SIZE, _CPTR] + extra, refs, n, data, *extra_args,
-                          result=result)
+        return self._call(name, arguments, refs, n, data, *extra_args, result=result)
 
     def set_value(self, variable, value: Any, value_reference: Optional[int] = None) -> int:
         """Set one scalar variable (or ``value_reference`` with the variable's type, for an unknown one)."""
@@ -303,42 +287,33 @@ class Host:
         return worst, [found[v.name] for v in variables]
 
     # --- FMU state ------------------------------------------------------------------------
-    def _state_name(self, what: str) -> str:
-        return f"{self._prefix()}{what}{'FMUState' if self.fmi3 else 'FMUstate'}"
 
     def get_state(self) -> tuple[int, Any]:
         state = _CPTR()
-        return self._call(self._state_name("Get"), "", [_CPTR], _C.byref(state)), state
+        return self._call(self.binding.function_name("get_state"), "", _C.byref(state)), state
 
     def set_state(self, state) -> int:
-        return self._call(self._state_name("Set"), "the state got before", [_CPTR], state)
+        return self._call(self.binding.function_name("set_state"), "the state got before", state)
 
     def free_state(self, state) -> int:
-        return self._call(self._state_name("Free"), "", [_CPTR], _C.byref(state))
+        return self._call(self.binding.function_name("free_state"), "", _C.byref(state))
 
     def serialize_state(self, state) -> tuple[int, bytes]:
         size = _SIZE()
-        size_name = "fmi3SerializedFMUStateSize" if self.fmi3 else "fmi2SerializedFMUstateSize"
-        status = self._call(size_name, "", [_CPTR, _CPTR], state, _C.byref(size), result=lambda: str(size.value))
+        size_name = self.binding.function_name("state_size")
+        status = self._call(size_name, "", state, _C.byref(size), result=lambda: str(size.value))
         if status > WARNING:
             return status, b""
         buffer = (_C.c_char * size.value)()
-        status = self._call(self._state_name("Serialize"), f"size={size.value}", [_CPTR, _CPTR, _SIZE], state,
-                            buffer, size.value)
+        status = self._call(self.binding.function_name("serialize_state"), f"size={size.value}", state, buffer, size.value)
         return status, bytes(buffer)
 
     def deserialize_state(self, data: bytes) -> tuple[int, Any]:
         state = _CPTR()
-        name = "fmi3DeserializeFMUState" if self.fmi3 else "fmi2DeSerializeFMUstate"
+        name = self.binding.function_name("deserialize_state")
         buffer = (_C.c_char * len(data)).from_buffer_copy(data)
-        return self._call(name, f"size={len(data)}", [_CPTR, _SIZE, _CPTR], buffer, len(data),
-                          _C.byref(state)), state
+        return self._call(name, f"size={len(data)}", buffer, len(data), _C.byref(state)), state
 
 
 def _python_values(type_name: str, data) -> list:
-    values = list(data)
-    if type_name == "Boolean":
-        return [bool(v) for v in values]
-    if type_name == "String":
-        return [v.decode("utf-8", "replace") if isinstance(v, bytes) else v for v in values]
-    return values
+    return python_values(type_name if type_name in ("Boolean", "String") else "Real", data)

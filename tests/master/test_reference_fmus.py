@@ -1,8 +1,9 @@
 """The Modelica Association's Reference FMUs (../shared/reference-fmus/, FMUs nobody here wrote) through
 `asmc-cosim run`: every co-simulation one runs from its DefaultExperiment (Roberts: a short horizon), exit 0, and equals fmpy's
 simulate_fmu on every variable the master records; a ScheduledExecution-only FMU is refused, exit 2,
-naming it.  Variables of types the master does not exchange (FMI 3.0 Float32, Int8..UInt64, Binary,
-Enumeration, arrays) are left out of the results, said on stderr, never a reason to refuse the FMU."""
+naming it.  Every FMI 3.0 number (Float32, Int8..UInt64, Boolean, Enumeration) is fed, connected and recorded
+exactly; String, Binary and array outputs are left out of the results, said on stderr, never a reason to refuse
+the FMU."""
 import os
 from pathlib import Path
 
@@ -86,18 +87,80 @@ def test_a_scheduled_execution_only_fmu_is_refused_naming_it(tmp_path):
     assert done.returncode == 2 and "no co-simulation interface (only ScheduledExecution" in done.stderr, done.stderr
 
 
-def test_outputs_of_types_the_master_does_not_exchange_are_named_not_a_refusal(tmp_path):
+#: A CSV feeding every numeric input of FMI 3.0 Feedthrough: each type's extremes, and 64-bit integers
+#: above 2**53 (9007199254740993 is the first integer a double cannot hold).
+EVERY_TYPE = """time,Float32_continuous_input,Float32_discrete_input,Float64_continuous_input,Float64_discrete_input,\
+Int8_input,UInt8_input,Int16_input,UInt16_input,Int32_input,UInt32_input,Int64_input,UInt64_input,Boolean_input,\
+Enumeration_input
+0,0.1,-1.5,0.25,3.5,-128,255,-32768,65535,-2147483648,4294967295,-9223372036854775808,18446744073709551615,1,2
+0.5,3.4e38,2.5,1e300,-7.25,127,0,32767,0,2147483647,0,9223372036854775807,9007199254740993,0,1
+1,-0.1,0.5,-0.25,1.0,5,7,9,11,13,15,9007199254740993,9007199254740995,1,2
+""".replace("\\\n", "")
+
+
+def test_feedthrough_fed_from_a_csv_of_every_type_round_trips_every_value_as_fmpy_does(tmp_path):
+    """Issue 39 item 2: every FMI 3.0 number in (CSV), through the FMU, out (results.csv), exact: each
+    output equals the input fmpy's simulate_fmu feeds, integers above 2**53 digit for digit."""
+    from fmpy import read_model_description, simulate_fmu
     fmu = reference_fmu("3.0", "Feedthrough")
+    (tmp_path / "inputs.csv").write_text(EVERY_TYPE)
     scenario = tmp_path / "feedthrough.toml"
-    scenario.write_text(f'[experiment]\nstop = 0.1\nstep = 0.01\n\n[components.feed]\nfmu = "{fmu}"\n')
-    done = tiers.cli("run", scenario, "--out", tmp_path / "out", "--no-plots")
+    scenario.write_text(f'[experiment]\nstop = 1.5\nstep = 0.25\n\n[components.feed]\nfmu = "{fmu}"\n\n'
+                        '[inputs.all]\nfile = "inputs.csv"\n')
+    done = tiers.cli("run", scenario, "--out", tmp_path / "out", "--no-plots",
+                     "--set", 'feed.String_input="héllo"', "--set", 'feed.Binary_input="0a0bff"')
     assert done.returncode == 0, done.stderr
-    _, columns = read_csv(tmp_path / "out" / "results.csv")
-    assert {"feed.Float64_continuous_output", "feed.Int32_output", "feed.Boolean_output"} <= set(columns)
-    assert "feed.Float32_continuous_output" not in columns and "feed.UInt64_output" not in columns
-    assert "not recorded, of a type that cannot be: feed.Float32_continuous_output (Float32)" in done.stderr
-    connected = tmp_path / "connected.toml"
-    connected.write_text(f'connections = ["feed.UInt64_output -> other.UInt64_input"]\n' + scenario.read_text()
-                         + f'\n[components.other]\nfmu = "{fmu}"\n')
-    refused = tiers.cli("run", connected)
-    assert refused.returncode == 2 and "UInt64" in refused.stderr, refused.stderr
+    assert "not recorded, of a type that cannot be: feed.String_output (String), feed.Binary_output (Binary)" \
+        in done.stderr
+    text = (tmp_path / "out" / "results.csv").read_text().splitlines()
+    header = [h.strip('"') for h in text[0].split(",")]
+    rows = [dict(zip(header, line.split(","))) for line in text[1:]]
+    assert rows[2]["feed.UInt64_output"] == "9007199254740993" and rows[0]["feed.UInt64_output"] == \
+        "18446744073709551615" and rows[4]["feed.Int64_output"] == "9007199254740993"  # no double in between
+
+    types = {v.name: v.type for v in read_model_description(str(fmu)).modelVariables}
+    names = EVERY_TYPE.splitlines()[0].split(",")[1:]
+    dtypes = [("time", np.float64)] + [(n, np.dtype({"Boolean": "bool", "Enumeration": "int64"}.get(
+        types[n], types[n].lower()))) for n in names]
+    lines = [line.split(",") for line in EVERY_TYPE.splitlines()[1:]]
+    signals = np.array([tuple(float(x) if np.dtype(t).kind == "f" else int(x) for x, (_, t) in zip(line, dtypes))
+                        for line in lines], dtype=dtypes)
+    outputs = [n.replace("_input", "_output") for n in names]
+    reference = simulate_fmu(str(fmu), stop_time=1.5, output_interval=0.25, input=signals, output=outputs)
+    # fmpy records after each doStep the outputs of the inputs set before it (at the previous point); the
+    # master records at each point after setting that point's inputs: its row k is fmpy's row k + 1
+    for name in outputs:
+        ours = [row[f"feed.{name}"] for row in rows][:-1]
+        theirs = reference[name][1:]
+        if theirs.dtype.kind == "f":
+            assert [float(x) for x in ours] == [float(x) for x in theirs], name  # float32 widened exactly
+        else:
+            assert [int(x) for x in ours] == [int(x) for x in theirs], name
+
+
+def test_connections_of_every_type_pass_values_exactly_and_a_type_mismatch_names_both_ends(tmp_path):
+    fmu = reference_fmu("3.0", "Feedthrough")
+    scenario = tmp_path / "connected.toml"
+    scenario.write_text(f'''connections = ["source.UInt64_output -> sink.UInt64_input",
+               "source.Float32_continuous_output -> sink.Float32_continuous_input",
+               "source.Enumeration_output -> sink.Enumeration_input", "source.Int8_output -> sink.Int8_input"]
+record = ["sink.UInt64_output", "sink.Float32_continuous_output", "sink.Enumeration_output", "sink.Int8_output"]
+[experiment]
+stop = 0.2
+step = 0.1
+[components.source]
+fmu = "{fmu}"
+parameters = {{ UInt64_input = 18446744073709551613, Float32_continuous_input = 0.1, Enumeration_input = 2, Int8_input = -7 }}
+[components.sink]
+fmu = "{fmu}"
+''')
+    done = tiers.cli("run", scenario, "--out", tmp_path / "out", "--no-plots", "--quiet")
+    assert done.returncode == 0, done.stderr
+    last = (tmp_path / "out" / "results.csv").read_text().splitlines()[-1].split(",")
+    assert last[1:] == ["18446744073709551613", "0.10000000149011612", "2", "-7"]
+    mismatch = tmp_path / "mismatch.toml"
+    mismatch.write_text(scenario.read_text().replace('"source.Int8_output -> sink.Int8_input"',
+                                                     '"source.Int8_output -> sink.UInt8_input"'))
+    refused = tiers.cli("run", mismatch)
+    assert refused.returncode == 2 and ("type mismatch, source.Int8_output is Int8 and sink.UInt8_input is UInt8"
+                                        in refused.stderr), refused.stderr
