@@ -30,6 +30,7 @@ from asmc_cosim.fmus.build import cache_root, prune_cache
 
 from .analysis.tracking import check_analysis
 from .builder import ScenarioBuilder
+from .fmi import KINDS
 from .fmu import check_archive_entries, declares_dtd
 from .observers import folder_problem, replacing
 from .scenario import Scenario, ScenarioError, is_finite_number, shown
@@ -40,7 +41,19 @@ SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 PARAMETER_SET = "scenario"
 ANNOTATION_TYPE = "org.asmc-cosim.scenario"
 _KINDS = {"input": "input", "output": "output", "parameter": "parameter"}
-_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
+
+
+def connector_type(kind: str) -> Optional[str]:
+    """The SSP 1.0 connector type (ssc:Real, ssc:Integer, ...) of a variable of master kind ``kind``: SSP 1.0
+    knows FMI 2.0's types only, so an FMI 3.0 Float32 is a Real and every integer an Integer (an Enumeration
+    too: an ssc:Enumeration names its SSD type definition, which the package does not carry); None for an
+    array, which SSP 1.0 cannot connect."""
+    if kind in ("Boolean", "String", "Binary"):
+        return kind
+    found = KINDS.get(kind)
+    if found is None or found.dtype is None:
+        return None
+    return "Integer" if found.integer else "Real"
 
 for prefix, uri in (("ssd", SSD), ("ssc", SSC), ("ssv", SSV)):
     ET.register_namespace(prefix, uri)
@@ -66,20 +79,19 @@ def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = No
         element = ET.SubElement(elements, _q(SSD, "Component"),
                                 {"name": name, "type": "application/x-fmu-sharedlibrary", "source": source})
         connectors = ET.SubElement(element, _q(SSD, "Connectors"))
-        for v in comp.archive.variables.values():  # FMI 3.0 Float64 and Int32 read as Real and Integer
-            if v.causality in _KINDS and v.type in _TYPES:
+        for v in comp.archive.variables.values():
+            if v.causality in _KINDS and connector_type(v.type):
                 connector = ET.SubElement(connectors, _q(SSD, "Connector"), {"name": v.name, "kind": _KINDS[v.causality]})
-                ET.SubElement(connector, _q(SSC, "Integer" if v.type == "Enumeration" else v.type))
+                ET.SubElement(connector, _q(SSC, connector_type(v.type)))
         if comp.parameters:
             bindings = ET.SubElement(element, _q(SSD, "ParameterBindings"))
             values = ET.SubElement(ET.SubElement(bindings, _q(SSD, "ParameterBinding")), _q(SSD, "ParameterValues"))
             parameter_set = ET.SubElement(values, _q(SSV, "ParameterSet"), {"version": "1.0", "name": PARAMETER_SET})
             parameters = ET.SubElement(parameter_set, _q(SSV, "Parameters"))
             for var, value in comp.parameters.items():
-                kind = comp.archive.variables[var].type
+                kind = connector_type(comp.archive.variables[var].type)  # the SSV types are the connectors'
                 parameter = ET.SubElement(parameters, _q(SSV, "Parameter"), {"name": var})
-                ET.SubElement(parameter, _q(SSV, "Integer" if kind == "Enumeration" else kind),
-                              {"value": _ssv_value(value, kind)})
+                ET.SubElement(parameter, _q(SSV, kind), {"value": _ssv_value(value, kind)})
     connections = ET.SubElement(system, _q(SSD, "Connections"))
     for c in sc.connections:
         ET.SubElement(connections, _q(SSD, "Connection"), {"startElement": c.src, "startConnector": c.src_var,
@@ -202,7 +214,7 @@ def _inside_package(folder: Path, source: str) -> Optional[Path]:
 
 
 def _parameter_value(element: ET.Element, where: str) -> Any:
-    for kind in ("Real", "Integer", "Boolean", "String", "Enumeration"):
+    for kind in ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary"):
         typed = element.find(_q(SSV, kind))
         if typed is not None:
             raw = typed.get("value")
@@ -218,7 +230,27 @@ def _parameter_value(element: ET.Element, where: str) -> Any:
             except (ValueError, KeyError):
                 raise ScenarioError(f"{where}: {kind} value {raw!r} is not valid") from None
             return raw
-    raise ScenarioError(f"{where}: no ssv:Real, ssv:Integer, ssv:Boolean or ssv:String value")
+    raise ScenarioError(f"{where}: no ssv:Real, ssv:Integer, ssv:Boolean, ssv:String or ssv:Binary value")
+
+
+def _check_connectors(component: ET.Element, archive, where: str) -> None:
+    """Each SSD connector of a component names a variable of its FMU, of the same kind (input, output,
+    parameter) and type (:func:`connector_type`): a package that says otherwise is refused, naming both."""
+    variables = archive.variables
+    for connector in component.iter(_q(SSD, "Connector")):
+        name, kind = connector.get("name"), connector.get("kind")
+        v = variables.get(name)
+        if v is None:
+            raise ScenarioError(f"{where}: connector {name!r}: {archive.path.name} has no variable of that name")
+        if kind in _KINDS and v.causality != kind:
+            article = "an" if v.causality[:1] in "aeiou" else "a"
+            raise ScenarioError(f"{where}: connector {name!r} is declared an {kind}, but {archive.path.name}'s "
+                                f"variable {name!r} is {article} {v.causality}")
+        typed = [child.tag.rpartition("}")[2] for child in connector if child.tag.startswith(f"{{{SSC}}}")]
+        expected = connector_type(v.type)
+        if typed and expected and typed[0] != expected:
+            raise ScenarioError(f"{where}: connector {name!r} is declared ssc:{typed[0]}, but {archive.path.name}'s "
+                                f"variable {name!r} is a {v.type} (ssc:{expected})")
 
 
 def _scenario(root: ET.Element, path: Path, folder: Path, step: Optional[float], source: str) -> Scenario:
@@ -265,6 +297,7 @@ def _scenario(root: ET.Element, path: Path, folder: Path, step: Optional[float],
             raise ScenarioError(f"{path}: component {name!r}: source {source!r} is not an FMU inside the package "
                                 "(a relative path under resources/)")
         builder.add_component(name, local, str(local), where)
+        _check_connectors(component, builder.components[name].archive, f"{path}: component {name!r}")
         for parameter in component.iter(_q(SSV, "Parameter")):
             var = parameter.get("name")
             here = f"{path}: component {name!r} parameter {var!r}"

@@ -121,6 +121,9 @@ def test_a_hand_written_ssp_in_the_standards_form_runs(c_fmus, tmp_path):
     ("source-uri", "is not an FMU inside the package"),
     ("symlink", "a symbolic link"),
     ("too many entries", "entries (at most 20000)"),
+    ("connector kind", "connector 'y' is declared an input, but CLag.fmu's variable 'y' is an output"),
+    ("connector type", "connector 'u' is declared ssc:Boolean, but CLag.fmu's variable 'u' is a Real (ssc:Real)"),
+    ("connector name", "component 'lag': connector 'v': CLag.fmu has no variable of that name"),
 ])
 def test_bad_packages_are_refused(c_fmus, tmp_path, capsys, case, message):
     """Issue 13 items 8 and 9: every path inside an SSP resolves inside the package (a component's source
@@ -140,6 +143,13 @@ def test_bad_packages_are_refused(c_fmus, tmp_path, capsys, case, message):
         package = _package(tmp_path, c_fmus)
         with zipfile.ZipFile(package, "a") as z:
             z.writestr(link, str(c_fmus["CLag"]))
+    elif case.startswith("connector"):  # issue 39 item 4: the SSD says one thing, the FMU another
+        lag_part = HAND_WRITTEN.split('source="resources/CLag.fmu"')
+        wrong = {"connector kind": ('name="y" kind="output"', 'name="y" kind="input"'),
+                 "connector type": ('name="u" kind="input"><ssc:Real/>', 'name="u" kind="input"><ssc:Boolean/>'),
+                 "connector name": ('name="u" kind="input"', 'name="v" kind="input"')}[case]
+        ssd = lag_part[0] + 'source="resources/CLag.fmu"' + lag_part[1].replace(*wrong, 1)
+        package = _package(tmp_path, c_fmus, ssd=ssd)
     elif case == "too many entries":
         package = _package(tmp_path, c_fmus, extra=[(f"documentation/{k}.txt", "") for k in range(20_000)])
     elif case == "doctype":
@@ -274,3 +284,38 @@ def test_every_package_we_write_is_valid_ssp_and_connects_declared_connectors(tm
         assert connectors.get((c.endElement, c.endConnector)) == "input", (c.endElement, c.endConnector)
     with zf.ZipFile(package) as z:
         assert "SystemStructure.ssd" in z.namelist()
+
+
+def test_an_fmi3_package_of_every_type_is_valid_ssp_with_a_connector_per_variable(tmp_path):
+    """Issue 39 item 4: FMI 3.0 Feedthrough's variables of every type get connectors (SSP 1.0 has FMI 2.0's
+    types: a Float32 is an ssc:Real, every integer an ssc:Integer) and the package reads back."""
+    from fmpy.ssp.ssd import read_ssd
+    fmu = Path(__file__).resolve().parents[2].parent / "shared" / "reference-fmus" / "fmi3" / "Feedthrough.fmu"
+    if not fmu.is_file():
+        pytest.skip(f"the Reference FMUs are not beside the checkout ({fmu})")
+    scenario = tmp_path / "feed.toml"
+    scenario.write_text(f'''connections = ["a.UInt64_output -> b.UInt64_input", "a.Float32_continuous_output -> b.Float32_continuous_input"]
+[experiment]
+stop = 0.2
+step = 0.1
+[components.a]
+fmu = "{fmu}"
+parameters = {{ Int16_input = -3 }}
+[components.b]
+fmu = "{fmu}"
+''')
+    package = export_ssp(load_scenario(scenario), tmp_path / "feed.ssp")
+    read_ssd(str(package), validate=True)  # raises on a schema violation
+    import xml.etree.ElementTree as ET
+    import zipfile as zf
+    with zf.ZipFile(package) as z:
+        root = ET.fromstring(z.read("SystemStructure.ssd"))
+    ssd_ns = "{http://ssp-standard.org/SSP1/SystemStructureDescription}"
+    a = next(e for e in root.iter(f"{ssd_ns}Component") if e.get("name") == "a")
+    kinds = {c.get("name"): (c.get("kind"), c[0].tag.rpartition("}")[2]) for c in a.iter(f"{ssd_ns}Connector")}
+    assert kinds["UInt64_output"] == ("output", "Integer") and kinds["Float32_continuous_input"] == ("input", "Real")
+    assert kinds["Binary_input"] == ("input", "Binary") and kinds["Enumeration_output"] == ("output", "Integer")
+    assert len(kinds) == 34  # every variable but time
+    back = load_ssp(package, cache=tmp_path / "cache")
+    assert [str(c) for c in back.connections] == ["a.UInt64_output -> b.UInt64_input",
+                                                  "a.Float32_continuous_output -> b.Float32_continuous_input"]
