@@ -294,7 +294,7 @@ def open_fmu(path: Path | str) -> FmuArchive:
                                                ("ScheduledExecution", getattr(md, "scheduledExecution", None)))
                   if interface is not None]
         raise FmuLoadError(f"{path}: the FMU has no co-simulation interface"
-                           + (f" (only {' and '.join(others)}, which this master does not run)" if others else ""))
+                           + (f" (only {' and '.join(others)}, which asmc-cosim does not run)" if others else ""))
     token = md.guid if md.fmiVersion == "2.0" else getattr(md, "instantiationToken", None)
     if not token:
         raise FmuUnusableError(f"{path}: the modelDescription has no "

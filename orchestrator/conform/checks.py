@@ -22,8 +22,11 @@ PASS, WARN, FAIL, NOT_APPLICABLE = "pass", "warning", "fail", "not applicable"
 
 @dataclass
 class Outcome:
+    """A check's verdict and what the FMU did; ``obligation``, when set, is whose rule the finding breaks,
+    in place of the check's (a non-finite output in the normal sequence: a rule the standard does not make)."""
     verdict: str
     observed: str
+    obligation: Optional[str] = None
 
 
 class NotApplicable(Exception):
@@ -32,6 +35,11 @@ class NotApplicable(Exception):
 
 class Violation(Exception):
     """A call of the normal sequence failed, or a value broke a rule: the check fails with this text."""
+
+
+class NonFiniteOutput(Violation):
+    """An output read with status OK is NaN or infinite: the check fails, as a robustness finding (FMI 2.0.4
+    and 3.0 do not forbid it; an importer may trip on it)."""
 
 
 def exchangeable(variable) -> bool:
@@ -242,8 +250,8 @@ def read_outputs(ctx: Context, host: Host, time: float) -> list:
     expect_ok(status, host, "reading the outputs")
     for variable, value in zip(ctx.outputs, values):
         if isinstance(value, float) and not math.isfinite(value):
-            raise Violation(f"published {variable.name} = {value!r} at t = {time!r} s with status "
-                            f"{status_name(status)} (a non-finite result must not be published as OK)")
+            raise NonFiniteOutput(f"published {variable.name} = {value!r} at t = {time!r} s with status "
+                                  f"{status_name(status)} (a non-finite result should not be published as OK)")
     return values
 
 
@@ -422,7 +430,7 @@ def check_step_after_terminate(ctx: Context) -> Outcome:
 
 def check_step_size(ctx: Context) -> Outcome:
     outcomes = []
-    for step in (0.0, -ctx.step_size, math.nan, math.inf):
+    for step in (0.0, -ctx.step_size, math.inf, math.nan):  # NaN last: a loop that compares with it never ends
         host = started(ctx)
         host.do_step(ctx.start_time, step)
         outcomes.append((f"h = {step!r}", refused(host.calls[-1], silent=FAIL, discard_allowed=True)))
@@ -724,58 +732,119 @@ def check_output_dependencies(ctx: Context) -> Outcome:
                          f"that input changed, before the next doStep")
 
 
+#: Whose obligation a check tests: a rule the standard puts on the FMU (broken: a non-conformance), a rule it
+#: puts on the importer, which the FMU may but need not detect, or something the standard leaves undefined
+#: (either: a robustness finding).
+FMU, IMPORTER, UNDEFINED = "fmu", "importer", "undefined"
+_SM2 = "FMI 2.0.4 §4.2.4 (state machine of the co-simulation slave)"
+_SM3 = "FMI 3.0 (the Co-Simulation state machine)"
+_DETECT3 = ("FMI 3.0 §2.2.4 (status returned by functions): an FMU that detects an illegal argument or a call "
+            "not allowed in the current state must return fmi3Error; detecting it is not required")
+
+
 @dataclass(frozen=True)
 class Check:
+    """A check: its id and group, what it requires, the function that runs it, whose obligation it tests
+    (:data:`FMU`, :data:`IMPORTER` or :data:`UNDEFINED`) and the rule of the standard it tests, shortened."""
     id: str
     group: str
     requirement: str
     run: Callable[[Context], Outcome]
+    obligation: str = FMU
+    rule: str = ""
 
 
 CHECKS = [
     Check("xml", "model description", "modelDescription.xml valid against the FMI schema and rules (fmpy validate)",
-          check_xml),
+          check_xml,
+          FMU, "FMI 2.0.4 §2.2 and FMI 3.0 (FMU description schema): an FMU's modelDescription.xml is valid "
+          "against the standard's XML schema and its rules"),
     Check("archive", "model description", "a safe archive (no entry outside it, no DTD), a GUID or instantiation "
-          "token, a binary for this platform", check_archive),
+          "token, a binary for this platform", check_archive,
+          FMU, "FMI 2.0.4 §2.3 and FMI 3.0 (FMU distribution): the binary is binaries/<platform>/"
+          "<modelIdentifier>; the guid (FMI 2.0) or instantiationToken (FMI 3.0) attribute is required"),
     Check("lifecycle", "lifecycle", "instantiate, setup, initialise, steps, terminate, free: every call OK, every "
-          "published value finite", check_lifecycle),
+          "published value finite", check_lifecycle,
+          FMU, f"{_SM2}; {_SM3}: instantiate, setup, enter and exit initialisation, doStep, terminate, free is "
+          "the calling sequence every co-simulation FMU supports"),
     Check("lifecycle-twice", "lifecycle", "a second lifecycle in the same process, after the first instance is freed, "
-          "gives the same outputs bit for bit", check_lifecycle_twice),
+          "gives the same outputs bit for bit", check_lifecycle_twice,
+          FMU, "FMI 2.0.4 §2.1.5 and FMI 3.0 §2.3.1: fmiFreeInstance frees everything the instance allocated, "
+          "and an FMU can be instantiated many times unless canBeInstantiatedOnlyOncePerProcess"),
     Check("two-instances", "lifecycle", "two instances alive at once, stepped alternately, are independent: the same "
-          "outputs bit for bit", check_two_instances),
+          "outputs bit for bit", check_two_instances,
+          FMU, "FMI 2.0.4 §2.1.5 and FMI 3.0 §2.3.1: an FMU can be instantiated many times (provided "
+          "canBeInstantiatedOnlyOncePerProcess = false); its instances share no state"),
     Check("step-before-init", "state machine", "doStep before initialisation is refused (Error; Discard tolerated)",
-          check_step_before_init),
+          check_step_before_init,
+          IMPORTER, f"{_SM2}; {_SM3}: doStep is allowed after initialisation only, an obligation of the "
+          f"importer; {_DETECT3}"),
     Check("setup-twice", "state machine", "fmi2SetupExperiment again in initialisation mode (FMI 3.0: "
-          "fmi3EnterInitializationMode twice) is refused with Error", check_setup_twice),
-    Check("terminate-twice", "state machine", "a second terminate is refused with Error", check_terminate_twice),
+          "fmi3EnterInitializationMode twice) is refused with Error", check_setup_twice,
+          IMPORTER, f"{_SM2}: fmi2SetupExperiment is allowed in state Instantiated only; {_SM3}: "
+          f"fmi3EnterInitializationMode once per run; the importer's obligation; {_DETECT3}"),
+    Check("terminate-twice", "state machine", "a second terminate is refused with Error", check_terminate_twice,
+          IMPORTER, f"{_SM2}; {_SM3}: terminate is allowed once, before free; the importer's "
+          f"obligation; {_DETECT3}"),
     Check("step-after-terminate", "state machine", "doStep after terminate is refused (Error; Discard tolerated)",
-          check_step_after_terminate),
-    Check("step-size", "doStep arguments", "doStep with h = 0, h < 0, NaN or Inf is refused", check_step_size),
+          check_step_after_terminate,
+          IMPORTER, f"{_SM2}; {_SM3}: no doStep after terminate; the importer's obligation; {_DETECT3}"),
+    Check("step-size", "doStep arguments", "doStep with h = 0, h < 0, NaN or Inf is refused", check_step_size,
+          IMPORTER, "FMI 2.0.4 §4.2.2 (fmi2DoStep) and FMI 3.0 (fmi3DoStep): communicationStepSize > 0, an argument the "
+          f"importer must get right; {_DETECT3}"),
     Check("step-time", "doStep arguments", "doStep whose time is not the previous time plus its step is refused",
-          check_discontinuous_time),
+          check_discontinuous_time,
+          IMPORTER, "FMI 2.0.4 §4.2.2 and FMI 3.0 (fmi3DoStep): currentCommunicationPoint is the previous point plus its "
+          f"step, unless an FMU state was set: the importer's obligation; {_DETECT3}"),
     Check("past-stop-time", "doStep arguments", "a step past a defined stopTime is refused (Error; Discard "
-          "tolerated)", check_past_stop_time),
+          "tolerated)", check_past_stop_time,
+          FMU, "FMI 2.0.4 §2.1.6 (fmi2SetupExperiment) and FMI 3.0 §2.3.2 (fmi3EnterInitializationMode): "
+          "with stopTimeDefined, if the environment tries to compute past stopTime the FMU has to return Error"),
     Check("fixed-parameter", "variables", "setting a fixed parameter after initialisation is refused with Error; the "
-          "value is unchanged", check_fixed_parameter),
+          "value is unchanged", check_fixed_parameter,
+          IMPORTER, "FMI 2.0.4 §2.2.7 and FMI 3.0 (model variables: variability fixed: unchanged after "
+          "initialisation); in step mode the state machines allow fmiSet for inputs and tunable parameters only, "
+          f"an obligation of the importer; {_DETECT3}"),
     Check("set-constant", "variables", "setting a constant is refused with Error; the value is unchanged",
-          check_set_constant),
+          check_set_constant,
+          IMPORTER, "FMI 2.0.4 §2.2.7 and FMI 3.0 (model variables: variability constant: the value never changes); "
+          f"setting a constant is not allowed, an obligation of the importer; {_DETECT3}"),
     Check("set-output", "variables", "setting an output is refused with Error; the value is unchanged",
-          check_set_output),
+          check_set_output,
+          IMPORTER, f"{_SM2}; {_SM3}: fmiSet in step mode is for inputs and tunable parameters, not outputs: "
+          f"the importer's obligation; {_DETECT3}"),
     Check("unknown-reference", "variables", "setting or getting a value reference the XML does not declare is refused "
-          "with Error", check_unknown_reference),
+          "with Error", check_unknown_reference,
+          IMPORTER, "FMI 2.0.4 §2.1.7 and FMI 3.0 §2.2.6.2 (getting and setting variable values): the value "
+          f"references passed are the modelDescription's, the importer's obligation; {_DETECT3}"),
     Check("nan-input", "variables", "a NaN input is refused (at the set or the next doStep); a non-finite output is "
-          "never published as OK", check_nan_input),
+          "never published as OK", check_nan_input,
+          UNDEFINED, "neither FMI 2.0.4 nor FMI 3.0 says what an FMU does with a NaN input, nor forbids a NaN "
+          "output: a robustness check"),
     Check("out-of-range-input", "variables", "an input beyond its declared min or max is refused (at the set or the "
-          "next doStep)", check_out_of_range_input),
+          "next doStep)", check_out_of_range_input,
+          IMPORTER, "FMI 2.0.4 §2.2.7 and FMI 3.0 (model variables: min, max): the bounds of a variable's values; "
+          "keeping inputs within them is the importer's obligation, which the FMU may check"),
     Check("reset-determinism", "determinism", "reset, then the same inputs, gives bit-identical outputs",
-          check_reset_determinism),
+          check_reset_determinism,
+          FMU, "FMI 2.0.4 §2.1.6 and FMI 3.0 §2.3.1 (fmiReset): the FMU goes into the same state as if "
+          "it had just been instantiated"),
     Check("fmu-state", "state", "with canGetAndSetFMUstate: get, step, set, step reproduces the steps bit for bit",
-          check_fmu_state),
+          check_fmu_state,
+          FMU, "FMI 2.0.4 §2.1.8 and FMI 3.0 §2.2.6.4 (the complete FMU state): with canGetAndSetFMUstate, "
+          "fmiSetFMUstate makes the state got before the current one"),
     Check("serialized-state", "state", "with canSerializeFMUstate: serialise, free, deserialise, set reproduces the "
-          "steps bit for bit", check_serialized_state),
+          "steps bit for bit", check_serialized_state,
+          FMU, "FMI 2.0.4 §2.1.8 and FMI 3.0 §2.2.6.4: with canSerializeFMUstate, a state serialised and "
+          "deserialised is the state got"),
     Check("early-termination", "termination", "an FMU that asks to end the simulation reports a last successful time "
-          "within the step", check_early_termination),
+          "within the step", check_early_termination,
+          FMU, "FMI 2.0.4 §4.2.3 (fmi2LastSuccessfulTime) and FMI 3.0 (fmi3DoStep's "
+          "lastSuccessfulTime): the time the FMU reached in the step, within it"),
     Check("output-dependencies", "dependencies", "an output declared independent of an input does not change when "
-          "only that input changes, within a step", check_output_dependencies),
+          "only that input changes, within a step", check_output_dependencies,
+          FMU, "FMI 2.0.4 §2.2.8 and FMI 3.0 (ModelStructure): an output depends only on the "
+          "variables its dependencies attribute lists"),
 ]
 CHECKS_BY_ID = {check.id: check for check in CHECKS}
+assert all(check.rule and check.obligation in (FMU, IMPORTER, UNDEFINED) for check in CHECKS)

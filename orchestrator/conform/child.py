@@ -29,12 +29,13 @@ class CallLog(list):
         self._file.flush()
 
 
-def run_check(plan: dict, calls: list) -> tuple[str, str]:
+def run_check(plan: dict, calls: list) -> tuple[str, str, "str | None"]:
     """Run the check ``plan["check"]`` as the plan says, appending each FMI call to ``calls``; return
-    (verdict, what the FMU did).  Shared by the child process and the runner's in-process mode."""
+    (verdict, what the FMU did, whose obligation the finding breaks when it is not the check's).  Shared by
+    the child process and the runner's in-process mode."""
     from fmpy import read_model_description
 
-    from .checks import CHECKS_BY_ID, Context, InputTable, NotApplicable, Outcome, Violation
+    from .checks import UNDEFINED, CHECKS_BY_ID, Context, InputTable, NonFiniteOutput, NotApplicable, Outcome, Violation
     check = CHECKS_BY_ID[plan["check"]]
     try:
         md = read_model_description(plan["fmu"], validate=False)
@@ -43,6 +44,8 @@ def run_check(plan: dict, calls: list) -> tuple[str, str]:
         outcome = check.run(ctx)
     except NotApplicable as reason:
         outcome = Outcome("not applicable", str(reason))
+    except NonFiniteOutput as published:
+        outcome = Outcome("fail", str(published), UNDEFINED)
     except Violation as violation:
         outcome = Outcome("fail", str(violation))
     except NotImplementedError as missing:
@@ -51,14 +54,15 @@ def run_check(plan: dict, calls: list) -> tuple[str, str]:
         import traceback
         traceback.print_exc()
         outcome = Outcome("checker error", f"{type(err).__name__}: {err}")
-    return outcome.verdict, outcome.observed
+    return outcome.verdict, outcome.observed, outcome.obligation
 
 
 def main(plan_path: str) -> int:
     plan = json.loads(Path(plan_path).read_text())
     folder = Path(plan["folder"])
-    verdict, observed = run_check(plan, CallLog(folder / "calls.jsonl"))
-    (folder / "result.json").write_text(json.dumps({"verdict": verdict, "observed": observed}))
+    verdict, observed, obligation = run_check(plan, CallLog(folder / "calls.jsonl"))
+    (folder / "result.json").write_text(json.dumps({"verdict": verdict, "observed": observed,
+                                                    "obligation": obligation}))
     return 0
 
 

@@ -108,26 +108,40 @@ def test_in_process_is_refused_for_an_fmu_that_may_be_instantiated_once_per_proc
     assert "canBeInstantiatedOnlyOncePerProcess" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("variant, check_id, verdict, said", [
-    ("step-before-init", "step-before-init", "fail", "OK, and nothing logged: the call was accepted"),
-    ("reset-keeps-state", "reset-determinism", "fail", "after reset, the same inputs give other outputs: y after step 1"),
-    ("hidden-feedthrough", "output-dependencies", "fail", "declared independent, but y changed with u (1.5 -> 2.0)"),
-    ("crash-second", "two-instances", "crashed", "the process died (signal SIGSEGV) in instance2: fmi2Instantiate"),
+@pytest.mark.parametrize("variant, check_id, verdict, finding, said", [
+    ("step-before-init", "step-before-init", "fail", "robustness", "OK, and nothing logged: the call was accepted"),
+    ("reset-keeps-state", "reset-determinism", "fail", "non-conformance",
+     "after reset, the same inputs give other outputs: y after step 1"),
+    ("hidden-feedthrough", "output-dependencies", "fail", "non-conformance",
+     "declared independent, but y changed with u (1.5 -> 2.0)"),
+    ("crash-second", "two-instances", "crashed", "non-conformance",
+     "the process died (signal SIGSEGV) in instance2: fmi2Instantiate"),
 ])
-def test_each_broken_rule_is_the_one_failure_reported(conform_fmus, tmp_path, variant, check_id, verdict, said):
+def test_each_broken_rule_is_the_one_finding_reported(conform_fmus, tmp_path, variant, check_id, verdict, finding,
+                                                      said):
+    """A rule of the FMU's broken: a non-conformance, exit 1.  A misuse it does not detect (doStep accepted
+    before initialisation: the importer's obligation, FMI 3.0 §2.2.4): a robustness finding, exit 0, and
+    exit 1 under --strict."""
     code, checks = conform(tmp_path, conform_fmus[variant], in_process=variant != "crash-second")
-    assert code == 1
+    assert code == (1 if finding == "non-conformance" else 0)
     assert checks[check_id]["verdict"] == verdict and said in checks[check_id]["observed"]
+    assert checks[check_id]["finding"] == finding and checks[check_id]["rule"].startswith("FMI 2.0.4 §")
     others = {c: v for c, v in verdicts(checks).items() if c not in (check_id, "early-termination")}
     assert set(others.values()) == {"pass"}, others  # the runner carried on, and nothing else is blamed
+    if finding == "robustness":
+        strict, _ = conform(tmp_path, conform_fmus[variant], "--strict", "--check", check_id)
+        assert strict == 1
 
 
-def test_a_published_nan_fails_the_stepping_checks(conform_fmus, tmp_path):
+def test_a_published_nan_fails_the_stepping_checks_as_a_robustness_finding(conform_fmus, tmp_path):
+    """The standard does not forbid a NaN output: the checks that see one say so, as robustness."""
     code, checks = conform(tmp_path, conform_fmus["nan-output"], "--check", "lifecycle", "--check", "reset-determinism")
-    assert code == 1
+    assert code == 0
     for check in checks.values():
-        assert check["verdict"] == "fail"
+        assert check["verdict"] == "fail" and check["finding"] == "robustness"
         assert "published y = nan at t = 0.4 s with status OK" in check["observed"]
+    strict, _ = conform(tmp_path, conform_fmus["nan-output"], "--check", "lifecycle", "--strict")
+    assert strict == 1
 
 
 def test_a_hang_is_timed_out_naming_the_call_and_the_runner_goes_on(conform_fmus, tmp_path):
@@ -167,10 +181,15 @@ def test_early_termination_must_report_a_time_within_the_step(conform_fmus, tmp_
 # --- the report --------------------------------------------------------------------------------------
 def test_the_json_report_holds_each_check_with_its_calls_and_how_to_rerun_it(conform_fmus, tmp_path):
     fmu = conform_fmus["step-before-init"]
-    code, checks = conform(tmp_path, fmu)
+    code, checks = conform(tmp_path, fmu, "--strict")
     report = json.loads((tmp_path / "report.json").read_text())
-    assert report["exit_code"] == code == 1 and report["fmi_version"] == "2.0"
+    assert report["exit_code"] == code == 1 and report["fmi_version"] == "2.0" and report["strict"]
+    assert report["findings"] == {"non-conformance": 0, "robustness": 1, "not checked": 1}
     assert [c["id"] for c in report["checks"]] == ALL_CHECKS
+    for check in report["checks"]:  # each entry: its class, the rule it tests and whose, the calls made
+        assert check["finding"] in ("none", "robustness", "not checked") and "FMI 2.0.4" in check["rule"]
+        assert check["obligation"] in ("fmu", "importer", "undefined") and isinstance(check["calls"], list)
+    assert checks["step-before-init"]["obligation"] == "importer"
     calls = checks["step-before-init"]["calls"]
     assert [c["call"] for c in calls] == [
         "instance1: fmi2Instantiate(instanceName='instance1', fmuGUID='{c0f0c0f0-0000-4000-8000-00000000c0f0}', "
@@ -186,7 +205,7 @@ def test_the_json_report_holds_each_check_with_its_calls_and_how_to_rerun_it(con
     rerun = checks["step-before-init"]["reproduce"]
     assert rerun == f"asmc-cosim conform {fmu} --check step-before-init"
     again, rerun_checks = conform(tmp_path, fmu, *rerun.split()[3:])
-    assert again == 1 and rerun_checks["step-before-init"]["calls"] == calls
+    assert again == 0 and rerun_checks["step-before-init"]["calls"] == calls
 
 
 def test_the_rerun_command_keeps_the_options_and_quotes_the_path(conform_fmus, tmp_path):
