@@ -732,6 +732,122 @@ def check_output_dependencies(ctx: Context) -> Outcome:
                          f"that input changed, before the next doStep")
 
 
+# --- what the modelDescription promises, the binary does -----------------------------------------------
+def _exact_starts(ctx: Context) -> list:
+    """The scalar variables whose start value the FMU must hold before anything is set: initial="exact"
+    (a parameter's or an input's default when no initial is written), constants left to constant-values."""
+    chosen = []
+    for v in ctx.model_description.modelVariables:
+        if not exchangeable(v) or v.start is None or v.variability == "constant" or v.causality == "independent":
+            continue
+        if v.initial == "exact" or (v.initial is None and v.causality in ("parameter", "input")):
+            chosen.append(v)
+    return chosen
+
+
+def _same_value(variable, got: Any, declared: Any) -> bool:
+    if variable.type == "Float32":  # the XML's decimal is the nearest float, as the FMU holds it
+        import struct
+        return struct.unpack("<f", struct.pack("<f", declared))[0] == got
+    return same_bits(got, declared) if isinstance(got, float) and isinstance(declared, float) else got == declared
+
+
+def check_start_values(ctx: Context) -> Outcome:
+    chosen = _exact_starts(ctx)
+    if not chosen:
+        raise NotApplicable("no variable declares an exact start value")
+    host = ctx.host()
+    try:
+        if not host.instantiate():
+            raise Violation("instantiate returned NULL")
+        if not host.fmi3:  # FMI 2.0 allows no get before initialisation mode
+            expect_ok(host.setup_experiment(ctx.start_time), host, "setupExperiment")
+            expect_ok(host.enter_initialization_mode(), host, "enterInitializationMode")
+        status, values = host.get_values(chosen)
+        expect_ok(status, host, "reading the start values")
+        wrong = [f"{v.name} is {value_text(got)}, the XML says start={v.start}" for v, got in zip(chosen, values)
+                 if not _same_value(v, got, start_value(v))]
+    finally:
+        closed(host)
+    where = "after instantiation" if host.fmi3 else "in initialisation mode, before any set"
+    if wrong:
+        return Outcome(FAIL, f"{where}: " + "; ".join(wrong[:5]))
+    return Outcome(PASS, f"{len(chosen)} exact start values read back {where}, as the XML declares them")
+
+
+def check_constant_values(ctx: Context) -> Outcome:
+    constants = [v for v in ctx.model_description.modelVariables
+                 if v.variability == "constant" and exchangeable(v) and v.start is not None]
+    if not constants:
+        raise NotApplicable("no constant with a start value")
+    host = started(ctx)
+    try:
+        seen = []
+        status, values = host.get_values(constants)
+        expect_ok(status, host, "reading the constants")
+        seen.append(("after initialisation", values))
+        for k in range(ctx.steps):
+            apply_inputs(ctx, host, ctx.time(k))
+            step = host.do_step(ctx.time(k), ctx.step_size)
+            if host.end_requested(step) is not None:
+                break
+            expect_ok(step, host, f"doStep {k + 1}")
+        status, values = host.get_values(constants)
+        expect_ok(status, host, "reading the constants")
+        seen.append((f"after {k + 1} steps", values))
+    finally:
+        closed(host)
+    wrong = [f"{v.name} = {value_text(got)} {when}, the XML says {v.start}"
+             for when, values in seen for v, got in zip(constants, values) if not _same_value(v, got, start_value(v))]
+    if wrong:
+        return Outcome(FAIL, "; ".join(wrong[:5]))
+    return Outcome(PASS, f"{len(constants)} constants equal their declared value after initialisation and the steps")
+
+
+def check_declared_variables(ctx: Context) -> Outcome:
+    variables = [v for v in ctx.model_description.modelVariables if exchangeable(v) and v.causality != "independent"]
+    if not variables:
+        raise NotApplicable("no scalar variable of a type the checker reads")
+    host = started(ctx)
+    refused_ = []
+    try:
+        for v in variables:  # one call each: a refusal names its variable
+            status, _ = host.get_value(v)
+            if status > WARNING:
+                logged = host.calls[-1].error_logged()
+                refused_.append(f"{v.name} (vr {v.valueReference}, {v.type}): {status_name(status)}"
+                                + (f" ({logged})" if logged else ""))
+    finally:
+        closed(host)
+    if refused_:
+        return Outcome(FAIL, f"{len(refused_)} declared variables the binary does not answer: " + "; ".join(refused_[:5]))
+    return Outcome(PASS, f"each of the {len(variables)} declared variables answers its own getter after initialisation")
+
+
+def check_wrong_type_getter(ctx: Context) -> Outcome:
+    if ctx.model_description.fmiVersion != "3.0":
+        raise NotApplicable("FMI 2.0 value references are unique per type only: another type's getter may "
+                            "rightly answer the same number")
+    floats = [v for v in ctx.model_description.modelVariables if v.type == "Float64" and exchangeable(v)
+              and v.causality != "independent"]
+    if not floats:
+        raise NotApplicable("no scalar Float64 variable")
+    host = started(ctx)
+    try:
+        host.get_value(_as_type(floats[0], "Int32"))
+        return refused(host.calls[-1], silent=FAIL)
+    finally:
+        closed(host)
+
+
+def _as_type(variable, type_name: str):
+    """The variable as if it were of ``type_name`` (the same value reference), for a wrong-type call."""
+    import copy
+    other = copy.copy(variable)
+    other.type = type_name
+    return other
+
+
 #: Whose obligation a check tests: a rule the standard puts on the FMU (broken: a non-conformance), a rule it
 #: puts on the importer, which the FMU may but need not detect, or something the standard leaves undefined
 #: (either: a robustness finding).
@@ -837,6 +953,22 @@ CHECKS = [
           "steps bit for bit", check_serialized_state,
           FMU, "FMI 2.0.4 §2.1.8 and FMI 3.0 §2.2.6.4: with canSerializeFMUstate, a state serialised and "
           "deserialised is the state got"),
+    Check("start-values", "model description", "each exact start value of the XML is the binary's before anything "
+          "is set (FMI 3.0: after instantiation; FMI 2.0: in initialisation mode)", check_start_values,
+          FMU, "FMI 2.0.4 §2.2.7 (initial = exact: the variable is initialised with its start value) and FMI 3.0 "
+          "§2.3.2 (state Instantiated: get returns the start values the modelDescription defines)"),
+    Check("constant-values", "model description", "a constant has its declared value, after initialisation and "
+          "after the steps", check_constant_values,
+          FMU, "FMI 2.0.4 §2.2.7 and FMI 3.0 (model variables: variability constant: the value never changes, "
+          "and is its start value)"),
+    Check("declared-variables", "model description", "every scalar variable of the XML answers its own type's "
+          "getter after initialisation", check_declared_variables,
+          FMU, "FMI 2.0.4 §2.1.7 and FMI 3.0 §2.2.6.2: the value references of the modelDescription are the "
+          "FMU's; getting one in step mode is allowed"),
+    Check("wrong-type-getter", "variables", "FMI 3.0: a Float64 variable got with fmi3GetInt32 is refused with "
+          "Error", check_wrong_type_getter,
+          IMPORTER, "FMI 3.0 §2.2.6.2: value references are unique across all types, and each variable is got "
+          f"with its own type's function, the importer's obligation; {_DETECT3}"),
     Check("early-termination", "termination", "an FMU that asks to end the simulation reports a last successful time "
           "within the step", check_early_termination,
           FMU, "FMI 2.0.4 §4.2.3 (fmi2LastSuccessfulTime) and FMI 3.0 (fmi3DoStep's "

@@ -204,7 +204,26 @@ CONFORM_VARIANTS = {"": [], "step-before-init": ["VIOLATE_STEP_BEFORE_INIT"], "n
                     "reset-keeps-state": ["VIOLATE_RESET_KEEPS_STATE"],
                     "hidden-feedthrough": ["VIOLATE_HIDDEN_FEEDTHROUGH"], "crash-second": ["VIOLATE_CRASH_SECOND"],
                     "hang": ["VIOLATE_HANG"], "end-early": ["END_EARLY"], "fork": ["FORK_CHILD"],
-                    "end-time": ["END_EARLY", "VIOLATE_END_TIME"]}
+                    "end-time": ["END_EARLY", "VIOLATE_END_TIME"], "past-stop": ["VIOLATE_PAST_STOP"],
+                    "shared-state": ["VIOLATE_SHARED_STATE"], "terminate-twice": ["VIOLATE_TERMINATE_TWICE"],
+                    "set-output": ["VIOLATE_SET_OUTPUT"], "constant-drifts": ["VIOLATE_CONSTANT_DRIFTS"],
+                    "unknown-vr": ["VIOLATE_UNKNOWN_VR"], "lie-serialize": ["VIOLATE_NO_SERIALIZE"],
+                    "lie-start": [], "lie-constant": [], "lie-unknown-variable": [], "lie-dependencies": [],
+                    "lie-schema": [], "lie-model-identifier": []}
+#: The variants whose modelDescription lies (the binary is the correct one, or, lie-serialize, one without
+#: the capability the XML claims): (text of the correct XML, the lie) pairs.
+CONFORM_LIES = {
+    "lie-start": [('<Real start="1"/></ScalarVariable>\n    <ScalarVariable name="c"',
+                   '<Real start="2"/></ScalarVariable>\n    <ScalarVariable name="c"')],  # k: the binary has 1
+    "lie-constant": [('<Real start="3"/>', '<Real start="4"/>')],  # c: the binary has 3
+    "lie-unknown-variable": [('  </ModelVariables>', '    <ScalarVariable name="ghost" valueReference="99" '
+                              'causality="local" variability="continuous" initial="calculated"><Real/>'
+                              '</ScalarVariable>\n  </ModelVariables>')],
+    "lie-dependencies": [('<Unknown index="4" dependencies="2"/>', '<Unknown index="4" dependencies=""/>')],  # z = 2 u2
+    "lie-schema": [('variableNamingConvention="flat"', 'variableNamingConvention="flat" vendorAttribute="x"')],
+    "lie-model-identifier": [('<CoSimulation modelIdentifier="CConform"', '<CoSimulation modelIdentifier="COther"')],
+    "lie-serialize": [],
+}
 CONFORM_GUID = "{c0f0c0f0-0000-4000-8000-00000000c0f0}"
 
 
@@ -257,7 +276,11 @@ def build_conform_fmu(variant: str, out_dir: Path) -> Path:
                     str(HERE / "conform_fmu.c"), "-o", str(library), "-lm"], check=True, capture_output=True, text=True)
     fmu = out_dir / f"{stem}.fmu"
     with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
-        z.writestr("modelDescription.xml", _conform_model_description())
+        xml = _conform_model_description()
+        for correct, lie in CONFORM_LIES.get(variant, []):
+            assert correct in xml, (variant, correct)
+            xml = xml.replace(correct, lie, 1)
+        z.writestr("modelDescription.xml", xml)
         z.write(library, "binaries/linux64/CConform.so")
         z.write(HERE / "conform_fmu.c", "sources/conform_fmu.c")
     library.unlink()

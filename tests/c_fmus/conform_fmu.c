@@ -3,12 +3,19 @@
  *   VIOLATE_STEP_BEFORE_INIT    doStep is accepted (OK, and it steps) before initialisation
  *   VIOLATE_NAN_OUTPUT          y is published as NaN with status OK from the fourth step on
  *   VIOLATE_RESET_KEEPS_STATE   fmi2Reset keeps the integrator state: the rerun differs
- *   VIOLATE_HIDDEN_FEEDTHROUGH  y = x + u, read at any time, though y is declared independent of u
+ *   VIOLATE_HIDDEN_FEEDTHROUGH  y = x + u - 1, read at any time, though y is declared independent of u
  *   VIOLATE_CRASH_SECOND        a second instance alive at once crashes the process (SIGSEGV)
  *   VIOLATE_HANG                doStep never returns from the fourth step on
  *   END_EARLY                   (not a violation) asks to end the simulation in the fourth step
  *   FORK_CHILD                  (not a violation) each instantiate forks a process that sleeps for ever
  *   VIOLATE_END_TIME            with END_EARLY: reports a last successful time outside that step
+ *   VIOLATE_PAST_STOP           a step past a defined stopTime is accepted
+ *   VIOLATE_SHARED_STATE        n counts the steps of every instance (one static counter, reset with each)
+ *   VIOLATE_TERMINATE_TWICE     a second fmi2Terminate returns OK
+ *   VIOLATE_SET_OUTPUT          setting an output returns OK (and changes nothing)
+ *   VIOLATE_CONSTANT_DRIFTS     the constant c grows by one at every step
+ *   VIOLATE_UNKNOWN_VR          a Real value reference the XML does not declare is got as 0 and set as nothing, OK
+ *   VIOLATE_NO_SERIALIZE        fmi2SerializeFMUstate returns Error (the XML still says canSerializeFMUstate)
  * Variables (value references): 0 u input [-10, 10], 1 u2 input, 2 y output (x' = k u, no feedthrough),
  * 3 z output = 2 u2 (direct feedthrough), 4 k fixed parameter, 5 c constant, Integer 0 n output (steps). */
 #define _POSIX_C_SOURCE 200809L
@@ -56,15 +63,25 @@ static fmi2Status refuse(Instance *s, const char *call, const char *why) {
     return fmi2Error;
 }
 
+#ifdef VIOLATE_SHARED_STATE
+static fmi2Integer steps_seen;  /* one step counter for all instances: one alone counts right */
+#endif
+
 static void defaults(Model *m) {
     memset(m, 0, sizeof *m);
+#ifdef VIOLATE_SHARED_STATE
+    steps_seen = 0;
+#endif
+    m->r[U] = 1.0;  /* the start values of the XML */
+    m->r[U2] = 0.5;
     m->r[K] = 1.0;
     m->r[C] = 3.0;
 }
 
+
 static double output_y(const Model *m) {
 #ifdef VIOLATE_HIDDEN_FEEDTHROUGH
-    return m->x + m->r[U];
+    return m->x + (m->r[U] - 1.0);  /* its start value still right (u starts at 1), y follows u */
 #elif defined(VIOLATE_NAN_OUTPUT)
     return m->n >= 4 ? NAN : m->x;
 #else
@@ -98,6 +115,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
 
 void fmi2FreeInstance(fmi2Component c) {
     if (!c) return;
+
     live_instances--;
     free(c);
 }
@@ -138,6 +156,9 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 
 fmi2Status fmi2Terminate(fmi2Component c) {
     Instance *s = c;
+#ifdef VIOLATE_TERMINATE_TWICE
+    if (s->m.state == TERMINATED) return fmi2OK;
+#endif
     if (s->m.state != STEP_COMPLETE) return refuse(s, "fmi2Terminate", "allowed only in StepComplete");
     s->m.state = TERMINATED;
     return fmi2OK;
@@ -168,8 +189,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
     if (!(h > 0.0 && isfinite(h))) return refuse(s, "fmi2DoStep", "communicationStepSize must be finite and > 0");
     if (m->state == STEP_COMPLETE && !(fabs(t - m->time) <= 1e-12 * fmax(1.0, fabs(m->time))))
         return refuse(s, "fmi2DoStep", "currentCommunicationPoint does not continue the previous step");
+#ifndef VIOLATE_PAST_STOP
     if (m->stop_defined && t + h > m->stop + 1e-12 * fmax(1.0, fabs(m->stop)))
         return refuse(s, "fmi2DoStep", "the step ends past stopTime");
+#endif
 #ifdef VIOLATE_HANG
     if (m->n >= 3) for (;;) pause();
 #endif
@@ -180,7 +203,14 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
     }
 #endif
     m->x += m->r[K] * m->r[U] * h;
+#ifdef VIOLATE_CONSTANT_DRIFTS
+    m->r[C] += 1.0;
+#endif
+#ifdef VIOLATE_SHARED_STATE
+    m->n = ++steps_seen;
+#else
     m->n += 1;
+#endif
     m->time = t + h;
     return fmi2OK;
 }
@@ -189,6 +219,9 @@ fmi2Status fmi2CancelStep(fmi2Component c) { (void)c; return fmi2Error; }
 
 static int real_vr_ok(Instance *s, const char *call, fmi2ValueReference vr) {
     if (vr < NREAL) return 1;
+#ifdef VIOLATE_UNKNOWN_VR
+    return 0;
+#endif
     logf_(s, fmi2Error, "%s: value reference %u is not a Real variable", call, vr);
     return 0;
 }
@@ -196,7 +229,13 @@ static int real_vr_ok(Instance *s, const char *call, fmi2ValueReference vr) {
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
     Instance *s = c;
     for (size_t i = 0; i < n; ++i) {
-        if (!real_vr_ok(s, "fmi2GetReal", vr[i])) return fmi2Error;
+        if (!real_vr_ok(s, "fmi2GetReal", vr[i])) {
+#ifdef VIOLATE_UNKNOWN_VR
+            v[i] = 0.0;
+            continue;
+#endif
+            return fmi2Error;
+        }
         v[i] = vr[i] == Y ? output_y(&s->m) : vr[i] == Z ? 2.0 * s->m.r[U2] : s->m.r[vr[i]];
     }
     return fmi2OK;
@@ -205,7 +244,15 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
     Instance *s = c;
     for (size_t i = 0; i < n; ++i) {
-        if (!real_vr_ok(s, "fmi2SetReal", vr[i])) return fmi2Error;
+        if (!real_vr_ok(s, "fmi2SetReal", vr[i])) {
+#ifdef VIOLATE_UNKNOWN_VR
+            return fmi2OK;
+#endif
+            return fmi2Error;
+        }
+#ifdef VIOLATE_SET_OUTPUT
+        if (vr[i] == Y || vr[i] == Z) return fmi2OK;
+#endif
         if (vr[i] == Y || vr[i] == Z) return refuse(s, "fmi2SetReal", "an output cannot be set");
         if (vr[i] == C) return refuse(s, "fmi2SetReal", "a constant cannot be set");
         if (vr[i] == K && s->m.state != INSTANTIATED && s->m.state != INITIALIZATION_MODE)
@@ -258,6 +305,9 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state) {
     if (!state) return refuse(c, "fmi2SetFMUstate", "no state");
     ((Instance *)c)->m = *(Model *)state;
+#ifdef VIOLATE_SHARED_STATE
+    steps_seen = ((Model *)state)->n;
+#endif
     return fmi2OK;
 }
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
@@ -272,6 +322,9 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_
     return fmi2OK;
 }
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte bytes[], size_t size) {
+#ifdef VIOLATE_NO_SERIALIZE
+    return refuse(c, "fmi2SerializeFMUstate", "not implemented");
+#endif
     if (size != sizeof(Model)) return refuse(c, "fmi2SerializeFMUstate", "wrong size");
     memcpy(bytes, state, size);
     return fmi2OK;

@@ -15,11 +15,15 @@ ALL_CHECKS = [c.id for c in CHECKS]
 #: What our FMUs do not have: no constant, and they never ask to end a simulation (the reference also has
 #: no inputs, so nothing to set, no dependency to check).
 NOT_APPLICABLE = {
-    "RobotPlant": {"set-constant", "early-termination"},
-    "AsmcController": {"set-constant", "early-termination"},
-    "ReferenceTrajectory": {"set-constant", "early-termination", "nan-input", "out-of-range-input",
-                            "output-dependencies"},
+    "RobotPlant": {"set-constant", "constant-values", "early-termination"},
+    "AsmcController": {"set-constant", "constant-values", "early-termination"},
+    "ReferenceTrajectory": {"set-constant", "constant-values", "early-termination", "nan-input",
+                            "out-of-range-input", "output-dependencies"},
 }
+#: FMI 2.0 value references are unique per type only: the wrong-type getter check is FMI 3.0's.
+FMI2_ONLY_NOT_APPLICABLE = {"wrong-type-getter"}
+#: What CConform (FMI 2.0, never ends early) does not have.
+CCONFORM_NOT_APPLICABLE = {"early-termination", "wrong-type-getter"}
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +52,8 @@ def verdicts(checks: dict) -> dict:
 @pytest.mark.parametrize("name", sorted(NOT_APPLICABLE))
 def test_our_fmi2_fmus_pass_every_applicable_check_strictly(fmu_paths, tmp_path, name):
     code, checks = conform(tmp_path, fmu_paths[name], "--strict")
-    expected = {c: "not applicable" if c in NOT_APPLICABLE[name] else "pass" for c in ALL_CHECKS}
+    expected = {c: "not applicable" if c in NOT_APPLICABLE[name] | FMI2_ONLY_NOT_APPLICABLE else "pass"
+                for c in ALL_CHECKS}
     assert verdicts(checks) == expected, {c: checks[c]["observed"] for c in checks if checks[c]["verdict"] != expected[c]}
     assert code == 0
 
@@ -79,7 +84,7 @@ def test_a_plain_pythonfmu_build_answers_ok_to_forbidden_calls_which_strict_mode
 # --- C FMUs that break one rule each ------------------------------------------------------------------
 def test_a_correct_c_fmu_passes_every_check(conform_fmus, tmp_path):
     code, checks = conform(tmp_path, conform_fmus[""], "--strict")
-    assert verdicts(checks) == {c: "not applicable" if c == "early-termination" else "pass" for c in ALL_CHECKS}
+    assert verdicts(checks) == {c: "not applicable" if c in CCONFORM_NOT_APPLICABLE else "pass" for c in ALL_CHECKS}
     assert code == 0
 
 
@@ -113,7 +118,7 @@ def test_in_process_is_refused_for_an_fmu_that_may_be_instantiated_once_per_proc
     ("reset-keeps-state", "reset-determinism", "fail", "non-conformance",
      "after reset, the same inputs give other outputs: y after step 1"),
     ("hidden-feedthrough", "output-dependencies", "fail", "non-conformance",
-     "declared independent, but y changed with u (1.5 -> 2.0)"),
+     "declared independent, but y changed with u (0.5 -> 1.0)"),
     ("crash-second", "two-instances", "crashed", "non-conformance",
      "the process died (signal SIGSEGV) in instance2: fmi2Instantiate"),
 ])
@@ -126,11 +131,55 @@ def test_each_broken_rule_is_the_one_finding_reported(conform_fmus, tmp_path, va
     assert code == (1 if finding == "non-conformance" else 0)
     assert checks[check_id]["verdict"] == verdict and said in checks[check_id]["observed"]
     assert checks[check_id]["finding"] == finding and checks[check_id]["rule"].startswith("FMI 2.0.4 §")
-    others = {c: v for c, v in verdicts(checks).items() if c not in (check_id, "early-termination")}
+    others = {c: v for c, v in verdicts(checks).items() if c != check_id and c not in CCONFORM_NOT_APPLICABLE}
     assert set(others.values()) == {"pass"}, others  # the runner carried on, and nothing else is blamed
     if finding == "robustness":
         strict, _ = conform(tmp_path, conform_fmus[variant], "--strict", "--check", check_id)
         assert strict == 1
+
+
+#: Issue 33 item 3, the catalogue: CConform with one lie in its modelDescription, or one rule broken in its
+#: binary (tests/c_fmus/build.py: CONFORM_LIES, conform_fmu.c: VIOLATE_...), and the one check that must
+#: catch it, with the class of the finding.
+CATALOGUE = [
+    ("lie-start", "start-values", "non-conformance", "k is 1.0, the XML says start=2"),
+    ("lie-constant", "constant-values", "non-conformance", "c = 3.0 after initialisation, the XML says 4"),
+    ("lie-unknown-variable", "declared-variables", "non-conformance", "ghost (vr 99, Real): Error"),
+    ("lie-dependencies", "output-dependencies", "non-conformance", "declared independent, but z changed with u2"),
+    ("lie-serialize", "serialized-state", "non-conformance", "serializeFMUstate returned Error"),
+    ("lie-schema", "xml", "non-conformance", "attribute 'vendorAttribute'"),
+    ("lie-model-identifier", "archive", "non-conformance", "binaries/linux64/COther.so is missing"),
+    ("reset-keeps-state", "reset-determinism", "non-conformance", "after reset, the same inputs give other outputs"),
+    ("hidden-feedthrough", "output-dependencies", "non-conformance", "declared independent, but y changed with u"),
+    ("end-time", "early-termination", "non-conformance", "the last successful time is 100.3"),
+    ("past-stop", "past-stop-time", "non-conformance", "OK, and nothing logged: the call was accepted"),
+    ("shared-state", "two-instances", "non-conformance", "two instances alive at once, same inputs, differ"),
+    ("constant-drifts", "constant-values", "non-conformance", "c = 13.0 after 10 steps, the XML says 3"),
+    ("step-before-init", "step-before-init", "robustness", "OK, and nothing logged: the call was accepted"),
+    ("terminate-twice", "terminate-twice", "robustness", "OK, and nothing logged: the call was accepted"),
+    ("set-output", "set-output", "robustness", "y: OK, and nothing logged: the call was accepted; value unchanged"),
+    ("unknown-vr", "unknown-reference", "robustness", "set vr 1005: OK, and nothing logged"),
+]
+
+
+@pytest.mark.parametrize("variant, check_id, finding, said", CATALOGUE, ids=[c[0] for c in CATALOGUE])
+def test_each_lie_or_broken_rule_of_the_catalogue_is_caught_by_its_check_and_no_other(conform_fmus, tmp_path,
+                                                                                     variant, check_id, finding, said):
+    code, checks = conform(tmp_path, conform_fmus[variant])
+    assert checks[check_id]["finding"] == finding and said in checks[check_id]["observed"], checks[check_id]
+    assert code == (1 if finding == "non-conformance" else 0)
+    blamed = {c: (v["verdict"], v["observed"]) for c, v in checks.items()
+              if c != check_id and v["finding"] not in ("none", "not checked")}
+    assert not blamed, blamed  # nothing unrelated is charged to the FMU
+    if variant == "lie-model-identifier":  # no binary to run: every check that needs it says why
+        assert {v["verdict"] for c, v in checks.items() if c not in ("xml", "archive")} == {"not run"}
+
+
+def test_the_catalogue_has_at_least_fifteen_entries_each_built_differently():
+    from c_fmus.build import CONFORM_LIES, CONFORM_VARIANTS
+    assert len(CATALOGUE) >= 15 and len({c[0] for c in CATALOGUE}) == len(CATALOGUE)
+    for variant, *_ in CATALOGUE:
+        assert CONFORM_VARIANTS[variant] or CONFORM_LIES[variant]  # a C switch, or a lie in the XML
 
 
 def test_a_published_nan_fails_the_stepping_checks_as_a_robustness_finding(conform_fmus, tmp_path):
@@ -165,7 +214,8 @@ def test_an_fmu_that_ends_the_simulation_early_conforms(conform_fmus, tmp_path):
     assert code == 0
     assert "4 steps" not in checks["lifecycle"]["observed"]
     assert "3 steps (the FMU asked to end the simulation at t = 0.30000000000000004 s)" in checks["lifecycle"]["observed"]
-    assert {c for c, v in verdicts(checks).items() if v != "pass"} == {"fmu-state", "serialized-state"}
+    assert {c for c, v in verdicts(checks).items() if v != "pass"} == {"fmu-state", "serialized-state",
+                                                                      "wrong-type-getter"}
 
 
 @pytest.mark.parametrize("variant, verdict, said", [
@@ -184,10 +234,10 @@ def test_the_json_report_holds_each_check_with_its_calls_and_how_to_rerun_it(con
     code, checks = conform(tmp_path, fmu, "--strict")
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["exit_code"] == code == 1 and report["fmi_version"] == "2.0" and report["strict"]
-    assert report["findings"] == {"non-conformance": 0, "robustness": 1, "not checked": 1}
+    assert report["findings"] == {"non-conformance": 0, "robustness": 1, "not checked": 2}
     assert [c["id"] for c in report["checks"]] == ALL_CHECKS
     for check in report["checks"]:  # each entry: its class, the rule it tests and whose, the calls made
-        assert check["finding"] in ("none", "robustness", "not checked") and "FMI 2.0.4" in check["rule"]
+        assert check["finding"] in ("none", "robustness", "not checked") and "FMI" in check["rule"]
         assert check["obligation"] in ("fmu", "importer", "undefined") and isinstance(check["calls"], list)
     assert checks["step-before-init"]["obligation"] == "importer"
     calls = checks["step-before-init"]["calls"]

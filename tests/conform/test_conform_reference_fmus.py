@@ -57,7 +57,7 @@ def test_each_co_simulation_reference_fmu_conforms_with_default_options(tmp_path
         {c["id"]: c["observed"] for c in checks if c["finding"] == NON_CONFORMANCE}
     assert not [c for c in checks if c["verdict"] == "checker error"]  # no crash of the runner
     for check in checks:
-        assert check["rule"].startswith(("FMI 2.0.4", "neither FMI 2.0.4")), check["id"]
+        assert check["rule"].startswith(("FMI 2.0.4", "FMI 3.0", "neither FMI 2.0.4")), check["id"]
         if check["finding"] == ROBUSTNESS:
             assert check["obligation"] in ("importer", "undefined") or check["verdict"] == "warning", check
     reports = [CheckReport(c["id"], c["group"], c["requirement"], c["verdict"], c["observed"], c["seconds"],
