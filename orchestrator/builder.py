@@ -40,6 +40,7 @@ class ScenarioBuilder:
         self.record_list: Optional[list[tuple[str, str]]] = None
         self.variants: dict[str, dict[tuple[str, str], Any]] = {}
         self.variant_where: dict[str, str] = {}
+        self.start_where: dict[tuple[str, str], str] = {}  # where each start value was set, for messages
         self.inputs: list[InputSignals] = []
         self.analysis: dict[str, Any] = {}
         self._fed: dict[tuple[str, str], str] = {}
@@ -64,6 +65,7 @@ class ScenarioBuilder:
     def set_start(self, component: str, var: str, value: Any, where: Optional[str] = None,
                   what: Optional[str] = None) -> None:
         here = where or self.where
+        self.start_where[(component, var)] = f"{here}: start value of {component}.{var}"
         self.components[self._component(component, here)] = self.components[component].with_start(
             var, value, here, what or f"component {component!r}: parameter")
 
@@ -187,6 +189,9 @@ class ScenarioBuilder:
                             components=FrozenMap(self.components), connections=tuple(self.connections),
                             record=tuple(record), variants=frozen(self.variants), analysis=frozen(self.analysis),
                             source=self.source, inputs=tuple(self.inputs))
+        for name, component in self.components.items():  # the file's own start values of fed inputs
+            for var in component.parameters:
+                scenario.check_settable(name, var, self.start_where.get((name, var), self.where))
         for name in self.variants:
             try:
                 scenario.with_variant(name)
@@ -221,9 +226,17 @@ def _check_signal_values(variable, row_times: np.ndarray, values: np.ndarray, wh
     items), a Boolean column 0 or 1, a Float32 one numbers a float can hold; the first bad row is named (row 2
     is the first after the header).  ``values``: floats, or Python ints where the file wrote whole numbers."""
     kind = variable.type
+    numbers = np.array([float(x) for x in values])
+    low, high = _declared_bound(variable.min), _declared_bound(variable.max)
+    outside = ((numbers < low) if low is not None else np.zeros(len(numbers), bool)) | \
+        ((numbers > high) if high is not None else np.zeros(len(numbers), bool))
+    if outside.any():  # found now, not as a refused set after the FMUs started
+        row = int(np.flatnonzero(outside)[0])
+        span = f"[{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}]"
+        raise ScenarioError(f"{where}: row {row + 2} (t = {row_times[row]:g}) holds {values[row]!r}, outside the "
+                            f"input {variable.name!r}'s declared range {span}")
     if kind == "Real":
         return
-    numbers = np.array([float(x) for x in values])
     if kind == "Boolean":
         bad, wanted = ~np.isin(numbers, (0.0, 1.0)), "0 or 1 (a Boolean)"
     elif kind == "Float32":
@@ -241,6 +254,13 @@ def _check_signal_values(variable, row_times: np.ndarray, values: np.ndarray, wh
         row = int(np.flatnonzero(bad)[0])
         raise ScenarioError(f"{where}: row {row + 2} (t = {row_times[row]:g}) holds {values[row]!r}; the input "
                             f"{variable.name!r} takes {wanted}")
+
+
+def _declared_bound(text) -> Optional[float]:
+    try:
+        return None if text in (None, "") else float(text)
+    except (TypeError, ValueError):
+        return None
 
 
 def signal_column(kind: str, values: list) -> np.ndarray:
@@ -265,6 +285,9 @@ def read_signals(path: Path) -> tuple[np.ndarray, dict[str, list]]:
         rows = [line for line in reader if line]
     if not header or header[0] != "time":
         raise ValueError(f"the first column must be 'time' (got {header[0] if header else 'nothing'!r})")
+    repeated = sorted({h for h in header if header.count(h) > 1})
+    if repeated:  # which one would feed the input? refused rather than guessed
+        raise ValueError(f"column {', '.join(map(repr, repeated))} appears more than once in the header")
     try:
         cells = [[_number(x) for x in line] for line in rows]
         data = np.array(cells, dtype=float).reshape(len(rows), -1)

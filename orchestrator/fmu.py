@@ -249,10 +249,40 @@ def _check_binary(path: Path, names: list[str], fmi_version: str, model_identifi
                            f"(the archive has {', '.join(present) if present else 'no binaries'}); "
                            "a wrong modelIdentifier or an FMU built for another platform")
     with zipfile.ZipFile(path) as archive:
+        size = archive.getinfo(expected).file_size
         with archive.open(expected) as binary:
-            magic = binary.read(4)
-    if magic != b"\x7fELF":
-        raise FmuUnusableError(f"{path}: {expected} is not a loadable shared library (no ELF header)")
+            header = binary.read(64)
+    problem = elf_problem(header, size)
+    if problem:
+        raise FmuUnusableError(f"{path}: {expected} is not a loadable shared library for this machine: {problem}")
+
+
+#: What a shared library for Linux on x86-64 says in its ELF header: 64-bit, little-endian, version 1, a
+#: shared object (ET_DYN) for the x86-64 machine (EM_X86_64 = 62).
+_ELF_CLASS64, _ELF_LITTLE, _ET_DYN, _EM_X86_64 = 2, 1, 3, 62
+
+
+def elf_problem(header: bytes, size: int) -> str:
+    """Why an ELF header (the file's first 64 bytes, of ``size`` bytes in all) is not a loadable x86-64
+    shared library's, or "": a binary cut short or made of garbage behind a magic number is refused before
+    a host's dlopen meets it."""
+    import struct
+    if header[:4] != b"\x7fELF":
+        return "no ELF header"
+    if len(header) < 64:
+        return f"the file is {size} bytes, shorter than an ELF header"
+    if header[4] != _ELF_CLASS64 or header[5] != _ELF_LITTLE or header[6] != 1:
+        return "not a 64-bit little-endian ELF file"
+    e_type, e_machine = struct.unpack_from("<HH", header, 16)
+    if e_type != _ET_DYN:
+        return f"ELF type {e_type}, not a shared object (3)"
+    if e_machine != _EM_X86_64:
+        return f"built for ELF machine {e_machine}, not x86-64 (62)"
+    phoff, = struct.unpack_from("<Q", header, 32)
+    phentsize, phnum = struct.unpack_from("<HH", header, 54)
+    if phnum == 0 or phentsize < 56 or phoff + phnum * phentsize > size:
+        return "its program headers are missing or lie outside the file (a damaged or cut binary)"
+    return ""
 
 
 def open_fmu(path: Path | str) -> FmuArchive:

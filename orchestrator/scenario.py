@@ -332,7 +332,29 @@ class Scenario:
             if comp not in components:
                 raise ScenarioError(f"{where}: unknown component {comp!r} (components: {', '.join(components)})")
             components[comp] = components[comp].with_start(var, value, where, what="parameter")
+            self.check_settable(comp, var, where)
         return replace(self, components=FrozenMap(components))
+
+    def fed_by(self, component: str, variable: str) -> Optional[str]:
+        """What sets input ``component.variable`` at every communication point (a connection, a column of an
+        input file), or None."""
+        for c in self.connections:
+            if c.dst == component and c.dst_var == variable:
+                return f"connection {str(c)!r}"
+        for signals in self.inputs:
+            for target in signals.targets:
+                if target.component == component and target.variable == variable:
+                    return f"column {target.column!r} of {signals.path.name}"
+        return None
+
+    def check_settable(self, component: str, variable: str, where: str) -> None:
+        """A start value of an input that a connection or an input file feeds cannot take effect (the feed
+        sets it before the first step and at every point after): refused, naming the feed."""
+        feed = self.fed_by(component, variable)
+        if feed is not None:
+            raise ScenarioError(f"{where}: {component}.{variable} is an input fed by {feed}, which sets it at "
+                                "every communication point: a start value cannot take effect (set the value at "
+                                "its source instead)")
 
     def with_experiment(self, origin: str = "experiment setting", **changes: Any) -> "Scenario":
         """A copy with experiment settings (start, stop, step, algorithm) changed, checked as in a file."""

@@ -108,7 +108,7 @@ def _altered(source: Path, target: Path, drop=(), replace=None) -> Path:
 
 @pytest.mark.parametrize("case, message", [
     ("no binary", "no binary for this platform: binaries/linux64/CLag.so is missing (the archive has no binaries)"),
-    ("not ELF", "binaries/linux64/CLag.so is not a loadable shared library (no ELF header)"),
+    ("not ELF", "binaries/linux64/CLag.so is not a loadable shared library for this machine: no ELF header"),
     ("wrong identifier", "binaries/linux64/CLagX.so is missing (the archive has binaries/linux64/CLag.so)"),
     ("no guid", "the modelDescription has no guid"),
 ])

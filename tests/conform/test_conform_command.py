@@ -171,6 +171,9 @@ def test_each_lie_or_broken_rule_of_the_catalogue_is_caught_by_its_check_and_no_
     blamed = {c: (v["verdict"], v["observed"]) for c, v in checks.items()
               if c != check_id and v["finding"] not in ("none", "not checked")}
     assert not blamed, blamed  # nothing unrelated is charged to the FMU
+    if finding == "robustness":  # an undetected misuse fails the command under --strict only
+        strict, _ = conform(tmp_path, conform_fmus[variant], "--strict", "--check", check_id)
+        assert strict == 1
     if variant == "lie-model-identifier":  # no binary to run: every check that needs it says why
         assert {v["verdict"] for c, v in checks.items() if c not in ("xml", "archive")} == {"not run"}
 
