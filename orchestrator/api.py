@@ -95,6 +95,8 @@ def _note_interrupted_after_the_run(path: Path) -> None:
         except (OSError, ValueError):
             return  # nothing was written: nothing to describe
         if isinstance(metadata, dict) and metadata.get("status") in FINISHED:
+            # the status says how the command ended (exit 1), run_status that every step was done
+            metadata["run_status"], metadata["status"] = metadata["status"], "interrupted"
             metadata["outputs"] = (f"interrupted ({last_received() or 'Ctrl-C'}) after the run completed: "
                                    "metrics.json or figures may be missing")
             write_json(path, metadata)

@@ -288,8 +288,11 @@ class CoSimulation:
                     loop.warnings.clear()
                 if progress is not None and (k % report_every == 0 or k == n):
                     progress(k, n)
-            beat.where[0] = activity(-1, TERMINATE)
-            for name in self.names:
+            if rows_in_block:  # every recorded row on disk before the FMUs terminate: a crash there loses none
+                sinks.rows(block[:rows_in_block])
+                rows_in_block = 0
+            for index, name in enumerate(self.names):
+                beat.where[0] = activity(index, TERMINATE)  # a crash in it names the FMU
                 slaves[name].call("terminate")
             if ended is not None:
                 status, message = "terminated", str(ended)

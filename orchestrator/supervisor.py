@@ -347,7 +347,9 @@ def _report(state: dict, pid: int, code: int, timed_out: bool, timeout: Optional
         exit_ = (f"killed {STOP_GRACE_S:g} s after {interrupted_by}" if interrupted_by and killed else
                  f"timeout after {timeout:g} s" if timed_out else describe_exit(code))
         if base.get("status") in FINISHED:  # the run itself was complete on disk: only the work after it stopped
-            meta = {**base, "outputs": f"{status} after the run completed: {message}", "exit": exit_}
+            # the status says how the command ended, as its exit code does; run_status that every step was done
+            meta = {**base, "status": status, "run_status": base["status"], "message": message,
+                    "outputs": f"{status} after the run completed: {message}", "exit": exit_}
         else:
             meta = {**base, "status": status, "message": message, "completed": False, "rows_recorded": rows,
                     "last_time": last_on_disk, "steps_completed": steps, "exit": exit_}

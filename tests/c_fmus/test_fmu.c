@@ -1,7 +1,8 @@
 /* Small FMI 2.0 co-simulation FMUs for testing the master: MODEL_LAG, MODEL_INTEGRATOR, MODEL_GAIN,
  * MODEL_UNICYCLE (compile with -DMODEL_...).  Every model has fault switches:
  *   fail_time (Real, < 0: never), fail_status (Integer: 1 Warning, 2 Discard, 3 Error, 4 Fatal; 10, 11, 12:
- *     the process ends in fmi2DoStep with exit(0), exit(1), exit(2); 20: with _Exit(0), no exit handler)
+ *     the process ends in fmi2DoStep with exit(0), exit(1), exit(2); 20: with _Exit(0), no exit handler;
+ *     30: a segfault in fmi2Terminate, whatever fail_time, after every step went well)
  *   nan_time (Real, < 0: never): outputs become NaN from that time on
  *   terminate_marker (String): a file written when fmi2Terminate is called
  * Value references: see the modelDescription written by tests/c_fmus/build.py (same order as below). */
@@ -133,6 +134,7 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) { return fmi2OK; }
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) { Instance *s = c; init_state(s); outputs(s); return fmi2OK; }
 fmi2Status fmi2Terminate(fmi2Component c) {
     Instance *s = c;
+    if (s->i[FAIL_STATUS - NREAL] == 30) *(volatile int *)0 = 1;  /* a crash after the last step */
     if (s->marker[0]) { FILE *f = fopen(s->marker, "w"); if (f) { fputs("terminated\n", f); fclose(f); } }
     return fmi2OK;
 }
@@ -176,11 +178,13 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
         int code = s->i[FAIL_STATUS - NREAL];
         if (code >= 10 && code <= 12) exit(code - 10);  /* a foreign FMU ending its host's process */
         if (code == 20) _Exit(0);
+        if (code == 30) goto step;  /* the crash comes in fmi2Terminate */
         fmi2Status st = (fmi2Status)code;
         char msg[128]; snprintf(msg, sizeof msg, "injected status %d at t = %g", (int)st, t);
         logmsg(s, st, msg);
         if (st != fmi2Warning) return st;
     }
+step:
     advance(s, h);
     s->time = t + h;
     return (s->r[FAIL_TIME] >= 0.0 && t >= s->r[FAIL_TIME] - 1e-12) ? fmi2Warning : fmi2OK;

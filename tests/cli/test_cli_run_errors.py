@@ -432,6 +432,7 @@ def test_an_interrupt_while_the_metrics_are_computed_leaves_the_run_described(c_
     code, _, err = cli(capsys, "run", write_scenario(lag_scenario(c_fmus)), "--out", out, "--in-process")
     assert code == EXIT_SIMULATION_FAILED and "interrupted (Ctrl-C)" in err, err
     meta = json.loads((out / "metadata.json").read_text())
-    assert meta["status"] == "completed" and "interrupted (Ctrl-C) after the run completed" in meta["outputs"]
+    assert meta["status"] == "interrupted" and meta["run_status"] == "completed" and meta["completed"]  # issue 34
+    assert "interrupted (Ctrl-C) after the run completed" in meta["outputs"]
     time_, _ = read_csv(out / "results.csv")
     assert len(time_) == meta["rows_recorded"] == 101

@@ -161,3 +161,17 @@ def test_a_run_killed_from_outside_says_killed_not_an_fmu_crash(c_fmus, tmp_path
     assert parent.returncode == 1 and "the run was killed (signal SIGKILL, sent from outside" in stderr, stderr
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["status"] == "crashed" and "killed (signal SIGKILL" in meta["message"]
+
+
+def test_a_crash_in_terminate_after_the_last_step_keeps_every_row_and_names_the_call(c_fmus, tmp_path):
+    """Issue 34 item 7: the rows still in memory are written before the FMUs terminate."""
+    path = scenario(c_fmus, tmp_path, 30)
+    out = tmp_path / "out"
+    done = tiers.cli("run", path, "--out", out, "--quiet", "--no-plots", supervised=True)
+    assert done.returncode == 1, done.stderr
+    assert "FMU 'lag' crashed the run (signal SIGSEGV) in termination after 101 completed steps" in done.stderr, \
+        done.stderr
+    meta = json.loads((out / "metadata.json").read_text())
+    rows = (out / "results.csv").read_text().splitlines()
+    assert meta["status"] == "crashed" and len(rows) == 1 + 101 and meta["rows_recorded"] == 101, meta
+    assert rows[-1].startswith("1,")  # the last step's row, t = 1 s
