@@ -22,6 +22,7 @@ from ..analysis.tracking import TRACKING_SIGNALS
 from ..heartbeat import heartbeat
 from ..observers import WriteFailed, write_json
 from ..provenance import versions
+from ..results_folder import ResultsFolder
 from ..stop_signals import INTERRUPTS, deferred
 from .report import write_report
 from .results import Journal, summary_columns, summary_rows, write_series, write_summary
@@ -87,10 +88,21 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
     of CPUs); ``scheduler="tcp://host:8786"`` uses an existing cluster (refused after
     ``scheduler_timeout_s`` seconds without an answer).  ``limit``: only the first ``limit`` cases (each
     with every variant), for a quick look; ``resume`` later runs the rest.
-    Ctrl-C stops after saving the summary of the cases done.
+    Ctrl-C stops after saving the summary of the cases done.  A sweep holds its folder's lock while it runs:
+    a second one into the same folder is refused (:class:`~..results_folder.ResultsFolderError`, exit 2).
     """
     folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
+    lock = ResultsFolder(folder, quiet=True)  # one sweep at a time into a folder, as one run into a run folder
+    lock.acquire()
+    try:
+        return _run_sweep(sweep, folder, workers, scheduler, resume, progress, plots, limit, scheduler_timeout_s)
+    finally:
+        lock.release()
+
+
+def _run_sweep(sweep: Sweep, folder: Path, workers: Optional[int], scheduler: Optional[str], resume: bool,
+               progress: Optional[ProgressCallback], plots: bool, limit: Optional[int],
+               scheduler_timeout_s: float) -> SweepOutcome:
     journal = Journal(folder)
     fingerprint = sweep.fingerprint()
     meta_path = folder / META

@@ -377,3 +377,37 @@ stop = 0.6
     for suffix in ("png", "svg"):
         assert (out / "report" / f"tradeoff.{suffix}").stat().st_size > 5_000
     assert "controller.lambda2=3.0" in rerun_command(load_sweep(path), rows[3])
+
+
+def test_a_second_sweep_into_a_folder_a_sweep_is_writing_is_refused(c_fmus, tmp_path):
+    """Issue 34 item 6: sweep folders are locked like run folders (both ran, into one journal)."""
+    tracking = "\n".join(f'{k} = "lag.y"' for k in ("x", "y", "theta", "x_r", "y_r", "theta_r", "tau_l", "tau_r"))
+    scenario = tmp_path / "slow.toml"
+    scenario.write_text(f'''[experiment]
+stop = 200.0
+step = 0.0001
+[components.lag]
+fmu = "{c_fmus['CLag']}"
+[analysis.tracking]
+{tracking}
+steady_start = 1.0
+''')
+    sweep = _sweep_file(tmp_path, f'[sweep]\nname = "slow"\nscenario = "{scenario}"\nmethod = "grid"\n'
+                               '[parameters]\n"lag.T" = { values = [1.0, 2.0, 3.0] }\n')
+    out = tmp_path / "out"
+    first = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "sweep", str(sweep), "--workers",
+                              "0", "--out", str(out), "--quiet", "--no-plots"], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "sweep.json").exists() and first.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert first.poll() is None, first.communicate()
+        second = subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "sweep", str(sweep),
+                                 "--workers", "0", "--out", str(out), "--resume", "--quiet", "--no-plots"],
+                                capture_output=True, text=True, timeout=120)
+        assert second.returncode == 2 and "another run is writing there" in second.stderr, second.stderr
+    finally:
+        if first.poll() is None:
+            os.killpg(first.pid, signal.SIGKILL)
+        first.wait()
