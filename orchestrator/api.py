@@ -6,12 +6,14 @@
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
 
 from .analysis import comparison_figure, run_figures, tracking_metrics_of
+from .errors import WRITE_ERRNOS, WriteFailed
 from .execution import RunResult, SimulationFailed, TimeLimit, run
 from .heartbeat import FINISHED
 from .observers import CsvObserver, MetadataObserver, Observer, ParquetObserver, write_json
@@ -70,10 +72,12 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
         result = run(base, observers=sinks, strict=strict, progress=progress, time_limit=time_limit, realtime=realtime)
         result.metrics = tracking_metrics_of(result.time, result.signals, base.analysis.get("tracking"))
         if folder is not None and result.metrics is not None:
-            write_json(folder / "metrics.json", result.metrics)
+            with _after_the_run(folder, "metrics.json"):
+                write_json(folder / "metrics.json", result.metrics)
             if plots:
                 title = f"{sc.name}" + (f" ({variant})" if variant else "")
-                run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title)
+                with _after_the_run(folder, "figure.png"):
+                    run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title)
     except SimulationFailed as failure:
         if folder is not None:
             with deferred():  # the final word on the run (a results file that failed to finish, for one)
@@ -84,6 +88,30 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
             _note_interrupted_after_the_run(folder / "metadata.json")
         raise
     return result
+
+
+@contextlib.contextmanager
+def _after_the_run(folder: Path, name: str):
+    """Writing ``name`` after the run completed: a full disk (or a read-only one) there is WriteFailed naming
+    the file, and metadata.json says the command failed (run_status: completed), as its exit code will."""
+    try:
+        yield
+    except OSError as err:
+        if err.errno not in WRITE_ERRNOS:
+            raise
+        path = Path(err.filename) if err.filename else folder / name
+        failed = WriteFailed(path, err)
+        with deferred():
+            try:
+                metadata = json.loads((folder / "metadata.json").read_text())
+                metadata.update(run_status=metadata.get("status"), status="failed",
+                                message=f"{metadata.get('message', '')}; then {failed}".lstrip("; "),
+                                outputs=f"failed after the run completed: {failed}")
+                write_json(folder / "metadata.json", metadata)
+            except (OSError, ValueError):
+                print(f"asmc-cosim: {folder / 'metadata.json'} could not be updated either: it says the run "
+                      "completed, which it did; the files after it are missing", file=sys.stderr)
+        raise failed from None
 
 
 def _note_interrupted_after_the_run(path: Path) -> None:

@@ -6,14 +6,13 @@ Exit codes: 0 success, 1 simulation failure (or validation problems found),
 from __future__ import annotations
 
 import argparse
-import errno
 import os
 import shutil
 import sys
 from pathlib import Path
 from typing import Sequence
 
-from .errors import InputError
+from .errors import WRITE_ERRNOS, InputError
 from .stop_signals import INTERRUPTS, last_received
 
 EXIT_OK, EXIT_SIMULATION_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -183,8 +182,14 @@ def _check_inputs(args: argparse.Namespace):
     then the --out folder; returns the scenario (with --stop and --step applied)."""
     from .scenario import configure
     from .scenario_files import override_pairs
+    if args.command == "compare" and args.jobs and not args.out:
+        raise InputError("--jobs needs --out: variants run in parallel as runs of their own, each writing its "
+                         "folder (without --out they run one after the other)")
     scenario = _load(args)
     variants = args.variant if isinstance(args.variant, list) else [args.variant]
+    twice = sorted({v for v in variants if v is not None and variants.count(v) > 1})
+    if twice:  # ran once and refused the second time, as two runs into one folder
+        raise InputError(f"--variant {', '.join(twice)} is named more than once")
     pairs = override_pairs(args.set)
     for variant in variants or [None]:
         configure(scenario, variant, pairs)
@@ -495,6 +500,15 @@ _positive_int = _whole_number_from(1)
 _non_negative_int = _whole_number_from(0, " (0: serially in this process)")
 
 
+def _version() -> str:
+    """The installed distribution's version (the source tree's when it is not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("asmc-cosim")
+    except PackageNotFoundError:
+        return "(not installed)"
+
+
 #: The commands that co-simulate in a supervised child unless given --in-process (a sweep only when it runs
 #: serially: Dask's workers are processes of their own, whose deaths Dask reports).
 SUPERVISED_COMMANDS = ("run", "compare", "sweep")
@@ -511,6 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .extras import MASTERS
     parser = argparse.ArgumentParser(prog="asmc-cosim", description="FMI co-simulation of wheeled-robot tracking "
                                      "control (ASMC-WNN vs SMC). Exit codes: 0 ok, 1 simulation failure, 2 bad input.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def scenario_args(p, variant_help):
@@ -662,8 +677,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-#: Errors of a file system that cannot take more (not defects): exit 1 with one line naming the file.
-WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG}
 
 
 def entry() -> None:
@@ -760,7 +773,8 @@ def _main(argv: Sequence[str] | None) -> int:
         folder = getattr(args, "out", None)
         if folder and args.command == "compare" and err.result.variant:
             folder = os.path.join(folder, err.result.variant)
-        print(f"asmc-cosim: {meta.get('rows_recorded', 0)} completed steps kept"
+        from .supervisor import rows_kept
+        print(f"asmc-cosim: {rows_kept(meta.get('rows_recorded', 0))}"
               + (f" in {folder}/" if folder else ""), file=sys.stderr)
         return EXIT_SIMULATION_FAILED
     except INTERRUPTS:  # outside a run (a run stops at a step boundary and raises SimulationFailed)

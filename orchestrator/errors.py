@@ -10,6 +10,8 @@ without loading numpy.
 """
 from __future__ import annotations
 
+import errno
+
 from typing import Any
 
 
@@ -24,6 +26,10 @@ class SimulationFailed(RuntimeError):
     def __init__(self, message: str, result: Any) -> None:
         super().__init__(message)
         self.result = result
+
+
+#: Errors of a file system that cannot take more (not defects): exit 1 with one line naming the file.
+WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG}
 
 
 class WriteFailed(Exception):

@@ -276,6 +276,12 @@ def _restore_signals(previous: dict) -> None:
         signal.signal(sig, handler)
 
 
+def rows_kept(rows: int) -> str:
+    """"N recorded rows kept": the results' rows (the one at the start time and one per completed step), not
+    steps."""
+    return f"{rows} recorded row{'' if rows == 1 else 's'} kept"
+
+
 def describe_exit(code: int) -> str:
     if code < 0:
         try:
@@ -354,5 +360,5 @@ def _report(state: dict, pid: int, code: int, timed_out: bool, timeout: Optional
             meta = {**base, "status": status, "message": message, "completed": False, "rows_recorded": rows,
                     "last_time": last_on_disk, "steps_completed": steps, "exit": exit_}
         write_json(meta_path, meta)
-        print(f"asmc-cosim: {rows} completed steps kept in {final}", file=sys.stderr)
+        print(f"asmc-cosim: {rows_kept(rows)} in {final}", file=sys.stderr)
     return 1

@@ -149,3 +149,25 @@ def test_progress_lines_reach_a_log_when_stderr_is_not_a_terminal(tmp_path):
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     assert "progress: run 100.0% (500 of 500 steps)" in done.stderr
+
+
+def test_version_prints_the_installed_version(capsys):
+    """Issue 35: `asmc-cosim --version`."""
+    from importlib.metadata import version
+
+    from asmc_cosim.orchestrator.cli import main
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"asmc-cosim {version('asmc-cosim')}"
+
+
+@pytest.mark.parametrize("options, said", [
+    (["--jobs", "2"], "--jobs needs --out"),
+    (["--variant", "smc", "--variant", "smc", "--out", "OUT"], "--variant smc is named more than once"),
+])
+def test_compare_refuses_options_that_cannot_mean_what_they_say(tmp_path, options, said):
+    """Issues 34 and 35: --jobs without --out was accepted and ignored; a variant named twice ran once and
+    was refused the second time."""
+    scenario = Path(__file__).resolve().parents[2] / "scenarios" / "paper-constant.toml"
+    done = tiers.cli("compare", scenario, *[str(tmp_path / "out") if o == "OUT" else o for o in options],
+                     "--quiet", "--no-plots", supervised=True)
+    assert done.returncode == 2 and said in done.stderr, done.stderr

@@ -91,3 +91,23 @@ cases = {list(range(40))}
     journal = (out / "cases.jsonl").read_text()
     assert journal.endswith("\n") and len(journal.splitlines()) == meta["jobs_done"] > 0
     assert _no_partial_files(out) == []
+
+
+def test_a_disk_that_fills_after_the_run_makes_the_metadata_say_failed_naming_the_file(mount_tmpfs, c_fmus):
+    """Issue 34 item 4: the run completes and is described, then the figures fill the disk: exit 1, one line
+    naming the file, and metadata.json saying failed (run_status: completed), never completed beside exit 1."""
+    disk = mount_tmpfs("size=48k")
+    tracking = "\n".join(f'{k} = "lag.y"' for k in ("x", "y", "theta", "x_r", "y_r", "theta_r", "tau_l", "tau_r"))
+    scenario = disk.parent / "lag.toml"
+    scenario.write_text(f'[experiment]\nstop = 1.0\nstep = 0.01\n[components.lag]\nfmu = "{c_fmus["CLag"]}"\n'
+                        f'[analysis.tracking]\n{tracking}\nsteady_start = 0.5\n')
+    out = disk / "out"
+    done = _cli("run", scenario, "--out", out, "--quiet")
+    assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr
+    assert f"cannot write {out}/figure" in done.stderr and "No space left on device" in done.stderr, done.stderr
+    assert "cannot write None" not in done.stderr
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["status"] == "failed" and meta["run_status"] == "completed" and meta["completed"], meta
+    assert "No space left on device" in meta["outputs"] and _no_partial_files(out) == []
+    time_, _ = read_csv(out / "results.csv")
+    assert len(time_) == meta["rows_recorded"] == 101

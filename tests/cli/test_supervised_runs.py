@@ -104,7 +104,7 @@ def test_a_slow_run_past_its_timeout_stops_at_a_step_boundary_as_timed_out_with_
     assert proc.returncode == 1, proc.stderr
     assert "timed out: the run exceeded --timeout 8 s at t = " in proc.stderr
     assert "stopped at a step boundary" in proc.stderr and "Ctrl-C" not in proc.stderr and "fmi2" not in proc.stderr
-    assert proc.stderr.count("completed steps kept") == 1
+    assert proc.stderr.count("recorded rows kept") == 1
     meta = json.loads((out / "metadata.json").read_text())
     time_, _ = read_csv(out / "results.csv")
     assert meta["status"] == "timed out" and meta["rows_recorded"] == len(time_) > 301
