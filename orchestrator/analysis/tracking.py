@@ -29,6 +29,9 @@ def check_analysis(analysis: Mapping[str, Any], scenario: Scenario, at: Callable
     tracking = analysis.get("tracking")
     if tracking is None:
         return
+    if not isinstance(tracking, Mapping):
+        raise ScenarioError(f"{at('tracking')}: [analysis] tracking must be a table ([analysis.tracking] with "
+                            f"{', '.join(TRACKING_SIGNALS)}), not {tracking!r}")
     missing = [s for s in TRACKING_SIGNALS if s not in tracking]
     if missing:
         raise ScenarioError(f"{at('[analysis.tracking]')}: [analysis.tracking] needs {', '.join(missing)}")

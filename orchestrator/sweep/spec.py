@@ -105,6 +105,34 @@ class Sweep:
         return digest.hexdigest()
 
 
+#: The TOML type each [sweep] key takes, checked before any is used: a wrong type is exit 2 naming the key,
+#: never a traceback.  (name of the type for messages, the test.)
+_TEXT = ("a string", lambda v: isinstance(v, str))
+_TEXTS = ("a list of strings", lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v))
+_TABLE = ("a table", lambda v: isinstance(v, dict))
+_KEY_TYPES = {"name": _TEXT, "description": _TEXT, "scenario": _TEXT, "method": _TEXT, "converged_metric": _TEXT,
+              "variants": ("a list of variant names", _TEXTS[1]), "metrics": ("a list of metric names", _TEXTS[1]),
+              "experiment": _TABLE, "timeseries": _TABLE}
+_SERIES_TYPES = {"cases": ("a list of case numbers",
+                           lambda v: isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool)
+                                                                 for x in v)),
+                 "signals": _TEXTS}
+
+
+def _check_types(table: dict, locate: Locator) -> None:
+    for key, (name, ok) in _KEY_TYPES.items():
+        if key in table and not ok(table[key]):
+            raise SweepError(f"{locate.at(key)}: [sweep] {key} must be {name} (got {shown(table[key])})")
+    series = table.get("timeseries", {})
+    unknown = set(series) - set(_SERIES_TYPES)
+    if unknown:
+        raise SweepError(f"{locate.at('[sweep.timeseries]')}: unknown key {sorted(unknown)[0]!r} in "
+                         f"[sweep.timeseries] (allowed: cases, signals)")
+    for key, (name, ok) in _SERIES_TYPES.items():
+        if key in series and not ok(series[key]):
+            raise SweepError(f"{locate.at(key)}: [sweep.timeseries] {key} must be {name} (got {shown(series[key])})")
+
+
 def load_sweep(path: Path | str) -> Sweep:
     """Read and validate a sweep file: the scenario, every target and every sampled case."""
     path = Path(path)
@@ -137,6 +165,7 @@ def parse_sweep(text: str, path: Optional[Path] = None) -> Sweep:
         raise SweepError(f"{locate.at(key)}: unknown key {key!r} in [sweep] (allowed: {', '.join(sorted(_SWEEP_KEYS))})")
     if "scenario" not in table:
         raise SweepError(f"{locate.at('[sweep]')}: [sweep] needs scenario = \"path/to/scenario.toml\"")
+    _check_types(table, locate)
     base = path.parent if path else Path.cwd()
     scenario_path = Path(table["scenario"])
     scenario = load_scenario(scenario_path if scenario_path.is_absolute() else base / scenario_path)
