@@ -74,7 +74,14 @@ def _ecos_rows(sim, parameter_set: str, steps: int, signals) -> np.ndarray:
     return np.array(rows)
 
 
+def _quiet_libcosim() -> None:
+    """libcosim logs every FMI call it makes at debug level on the process's stderr: warnings and worse only."""
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    log_output_level(CosimLogLevel.WARNING)
+
+
 def _libcosimpy(scenario: Scenario, package: Path, steps: int, step: float, signals) -> np.ndarray:
+    _quiet_libcosim()
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimObserver import CosimObserver
     nanoseconds = round(step * 1e9)
@@ -124,6 +131,7 @@ def _ecospy_api(scenario: Scenario, package: Path, steps: int, step: float, sign
 
 def _libcosimpy_api(scenario: Scenario, package: Path, steps: int, step: float, signals) -> np.ndarray:
     """libcosim with the system built through its API (local slaves, connections, initial values)."""
+    _quiet_libcosim()
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimObserver import CosimObserver
     from libcosimpy.CosimSlave import CosimLocalSlave

@@ -319,3 +319,15 @@ fmu = "{fmu}"
     back = load_ssp(package, cache=tmp_path / "cache")
     assert [str(c) for c in back.connections] == ["a.UInt64_output -> b.UInt64_input",
                                                   "a.Float32_continuous_output -> b.Float32_continuous_input"]
+
+
+def test_crosscheck_prints_its_table_not_libcosims_debug_log(short_paper):
+    """Issue 35: libcosim logged every FMI call at debug level on the command's stdout (196 lines for 1 s)."""
+    import tiers
+    for module in ("ecospy", "libcosimpy", "fmu_manipulation_toolbox"):
+        require_extra(module)
+    done = tiers.cli("crosscheck", short_paper.path, "--variant", "asmc", "--stop", "1.0", "--masters",
+                     "libcosimpy,libcosimpy-api", supervised=True)
+    assert done.returncode == 0, done.stderr
+    assert "[debug]" not in done.stdout + done.stderr and "[info]" not in done.stdout + done.stderr
+    assert done.stdout.rstrip().splitlines()[-1].startswith("crosscheck: PASS: 2 of 2 masters agree")
