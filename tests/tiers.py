@@ -35,6 +35,22 @@ def in_ci() -> bool:
     return os.environ.get("CI") == "true"
 
 
+#: The Modelica Association's Reference FMUs (FMUs nobody here wrote), beside the checkout in ../shared/.
+REFERENCE_FMUS = Path(__file__).resolve().parents[2] / "shared" / "reference-fmus"
+
+
+def reference_fmu(label: str) -> Path:
+    """``REFERENCE_FMUS/<label>.fmu`` ("fmi3/Feedthrough"); missing, the test is skipped, or fails under CI=true
+    (CI has ../shared/)."""
+    path = REFERENCE_FMUS / f"{label}.fmu"
+    if not path.is_file():
+        message = f"the Reference FMUs are not beside the checkout ({path} is missing; CI has ../shared/)"
+        if in_ci():
+            pytest.fail(message, pytrace=False)
+        pytest.skip(message)
+    return path
+
+
 def require_extra(module: str):
     """Import ``module`` of an optional extra (pyarrow, ecospy, libcosimpy, fmu_manipulation_toolbox,
     scipy) and return it.  Missing: the test is skipped with the install command, or, under CI=true,

@@ -10,29 +10,18 @@ import tempfile
 from pathlib import Path
 
 import pytest
-import tiers
+from tiers import reference_fmu
 
 from asmc_cosim.orchestrator.cli import main
 from asmc_cosim.orchestrator.conform.runner import (FOLDER_PREFIX, NON_CONFORMANCE, ROBUSTNESS, CheckReport,
                                                     table_row)
 
 ROOT = Path(__file__).resolve().parents[2]
-REFERENCE_FMUS = ROOT.parent / "shared" / "reference-fmus"
 CO_SIMULATION = [f"fmi2/{m}" for m in ("BouncingBall", "Dahlquist", "Feedthrough", "Resource", "Stair", "VanDerPol")] \
     + [f"fmi3/{m}" for m in ("BouncingBall", "Dahlquist", "Feedthrough", "Resource", "Roberts", "Stair",
                              "StateSpace", "VanDerPol")]
 #: The default tier checks two (one per version); --full every one.
 DEFAULT_TIER = {"fmi2/Stair", "fmi3/Feedthrough"}
-
-
-def reference_fmu(label: str) -> Path:
-    path = REFERENCE_FMUS / f"{label}.fmu"
-    if not path.is_file():
-        message = f"the Reference FMUs are not beside the checkout ({path} is missing; CI has ../shared/)"
-        if tiers.in_ci():
-            pytest.fail(message, pytrace=False)
-        pytest.skip(message)
-    return path
 
 
 def readme_row(label: str) -> str:

@@ -4,7 +4,6 @@ simulate_fmu on every variable the master records; a ScheduledExecution-only FMU
 naming it.  Every FMI 3.0 number (Float32, Int8..UInt64, Boolean, Enumeration) is fed, connected and recorded
 exactly; String, Binary and array outputs are left out of the results, said on stderr, never a reason to refuse
 the FMU."""
-import os
 from pathlib import Path
 
 import numpy as np
@@ -13,21 +12,13 @@ import tiers
 
 from asmc_cosim.orchestrator.observers import read_csv
 
-ROOT = Path(__file__).resolve().parents[2]
-REFERENCE_FMUS = ROOT.parent / "shared" / "reference-fmus"
 CO_SIMULATION = [("2.0", m) for m in ("BouncingBall", "Dahlquist", "Feedthrough", "Resource", "Stair", "VanDerPol")] + \
     [("3.0", m) for m in ("BouncingBall", "Dahlquist", "Feedthrough", "Resource", "Roberts", "Stair", "StateSpace",
                           "VanDerPol")]
 
 
 def reference_fmu(version: str, model: str) -> Path:
-    path = REFERENCE_FMUS / f"fmi{version[0]}" / f"{model}.fmu"
-    if not path.is_file():
-        message = f"the Reference FMUs are not beside the checkout ({path} is missing; CI has ../shared/)"
-        if tiers.in_ci():
-            pytest.fail(message, pytrace=False)
-        pytest.skip(message)
-    return path
+    return tiers.reference_fmu(f"fmi{version[0]}/{model}")
 
 
 #: Roberts' DefaultExperiment runs to 1e8 s with no stepSize, and its co-simulation integrates with fixed
