@@ -150,20 +150,7 @@ class Binding:
         """The FMI function an operation calls ("do_step": fmi2DoStep; the keys of :data:`FMI2_NAMES`)."""
         return self.names[operation]
 
-    # --- values, one call per kind ------------------------------------------------------------
-    def get(self, kind: str, vrs: Sequence[int], count: Optional[int] = None) -> tuple[int, list]:
-        """Values of ``vrs`` (``count`` values in all, for arrays: default one per reference) as Python
-        values: numbers, bool, str, bytes."""
-        n = len(vrs) if count is None else count
-        refs = (_C.c_uint * len(vrs))(*vrs)
-        if kind == "Binary":
-            sizes, data = (_SIZE * n)(), (_P * n)()
-            status = self.call("fmi3GetBinary", refs, len(vrs), sizes, data, n)
-            return status, [_C.string_at(data[i], sizes[i]) if data[i] else b"" for i in range(n)]
-        values = (self.value_ctype(kind) * n)()
-        status = self._values(self.value_function_name("Get", kind), refs, len(vrs), values, n)
-        return status, python_values(kind, values)
-
+    # --- start values, one call per kind ------------------------------------------------------
     def set(self, kind: str, vrs: Sequence[int], values: Sequence[Any]) -> int:
         """Set ``vrs`` to ``values`` (numbers, bool, str, bytes or, Binary, hex digits; an array's elements
         in order)."""
@@ -258,9 +245,6 @@ class Fmi3Binding(Binding):
 
     def _values(self, name: str, refs, nvr: int, values, n: int) -> int:
         return self.call(name, refs, nvr, values, n)
-
-    def do_step(self, t: float, h: float, no_set_prior: bool = True) -> int:
-        return self.call("fmi3DoStep", t, h, no_set_prior, *(_C.byref(x) for x in self.step_outputs))
 
     def loop_function(self, op: str, kind: Optional[str] = None) -> Callable[..., int]:
         if op == "do_step":
