@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from typing import Callable, Optional
 
 from .fmi import NUMERIC_KINDS
-from .scenario import Connection, Scenario, ScenarioError
+from .scenario import Connection, Scenario, ScenarioError, element_names, value_count
 
 
 def feedthrough_inputs(model_description) -> dict[str, set[str]]:
@@ -106,6 +106,12 @@ class Transfer:
     variables: tuple[str, ...]
     slot: int
     connections: tuple[str, ...] = ()  # for a set: the connections it completes ("a.y -> b.u")
+    counts: tuple[int, ...] = ()       # values per variable (an array: its elements); () all scalars
+
+    @property
+    def values(self) -> int:
+        """How many values the transfer moves: slots ``slot`` to ``slot + values``."""
+        return sum(self.counts) if self.counts else len(self.variables)
 
 
 @dataclass(frozen=True)
@@ -117,7 +123,7 @@ class ExchangePlan:
     get, then every set); ``record_after`` the gets of recorded values that the
     exchange does not read, done after it.  ``layout[kind]`` names the
     (component, variable) of each buffer slot; ``record`` gives each recorded
-    column's (kind, slot).  ``steps`` is the order in which components step.
+    column's (kind, slot) (an array's elements are consecutive slots, one column each).  ``steps`` is the order in which components step.
     """
 
     first: tuple[Transfer, ...]
@@ -153,9 +159,10 @@ class _Layout:
     def __init__(self) -> None:
         self.slots: dict[str, list[tuple[str, str]]] = {kind: [] for kind in KINDS}
 
-    def take(self, kind: str, component: str, variables) -> int:
+    def take(self, kind: str, component: str, variables, names: Callable[[str, str], list[str]]) -> int:
+        """Slots for ``variables`` of ``component`` (an array: one per element, named by ``names``)."""
         start = len(self.slots[kind])
-        self.slots[kind].extend((component, v) for v in variables)
+        self.slots[kind].extend((component, element) for v in variables for element in names(component, v))
         return start
 
 
@@ -173,6 +180,17 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
         k = kind_of(component, variable)
         return _AS.get(k, k)
 
+    def variable(component: str, name: str):
+        return scenario.components[component].archive.variables[name]
+
+    def names(component: str, name: str) -> list[str]:
+        return element_names(name, variable(component, name))
+
+    def transfer(op: str, component: str, k: str, variables, slot: int, connections=()) -> Transfer:
+        counts = tuple(value_count(variable(component, v)) for v in variables)
+        return Transfer(op, component, k, tuple(variables), slot, tuple(connections),
+                        counts if any(c != 1 for c in counts) else ())
+
     layout = _Layout()
     order = component_order(scenario)
     gets_sets: list[tuple[Transfer, list[Transfer]]] = []  # each get with the sets that read its values
@@ -188,6 +206,7 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
             for k in KINDS:
                 segment: list[str] = []
                 sets = []
+                offsets = [0]  # the first slot of each variable of the segment, relative to its start
                 for dst, conns in targets.items():
                     typed = [c for c in conns if kind(name, c.src_var) == k]
                     if typed:
@@ -198,21 +217,23 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
                                    and kind(name, v) == "Real" and v not in segment)
                 if not segment:
                     continue
-                start = layout.take(k, name, segment)
-                for offset, v in enumerate(segment):
-                    in_exchange.setdefault((name, v), (k, start + offset))
-                get = Transfer("get", name, k, tuple(segment), start)
-                gets_sets.append((get, [Transfer("set", dst, k, tuple(c.dst_var for c in typed), start + offset,
-                                                 tuple(str(c) for c in typed)) for dst, offset, typed in sets]))
+                for v in segment:
+                    offsets.append(offsets[-1] + value_count(variable(name, v)))
+                start = layout.take(k, name, segment, names)
+                for position, v in enumerate(segment):
+                    in_exchange.setdefault((name, v), (k, start + offsets[position]))
+                get = transfer("get", name, k, segment, start)
+                gets_sets.append((get, [transfer("set", dst, k, [c.dst_var for c in typed], start + offsets[position],
+                                                 [str(c) for c in typed]) for dst, position, typed in sets]))
     else:
         for src, dst, group in batches(exchange_order(scenario)):
             for k in KINDS:
                 typed = [c for c in group if kind(src, c.src_var) == k]
                 if typed:
-                    start = layout.take(k, src, [c.src_var for c in typed])
-                    gets_sets.append((Transfer("get", src, k, tuple(c.src_var for c in typed), start),
-                                      [Transfer("set", dst, k, tuple(c.dst_var for c in typed), start,
-                                                tuple(str(c) for c in typed))]))
+                    start = layout.take(k, src, [c.src_var for c in typed], names)
+                    gets_sets.append((transfer("get", src, k, [c.src_var for c in typed], start),
+                                      [transfer("set", dst, k, [c.dst_var for c in typed], start,
+                                                [str(c) for c in typed])]))
     first = tuple(t for get, sets in gets_sets for t in (get, *sets))
     if scenario.experiment.algorithm == "jacobi":
         later = tuple(get for get, _ in gets_sets) + tuple(s for _, sets in gets_sets for s in sets)
@@ -225,9 +246,13 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
             pending.setdefault((comp, kind(comp, v)), []).append(v)
     record_after = []
     for (comp, k), variables in pending.items():
-        start = layout.take(k, comp, variables)
-        record_after.append(Transfer("get", comp, k, tuple(variables), start))
-        for offset, v in enumerate(variables):
-            in_exchange[(comp, v)] = (k, start + offset)
+        start = layout.take(k, comp, variables, names)
+        record_after.append(transfer("get", comp, k, variables, start))
+        for v in variables:
+            in_exchange[(comp, v)] = (k, start)
+            start += value_count(variable(comp, v))
+    # one recorded column per value: an array's elements from its first slot on
+    record = tuple((k, slot + i) for key in scenario.record for k, slot in [in_exchange[key]]
+                   for i in range(value_count(variable(*key))))
     return ExchangePlan(first, later, tuple(record_after), {k: tuple(s) for k, s in layout.slots.items()},
-                        tuple(in_exchange[key] for key in scenario.record), tuple(scenario.components))
+                        record, tuple(scenario.components))

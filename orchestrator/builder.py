@@ -24,8 +24,8 @@ from .algorithms import exchange_order
 from .fmi import KINDS
 from .fmi.types import integer_range
 from .fmu import FmuLoadError, open_fmu
-from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, Component, Connection, Experiment,
-                       FrozenMap, InputSignals, Scenario, ScenarioError, SignalTarget, check_name, frozen)
+from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, Component, Connection, Experiment, FrozenMap, InputSignals,
+                       Scenario, ScenarioError, SignalTarget, check_name, check_recordable, frozen, movable)
 
 
 class ScenarioBuilder:
@@ -88,9 +88,12 @@ class ScenarioBuilder:
         if out.type != inp.type:
             raise ScenarioError(f"{here}: connection {connection}: type mismatch, {src}.{src_var} is {out.type} and "
                                 f"{dst}.{dst_var} is {inp.type}")
-        if out.type not in NUMERIC_TYPES:
+        if not movable(out):
             raise ScenarioError(f"{here}: connection {connection}: {out.type} connections are not supported "
-                                f"({NUMERIC_NAMES} are)")
+                                f"({NUMERIC_NAMES} are, and arrays of them)")
+        if getattr(out, "shape", ()) != getattr(inp, "shape", ()):
+            raise ScenarioError(f"{here}: connection {connection}: shape mismatch, {src}.{src_var} is "
+                                f"{_shape_text(out)} and {dst}.{dst_var} is {_shape_text(inp)}")
         if out.unit and inp.unit and out.unit != inp.unit:
             raise ScenarioError(f"{here}: connection {connection}: unit mismatch, {src}.{src_var} is in {out.unit!r} "
                                 f"and {dst}.{dst_var} in {inp.unit!r}")
@@ -101,10 +104,7 @@ class ScenarioBuilder:
         """Record ``component.var`` (numbers only); without any call, :meth:`build` records every numeric output."""
         here = where or self.where
         self.reference(component, var, here, "recorded variable")
-        kind = self.components[component].archive.variables[var].type
-        if kind not in NUMERIC_TYPES:
-            raise ScenarioError(f"{here}: recorded variable {f'{component}.{var}'!r} is of type {kind}, which cannot "
-                                f"be recorded (record {NUMERIC_NAMES} variables)")
+        check_recordable(self.components[component].archive.variables[var], f"{component}.{var}", here)
         self.record_list = self.record_list or []
         if (component, var) in self.record_list:
             raise ScenarioError(f"{here}: a variable is recorded twice")
@@ -184,7 +184,7 @@ class ScenarioBuilder:
         record = self.record_list
         if record is None:
             record = [(name, v.name) for name, c in self.components.items() for v in c.archive.variables.values()
-                      if v.causality == "output" and v.type in NUMERIC_TYPES]
+                      if v.causality == "output" and movable(v)]
         scenario = Scenario(name=self.name, path=self.path, description=self.description, experiment=self.experiment,
                             components=FrozenMap(self.components), connections=tuple(self.connections),
                             record=tuple(record), variants=frozen(self.variants), analysis=frozen(self.analysis),
@@ -254,6 +254,11 @@ def _check_signal_values(variable, row_times: np.ndarray, values: np.ndarray, wh
         row = int(np.flatnonzero(bad)[0])
         raise ScenarioError(f"{where}: row {row + 2} (t = {row_times[row]:g}) holds {values[row]!r}; the input "
                             f"{variable.name!r} takes {wanted}")
+
+
+def _shape_text(variable) -> str:
+    shape = getattr(variable, "shape", ())
+    return "x".join(map(str, shape)) if shape else "a scalar"
 
 
 def _declared_bound(text) -> Optional[float]:

@@ -25,7 +25,7 @@ from .fmu import FmuError, Slave, TerminatedByFmu
 from .errors import SimulationFailed, WriteFailed
 from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver
 from .heartbeat import AFTER_RUN, FINISHED, TERMINATE, activity, heartbeat
-from .scenario import Scenario, configure
+from .scenario import Scenario, configure, flat_elements, is_array, result_columns, value_kind
 from .stop_signals import INTERRUPTS, StopAtStepBoundary, StopRequested, deferred
 
 MAX_WARNINGS_KEPT = 1000  # warnings listed in the metadata (all are counted in warning_count)
@@ -103,7 +103,8 @@ class RunResult:
 
 
 def _type_of(slave: Slave, var: str) -> str:
-    return slave.variables[var].type
+    """The kind of each value of ``var`` (an array: of its elements)."""
+    return value_kind(slave.variables[var])
 
 
 def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
@@ -201,9 +202,9 @@ class CoSimulation:
         files = [s for s in observers if isinstance(s, (CsvObserver, ParquetObserver))]
         # memory last: it holds exactly the blocks the files took, even when a write fails
         sinks = Observers([*observers, memory] if keep_in_memory else list(observers))
-        columns = [f"{c}.{v}" for c, v in scenario.record]
+        column_types = dict(result_columns(scenario))
+        columns = list(column_types)
         meta = run_metadata(scenario, metadata)
-        column_types = {f"{c}.{v}": scenario.components[c].archive.variables[v].type for c, v in scenario.record}
         if any(kind != "Real" for kind in column_types.values()):  # how to read each column (observers.py)
             meta["column_types"] = {name: kind for name, kind in column_types.items() if kind != "Real"}
         slaves = self.slaves
@@ -226,7 +227,8 @@ class CoSimulation:
             for name in self.names:
                 slaves[name].call("enter_initialization_mode")
                 for var, value in scenario.components[name].parameters.items():
-                    slaves[name].call("set", _type_of(slaves[name], var), [slaves[name].vr[var]], [value])
+                    values = flat_elements(value) if is_array(slaves[name].variables[var]) else [value]
+                    slaves[name].call("set", _type_of(slaves[name], var), [slaves[name].vr[var]], values)
             t0, h, n = exp.start, exp.step, exp.steps
             feeds = InputFeeds(scenario, slaves, t0, h, n, exp.stop)
             feeds.apply(0)  # the inputs' values at t0, before the initial unknowns are computed

@@ -133,7 +133,8 @@ class Executor:
         buffer = self.buffers[transfer.kind] if buffer is None else buffer
         vrs = (ctypes.c_uint * n)(*[slave.vr[v] for v in transfer.variables])
         code = activity(index[transfer.component], GET if transfer.op == "get" else SET)
-        return (raw.loop_function(transfer.op, transfer.kind), ctypes.c_void_p(raw.component), vrs,
+        values = transfer.values if transfer.counts else None  # arrays: more values than references
+        return (raw.loop_function(transfer.op, transfer.kind, values), ctypes.c_void_p(raw.component), vrs,
                 ctypes.c_size_t(n), ctypes.c_void_p(buffer.ctypes.data + buffer.itemsize * transfer.slot),
                 transfer.component, raw.value_function_name(transfer.op.capitalize(), transfer.kind), code,
                 3 * index[transfer.component] + (_GET if transfer.op == "get" else _SET),

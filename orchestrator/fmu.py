@@ -164,7 +164,11 @@ class FmuArchive:
             if self.fmi_version == "2.0":
                 cached = {v.name: v for v in self.model_description.modelVariables}
             else:
-                cached = {v.name: Fmi3Variable(v) for v in self.model_description.modelVariables
+                # an array's extents: fixed in its Dimension, or a structural parameter's start value (the
+                # master does not change structural parameters)
+                extents = {v.valueReference: v.start for v in self.model_description.modelVariables
+                           if v.causality == "structuralParameter"}
+                cached = {v.name: Fmi3Variable(v, extents) for v in self.model_description.modelVariables
                           if v.causality != "independent"}
             self.__dict__["_variables"] = cached
         return cached
@@ -173,17 +177,36 @@ class FmuArchive:
 class Fmi3Variable:
     """An FMI 3.0 variable of fmpy's modelDescription, with ``type`` its kind (:func:`.fmi.kind_name`:
     Float64 reads as Real, Int32 as Integer, Enumeration as "Enumeration (Int64)"), or "<type> array" for
-    an array (the master moves scalars); ``fmi3_type`` keeps the modelDescription's name."""
+    an array; ``fmi3_type`` keeps the modelDescription's name.  An array's ``element_type`` is the kind of
+    its elements and ``shape`` its extents (None when an extent cannot be read); a scalar's shape is ()."""
 
-    def __init__(self, variable) -> None:
+    def __init__(self, variable, extents: Optional[dict] = None) -> None:
         self._variable = variable
-        self.type = kind_name(variable.type, fmi3=True)
+        self.type = self.element_type = kind_name(variable.type, fmi3=True)
+        self.shape: Optional[tuple[int, ...]] = ()
         if getattr(variable, "dimensions", None):
             self.type = f"{variable.type} array"
+            self.shape = _shape(variable.dimensions, extents or {})
         self.fmi3_type = variable.type
 
     def __getattr__(self, name: str):
         return getattr(self._variable, name)
+
+
+def _shape(dimensions, extents: dict) -> Optional[tuple[int, ...]]:
+    """The extents of an array's Dimension elements: each a start, or the start of the structural parameter
+    it references; None when one is neither a positive whole number."""
+    shape = []
+    for d in dimensions:
+        text = d.start if d.start is not None else extents.get(d.valueReference)
+        try:
+            extent = int(str(text))
+        except ValueError:
+            return None
+        if extent < 1:
+            return None
+        shape.append(extent)
+    return tuple(shape)
 
 
 def check_archive_entries(path: Path, archive: zipfile.ZipFile, error: type = None) -> None:

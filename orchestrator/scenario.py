@@ -32,6 +32,35 @@ NUMERIC_TYPES = NUMERIC_KINDS
 NUMERIC_NAMES = ", ".join(NUMERIC_TYPES[:-1]) + " or " + NUMERIC_TYPES[-1]  # for messages
 
 
+def value_kind(variable: Any) -> str:
+    """The kind each value of ``variable`` is moved as: its type, or an array's element type."""
+    return getattr(variable, "element_type", variable.type)
+
+
+def is_array(variable: Any) -> bool:
+    return bool(getattr(variable, "shape", ()))
+
+
+def movable(variable: Any) -> bool:
+    """A number, or an array of numbers whose extents are known: what the master records, connects and
+    sets from the step loop."""
+    return value_kind(variable) in NUMERIC_TYPES and getattr(variable, "shape", ()) is not None
+
+
+def value_count(variable: Any) -> int:
+    """How many values ``variable`` holds: 1, or an array's number of elements."""
+    return math.prod(getattr(variable, "shape", ()) or ())
+
+
+def element_names(name: str, variable: Any) -> list[str]:
+    """The names of ``variable``'s values as results columns: ``name``, or an array's elements in FMI 3.0's
+    row-major order, indexed from 1 ("y[1]", "A[1,2]")."""
+    shape = getattr(variable, "shape", ())
+    if not shape:
+        return [name]
+    return [f"{name}[{','.join(str(i + 1) for i in index)}]" for index in np.ndindex(*shape)]
+
+
 class ScenarioError(InputError):
     """A scenario that cannot run; the message names the item and where it is."""
 
@@ -229,45 +258,77 @@ class Component:
 
 
 def check_start_value(component: Component, var: str, value: Any, where: str, what: str) -> None:
-    """Only parameters and inputs take start values, of their declared type, finite, within min and max."""
+    """Only parameters and inputs take start values, of their declared type, finite, within min and max; an
+    array's value is a list of its elements (nested by dimension or flat, row-major), each checked so."""
     variables = component.archive.variables
     if var not in variables:
         raise ScenarioError(f"{where}: {what} {var!r}: {component.name!r} ({component.archive.path.name}) has no "
                             f"variable of that name")
     v = variables[var]
+    if v.causality == "structuralParameter":  # an array's extent: the master keeps the FMU's
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is a structural parameter (the extent "
+                            "of arrays); this master keeps its start value")
     if v.causality not in ("parameter", "input") or v.variability == "constant":
         raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} has causality {v.causality!r} and "
                             f"variability {v.variability!r}: only parameters and inputs take start values")
-    kind = KINDS.get(v.type)
+    if not is_array(v):
+        _check_scalar_start(component, var, v, v.type, value, where, what)
+        return
+    if not movable(v):
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is a {v.type} of extents this master "
+                            "cannot read or cannot set")
+    elements = flat_elements(value)
+    count = value_count(v)
+    if elements is None or len(elements) != count:
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is a {v.type} of shape "
+                            f"{'x'.join(map(str, v.shape))}: give a list of its {count} values (row-major); got "
+                            f"{shown(value)}")
+    for name, element in zip(element_names(var, v), elements):
+        _check_scalar_start(component, name, v, v.element_type, element, where, what)
+
+
+def flat_elements(value: Any) -> Optional[list]:
+    """A list (nested lists read row-major) as its flat list of elements; None when ``value`` is no list."""
+    if not isinstance(value, (list, tuple)):
+        return None
+    out: list = []
+    for item in value:
+        out.extend(flat_elements(item) if isinstance(item, (list, tuple)) else [item])
+    return out
+
+
+def _check_scalar_start(component: Component, var: str, v: Any, type_name: str, value: Any, where: str,
+                        what: str) -> None:
+    kind = KINDS.get(type_name)
     if kind is None:
-        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is of type {v.type}, which this master "
-                            f"cannot set (it sets {', '.join(KINDS)})")
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is of type {type_name}, which this "
+                            f"master cannot set (it sets {', '.join(KINDS)})")
     whole = lambda x: isinstance(x, int) and not isinstance(x, bool)  # noqa: E731
-    ok = (isinstance(value, bool) if v.type == "Boolean" else isinstance(value, str) if kind.dtype is None
+    ok = (isinstance(value, bool) if type_name == "Boolean" else isinstance(value, str) if kind.dtype is None
           else whole(value) if kind.integer else isinstance(value, (int, float)) and not isinstance(value, bool))
     if not ok:
-        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is {v.type}; got {shown(value)}"
-                            + ("; a Binary value is written as hex digits, e.g. \"666f6f\"" if v.type == "Binary"
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is {type_name}; got {shown(value)}"
+                            + ("; a Binary value is written as hex digits, e.g. \"666f6f\"" if type_name == "Binary"
                                else ""))
-    if v.type == "Binary":
+    if type_name == "Binary":
         try:
             bytes.fromhex(value)
         except ValueError:
             raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is Binary, written as pairs of hex "
                                 f"digits; got {shown(value)}") from None
-    if kind.dtype is not None and not kind.integer and v.type != "Boolean":
+    if kind.dtype is not None and not kind.integer and type_name != "Boolean":
         limit = float(np.finfo(kind.dtype).max)
         if not is_finite_number(value) or abs(value) > limit:
             raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} must be a finite number a "
-                                f"{'double' if v.type == 'Real' else v.type} can hold, got {shown(value)}")
+                                f"{'double' if type_name == 'Real' else type_name} can hold, got {shown(value)}")
     if kind.integer:
-        low, high = integer_range(v.type)
+        low, high = integer_range(type_name)
         if not low <= value <= high:
             # the FMI setter takes a fixed-width integer: a larger value would arrive wrapped, silently
-            size = "32-bit Integer" if kind.fmi2 is not None else v.type
+            size = "32-bit Integer" if kind.fmi2 is not None else type_name
             raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} = {shown(value)} does not fit FMI's "
                                 f"{size} [{low}, {high}]")
-    if kind.dtype is not None and v.type != "Boolean":
+    if kind.dtype is not None and type_name != "Boolean":
         low, high = _bound(v.min), _bound(v.max)
         if (low is not None and value < low) or (high is not None and value > high):
             opening = "(-inf" if low is None else "(0" if low == math.ulp(0.0) else f"[{low:g}"  # min 5e-324: > 0
@@ -284,10 +345,27 @@ def _bound(text: Any) -> Optional[float]:
 
 
 def unrecordable_outputs(scenario: "Scenario") -> list[str]:
-    """"component.variable (Type)" of every output whose type cannot be recorded (String, Binary, arrays):
-    left out of every results file, so the user is told."""
+    """"component.variable (Type)" of every output whose type cannot be recorded (String, Binary, arrays of
+    unknown extents): left out of every results file, so the user is told."""
     return [f"{name}.{v.name} ({v.type})" for name, c in scenario.components.items()
-            for v in c.archive.variables.values() if v.causality == "output" and v.type not in NUMERIC_TYPES]
+            for v in c.archive.variables.values() if v.causality == "output" and not movable(v)]
+
+
+def check_recordable(variable: Any, name: str, where: str) -> None:
+    """Refuse to record a variable whose values the master cannot move (see :func:`movable`)."""
+    if not movable(variable):
+        raise ScenarioError(f"{where}: recorded variable {name!r} is of type {variable.type}, which cannot be "
+                            f"recorded (record {NUMERIC_NAMES} variables, or arrays of them)")
+
+
+def result_columns(scenario: "Scenario") -> list[tuple[str, str]]:
+    """(column name, kind) of each results column after time: a recorded scalar is one column, an array one
+    per element ("plant.y[2]")."""
+    columns = []
+    for comp, var in scenario.record:
+        v = scenario.components[comp].archive.variables[var]
+        columns.extend((f"{comp}.{name}", value_kind(v)) for name in element_names(var, v))
+    return columns
 
 
 def enumeration_items(scenario: "Scenario") -> dict[str, dict[str, str]]:
@@ -380,10 +458,7 @@ class Scenario:
             if component is None or var not in component.archive.variables:
                 raise ScenarioError(f"{self.where()}: recorded variable {f'{comp}.{var}'!r}: no such component "
                                     "variable")
-            kind = component.archive.variables[var].type
-            if kind not in NUMERIC_TYPES:
-                raise ScenarioError(f"{self.where()}: recorded variable {f'{comp}.{var}'!r} is of type {kind}, "
-                                    f"which cannot be recorded (record {NUMERIC_NAMES} variables)")
+            check_recordable(component.archive.variables[var], f"{comp}.{var}", self.where())
         if len(set(map(tuple, record))) != len(record):
             raise ScenarioError(f"{self.where()}: a variable is recorded twice")
         return replace(self, record=tuple(tuple(r) for r in record))

@@ -33,7 +33,7 @@ from .builder import ScenarioBuilder
 from .fmi import KINDS
 from .fmu import check_archive_entries, declares_dtd
 from .observers import folder_problem, replacing
-from .scenario import Scenario, ScenarioError, is_finite_number, shown
+from .scenario import Scenario, ScenarioError, is_array, is_finite_number, shown
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -69,6 +69,13 @@ def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = No
     if sc.inputs:
         raise ScenarioError(f"{sc.path or sc.name}: a scenario with [inputs] signal files cannot be exported as SSP "
                             "(SSP 1.0 describes FMU systems only)")
+    arrays = [f"{c.src}.{c.src_var} -> {c.dst}.{c.dst_var}" for c in sc.connections
+              if is_array(sc.components[c.src].archive.variables[c.src_var])] + \
+        [f"{name}.{var}" for name, comp in sc.components.items() for var in comp.parameters
+         if is_array(comp.archive.variables[var])]
+    if arrays:
+        raise ScenarioError(f"{sc.path or sc.name}: SSP 1.0 has no arrays: the array connection or start value "
+                            f"{arrays[0]} cannot be exported")
     path = Path(path)
     root = ET.Element(_q(SSD, "SystemStructureDescription"), {"version": "1.0", "name": sc.name})
     system = ET.SubElement(root, _q(SSD, "System"), {"name": sc.name})

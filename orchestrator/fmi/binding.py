@@ -170,10 +170,11 @@ class Binding:
         raise NotImplementedError
 
     # --- the step loop's raw calls ------------------------------------------------------------
-    def loop_function(self, op: str, kind: Optional[str] = None) -> Callable[..., int]:
+    def loop_function(self, op: str, kind: Optional[str] = None, values: Optional[int] = None) -> Callable[..., int]:
         """The call the step loop makes: ``op`` "get" or "set" of ``kind`` with the arguments (instance,
-        value references, count, buffer address), or "do_step" with (instance, t, h, flag); all ctypes
-        objects the loop prepared once."""
+        value references, count of references, buffer address), or "do_step" with (instance, t, h, flag);
+        all ctypes objects the loop prepared once.  ``values``: how many values the references hold when
+        they are not one each (FMI 3.0 arrays)."""
         raise NotImplementedError
 
     def c_function(self, op: str, kind: Optional[str] = None) -> Optional[int]:
@@ -202,7 +203,9 @@ class Fmi2Binding(Binding):
     def _values(self, name: str, refs, nvr: int, values, n: int) -> int:
         return self.call(name, refs, nvr, values)
 
-    def loop_function(self, op: str, kind: Optional[str] = None) -> Callable[..., int]:
+    def loop_function(self, op: str, kind: Optional[str] = None, values: Optional[int] = None) -> Callable[..., int]:
+        if values is not None:
+            raise ValueError("FMI 2.0 has no arrays: every value reference holds one value")
         # the same C function without argument types, so nothing is converted (measured with callgrind: a
         # quarter fewer instructions per call)
         return _PLAIN_INT_FUNCTION(self.c_function(op, kind))
@@ -246,7 +249,7 @@ class Fmi3Binding(Binding):
     def _values(self, name: str, refs, nvr: int, values, n: int) -> int:
         return self.call(name, refs, nvr, values, n)
 
-    def loop_function(self, op: str, kind: Optional[str] = None) -> Callable[..., int]:
+    def loop_function(self, op: str, kind: Optional[str] = None, values: Optional[int] = None) -> Callable[..., int]:
         if op == "do_step":
             do_step = self.function("fmi3DoStep")
             outputs = self.step_outputs
@@ -258,7 +261,9 @@ class Fmi3Binding(Binding):
             return step
         function = self.function(self.value_function_name(op.capitalize(), kind))
         if kind == "Boolean":
-            return lambda c, v, n, a: _booleans(function, c, v, n, a, read=op == "get")
+            return lambda c, v, n, a: _booleans(function, c, v, n, a, read=op == "get", values=values)
+        if values is not None:
+            return lambda c, v, n, a: function(c, v, n, a, values)
         return lambda c, v, n, a: function(c, v, n, a, n)
 
     def termination(self) -> Optional[float]:
@@ -281,15 +286,17 @@ def python_values(kind: str, data) -> list:
     return values
 
 
-def _booleans(function, component, vrs, n, address, read: bool) -> int:
-    """An FMI 3.0 Boolean get or set on the loop's C-int buffer, through a C bool buffer."""
-    count = n.value if isinstance(n, _SIZE) else int(n)
+def _booleans(function, component, vrs, n, address, read: bool, values: Optional[int] = None) -> int:
+    """An FMI 3.0 Boolean get or set on the loop's C-int buffer, through a C bool buffer; ``values`` the
+    number of values when the ``n`` references are arrays."""
+    nvr = n.value if isinstance(n, _SIZE) else int(n)
+    count = nvr if values is None else values
     if isinstance(address, _C.Array):
         ints = address
     else:
         ints = (_C.c_int * count).from_address(address.value if isinstance(address, _P) else int(address))
     flags = (_C.c_bool * count)(*([] if read else [bool(x) for x in ints]))
-    status = function(component, vrs, count, flags, count)
+    status = function(component, vrs, nvr, flags, count)
     if read:
         for i in range(count):
             ints[i] = int(flags[i])

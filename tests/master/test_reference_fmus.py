@@ -2,8 +2,8 @@
 `asmc-cosim run`: every co-simulation one runs from its DefaultExperiment (Roberts: a short horizon), exit 0, and equals fmpy's
 simulate_fmu on every variable the master records; a ScheduledExecution-only FMU is refused, exit 2,
 naming it.  Every FMI 3.0 number (Float32, Int8..UInt64, Boolean, Enumeration) is fed, connected and recorded
-exactly; String, Binary and array outputs are left out of the results, said on stderr, never a reason to refuse
-the FMU."""
+exactly, and arrays (StateSpace) element by element, in start values, connections and the results; String and
+Binary outputs are left out of the results, said on stderr, never a reason to refuse the FMU."""
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +27,14 @@ def reference_fmu(version: str, model: str) -> Path:
 #: DefaultExperiment's start of 1e-5 s they differ in the last bit, and Roberts' count of Euler steps in a
 #: communication step with them (issue 39 item 6; the master keeps its constant step, docs/fmi.md).
 HORIZONS = {"Roberts": (0.0, 400 * 2.0 ** -13, 2.0 ** -13)}
-#: FMUs whose every output is of a type the master does not record (StateSpace: Float64 arrays).
-NOTHING_RECORDABLE = {"StateSpace": "model.y (Float64 array)"}
+
+
+def fmpy_column(result, variable: str):
+    """fmpy's values of a results column: ``y`` or an array's element ``y[2]`` (fmpy keeps arrays whole)."""
+    if variable.endswith("]") and "[" in variable:
+        name, index = variable[:-1].split("[")
+        return result[name][(slice(None), *(int(i) - 1 for i in index.split(",")))]
+    return result[variable]
 
 
 def default_experiment(fmu: Path) -> tuple[float, float, float]:
@@ -58,16 +64,14 @@ def test_every_co_simulation_reference_fmu_runs_from_its_default_experiment_and_
     theirs = simulate_fmu(str(fmu), start_time=start, stop_time=stop, step_size=step, output_interval=step,
                           fmi_type="CoSimulation")
     recorded = [name for name in ours]
-    if model in NOTHING_RECORDABLE:
-        assert recorded == [] and NOTHING_RECORDABLE[model] in done.stderr, done.stderr
-        assert len(time) == round((stop - start) / step) + 1
-        return
     assert recorded, f"nothing recorded of {model}"
     rows = min(len(time), len(theirs))  # Stair ends itself: both stop at its last successful time
     assert abs(len(time) - len(theirs)) <= 1 and np.array_equal(time[:rows], theirs["time"][:rows])
     for name in recorded:
         variable = name.split(".", 1)[1]
-        assert np.array_equal(ours[name][:rows], theirs[variable][:rows]), name
+        assert np.array_equal(ours[name][:rows], fmpy_column(theirs, variable)[:rows]), name
+    if model == "StateSpace":  # an array output: one column per element
+        assert recorded == ["model.y[1]", "model.y[2]", "model.y[3]"]
 
 
 def test_a_scheduled_execution_only_fmu_is_refused_naming_it(tmp_path):
@@ -155,3 +159,66 @@ fmu = "{fmu}"
     refused = tiers.cli("run", mismatch)
     assert refused.returncode == 2 and ("type mismatch, source.Int8_output is Int8 and sink.UInt8_input is UInt8"
                                         in refused.stderr), refused.stderr
+
+
+STATE_SPACE = """connections = ["a.y -> b.u"]
+record = ["a.y", "b.u", "b.y"]
+[experiment]
+stop = 1.0
+step = 0.125
+[components.a]
+fmu = "{fmu}"
+[components.a.parameters]
+A = [[0, 1, 0], [0, 0, 1], [-1, -2, -3]]
+x0 = [0.5, 0.0, -0.25]
+[components.b]
+fmu = "{fmu}"
+"""
+
+
+def test_array_start_values_and_connections_move_every_element_as_fmpy_does(tmp_path):
+    """Issue 39 item 2, arrays: a matrix start value (nested, row-major), a vector connection and the
+    recorded arrays, each element a column; component a equals fmpy's run with the same start values, and
+    b's input equals a's output at every point (the connection moves all three elements, in order)."""
+    from fmpy import simulate_fmu
+    fmu = reference_fmu("3.0", "StateSpace")
+    scenario = tmp_path / "arrays.toml"
+    scenario.write_text(STATE_SPACE.format(fmu=fmu))
+    done = tiers.cli("run", scenario, "--out", tmp_path / "out", "--no-plots")
+    assert done.returncode == 0, done.stderr
+    time, ours = read_csv(tmp_path / "out" / "results.csv")
+    assert list(ours) == [f"{c}.{v}[{i}]" for c, v in (("a", "y"), ("b", "u"), ("b", "y")) for i in (1, 2, 3)]
+    theirs = simulate_fmu(str(fmu), stop_time=1.0, step_size=0.125, output_interval=0.125, fmi_type="CoSimulation",
+                          start_values={"A": [0, 1, 0, 0, 0, 1, -1, -2, -3], "x0": [0.5, 0.0, -0.25]})
+    for i in range(3):
+        assert np.array_equal(ours[f"a.y[{i + 1}]"], theirs["y"][:, i]), i
+        assert np.array_equal(ours[f"b.u[{i + 1}]"], ours[f"a.y[{i + 1}]"]), i
+    assert not np.array_equal(ours["a.y[1]"], ours["a.y[2]"])  # the elements are distinct signals
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("a.A=[1, 2]", "is a Float64 array of shape 3x3: give a list of its 9 values (row-major)"),
+    ('a.x0=[1, 2, "x"]', "parameter 'x0[3]' of 'a' is Real"),
+    ("a.A=3", "is a Float64 array of shape 3x3"),
+    ("a.n=2", "is a structural parameter (the extent of arrays); this master keeps its start value"),
+])
+def test_a_wrong_array_start_value_is_refused_naming_the_element(tmp_path, setting, message):
+    scenario = tmp_path / "arrays.toml"
+    scenario.write_text(STATE_SPACE.format(fmu=reference_fmu("3.0", "StateSpace")))
+    done = tiers.cli("run", scenario, "--out", tmp_path / "out", "--set", setting)
+    assert done.returncode == 2 and message in done.stderr, done.stderr
+
+
+def test_an_array_connected_to_a_scalar_and_an_array_in_an_ssp_are_refused(tmp_path):
+    fmu = reference_fmu("3.0", "StateSpace")
+    feed = reference_fmu("3.0", "Feedthrough")
+    scenario = tmp_path / "mixed.toml"
+    scenario.write_text(f'connections = ["a.y -> f.Float64_continuous_input"]\n[experiment]\nstop = 1.0\nstep = 0.5\n'
+                        f'[components.a]\nfmu = "{fmu}"\n[components.f]\nfmu = "{feed}"\n')
+    done = tiers.cli("run", scenario)
+    assert done.returncode == 2 and "type mismatch, a.y is Float64 array and f.Float64_continuous_input is Real" \
+        in done.stderr, done.stderr
+    arrays = tmp_path / "arrays.toml"
+    arrays.write_text(STATE_SPACE.format(fmu=fmu))
+    done = tiers.cli("export-ssp", arrays, "--out", tmp_path / "arrays.ssp")
+    assert done.returncode == 2 and "SSP 1.0 has no arrays" in done.stderr and not (tmp_path / "arrays.ssp").exists()
