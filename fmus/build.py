@@ -286,6 +286,31 @@ def _set_declared_attributes(element: ET.Element, v) -> None:
         element.set("start", repr(float(v.start)))
 
 
+#: Where the modelDescription lists each String parameter's accepted values: (tool name, element), the
+#: format masters read (the master's ``orchestrator.fmu.STRING_CHOICES``, docs/fmi.md).
+STRING_CHOICES = ("org.asmc-cosim", "StringChoices")
+
+
+def _annotate_string_choices(root: ET.Element, variables, fmi_version: str) -> None:
+    """The values each String parameter with choices accepts, where a master reads them before it
+    instantiates (:data:`STRING_CHOICES`): FMI 2.0 in VendorAnnotations (before
+    ModelVariables, the schema's order), FMI 3.0 in the model's Annotations (last)."""
+    chosen = [v for v in variables if v.choices]
+    if not chosen:
+        return
+    tool, tag = STRING_CHOICES
+    if fmi_version == "2.0":
+        holder = ET.Element("VendorAnnotations")
+        root.insert(list(root).index(root.find("ModelVariables")), holder)
+        table = ET.SubElement(ET.SubElement(holder, "Tool", name=tool), tag)
+    else:
+        table = ET.SubElement(ET.SubElement(ET.SubElement(root, "Annotations"), "Annotation", type=tool), tag)
+    for v in chosen:
+        entry = ET.SubElement(table, "Variable", name=v.name)
+        for value in v.choices:
+            ET.SubElement(entry, "Choice", value=value)
+
+
 def _stamp(root: ET.Element, tool_note: str) -> None:
     """Version, no build date (builds are byte-identical), and the kind of FMU in generationTool."""
     root.attrib.pop("generationDateAndTime", None)
@@ -366,6 +391,7 @@ def complete_model_description(xml_bytes: bytes, spec: FmuSpec, tool_note: str =
         ET.SubElement(outputs_parent, flavour.unknown[0], attrs)
     for v in outputs:
         ET.SubElement(initial_parent, flavour.unknown[1], {flavour.reference: reference[v.name]})
+    _annotate_string_choices(root, variables, fmi_version)
     ET.indent(root)
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from typing import Callable, Optional
 
 from .fmi import NUMERIC_KINDS
-from .scenario import Connection, Scenario, ScenarioError, element_names, value_count
+from .scenario import Connection, Scenario, ScenarioError, element_names, movable, value_count
 
 
 def feedthrough_inputs(model_description) -> dict[str, set[str]]:
@@ -193,6 +193,8 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
 
     layout = _Layout()
     order = component_order(scenario)
+    # the numbers recorded (a String or Binary is read apart from the plan: execution.TextReader)
+    recorded = [(comp, v) for comp, v in scenario.record if movable(variable(comp, v))]
     gets_sets: list[tuple[Transfer, list[Transfer]]] = []  # each get with the sets that read its values
     in_exchange: dict[tuple[str, str], tuple[str, int]] = {}
     if order is not None:
@@ -213,7 +215,7 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
                         sets.append((dst, len(segment), typed))
                         segment.extend(c.src_var for c in typed)
                 if k == "Real":  # recorded Real outputs ride along in the same get
-                    segment.extend(v for comp, v in scenario.record if comp == name and v in outputs[name]
+                    segment.extend(v for comp, v in recorded if comp == name and v in outputs[name]
                                    and kind(name, v) == "Real" and v not in segment)
                 if not segment:
                     continue
@@ -241,7 +243,7 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
         later = first
     # Everything recorded that the exchange does not read: one get per (component, kind), after it.
     pending: dict[tuple[str, str], list[str]] = {}
-    for comp, v in scenario.record:
+    for comp, v in recorded:
         if (comp, v) not in in_exchange or order is None:
             pending.setdefault((comp, kind(comp, v)), []).append(v)
     record_after = []
@@ -252,7 +254,7 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
             in_exchange[(comp, v)] = (k, start)
             start += value_count(variable(comp, v))
     # one recorded column per value: an array's elements from its first slot on
-    record = tuple((k, slot + i) for key in scenario.record for k, slot in [in_exchange[key]]
+    record = tuple((k, slot + i) for key in recorded for k, slot in [in_exchange[key]]
                    for i in range(value_count(variable(*key))))
     return ExchangePlan(first, later, tuple(record_after), {k: tuple(s) for k, s in layout.slots.items()},
                         record, tuple(scenario.components))

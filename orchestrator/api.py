@@ -16,9 +16,9 @@ from .analysis import comparison_figure, run_figures, tracking_metrics_of
 from .errors import WRITE_ERRNOS, WriteFailed
 from .execution import RunResult, SimulationFailed, TimeLimit, run
 from .heartbeat import FINISHED
-from .observers import CsvObserver, MetadataObserver, Observer, ParquetObserver, write_json
+from .observers import CsvObserver, MetadataObserver, Observer, ParquetObserver, TextObserver, write_json
 from .results_folder import ResultsFolder
-from .scenario import Scenario, ScenarioError, check_name, configure
+from .scenario import Scenario, ScenarioError, check_name, configure, text_columns
 from .scenario_files import load_scenario, override_pairs
 from .stop_signals import INTERRUPTS, deferred, last_received
 
@@ -67,6 +67,9 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
     variant = base.variant
     if folder is not None:
         sinks.append(ParquetObserver(folder / "results.parquet") if parquet else CsvObserver(folder / "results.csv"))
+        texts = text_columns(base)
+        if texts:  # String and Binary outputs: a file of their own, whatever the results format
+            sinks.append(TextObserver(folder / "texts.csv", [f"{c}.{v}" for c, v, _ in texts]))
         sinks.append(MetadataObserver(folder / "metadata.json"))  # written as the run finishes, after the results
     try:
         result = run(base, observers=sinks, strict=strict, progress=progress, time_limit=time_limit, realtime=realtime)

@@ -25,7 +25,12 @@ from .fmi import KINDS
 from .fmi.types import integer_range
 from .fmu import FmuLoadError, open_fmu
 from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, Component, Connection, Experiment, FrozenMap, InputSignals,
-                       Scenario, ScenarioError, SignalTarget, check_name, check_recordable, frozen, movable)
+                       Scenario, ScenarioError, SignalTarget, TEXT_TYPES, check_name, check_recordable, frozen,
+                       is_text, movable, recordable)
+
+
+#: The types an input file feeds, for messages.
+FED_TYPES = ", ".join([*NUMERIC_TYPES, *TEXT_TYPES[:-1]]) + " or " + TEXT_TYPES[-1]
 
 
 class ScenarioBuilder:
@@ -118,7 +123,8 @@ class ScenarioBuilder:
 
     def add_input_signals(self, name: str, path: Path, pairs: Optional[Sequence[tuple[str, str, str, str]]] = None,
                           where: Optional[str] = None) -> None:
-        """Feed columns of a CSV file (see :func:`read_signals`) to numeric inputs (:data:`NUMERIC_NAMES`).
+        """Feed columns of a CSV file (see :func:`read_signals`) to inputs: numbers (:data:`NUMERIC_NAMES`),
+        String (a cell as it is) and Binary (hex digits).
 
         ``pairs``: (column, component, variable, where) for each fed input;
         None feeds every column to the input of that name of the one component
@@ -130,22 +136,34 @@ class ScenarioBuilder:
         if pairs is None:
             pairs = [(column, *self.input_owner(column, here), here) for column in columns]
         targets = []
+        numbers: dict[str, list] = {}
         for column, comp, var, item in pairs:
             if column not in columns:
                 raise ScenarioError(f"{item}: {path.name} has no column {column!r} (columns: {', '.join(columns)})")
             self.reference(comp, var, item, f"input signal {column!r}")
             v = self.components[comp].archive.variables[var]
-            if v.causality != "input" or v.type not in NUMERIC_TYPES:
+            if v.causality != "input" or (v.type not in NUMERIC_TYPES and not is_text(v)):
                 raise ScenarioError(f"{item}: input signal {column!r} -> {comp}.{var}: the target must be "
-                                    f"a {NUMERIC_NAMES} input (it is a {v.type} {v.causality})")
-            _check_signal_values(v, time_, columns[column], f"{item}: input signal {column!r} of {path.name}")
+                                    f"an input of type {FED_TYPES} (it is a {v.type} {v.causality})")
+            what = f"{item}: input signal {column!r} of {path.name}"
+            if is_text(v):
+                _check_text_values(v, time_, columns[column], what)
+            else:
+                if column not in numbers:
+                    numbers[column] = _numbers(time_, columns[column], what)
+                _check_signal_values(v, time_, numbers[column], what)
             self._feed(comp, var, f"column {column!r} of {path.name}", f"by column {column!r} of {path.name}", item)
             continuous = v.type in ("Real", "Float32") and v.variability != "discrete"
             targets.append(SignalTarget(column, comp, var, v.type, not continuous))
+        mixed = sorted(set(numbers) & {t.column for t in targets if t.type in TEXT_TYPES})
+        if mixed:
+            raise ScenarioError(f"{here}: column {mixed[0]!r} of {path.name} feeds a String or Binary input and a "
+                                "number input: one column, one meaning")
         # each column as its first target's type holds it (a column feeding inputs of two types: as floats)
         kinds = {t.column: t.type for t in targets}
-        arrays = {c: signal_column(kinds[c] if all(t.type == kinds[c] for t in targets if t.column == c) else "Real",
-                                   values) for c, values in columns.items() if c in kinds}
+        arrays = {c: np.array(values, dtype=object) if kinds[c] in TEXT_TYPES else
+                  signal_column(kinds[c] if all(t.type == kinds[c] for t in targets if t.column == c) else "Real",
+                                numbers[c]) for c, values in columns.items() if c in kinds}
         self.inputs.append(InputSignals(name, path, time_, FrozenMap(arrays), tuple(targets),
                                         hashlib.sha256(path.read_bytes()).hexdigest()))
 
@@ -184,7 +202,7 @@ class ScenarioBuilder:
         record = self.record_list
         if record is None:
             record = [(name, v.name) for name, c in self.components.items() for v in c.archive.variables.values()
-                      if v.causality == "output" and movable(v)]
+                      if v.causality == "output" and recordable(v)]
         scenario = Scenario(name=self.name, path=self.path, description=self.description, experiment=self.experiment,
                             components=FrozenMap(self.components), connections=tuple(self.connections),
                             record=tuple(record), variants=frozen(self.variants), analysis=frozen(self.analysis),
@@ -277,36 +295,63 @@ def signal_column(kind: str, values: list) -> np.ndarray:
     return np.array([float(x) for x in values], dtype=np.float64)
 
 
-def read_signals(path: Path) -> tuple[np.ndarray, dict[str, list]]:
-    """A CSV with a header row (optionally quoted names), "time" first and strictly increasing.  Each column
-    is a list of its values: a whole number written without a point or exponent as a Python int (exact at
-    any size: a UInt64 above 2**53 too), any other as a float."""
+def read_signals(path: Path) -> tuple[np.ndarray, dict[str, list[str]]]:
+    """A CSV with a header row (optionally quoted names), "time" first, a number in every row, strictly
+    increasing.  Each other column is a list of its cells as text (stripped): the input it feeds says how to
+    read them (:func:`_numbers`, or a String's or Binary's text)."""
     with open(path, newline="") as f:
         reader = csv.reader(f)
         try:
             header = [h.strip() for h in next(reader)]
         except StopIteration:
             raise ValueError("empty file") from None
-        rows = [line for line in reader if line]
+        rows = [[x.strip() for x in line] for line in reader if line]
     if not header or header[0] != "time":
         raise ValueError(f"the first column must be 'time' (got {header[0] if header else 'nothing'!r})")
     repeated = sorted({h for h in header if header.count(h) > 1})
     if repeated:  # which one would feed the input? refused rather than guessed
         raise ValueError(f"column {', '.join(map(repr, repeated))} appears more than once in the header")
-    try:
-        cells = [[_number(x) for x in line] for line in rows]
-        data = np.array(cells, dtype=float).reshape(len(rows), -1)
-    except (ValueError, OverflowError) as err:
-        raise ValueError(f"not a table of numbers: {err}") from None
-    if data.shape[0] < 1 or data.shape[1] != len(header) or any(len(line) != len(header) for line in cells):
+    if not rows or any(len(line) != len(header) for line in rows):
         raise ValueError(f"expected {len(header)} values per row")
-    if not np.all(np.isfinite(data)):
-        row = int(np.flatnonzero(~np.all(np.isfinite(data), axis=1))[0])
+    try:
+        time_ = np.array([float(line[0]) for line in rows])
+    except ValueError as err:
+        raise ValueError(f"not a table of numbers: {err}") from None
+    if not np.all(np.isfinite(time_)):
+        row = int(np.flatnonzero(~np.isfinite(time_))[0])
         raise ValueError(f"row {row + 2} holds a value that is not finite")
-    if np.any(np.diff(data[:, 0]) <= 0):
-        row = int(np.flatnonzero(np.diff(data[:, 0]) <= 0)[0])
+    if np.any(np.diff(time_) <= 0):
+        row = int(np.flatnonzero(np.diff(time_) <= 0)[0])
         raise ValueError(f"time must increase strictly (row {row + 3})")
-    return data[:, 0].copy(), {h: [line[i] for line in cells] for i, h in enumerate(header) if i > 0}
+    return time_, {h: [line[i] for line in rows] for i, h in enumerate(header) if i > 0}
+
+
+def _numbers(row_times: np.ndarray, cells: list[str], where: str) -> list:
+    """A column's cells as numbers: a whole number written without a point or exponent as a Python int
+    (exact at any size: a UInt64 above 2**53 too), any other as a float; finite."""
+    values = []
+    for row, text in enumerate(cells):
+        try:
+            value = _number(text)
+        except ValueError:
+            raise ScenarioError(f"{where}: row {row + 2} (t = {row_times[row]:g}) holds {text!r}, not a number") \
+                from None
+        if isinstance(value, float) and not np.isfinite(value):  # a whole number is finite
+            raise ScenarioError(f"{where}: row {row + 2} holds a value that is not finite")
+        values.append(value)
+    return values
+
+
+def _check_text_values(variable, row_times: np.ndarray, cells: list[str], where: str) -> None:
+    """A Binary column holds hex digits in every row (a String column any text)."""
+    if variable.type != "Binary":
+        return
+    for row, text in enumerate(cells):
+        try:
+            bytes.fromhex(text)
+        except ValueError:
+            raise ScenarioError(f"{where}: row {row + 2} (t = {row_times[row]:g}) holds {text!r}; the input "
+                                f"{variable.name!r} is Binary, written as pairs of hex digits") from None
 
 
 def _number(text: str) -> "int | float":

@@ -28,7 +28,7 @@ from .algorithms import feedthrough_inputs
 from .errors import InputError
 from .extras import MASTERS
 from .execution import run
-from .scenario import Scenario, configure
+from .scenario import Scenario, configure, movable
 from .ssp import PARAMETER_SET, export_ssp, load_ssp
 
 
@@ -48,7 +48,9 @@ def compared_signals(scenario: Scenario) -> tuple[list[tuple[str, str]], list[tu
     compared, skipped = [], []
     for comp, var in scenario.record:
         deps = feedthrough_inputs(scenario.components[comp].archive.model_description)
-        if var in deps and not deps[var]:
+        if not movable(scenario.components[comp].archive.variables[var]):
+            skipped.append((comp, var))  # a String or Binary: the cross-check compares numbers
+        elif var in deps and not deps[var]:
             compared.append((comp, var))
         else:
             skipped.append((comp, var))

@@ -23,9 +23,10 @@ from .provenance import run_metadata
 from .realtime import RealTimePacer
 from .fmu import FmuError, Slave, TerminatedByFmu
 from .errors import SimulationFailed, WriteFailed
-from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver
+from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver, TextObserver
 from .heartbeat import AFTER_RUN, FINISHED, TERMINATE, activity, heartbeat
-from .scenario import Scenario, configure, flat_elements, is_array, result_columns, value_kind
+from .scenario import (Scenario, configure, flat_elements, is_array, result_columns, text_columns,
+                       value_kind)
 from .stop_signals import INTERRUPTS, StopAtStepBoundary, StopRequested, deferred
 
 MAX_WARNINGS_KEPT = 1000  # warnings listed in the metadata (all are counted in warning_count)
@@ -100,6 +101,26 @@ class RunResult:
             return self.signals[name]
         except KeyError:
             raise KeyError(f"{name!r} was not recorded; recorded: {', '.join(self.signals)}") from None
+
+
+class TextReader:
+    """Reads the recorded String and Binary outputs at each recorded row, one value at a time, into the
+    text sinks' row buffer (:class:`~.observers.TextObserver`); the numbers go through the step loop."""
+
+    def __init__(self, scenario: Scenario, slaves: dict[str, Slave], sinks: Sequence["TextObserver"]) -> None:
+        self.sources = [(slaves[comp], comp, slaves[comp].vr[var], kind) for comp, var, kind in text_columns(scenario)]
+        self.rows: list = [None] * BLOCK_ROWS
+        for sink in sinks:
+            sink.values = self.rows  # the same list: a block's row i is its texts' row i
+
+    def read(self, row: int, t: float) -> None:
+        values = []
+        for slave, name, vr, kind in self.sources:
+            status, value = slave.raw.get_text(kind, vr)
+            if status > WARNING:
+                raise FmuError(name, slave.raw.value_function_name("Get", kind), status, t, "")
+            values.append(value)
+        self.rows[row] = values
 
 
 def _type_of(slave: Slave, var: str) -> str:
@@ -199,12 +220,17 @@ class CoSimulation:
         scenario = configure(scenario, variant=variant)
         exp = scenario.experiment
         memory = MemoryObserver()
-        files = [s for s in observers if isinstance(s, (CsvObserver, ParquetObserver))]
+        files = [s for s in observers if isinstance(s, (CsvObserver, ParquetObserver))
+                 and not isinstance(s, TextObserver)]
+        text_sinks = [s for s in observers if isinstance(s, TextObserver)]
         # memory last: it holds exactly the blocks the files took, even when a write fails
         sinks = Observers([*observers, memory] if keep_in_memory else list(observers))
         column_types = dict(result_columns(scenario))
         columns = list(column_types)
         meta = run_metadata(scenario, metadata)
+        if text_sinks:  # where the String and Binary outputs are, and which is which
+            meta["texts"] = {"file": text_sinks[0].path.name,
+                             "column_types": {f"{c}.{v}": kind for c, v, kind in text_columns(scenario)}}
         if any(kind != "Real" for kind in column_types.values()):  # how to read each column (observers.py)
             meta["column_types"] = {name: kind for name, kind in column_types.items() if kind != "Real"}
         slaves = self.slaves
@@ -237,6 +263,7 @@ class CoSimulation:
 
             plan = exchange_plan(scenario, lambda component, variable: _type_of(slaves[component], variable))
             loop = Executor(plan, slaves, block, beat.where, columns, extrapolate=exp.extrapolation == "linear")
+            texts = TextReader(scenario, slaves, text_sinks) if text_sinks else None
             report_every = max(1, n // 200)
             stop = exp.stop
             ended = None
@@ -248,6 +275,8 @@ class CoSimulation:
                 if feeds:
                     feeds.apply(k)
                 loop.exchange_and_record(t, rows_in_block)
+                if texts is not None:
+                    texts.read(rows_in_block, t)
                 rows_in_block += 1
                 rows_recorded = k + 1
                 beat_steps[0] = rows_recorded
@@ -269,6 +298,8 @@ class CoSimulation:
                         if request.time > t:  # the outputs at its last successful time, as fmpy records them
                             loop.read_outputs(request.time)
                             loop.record(request.time, rows_in_block)
+                            if texts is not None:
+                                texts.read(rows_in_block, request.time)
                             rows_in_block += 1
                             rows_recorded = k + 2
                             beat_steps[0], beat_time[0], last_time = rows_recorded, request.time, request.time

@@ -42,6 +42,13 @@ from .stop_signals import deferred
 #: guard) and number of entries.
 MAX_UNCOMPRESSED_BYTES = 2 * 1024 ** 3
 MAX_ENTRIES = 20_000
+#: Where an FMU lists the values a String parameter accepts, so that a master refuses any other before it
+#: instantiates: (tool name, element).  FMI 2.0: ``VendorAnnotations/Tool[@name]/StringChoices``, FMI 3.0:
+#: ``Annotations/Annotation[@type]/StringChoices``; inside, ``<Variable name="algorithm"><Choice value="smc"/>
+#: ...</Variable>``.  Our FMUs write it (fmus/build.py, which must not import the master: the pair is
+#: written there too, and tests/cli/test_string_choices_checked_before_instantiation.py
+#: checks that the two agree); any FMU may.
+STRING_CHOICES = ("org.asmc-cosim", "StringChoices")
 
 
 class FmuLoadError(InputError):
@@ -172,6 +179,30 @@ class FmuArchive:
                           if v.causality != "independent"}
             self.__dict__["_variables"] = cached
         return cached
+
+
+    @property
+    def string_choices(self) -> dict[str, tuple[str, ...]]:
+        """The values each String variable accepts, where the modelDescription lists them
+        (:data:`STRING_CHOICES`); empty for most FMUs."""
+        cached = self.__dict__.get("_choices")
+        if cached is None:
+            cached = self.__dict__["_choices"] = _string_choices(self.path)
+        return cached
+
+
+def _string_choices(path: Path) -> dict[str, tuple[str, ...]]:
+    from xml.etree import ElementTree as ET
+    try:
+        with zipfile.ZipFile(path) as archive:
+            root = ET.fromstring(archive.read("modelDescription.xml"))  # checked for a DTD at open_fmu
+    except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError):
+        return {}
+    tool, tag = STRING_CHOICES
+    tables = root.findall(f"VendorAnnotations/Tool[@name='{tool}']/{tag}") + \
+        root.findall(f"Annotations/Annotation[@type='{tool}']/{tag}")
+    return {entry.get("name"): tuple(c.get("value") for c in entry.findall("Choice") if c.get("value") is not None)
+            for table in tables for entry in table.findall("Variable") if entry.get("name")}
 
 
 class Fmi3Variable:

@@ -179,6 +179,38 @@ class CsvObserver(Observer):
             os.replace(self.partial_path, self.path)
 
 
+class TextObserver(CsvObserver):
+    """The recorded String and Binary outputs in a CSV of their own (``texts.csv`` beside the results file,
+    whatever its format), one row per recorded row: every field quoted, the time as in results.csv, a String as
+    it is (UTF-8), a Binary as hex digits.  The run fills :attr:`values` (one list of
+    texts per row of the block it hands to :meth:`rows`)."""
+
+    def __init__(self, path: Path | str, columns: Sequence[str]) -> None:
+        super().__init__(path)
+        self.text_columns = list(columns)
+        self.values: list[Optional[list[str]]] = []
+
+    def start(self, columns, metadata) -> None:
+        super().start(self.text_columns, {})
+
+    def rows(self, block) -> None:
+        text = io.StringIO()
+        writer = csv.writer(text, quoting=csv.QUOTE_ALL, lineterminator="\n")
+        for i, t in enumerate(block[:, 0]):
+            writer.writerow(["%.17g" % t, *self.values[i]])  # the time as results.csv writes it
+        self._write(text.getvalue().encode())
+
+
+def read_texts(path: Path | str) -> tuple[np.ndarray, dict[str, list[str]]]:
+    """A texts.csv (:class:`TextObserver`): the time column and each text column as a list."""
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        rows = [line for line in reader if len(line) == len(header)]
+    return (np.array([float(line[0]) for line in rows]),
+            {name: [line[i] for line in rows] for i, name in enumerate(header) if i})
+
+
 class ParquetObserver(Observer):
     """Parquet for long runs (needs pyarrow: ``pip install 'asmc-cosim[parquet]'``); one row group per block.
 

@@ -20,8 +20,9 @@ from .errors import InputError
 from .observers import folder_problem
 
 #: What a run of ours writes into its folder, and what a compare writes at its top (variant folders below).
-RUN_FILES = ("results.csv", "results.csv.part", "results.parquet", "results.parquet.part", "metadata.json",
-             "metrics.json", "figure.png", "figure.svg", "comparison.png", "comparison.svg")
+RUN_FILES = ("results.csv", "results.csv.part", "results.parquet", "results.parquet.part", "texts.csv",
+             "texts.csv.part", "metadata.json", "metrics.json", "figure.png", "figure.svg", "comparison.png",
+             "comparison.svg")
 LOCK_NAME = ".asmc-cosim.lock"
 
 

@@ -47,6 +47,14 @@ def movable(variable: Any) -> bool:
     return value_kind(variable) in NUMERIC_TYPES and getattr(variable, "shape", ()) is not None
 
 
+#: Types recorded as text, in a file of their own (texts.csv): a String as it is, a Binary as hex digits.
+TEXT_TYPES = ("String", "Binary")
+
+
+def is_text(variable: Any) -> bool:
+    return variable.type in TEXT_TYPES
+
+
 def value_count(variable: Any) -> int:
     """How many values ``variable`` holds: 1, or an array's number of elements."""
     return math.prod(getattr(variable, "shape", ()) or ())
@@ -234,7 +242,9 @@ class InputSignals:
         """(indices of the targets of FMI type ``kind``, len(times) x that many values, C-contiguous)."""
         chosen = [j for j, target in enumerate(self.targets) if target.type == kind]
         integer = KINDS[kind].integer or kind == "Boolean"  # held, exact (a UInt64 above 2**53 too)
-        out = np.empty((len(times), len(chosen)), dtype=KINDS[kind].dtype if integer else np.float64)
+        text = KINDS[kind].dtype is None  # String, Binary: held, as text
+        out = np.empty((len(times), len(chosen)), dtype=object if text else KINDS[kind].dtype if integer
+                       else np.float64)
         for i, j in enumerate(chosen):
             target = self.targets[j]
             column = self.columns[target.column]
@@ -310,6 +320,15 @@ def _check_scalar_start(component: Component, var: str, v: Any, type_name: str, 
         raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is {type_name}; got {shown(value)}"
                             + ("; a Binary value is written as hex digits, e.g. \"666f6f\"" if type_name == "Binary"
                                else ""))
+    choices = component.archive.string_choices.get(var) if type_name == "String" else None
+    if choices and value not in choices:  # the FMU would refuse it only once instantiated
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} must be one of "
+                            f"{', '.join(map(repr, choices))} (its modelDescription says); got {shown(value)}")
+    items = getattr(getattr(v, "declaredType", None), "items", None)
+    if type_name.startswith("Enumeration") and items and value not in [int(item.value) for item in items]:
+        listed = ", ".join(f"{item.value} ({item.name})" for item in items)
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is an Enumeration of "
+                            f"{v.declaredType.name}: one of {listed}; got {shown(value)}")
     if type_name == "Binary":
         try:
             bytes.fromhex(value)
@@ -348,14 +367,27 @@ def unrecordable_outputs(scenario: "Scenario") -> list[str]:
     """"component.variable (Type)" of every output whose type cannot be recorded (String, Binary, arrays of
     unknown extents): left out of every results file, so the user is told."""
     return [f"{name}.{v.name} ({v.type})" for name, c in scenario.components.items()
-            for v in c.archive.variables.values() if v.causality == "output" and not movable(v)]
+            for v in c.archive.variables.values() if v.causality == "output" and not movable(v) and not is_text(v)]
+
+
+def recordable(variable: Any) -> bool:
+    """Whether a run records ``variable`` when the scenario names no ``record`` list (every output that
+    :func:`check_recordable` accepts)."""
+    return movable(variable) or is_text(variable)
+
+
+def text_columns(scenario: "Scenario") -> list[tuple[str, str, str]]:
+    """(component, variable, type) of each recorded String or Binary: the columns of texts.csv."""
+    return [(comp, var, v.type) for comp, var in scenario.record
+            for v in [scenario.components[comp].archive.variables[var]] if is_text(v)]
 
 
 def check_recordable(variable: Any, name: str, where: str) -> None:
-    """Refuse to record a variable whose values the master cannot move (see :func:`movable`)."""
-    if not movable(variable):
+    """Refuse to record a variable the master cannot read: neither a number or an array of numbers
+    (:func:`movable`) nor a String or Binary (:func:`is_text`)."""
+    if not movable(variable) and not is_text(variable):
         raise ScenarioError(f"{where}: recorded variable {name!r} is of type {variable.type}, which cannot be "
-                            f"recorded (record {NUMERIC_NAMES} variables, or arrays of them)")
+                            f"recorded (record {NUMERIC_NAMES} variables or arrays of them, String or Binary)")
 
 
 def result_columns(scenario: "Scenario") -> list[tuple[str, str]]:
@@ -364,6 +396,8 @@ def result_columns(scenario: "Scenario") -> list[tuple[str, str]]:
     columns = []
     for comp, var in scenario.record:
         v = scenario.components[comp].archive.variables[var]
+        if is_text(v):
+            continue  # in texts.csv (text_columns)
         columns.extend((f"{comp}.{name}", value_kind(v)) for name in element_names(var, v))
     return columns
 

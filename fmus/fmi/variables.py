@@ -34,6 +34,8 @@ class Variable:
         description: one line for tools and the README.
         feedthrough: outputs only; True when the output depends directly on
             the inputs (recomputed on every getReal after a setReal).
+        choices: a String parameter's accepted values (the build lists them in
+            the modelDescription, :data:`fmus.build.STRING_CHOICES`).
     """
 
     name: str
@@ -46,6 +48,7 @@ class Variable:
     max: Optional[float] = None
     description: str = ""
     feedthrough: bool = False
+    choices: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.causality not in CAUSALITIES:
@@ -56,19 +59,22 @@ class Variable:
             raise ValueError(f"variable {self.name!r}: type {self.type!r} not in {TYPES}")
         if self.causality != "output" and self.start is None:
             raise ValueError(f"variable {self.name!r}: a {self.causality} needs a start value")
+        if self.choices and (self.type != "String" or self.start not in self.choices):
+            raise ValueError(f"variable {self.name!r}: choices are for a String whose start is one of them")
 
 
 def parameter(name: str, start: Value, unit: Optional[str] = None, description: str = "", *,
-              min: Optional[float] = None, max: Optional[float] = None, tunable: bool = False) -> Variable:
+              min: Optional[float] = None, max: Optional[float] = None, tunable: bool = False,
+              choices: tuple[str, ...] = ()) -> Variable:
     """A parameter; its type follows the start value (float, int, bool, str)."""
     return Variable(name, "parameter", "tunable" if tunable else "fixed", _type_of(start), start, unit,
-                    min, max, description)
+                    min, max, description, choices=tuple(choices))
 
 
 def declared_parameter(name: str, default: Any, quantity: Quantity) -> Variable:
     """The parameter a model declares (:mod:`fmus.model.quantity`): its unit, description, range, tunability."""
     return parameter(name, int(default) if quantity.integer else default, quantity.unit, quantity.description,
-                     min=quantity.min, max=quantity.max, tunable=quantity.tunable)
+                     min=quantity.min, max=quantity.max, tunable=quantity.tunable, choices=quantity.choices)
 
 
 def declared_parameters(model_class: type, names: Optional[Iterable[str]] = None) -> tuple[Variable, ...]:

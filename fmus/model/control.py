@@ -27,7 +27,7 @@ from .quantity import GREATER_THAN_ZERO as _POS
 from .quantity import check_declared, declare
 from .robot import RobotParams
 from .surface import SurfaceParams, SurfaceTerms, saturation, sliding_surface
-from .wnn import PAPER_LAMBDAS, WaveletNetwork, WnnEvaluation, WnnParams
+from .wnn import ADAPTATION_LAWS, PAPER_LAMBDAS, WaveletNetwork, WnnEvaluation, WnnParams
 
 ALGORITHMS = ("smc", "asmc")
 
@@ -54,7 +54,8 @@ class ControllerParams:
             :meth:`paper_literal` gives the paper's 0.003).
     """
 
-    algorithm: str = declare("asmc", None, "'asmc' (adaptive, with the wavelet networks) or 'smc' (the baseline)")
+    algorithm: str = declare("asmc", None, "'asmc' (adaptive, with the wavelet networks) or 'smc' (the baseline)",
+                             choices=ALGORITHMS)
     # Defaults come from the parts, so that each default has one source; the declared ranges are
     # those the parts accept (tests/model/test_declared_parameters.py probes every bound).
     k0: float = declare(SurfaceParams.k0, "1", "coupling gain of |s_theta| in the surface (> 1)", min=_POS)
@@ -83,7 +84,7 @@ class ControllerParams:
     lambda2: float = declare(WnnParams.lambdas[1], None, "learning rate, channel 2 (paper: 0.003)", min=0.0)
     adaptation: str = declare(WnnParams.adaptation, None,
                               "weight-update law: 'sigma' (the paper's sigma-modification), 'e-modification' "
-                              "or 'projection'")
+                              "or 'projection'", choices=ADAPTATION_LAWS)
     sigma: float = declare(WnnParams.sigma, None, "leakage gain of the 'sigma' and 'e-modification' laws", min=0.0)
     weight_max: float = declare(WnnParams.weight_max, None, "'projection' law: bound of each |W_k|", min=_POS)
     translation_max: float = declare(WnnParams.translation_max, "1",

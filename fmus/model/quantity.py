@@ -24,7 +24,8 @@ GREATER_THAN_ZERO = math.ulp(0.0)
 class Quantity:
     """What a parameter means: unit (as in the FMUs' UnitDefinitions; None: none or mixed), one-line
     description, closed range [min, max] (None: unbounded), tunable (may change between steps),
-    integer (an Integer parameter)."""
+    integer (an Integer parameter), choices (a String parameter: the values it accepts, which the
+    modelDescription lists for masters)."""
 
     unit: Optional[str]
     description: str
@@ -32,13 +33,15 @@ class Quantity:
     max: Optional[float] = None
     tunable: bool = False
     integer: bool = False
+    choices: tuple[str, ...] = ()
 
 
 def declare(default: Any, unit: Optional[str], description: str, *, min: Optional[float] = None,
-            max: Optional[float] = None, tunable: bool = False, integer: bool = False) -> Any:
+            max: Optional[float] = None, tunable: bool = False, integer: bool = False,
+            choices: tuple[str, ...] = ()) -> Any:
     """A dataclass field with its :class:`Quantity` (``min=GREATER_THAN_ZERO`` for "> 0")."""
     return dataclasses.field(default=default, metadata={"quantity": Quantity(unit, description, min, max,
-                                                                              tunable, integer)})
+                                                                              tunable, integer, tuple(choices))})
 
 
 def quantities(cls: type) -> dict[str, tuple[Any, Quantity]]:

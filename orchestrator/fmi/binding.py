@@ -16,7 +16,7 @@ import ctypes
 import math
 from typing import Any, Callable, Optional, Sequence
 
-from .types import KINDS, OK
+from .types import KINDS, OK, WARNING
 
 _C = ctypes
 _P = _C.c_void_p
@@ -168,6 +168,21 @@ class Binding:
 
     def _values(self, name: str, refs, nvr: int, values, n: int) -> int:
         raise NotImplementedError
+
+    def get_text(self, kind: str, vr: int) -> tuple[int, str]:
+        """(status, value) of the String or Binary variable ``vr``: a String decoded from UTF-8 (a byte that is
+        not: U+FFFD), a Binary as hex digits (how the master writes and reads Binary values).  The FMU owns
+        the memory it returns until the next call: the value is copied at once."""
+        ref = (_C.c_uint * 1)(vr)
+        if kind == "Binary":
+            sizes, data = (_SIZE * 1)(), (_P * 1)()
+            status = self.call("fmi3GetBinary", ref, 1, sizes, data, 1)
+            if status > WARNING or not data[0]:
+                return status, ""
+            return status, _C.string_at(data[0], sizes[0]).hex()
+        data = (_C.c_char_p * 1)()
+        status = self._values(self.value_function_name("Get", "String"), ref, 1, data, 1)
+        return status, python_values("String", data)[0] if status <= WARNING and data[0] is not None else ""
 
     # --- the step loop's raw calls ------------------------------------------------------------
     def loop_function(self, op: str, kind: Optional[str] = None, values: Optional[int] = None) -> Callable[..., int]:

@@ -1,4 +1,4 @@
-"""Master-side reliability cases 14-17, 20-22, 24-26 through the CLI: exit code, message, results on disk."""
+"""Master-side reliability cases 14-17, 20, 21, 25, 27-29 through the CLI: exit code, message, results on disk."""
 import json
 import tempfile
 import zipfile

@@ -111,7 +111,7 @@ def test_input_signals_with_explicit_connections(c_fmus, write_scenario, tmp_pat
     ("t,u\n0,0\n", "", "the first column must be 'time'"),
     ("time,u\n0,nan\n", "", "row 2 holds a value that is not finite"),
     ("time,u\n0,1\n", 'connect = ["v -> gain.u"]', "has no column 'v'"),
-    ("time,u\n0,1\n", 'connect = ["u -> gain.y"]', "the target must be a Real, Float32, Int8, UInt8, Int16, UInt16, Integer, UInt32, Int64, UInt64, Enumeration, Enumeration (Int64) or Boolean input (it is a Real output)"),
+    ("time,u\n0,1\n", 'connect = ["u -> gain.y"]', "the target must be an input of type Real, Float32, Int8, UInt8, Int16, UInt16, Integer, UInt32, Int64, UInt64, Enumeration, Enumeration (Int64), Boolean, String or Binary (it is a Real output)"),
     ("time,w\n0,1\n", "", "column 'w' matches an input of 0 components"),
 ])
 def test_bad_input_signals_are_rejected_with_file_and_line(c_fmus, write_scenario, tmp_path, csv_text, table,

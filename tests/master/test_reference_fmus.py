@@ -93,20 +93,37 @@ Enumeration_input
 """.replace("\\\n", "")
 
 
+#: String and Binary columns for the same rows: text with a comma, quotes and a non-ASCII letter; Binary as hex
+#: digits, the empty value included.
+TEXTS = ['"héllo, ""you"""', "second", "x"], ["0a0bff", "", "ff00"]
+
+
 def test_feedthrough_fed_from_a_csv_of_every_type_round_trips_every_value_as_fmpy_does(tmp_path):
-    """Issue 39 item 2: every FMI 3.0 number in (CSV), through the FMU, out (results.csv), exact: each
-    output equals the input fmpy's simulate_fmu feeds, integers above 2**53 digit for digit."""
+    """Issue 39 item 2: every FMI 3.0 type in (CSV), through the FMU, out (results.csv; String and Binary in
+    texts.csv), exact: each number output equals the input fmpy's simulate_fmu feeds, integers above 2**53
+    digit for digit; each String and Binary output equals the CSV's value of its row (fmpy records neither
+    type, so the CSV is the reference there)."""
+    import csv
     from fmpy import read_model_description, simulate_fmu
     fmu = reference_fmu("3.0", "Feedthrough")
-    (tmp_path / "inputs.csv").write_text(EVERY_TYPE)
+    lines = EVERY_TYPE.splitlines()
+    strings, binaries = TEXTS
+    (tmp_path / "inputs.csv").write_text("\n".join([lines[0] + ",String_input,Binary_input"] +
+                                                   [f"{line},{a},{b}" for line, a, b in zip(lines[1:], strings,
+                                                                                          binaries)]) + "\n")
     scenario = tmp_path / "feedthrough.toml"
     scenario.write_text(f'[experiment]\nstop = 1.5\nstep = 0.25\n\n[components.feed]\nfmu = "{fmu}"\n\n'
                         '[inputs.all]\nfile = "inputs.csv"\n')
-    done = tiers.cli("run", scenario, "--out", tmp_path / "out", "--no-plots",
-                     "--set", 'feed.String_input="héllo"', "--set", 'feed.Binary_input="0a0bff"')
+    done = tiers.cli("run", scenario, "--out", tmp_path / "out", "--no-plots")
     assert done.returncode == 0, done.stderr
-    assert "not recorded, of a type that cannot be: feed.String_output (String), feed.Binary_output (Binary)" \
-        in done.stderr
+    assert "not recorded" not in done.stderr, done.stderr  # every output of every type is recorded
+    with open(tmp_path / "out" / "texts.csv", newline="") as f:
+        texts = list(csv.reader(f))
+    assert texts[0] == ["time", "feed.String_output", "feed.Binary_output"]
+    row_of_time = [0, 0, 1, 1, 2, 2, 2]  # each CSV row held until the next (0, 0.5, 1; the points 0.25 apart)
+    read_back = next(csv.reader([",".join(strings)]))
+    assert [line[1] for line in texts[1:]] == [read_back[r] for r in row_of_time]
+    assert [line[2] for line in texts[1:]] == [binaries[r] for r in row_of_time]
     text = (tmp_path / "out" / "results.csv").read_text().splitlines()
     header = [h.strip('"') for h in text[0].split(",")]
     rows = [dict(zip(header, line.split(","))) for line in text[1:]]
@@ -222,3 +239,20 @@ def test_an_array_connected_to_a_scalar_and_an_array_in_an_ssp_are_refused(tmp_p
     arrays.write_text(STATE_SPACE.format(fmu=fmu))
     done = tiers.cli("export-ssp", arrays, "--out", tmp_path / "arrays.ssp")
     assert done.returncode == 2 and "SSP 1.0 has no arrays" in done.stderr and not (tmp_path / "arrays.ssp").exists()
+
+
+@pytest.mark.parametrize("column, cell, message", [
+    ("Binary_input", "0a0", "row 3 (t = 0.5) holds '0a0'; the input 'Binary_input' is Binary, written as pairs of "
+                            "hex digits"),
+    ("Int8_input", "many", "row 3 (t = 0.5) holds 'many', not a number"),
+    ("Float64_continuous_input", "nan", "row 3 holds a value that is not finite"),
+])
+def test_a_bad_cell_of_a_text_or_number_column_is_refused_naming_row_and_value(tmp_path, column, cell, message):
+    fmu = reference_fmu("3.0", "Feedthrough")
+    (tmp_path / "inputs.csv").write_text(f"time,{column}\n0,01\n0.5,{cell}\n")  # 01: a number and hex
+    scenario = tmp_path / "feedthrough.toml"
+    scenario.write_text(f'[experiment]\nstop = 1.0\nstep = 0.5\n\n[components.feed]\nfmu = "{fmu}"\n\n'
+                        '[inputs.all]\nfile = "inputs.csv"\n')
+    done = tiers.cli("run", scenario, "--out", tmp_path / "out")
+    assert done.returncode == 2 and f"input signal {column!r} of inputs.csv: {message}" in done.stderr, done.stderr
+    assert not (tmp_path / "out").exists()

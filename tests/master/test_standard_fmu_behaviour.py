@@ -11,7 +11,7 @@ import pytest
 import tiers
 from fmpy import simulate_fmu
 
-from asmc_cosim.orchestrator.observers import read_results
+from asmc_cosim.orchestrator.observers import read_results, read_texts
 
 STEP, STOP = 0.01, 0.1
 
@@ -79,8 +79,7 @@ def test_a_discard_without_termination_stays_a_failure(tmp_path, stair):
     assert time[-1] == pytest.approx(0.03)  # the rows up to the failed step are kept
 
 
-def test_enumeration_outputs_are_recorded_with_their_item_names_and_unrecordable_outputs_named_once(
-        tmp_path, stair):
+def test_enumeration_outputs_are_recorded_with_their_item_names_and_a_string_in_texts_csv(tmp_path, stair):
     out = tmp_path / "out"
     proc = asmc_cosim("run", scenario(tmp_path, stair), "--out", out)
     assert proc.returncode == 0, proc.stderr
@@ -88,18 +87,22 @@ def test_enumeration_outputs_are_recorded_with_their_item_names_and_unrecordable
     assert '"stair.mode"' in header and '"stair.b_last"' in header and "label" not in header
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["enumerations"] == {"stair.mode": {"1": "idle", "2": "drive", "3": "brake"}}
-    assert meta["not_recordable"] == ["stair.label (String)"]
-    notes = [line for line in proc.stderr.splitlines() if "not recorded" in line]
-    assert notes == ["asmc-cosim: not recorded, of a type that cannot be: stair.label (String)"]
+    assert meta["not_recordable"] == [] and "not recorded" not in proc.stderr
+    # the String output, in a file of its own: one row per results row, the same times
+    assert meta["texts"] == {"file": "texts.csv", "column_types": {"stair.label": "String"}}
+    time, texts = read_texts(out / "texts.csv")
+    results_time, _ = read_results(out / "results.csv")
+    assert np.array_equal(time, results_time) and set(texts["stair.label"]) == {"stair"}
 
 
-def test_recording_a_string_is_refused_naming_its_type(tmp_path, stair):
+def test_a_later_run_without_text_outputs_removes_the_earlier_texts_csv(tmp_path, stair):
+    out = tmp_path / "out"
+    assert asmc_cosim("run", scenario(tmp_path, stair), "--out", out).returncode == 0
+    assert (out / "texts.csv").exists()
     path = scenario(tmp_path, stair)
-    path.write_text('record = ["stair.label"]\n' + path.read_text())  # a top-level key, before the tables
-    proc = asmc_cosim("run", path)
-    assert proc.returncode == 2
-    assert "'stair.label' is of type String, which cannot be recorded" in proc.stderr
-    assert "Traceback" not in proc.stderr
+    path.write_text('record = ["stair.mode"]\n' + path.read_text())  # numbers only
+    assert asmc_cosim("run", path, "--out", out).returncode == 0
+    assert not (out / "texts.csv").exists()  # a results folder describes one run
 
 
 SIGNALS = """time,u,ud,n_in,b_in,mode_in
