@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
 
 from .analysis import comparison_figure, run_figures, tracking_metrics_of
-from .errors import WRITE_ERRNOS, WriteFailed
+from .errors import WRITE_ERRNOS, VariantsFailed, WriteFailed
 from .execution import RunResult, SimulationFailed, TimeLimit, run
 from .heartbeat import FINISHED
 from .observers import CsvObserver, MetadataObserver, Observer, ParquetObserver, TextObserver, write_json
@@ -139,7 +139,9 @@ def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = N
                      stop: Optional[float] = None, step: Optional[float] = None,
                      time_limit: Optional[TimeLimit] = None) -> dict[str, RunResult]:
     """Run every variant (or the named ones); with ``out``, one folder per variant plus the overlay figure
-    ``comparison.png/.svg`` and ``metrics.json`` keyed by variant.  Other arguments as :func:`run_scenario`."""
+    ``comparison.png/.svg`` and ``metrics.json`` keyed by variant.  Other arguments as :func:`run_scenario`.
+    A variant that fails does not stop the others: the comparison holds the completed ones, then
+    :class:`~.errors.VariantsFailed` says which failed and why, carrying the completed results."""
     sc = _scenario(scenario, step)
     names = compare_names(sc, variants)
     if out is None:
@@ -150,14 +152,28 @@ def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = N
 
 def _compare_into(sc: Scenario, names: list[str], folder: Optional[Path], overrides, plots: bool, progress_factory,
                   stop: Optional[float], step: Optional[float], time_limit: Optional[TimeLimit]) -> dict[str, RunResult]:
-    results = {}
+    """Every variant runs whatever another does; the comparison shows the completed ones.  A stop signal
+    ends the compare (the user's); past ``time_limit`` no further variant starts."""
+    results: dict[str, RunResult] = {}
+    failed: dict[str, str] = {}
     for name in names:
+        if time_limit is not None and time_limit.passed():
+            failed[name] = f"not started: {time_limit.name} {time_limit.seconds:g} s had passed"
+            continue
         progress = progress_factory(name) if progress_factory else None
-        results[name] = run_scenario(sc, variant=name, overrides=overrides,
-                                     out=folder / name if folder is not None else None, plots=plots, progress=progress,
-                                     stop=stop, step=step, time_limit=time_limit)
+        try:
+            results[name] = run_scenario(sc, variant=name, overrides=overrides,
+                                         out=folder / name if folder is not None else None, plots=plots,
+                                         progress=progress, stop=stop, step=step, time_limit=time_limit)
+        except SimulationFailed as failure:
+            if failure.result.status == "interrupted":
+                raise  # a stop signal: the user's, for the whole command
+            failed[name] = str(failure)
     if folder is not None:
-        write_comparison(sc, {name: (r.time, r.signals, r.metrics) for name, r in results.items()}, folder, plots)
+        write_comparison(sc, {name: (r.time, r.signals, r.metrics) for name, r in results.items()}, folder, plots,
+                         failed)
+    if failed:
+        raise VariantsFailed(results, failed)
     return results
 
 
@@ -171,12 +187,16 @@ def compare_names(sc: Scenario, variants: Optional[Sequence[str]]) -> list[str]:
     return names
 
 
-def write_comparison(sc: Scenario, runs: Mapping[str, tuple], folder: Path, plots: bool) -> None:
-    """A compare's own files: ``metrics.json`` keyed by variant and the overlay figure ``comparison``.
-    ``runs`` maps each variant to (time, signals, metrics)."""
-    write_json(folder / "metrics.json", {name: metrics for name, (_, _, metrics) in runs.items()})
+def write_comparison(sc: Scenario, runs: Mapping[str, tuple], folder: Path, plots: bool,
+                     failed: Optional[Mapping[str, str]] = None) -> None:
+    """A compare's own files: ``metrics.json`` keyed by variant and the overlay figure ``comparison`` of the
+    completed variants.  ``runs`` maps each completed variant to (time, signals, metrics); ``failed`` each
+    other to why, written as ``{"status": "failed", "message": why}`` in metrics.json."""
+    write_json(folder / "metrics.json", {**{name: metrics for name, (_, _, metrics) in runs.items()},
+                                         **{name: {"status": "failed", "message": why}
+                                            for name, why in (failed or {}).items()}})
     tracking = sc.analysis.get("tracking")
-    if plots and tracking:
+    if plots and tracking and runs:
         comparison_figure({name: (time, signals) for name, (time, signals, _) in runs.items()}, tracking,
-                          folder / "comparison", title=sc.name)
+                          folder / "comparison", title=sc.name, failed=failed)
 

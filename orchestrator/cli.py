@@ -10,7 +10,7 @@ import os
 import shutil
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Optional, Sequence
 
 from .errors import WRITE_ERRNOS, InputError
 from .stop_signals import INTERRUPTS, last_received
@@ -72,6 +72,10 @@ def _print_table(rows: dict[str, dict], first: str = "variant") -> None:
     for label, metrics in rows.items():
         if metrics is None:
             print(f"{label:<{width}} (no [analysis.tracking] in the scenario)")
+            continue
+        if isinstance(metrics, _Failed):
+            first_line = metrics.splitlines()[0] if metrics else ""
+            print(f"{label:<{width}} did not complete: {first_line[:100]}{'...' if len(first_line) > 100 else ''}")
             continue
         cells = "".join(f" {metrics[m]:>24.4g}" if metrics[m] is not None else f" {'n/a':>24}" for m in TABLE_METRICS)
         print(f"{label:<{width}}{cells}")
@@ -157,24 +161,40 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from .api import compare_scenario
     scenario = _check_inputs(args)
     _note_unrecordable(scenario, args.quiet)
-    results = compare_scenario(scenario, out=args.out, variants=args.variant, overrides=args.set,
-                               plots=not args.no_plots, progress_factory=lambda name: _Progress(name, args.quiet),
-                               time_limit=_time_limit(args))
+    from .errors import VariantsFailed
+    try:
+        results, failed = compare_scenario(scenario, out=args.out, variants=args.variant, overrides=args.set,
+                                           plots=not args.no_plots,
+                                           progress_factory=lambda name: _Progress(name, args.quiet),
+                                           time_limit=_time_limit(args)), {}
+    except VariantsFailed as incomplete:
+        results, failed = incomplete.results, incomplete.failed
     if not args.quiet:
-        first = next(iter(results.values()), None)
-        print_comparison(first.scenario if first else None, {name: r.metrics for name, r in results.items()},
-                         args.out)
-    return EXIT_OK
+        print_comparison(scenario, {name: r.metrics for name, r in results.items()}, args.out, failed)
+    _say_failed_variants(failed)
+    return EXIT_SIMULATION_FAILED if failed else EXIT_OK
 
 
-def print_comparison(scenario, metrics: dict, out) -> None:
-    """The end of a compare: the metrics table, a note on the steady window, where the files are."""
-    _print_table(metrics)
-    first = next(iter(metrics.values()), None)
+def print_comparison(scenario, metrics: dict, out, failed: Optional[dict] = None) -> None:
+    """The end of a compare: the metrics table of the completed variants, a row for each failed one, a
+    note on the steady window, where the files are."""
+    _print_table({**metrics, **{name: _Failed(why) for name, why in (failed or {}).items()}})
+    first = next((m for m in metrics.values() if m is not None), None)
     if scenario is not None and first is not None:
         _steady_window_note(scenario, first)
     if out:
-        print(f"results in {out}/ (comparison.png, metrics.json, one folder per variant)")
+        shown = "comparison.png of the completed variants" if failed else "comparison.png"
+        print(f"results in {out}/ ({shown}, metrics.json, one folder per variant)")
+
+
+class _Failed(str):
+    """A table row for a variant that did not complete: its reason."""
+
+
+def _say_failed_variants(failed: dict) -> None:
+    """One line on stderr per variant that did not complete, with its reason (the exit code is 1)."""
+    for name, why in failed.items():
+        print(f"asmc-cosim: compare: variant {name!r} did not complete: {why}", file=sys.stderr)
 
 
 def _check_inputs(args: argparse.Namespace):
@@ -758,9 +778,10 @@ def _main(argv: Sequence[str] | None) -> int:
             if args.command == "compare" and args.out:
                 from .parallel_compare import compare_in_parallel, jobs_for
                 if jobs_for(args, len(args.variant or scenario.variants)) > 1:  # each variant a supervised run
-                    code, metrics = compare_in_parallel(args, scenario)
-                    if metrics is not None and not args.quiet:
-                        print_comparison(scenario, metrics, args.out)
+                    code, metrics, failed = compare_in_parallel(args, scenario)
+                    if not args.quiet:
+                        print_comparison(scenario, metrics, args.out, failed)
+                    _say_failed_variants(failed)
                     return code
             from .supervisor import supervise
             return supervise(argv, getattr(args, "timeout", None))

@@ -28,6 +28,18 @@ class SimulationFailed(RuntimeError):
         self.result = result
 
 
+class VariantsFailed(RuntimeError):
+    """A compare in which some variants did not complete (exit 1): the others ran all the same.
+    ``results``: the completed ones (:class:`~orchestrator.execution.RunResult` by variant); ``failed``:
+    why each other one did not (its message, or "not started: ...")."""
+
+    def __init__(self, results: dict, failed: dict) -> None:
+        super().__init__(f"compare: {len(failed)} of {len(results) + len(failed)} variants did not complete: "
+                         + "; ".join(f"{name}: {why}" for name, why in failed.items()))
+        self.results = results
+        self.failed = failed
+
+
 #: Errors of a file system that cannot take more (not defects): exit 1 with one line naming the file.
 WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG}
 

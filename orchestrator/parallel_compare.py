@@ -14,14 +14,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 from pathlib import Path
-from typing import Optional
 
 from .api import compare_names, write_comparison
 from .observers import read_results
 from .results_folder import ResultsFolder
-from .supervisor import supervise_all
+from .supervisor import EXIT_NOT_RUN, supervise_all
 
 
 def jobs_for(args: argparse.Namespace, variants: int) -> int:
@@ -42,24 +40,32 @@ def variant_command(args: argparse.Namespace, variant: str, folder: Path) -> lis
     return argv
 
 
-def compare_in_parallel(args: argparse.Namespace, scenario) -> tuple[int, Optional[dict]]:
+def compare_in_parallel(args: argparse.Namespace, scenario) -> tuple[int, dict, dict]:
     """Run the compare described by ``args`` (with ``--out``) variant by variant in parallel; return the exit
-    code and, when every variant completed, the metrics by variant."""
+    code, the metrics of each completed variant and why each other did not complete."""
     names = compare_names(scenario, args.variant)
     out = Path(args.out)
     with ResultsFolder(out, keep=names):
         commands = [variant_command(args, name, out / name) for name in names]
         codes = supervise_all(commands, args.timeout, parallel=jobs_for(args, len(names)))
-        failed = [(name, code) for name, code in zip(names, codes) if code != 0]
-        if failed:
-            print(f"asmc-cosim: compare: {', '.join(f'{n} (exit {c})' for n, c in failed)} did not complete; "
-                  f"the variants' folders in {out}/ say why", file=sys.stderr)
-            return max(code for _, code in failed), None
+        failed = {name: _why(out / name, code) for name, code in zip(names, codes) if code != 0}
         runs = {}
         for name in names:
+            if name in failed:
+                continue
             time, signals = read_results(out / name / "results.csv")
             metrics_path = out / name / "metrics.json"
             metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else None
             runs[name] = (time, signals, metrics)
-        write_comparison(scenario, runs, out, plots=not args.no_plots)
-    return 0, {name: metrics for name, (_, _, metrics) in runs.items()}
+        write_comparison(scenario, runs, out, not args.no_plots, failed)
+    code = max(codes) if failed else 0
+    return code, {name: metrics for name, (_, _, metrics) in runs.items()}, failed
+
+
+def _why(folder: Path, code: int) -> str:
+    """Why a variant's run did not complete: its metadata's message, else its exit code (it never started,
+    or died before writing one)."""
+    try:
+        return json.loads((folder / "metadata.json").read_text())["message"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return "not started" if code == EXIT_NOT_RUN else f"exit {code}, no metadata written"

@@ -197,6 +197,7 @@ def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = Non
     running: dict[int, SupervisedChild] = {}
     codes: list[Optional[int]] = [None] * len(argvs)
     stopped: list[int] = []
+    late: list = []  # never started: the timeout had passed
 
     def forward(signum, frame) -> None:
         stopped.append(signum)
@@ -209,8 +210,12 @@ def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = Non
     try:
         while pending or running:
             while pending and len(running) < parallel and not stopped:
+                left = None if timeout is None else timeout - (time.monotonic() - command_started)
+                if left is not None and left <= 0:  # the command's deadline passed: start no more
+                    late.extend(pending)
+                    pending.clear()
+                    break
                 index, argv = pending.pop(0)
-                left = None if timeout is None else max(timeout - (time.monotonic() - command_started), 0.0)
                 running[index] = SupervisedChild(argv, left, timeout)
             if stopped and not running:
                 break
@@ -227,6 +232,9 @@ def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = Non
     if stopped and pending:
         print(f"asmc-cosim: interrupted ({signal_name(stopped[0])}); not started: "
               f"{', '.join(' '.join(argv) for _, argv in pending)}", file=sys.stderr)
+    if late:
+        print(f"asmc-cosim: --timeout {timeout:g} s passed; not started: "
+              f"{', '.join(' '.join(argv) for _, argv in late)}", file=sys.stderr)
     return [code if code is not None else EXIT_NOT_RUN for code in codes]
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Optional
 
 import numpy as np
 
@@ -56,6 +56,14 @@ def grid_layout(fig, rows: int, cols: int, titled_rows: bool = False) -> None:
     panel_width = (width - left - right - col_gap * (cols - 1)) / cols
     fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
                         hspace=row_gap / panel_height, wspace=col_gap / panel_width)
+
+
+def _first_clause(text: str, limit: int = 90) -> str:
+    """A failure's message cut for a figure: its first line, up to the first ": [" (where an FMU's own log
+    text starts) and at most ``limit`` characters."""
+    line = text.splitlines()[0] if text else ""
+    line = line.split(": [", 1)[0]
+    return line if len(line) <= limit else line[:limit - 3] + "..."
 
 
 def screen(time: np.ndarray, values: np.ndarray, points: int = SCREEN_POINTS) -> tuple[np.ndarray, np.ndarray]:
@@ -107,12 +115,14 @@ def _coinciding(runs: Mapping[str, tuple], tracking: Mapping) -> dict[str, str]:
     return same
 
 
-def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, title: str = "") -> list[Path]:
+def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, title: str = "",
+                      failed: Optional[Mapping[str, str]] = None) -> list[Path]:
     """The paper's Fig. 1 style for several variants: x-y paths, position and heading errors, both wheel
     torques over the run and, at the scale of the steady behaviour, in the steady window.
 
     ``runs`` maps a label to (time, signals).  Each variant has its own colour and line style; a variant
-    whose curves lie on another's line (within COINCIDE of their span) says so in the legend.
+    whose curves lie on another's line (within COINCIDE of their span) says so in the legend.  ``failed``
+    maps each variant that did not complete to why: not drawn, named with its reason at the top.
     """
     plt = pyplot()
     with plt.rc_context(PANEL_STYLE):
@@ -146,6 +156,10 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
     grid_layout(fig, 2, 3, titled_rows=True)
+    if failed:
+        reasons = "; ".join(f"{name}: {_first_clause(why)}" for name, why in failed.items())
+        fig.text(0.005, 0.995, f"did not complete, not drawn: {reasons}", ha="left", va="top", fontsize=9,
+                 color="C3")
     paths = save_figure(fig, Path(stem))
     plt.close(fig)
     return paths
