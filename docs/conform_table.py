@@ -1,8 +1,8 @@
-"""Write the README's table of `asmc-cosim conform` verdicts on the Modelica Association's Reference FMUs.
+"""Write docs/conform.md's table of `asmc-cosim conform` verdicts on the Modelica Association's Reference FMUs.
 
 Run on demand: ``python docs/conform_table.py [FOLDER]`` (default ``../shared/reference-fmus``, beside the
 checkout) runs ``asmc-cosim conform`` with its default options on every FMU of ``FOLDER/fmi2`` and
-``FOLDER/fmi3`` and replaces the table between the README's two ``conform-reference-table`` markers.
+``FOLDER/fmi3`` and replaces the table between docs/conform.md's two ``conform-reference-table`` markers.
 ``tests/conform/test_conform_reference_fmus.py`` runs each FMU again and checks its row.
 """
 from __future__ import annotations
@@ -42,11 +42,11 @@ def main(argv: list[str]) -> int:
     for fmu in fmus:
         rows.append(row(fmu, folder))
         print(rows[-1], flush=True)
-    readme = ROOT / "README.md"
+    readme = ROOT / "docs" / "conform.md"
     text = readme.read_text()
     table = "\n".join([BEGIN, HEADER, *rows, END])
     if BEGIN not in text:
-        print(f"README.md has no {BEGIN} marker", file=sys.stderr)
+        print(f"{readme} has no {BEGIN} marker", file=sys.stderr)
         return 2
     readme.write_text(re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: table, text, flags=re.S))
     print(f"wrote {len(rows)} rows to {readme}")

@@ -1,6 +1,6 @@
 """Markdown tables of the FMU interfaces, generated from the adapters' variable tables.
 
-``python -m asmc_cosim.fmus.interface_doc`` prints them; the README carries the same text
+``python -m asmc_cosim.fmus.interface_doc`` prints them; docs/fmus.md carries the same text
 (a test keeps the two equal).
 """
 from __future__ import annotations
@@ -15,7 +15,7 @@ def interface_table(name: str) -> str:
     """One markdown table: name, causality, variability, type, unit, start, range, description."""
     spec = FMUS[name]
     variables = getattr(importlib.import_module(f"{__package__}.{spec.adapter_module}"), spec.adapter_class).VARIABLES
-    lines = [f"#### {name}", "",
+    lines = [f"### {name}", "",
              "| name | causality | variability | type | unit | start | range | description |",
              "|---|---|---|---|---|---|---|---|"]
     for v in variables:

@@ -2,7 +2,7 @@
 FMUs nobody here wrote).  With default options each co-simulation one conforms (exit 0: no
 non-conformance); what it does not detect is a robustness finding citing its rule; FMI 3.0 Clocks (no
 co-simulation interface) is exit 2.  No crash of the runner, no process or folder left, and each FMU's row
-of the README's table is what this run gives (docs/conform_table.py writes the table)."""
+of docs/conform.md's table is what this run gives (docs/conform_table.py writes the table)."""
 import json
 import os
 import subprocess
@@ -25,8 +25,8 @@ DEFAULT_TIER = {"fmi2/Stair", "fmi3/Feedthrough"}
 
 
 def readme_row(label: str) -> str:
-    rows = [line for line in (ROOT / "README.md").read_text().splitlines() if line.startswith(f"| `{label}.fmu` |")]
-    assert len(rows) == 1, f"README.md has {len(rows)} rows for {label}.fmu (run python docs/conform_table.py)"
+    rows = [line for line in (ROOT / "docs" / "conform.md").read_text().splitlines() if line.startswith(f"| `{label}.fmu` |")]
+    assert len(rows) == 1, f"docs/conform.md has {len(rows)} rows for {label}.fmu (run python docs/conform_table.py)"
     return rows[0]
 
 

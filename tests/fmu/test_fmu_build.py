@@ -148,11 +148,11 @@ def test_cli_build_rejects_an_unknown_fmu(tmp_path, capsys):
     assert "unknown FMU Nope" in capsys.readouterr().err
 
 
-def test_readme_interface_tables_match_the_adapters():
+def test_the_documented_interface_tables_match_the_adapters():
     from pathlib import Path
 
     from asmc_cosim.fmus.interface_doc import all_tables
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[2] / "docs" / "fmus.md").read_text()
     begin, end = "<!-- interface tables: begin -->\n", "\n<!-- interface tables: end -->"
     assert readme[readme.index(begin) + len(begin):readme.index(end)] == all_tables(), \
-        "README interface tables are stale: paste the output of `python -m asmc_cosim.fmus.interface_doc`"
+        "docs/fmus.md's interface tables are stale: paste the output of `python -m asmc_cosim.fmus.interface_doc`"
