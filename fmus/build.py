@@ -465,6 +465,9 @@ def cached_fmu(name: str, fmi_version: str = "2.0") -> Path:
         return path
     folder.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".staging_", dir=folder))
+    # the first use of these sources takes seconds: say what is happening (once per FMU and source version)
+    print(f"asmc-cosim: building the {name} FMU (FMI {fmi_version}{', with its C loader' if kind != 'plain' else ''})"
+          f" into {folder}", file=sys.stderr, flush=True)
     try:
         built = build_fmu(name, staging, fmi_version)
         os.replace(built, path)  # atomic: concurrent builders both end with a complete file

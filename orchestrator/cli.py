@@ -22,20 +22,20 @@ TABLE_METRICS = ("rms_position_error_steady_m", "final_position_error_m", "rms_h
                  "peak_torque_Nm", "torque_variation_rate_steady_Nm_per_s")
 
 
-#: Seconds between progress lines when stderr is not a terminal (a log file, CI): one line each time.
-PROGRESS_INTERVAL_S = 5.0
-
 
 class _Lines:
     """Progress for a log: a line at most every PROGRESS_INTERVAL_S seconds (and the last one)."""
 
     def __init__(self) -> None:
         import time
+
+        from .supervisor import PROGRESS_INTERVAL_S
+        self._interval = PROGRESS_INTERVAL_S
         self._clock, self._next = time.monotonic, time.monotonic() + PROGRESS_INTERVAL_S
 
     def due(self, last: bool) -> bool:
         if last or self._clock() >= self._next:
-            self._next = self._clock() + PROGRESS_INTERVAL_S
+            self._next = self._clock() + self._interval
             return True
         return False
 

@@ -14,9 +14,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
+import sys
+import time
 from pathlib import Path
 
 from .api import compare_names, write_comparison
+from .heartbeat import read_heartbeat
 from .observers import read_results
 from .results_folder import ResultsFolder
 from .supervisor import EXIT_NOT_RUN, supervise_all
@@ -47,7 +51,11 @@ def compare_in_parallel(args: argparse.Namespace, scenario) -> tuple[int, dict, 
     out = Path(args.out)
     with ResultsFolder(out, keep=names):
         commands = [variant_command(args, name, out / name) for name in names]
-        codes = supervise_all(commands, args.timeout, parallel=jobs_for(args, len(names)))
+        progress = VariantProgress(names, scenario.experiment.steps + 1, args.quiet)
+        try:
+            codes = supervise_all(commands, args.timeout, parallel=jobs_for(args, len(names)), watch=progress)
+        finally:
+            progress.end()
         failed = {name: _why(out / name, code) for name, code in zip(names, codes) if code != 0}
         runs = {}
         for name in names:
@@ -69,3 +77,50 @@ def _why(folder: Path, code: int) -> str:
         return json.loads((folder / "metadata.json").read_text())["message"]
     except (OSError, ValueError, KeyError, TypeError):
         return "not started" if code == EXIT_NOT_RUN else f"exit {code}, no metadata written"
+
+
+class VariantProgress:
+    """What a parallel compare shows while its variants run: each variant's state and simulated time, read
+    from its child's heartbeat.  On a terminal one line redrawn twice a second; elsewhere (a log, CI) a
+    ``progress:`` line every few seconds and when a variant ends; nothing with --quiet."""
+
+    def __init__(self, names: list[str], rows: int, quiet: bool) -> None:
+        from .supervisor import PROGRESS_INTERVAL_S, stderr_is_terminal
+        self.names, self.rows, self.enabled = names, max(rows, 1), not quiet
+        self.terminal = stderr_is_terminal()
+        self.interval = 0.5 if self.terminal else PROGRESS_INTERVAL_S
+        self.next_at, self.ended, self.drawn = 0.0, 0, False
+
+    def __call__(self, running: dict, codes: list) -> None:
+        ended = sum(code is not None for code in codes)
+        now = time.monotonic()
+        if not self.enabled or (now < self.next_at and ended == self.ended):
+            return
+        self.next_at, self.ended = now + self.interval, ended
+        line = ", ".join(self._state(i, name, running, codes) for i, name in enumerate(self.names))
+        if self.terminal:
+            width = shutil.get_terminal_size((120, 20)).columns - 1
+            sys.stderr.write("\r" + line[:width].ljust(width))
+            self.drawn = True
+        else:
+            print(f"progress: {line}", file=sys.stderr)
+        sys.stderr.flush()
+
+    def _state(self, index: int, name: str, running: dict, codes: list) -> str:
+        if codes[index] is not None:
+            return f"{name} {'done' if codes[index] == 0 else 'failed'}"
+        child = running.get(index)
+        if child is None:
+            return f"{name} waiting"
+        try:
+            beat = read_heartbeat(Path(child.beat))
+        except (OSError, ValueError):
+            return f"{name} starting"
+        if not beat["steps"]:
+            return f"{name} starting"
+        return f"{name} {100 * beat['steps'] / self.rows:.0f}% (t = {beat['last_time']:.4g} s)"
+
+    def end(self) -> None:
+        if self.drawn:
+            sys.stderr.write("\n")
+            sys.stderr.flush()

@@ -27,7 +27,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 from .heartbeat import CALLS, FINISHED, HEARTBEAT_ENV, SIZE, read_heartbeat
 from .stop_signals import STOP_SIGNALS, block_stop_signals, deferred, signal_name
@@ -45,6 +45,10 @@ def child_setup() -> None:
     folder = os.environ.get(TMP_ENV)
     if folder:
         tempfile.tempdir = folder
+
+
+#: Seconds between progress lines when stderr is not a terminal (a log file, CI): one line each time.
+PROGRESS_INTERVAL_S = 5.0
 
 
 def stderr_is_terminal() -> bool:
@@ -188,9 +192,12 @@ def supervise(argv: Sequence[str], timeout: Optional[float] = None) -> int:
     return supervise_all([argv], timeout, parallel=1)[0]
 
 
-def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = None, parallel: int = 1) -> list[int]:
+def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = None, parallel: int = 1,
+                  watch: Optional[Callable[[dict, list], None]] = None) -> list[int]:
     """Run each command as :func:`supervise` does, ``parallel`` at a time; return their exit codes in order.
-    A stop signal goes to every running child, and no further one is started."""
+    A stop signal goes to every running child, and no further one is started.  ``watch(running, codes)``
+    is called at every look at the children (every POLL_S at most): the running :class:`SupervisedChild`
+    by index, and the exit code of each command so far (None: not ended)."""
     remove_stale_folders()
     command_started = time.monotonic()  # the timeout is the whole command's: a later child gets what is left
     pending = list(enumerate(argvs))
@@ -224,6 +231,8 @@ def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = Non
                 if child.check():
                     codes[index] = child.finish()
                     del running[index]
+            if watch is not None:
+                watch(running, codes)
     finally:
         _restore_signals(previous)
         for index, child in running.items():  # an exception in this loop: nothing may be left running

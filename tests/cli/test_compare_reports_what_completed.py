@@ -39,6 +39,10 @@ def test_a_failing_variant_leaves_the_others_compared_and_exits_1(c_fmus, tmp_pa
         assert "did not complete" not in rows[name] and len(rows[name].split()) == 6, rows[name]  # five metrics
     assert "compare: variant 'broken' did not complete: FMU 'plant': fmi2DoStep returned Error at t = 0.2 s" \
         in done.stderr, done.stderr
+    if mode == "parallel":  # issue 35 item 2: what each variant is doing, while the compare waits
+        progress = [line for line in done.stderr.splitlines() if line.startswith("progress: ")]
+        assert progress and all(name in progress[-1] for name in ("smc", "asmc", "asmc-literal", "broken")), progress
+        assert "broken failed" in progress[-1] and "smc done" in progress[-1], progress
     if mode != "no-out":
         metrics = json.loads((out / "metrics.json").read_text())
         assert metrics["broken"]["status"] == "failed" and "fmi2DoStep returned Error" in metrics["broken"]["message"]

@@ -156,3 +156,18 @@ def test_the_documented_interface_tables_match_the_adapters():
     begin, end = "<!-- interface tables: begin -->\n", "\n<!-- interface tables: end -->"
     assert readme[readme.index(begin) + len(begin):readme.index(end)] == all_tables(), \
         "docs/fmus.md's interface tables are stale: paste the output of `python -m asmc_cosim.fmus.interface_doc`"
+
+
+def test_the_first_use_of_a_source_version_says_which_fmu_it_builds(tmp_path):
+    """Issue 35 item 2: building takes seconds, once per FMU and source version: said on stderr, once."""
+    import os
+    import subprocess
+    import sys
+    code = "from asmc_cosim.fmus.build import cached_fmu; print(cached_fmu('ReferenceTrajectory'))"
+    env = {**os.environ, "ASMC_COSIM_CACHE": str(tmp_path / "cache")}
+    first = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert first.returncode == 0, first.stderr
+    assert first.stderr.startswith("asmc-cosim: building the ReferenceTrajectory FMU (FMI 2.0") and \
+        str(tmp_path / "cache") in first.stderr, first.stderr
+    again = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert again.returncode == 0 and again.stderr == "" and again.stdout == first.stdout, again.stderr
