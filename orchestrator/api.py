@@ -33,18 +33,20 @@ def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
                  progress: Optional[Callable[[int, int], None]] = None,
                  observers: Sequence[Observer] = (), stop: Optional[float] = None,
                  step: Optional[float] = None, time_limit: Optional[TimeLimit] = None,
-                 realtime: Optional[float] = None) -> RunResult:
+                 realtime: Optional[float] = None, output_interval: Optional[float] = None) -> RunResult:
     """Run one variant; with ``out``, write results.csv (or .parquet), metadata.json, metrics.json and figures.
 
     ``overrides``: {"comp.var": value} or ["comp.var=value", ...] (the CLI's --set).
     ``realtime``: pace to the wall clock, this many times real time (the CLI's --realtime).
-    ``stop``, ``step`` [s]: replace the scenario's (the CLI's --stop and --step).
+    ``stop``, ``step`` [s]: replace the scenario's (the CLI's --stop and --step); ``output_interval`` [s]: record
+    every point this far apart, a whole multiple of the step (the CLI's --output-interval; the metrics are
+    computed from the recorded rows).
     ``time_limit``: past it the run stops at a step boundary, "timed out" (:class:`TimeLimit`).
     The metadata is written whatever happens; on failure the partial results
     are on disk and :class:`SimulationFailed` is raised.
     """
     sc = _scenario(scenario, step)
-    base = configure(sc, variant, override_pairs(overrides), stop=stop, step=step)
+    base = configure(sc, variant, override_pairs(overrides), stop=stop, step=step, output_interval=output_interval)
     if out is None:
         return _run_into(sc, base, None, observers, parquet, plots, strict, progress, time_limit, realtime)
     with ResultsFolder(out):  # locked for this run, and cleared of an earlier run's files
@@ -137,23 +139,27 @@ def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = N
                      variants: Optional[Sequence[str]] = None, overrides=None, plots: bool = True,
                      progress_factory: Optional[Callable[[str], Callable[[int, int], None]]] = None,
                      stop: Optional[float] = None, step: Optional[float] = None,
-                     time_limit: Optional[TimeLimit] = None) -> dict[str, RunResult]:
+                     time_limit: Optional[TimeLimit] = None,
+                     output_interval: Optional[float] = None) -> dict[str, RunResult]:
     """Run every variant (or the named ones); with ``out``, one folder per variant plus the overlay figure
     ``comparison.png/.svg`` and ``metrics.json`` keyed by variant.  Other arguments as :func:`run_scenario`.
     A variant that fails does not stop the others: the comparison holds the completed ones, then
     :class:`~.errors.VariantsFailed` says which failed and why, carrying the completed results."""
     sc = _scenario(scenario, step)
     names = compare_names(sc, variants)
+    settings = dict(stop=stop, step=step, time_limit=time_limit, output_interval=output_interval)
     if out is None:
-        return _compare_into(sc, names, None, overrides, plots, progress_factory, stop, step, time_limit)
+        return _compare_into(sc, names, None, overrides, plots, progress_factory, settings)
     with ResultsFolder(out, keep=names):
-        return _compare_into(sc, names, Path(out), overrides, plots, progress_factory, stop, step, time_limit)
+        return _compare_into(sc, names, Path(out), overrides, plots, progress_factory, settings)
 
 
 def _compare_into(sc: Scenario, names: list[str], folder: Optional[Path], overrides, plots: bool, progress_factory,
-                  stop: Optional[float], step: Optional[float], time_limit: Optional[TimeLimit]) -> dict[str, RunResult]:
+                  settings: dict) -> dict[str, RunResult]:
     """Every variant runs whatever another does; the comparison shows the completed ones.  A stop signal
-    ends the compare (the user's); past ``time_limit`` no further variant starts."""
+    ends the compare (the user's); past ``time_limit`` no further variant starts.  ``settings``: the
+    experiment settings and time limit of :func:`run_scenario`."""
+    time_limit = settings["time_limit"]
     results: dict[str, RunResult] = {}
     failed: dict[str, str] = {}
     for name in names:
@@ -164,7 +170,7 @@ def _compare_into(sc: Scenario, names: list[str], folder: Optional[Path], overri
         try:
             results[name] = run_scenario(sc, variant=name, overrides=overrides,
                                          out=folder / name if folder is not None else None, plots=plots,
-                                         progress=progress, stop=stop, step=step, time_limit=time_limit)
+                                         progress=progress, **settings)
         except SimulationFailed as failure:
             if failure.result.status == "interrupted":
                 raise  # a stop signal: the user's, for the whole command

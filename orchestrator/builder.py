@@ -51,8 +51,10 @@ class ScenarioBuilder:
         self._fed: dict[tuple[str, str], str] = {}
 
     def set_experiment(self, start: float, stop: float, step: float, algorithm: str = "gauss-seidel",
-                       where: Optional[str] = None, extrapolation: str = "none") -> None:
-        self.experiment = Experiment.make(start, stop, step, algorithm, where or self.where, extrapolation)
+                       where: Optional[str] = None, extrapolation: str = "none",
+                       output_interval: Optional[float] = None) -> None:
+        self.experiment = Experiment.make(start, stop, step, algorithm, where or self.where, extrapolation,
+                                          output_interval)
 
     def add_component(self, name: str, fmu: Path, reference: Optional[str] = None,
                       where: Optional[str] = None) -> None:

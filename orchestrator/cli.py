@@ -100,12 +100,16 @@ def _time_limit(args: argparse.Namespace):
 
 
 def _note_unrecordable(scenario, quiet: bool) -> None:
-    """Once per command: the outputs no results file can hold."""
+    """Once per command: the outputs no results file can hold, and the rows an output interval leaves out."""
     from .scenario import unrecordable_outputs
     left_out = unrecordable_outputs(scenario)
     if left_out and not quiet:
         print(f"asmc-cosim: not recorded, of a type that cannot be: {', '.join(left_out[:10])}"
               + (f" and {len(left_out) - 10} more" if len(left_out) > 10 else ""), file=sys.stderr)
+    exp = scenario.experiment
+    if exp.output_every > 1 and not quiet:
+        print(f"asmc-cosim: note: the results hold every {exp.output_every}th communication point (output_interval "
+              f"{exp.output_interval:g} s) and the last; the metrics are computed from those rows", file=sys.stderr)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -224,7 +228,8 @@ def _load(args: argparse.Namespace):
     from .scenario import configure
     from .scenario_files import load_scenario
     scenario = load_scenario(args.scenario, step=args.step)
-    return configure(scenario, stop=getattr(args, "stop", None), step=args.step)
+    return configure(scenario, stop=getattr(args, "stop", None), step=args.step,
+                     output_interval=getattr(args, "output_interval", None))
 
 
 def _cmd_export_ssp(args: argparse.Namespace) -> int:
@@ -558,6 +563,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--step", type=_positive_float, help="communication step [s] (overrides the scenario's; "
                        "needed for an .ssp written without our annotation)")
         p.add_argument("--stop", type=float, help="stop time [s] (overrides the scenario's)")
+        p.add_argument("--output-interval", type=_positive_float, metavar="SECONDS",
+                       help="record every communication point this far apart (a whole multiple of the step; "
+                            "default: the scenario's output_interval, else every point)")
         p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE",
                        help="override a parameter or start value (repeatable; the value is read as TOML)")
         p.add_argument("--out", help="folder for the results")

@@ -238,7 +238,10 @@ class CoSimulation:
         rows_recorded, last_time = 0, None
         started = wallclock.perf_counter()
         loop = pacer = None
-        block = np.empty((BLOCK_ROWS, 1 + len(columns)))
+        # one row more than a block: the scratch row the points between two recorded rows are read into
+        # (output_interval), so that every point makes the same calls whatever is kept
+        block = np.empty((BLOCK_ROWS + 1, 1 + len(columns)))
+        scratch, every = BLOCK_ROWS, exp.output_every
         rows_in_block = 0
         stop_requested = StopAtStepBoundary()
         deadline = time_limit.deadline if time_limit is not None else None
@@ -274,17 +277,19 @@ class CoSimulation:
                 t = t0 + k * h if k < n else stop  # integer step counter; the last time is the stop time exactly
                 if feeds:
                     feeds.apply(k)
-                loop.exchange_and_record(t, rows_in_block)
-                if texts is not None:
-                    texts.read(rows_in_block, t)
-                rows_in_block += 1
-                rows_recorded = k + 1
-                beat_steps[0] = rows_recorded
+                kept = every == 1 or k % every == 0 or k == n
+                loop.exchange_and_record(t, rows_in_block if kept else scratch)
+                beat_steps[0] = k + 1
                 beat_time[0] = t
-                if rows_in_block == BLOCK_ROWS:
-                    rows_in_block = 0
-                    sinks.rows(block)
-                last_time = t  # the row at t is recorded: the metadata says so, whatever comes next
+                if kept:
+                    if texts is not None:
+                        texts.read(rows_in_block, t)
+                    rows_in_block += 1
+                    rows_recorded += 1
+                    if rows_in_block == BLOCK_ROWS:
+                        rows_in_block = 0
+                        sinks.rows(block[:BLOCK_ROWS])
+                    last_time = t  # the row at t is recorded: the metadata says so, whatever comes next
                 if stop_requested.flag:
                     stop_requested.finish()  # a second signal cannot cut the finishing either
                     raise StopRequested  # at a step boundary: every sink holds whole steps
@@ -301,8 +306,15 @@ class CoSimulation:
                             if texts is not None:
                                 texts.read(rows_in_block, request.time)
                             rows_in_block += 1
-                            rows_recorded = k + 2
-                            beat_steps[0], beat_time[0], last_time = rows_recorded, request.time, request.time
+                            rows_recorded += 1
+                            beat_steps[0], beat_time[0], last_time = k + 2, request.time, request.time
+                        elif not kept:  # it ends at t, a point the output interval skipped: its row is kept
+                            loop.record(t, rows_in_block)
+                            if texts is not None:
+                                texts.read(rows_in_block, t)
+                            rows_in_block += 1
+                            rows_recorded += 1
+                            last_time = t
                         break
                     if pacer is not None:
                         pacer.wait(k + 1)

@@ -36,9 +36,9 @@ def variant_command(args: argparse.Namespace, variant: str, folder: Path) -> lis
     argv = ["run", args.scenario, "--variant", variant, "--out", str(folder), "--quiet"]
     for item in args.set:
         argv += ["--set", item]
-    for option in ("stop", "step", "timeout"):
-        if getattr(args, option) is not None:
-            argv += [f"--{option}", repr(getattr(args, option))]
+    for option in ("stop", "step", "timeout", "output_interval"):
+        if getattr(args, option, None) is not None:
+            argv += [f"--{option.replace('_', '-')}", repr(getattr(args, option))]
     if args.no_plots:
         argv.append("--no-plots")
     return argv

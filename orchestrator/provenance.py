@@ -27,6 +27,8 @@ def run_metadata(scenario: Scenario, extra: Optional[dict] = None) -> dict:
     return {"run_id": uuid.uuid4().hex, "overrides": {f"{c}.{v}": value for (c, v), value in scenario.overrides.items()}, **(extra or {}),
             "scenario": scenario.name, "scenario_file": str(scenario.path or ""), "variant": scenario.variant, "algorithm": exp.algorithm, "extrapolation": exp.extrapolation, "start": exp.start, "stop": exp.stop,
             "step": exp.step, "steps": exp.steps,
+            # the results hold every output_every-th point (and the last); the metrics are computed from them
+            "output_interval": exp.output_interval, "output_every": exp.output_every,
             "parameters": {n: dict(c.parameters) for n, c in scenario.components.items()},
             "fmus": {n: {"path": str(c.archive.path), "sha256": c.archive.sha256,
                          "model_identifier": c.archive.model_identifier,

@@ -172,7 +172,9 @@ def communication_steps(start: float, stop: float, step: float) -> int:
 
 @dataclass(frozen=True)
 class Experiment:
-    """Start and stop time [s], communication step [s], master algorithm and the number of steps."""
+    """Start and stop time [s], communication step [s], master algorithm and the number of steps;
+    ``output_interval`` [s]: the results hold every ``output_every``-th communication point (and the last),
+    None: every one."""
 
     start: float
     stop: float
@@ -180,10 +182,13 @@ class Experiment:
     algorithm: str
     steps: int
     extrapolation: str = "none"  # see EXTRAPOLATIONS
+    output_interval: Optional[float] = None
+    output_every: int = 1
 
     @classmethod
     def make(cls, start: float, stop: float, step: float, algorithm: str = "gauss-seidel",
-             where: str = "<scenario>", extrapolation: str = "none") -> "Experiment":
+             where: str = "<scenario>", extrapolation: str = "none",
+             output_interval: Optional[float] = None) -> "Experiment":
         if algorithm not in ALGORITHMS:
             raise ScenarioError(f"{where}: [experiment] algorithm must be one of {', '.join(ALGORITHMS)}, "
                                 f"got {shown(algorithm)}")
@@ -197,7 +202,25 @@ class Experiment:
             steps = communication_steps(start, stop, step)
         except ValueError as err:
             raise ScenarioError(f"{where}: [experiment] {err}") from None
-        return cls(float(start), float(stop), float(step), algorithm, steps, extrapolation)
+        every = 1 if output_interval is None else output_every(output_interval, float(step), where)
+        return cls(float(start), float(stop), float(step), algorithm, steps, extrapolation,
+                   None if output_interval is None else float(output_interval), every)
+
+
+def output_every(interval: Any, step: float, where: str) -> int:
+    """How many communication steps an output interval [s] spans: a whole multiple of the step (to 1e-9 of
+    it), so that every recorded row is a communication point."""
+    if not is_finite_number(interval) or interval <= 0:
+        raise ScenarioError(f"{where}: [experiment] output_interval must be a number > 0, got {shown(interval)}")
+    ratio = interval / step
+    if not math.isfinite(ratio) or ratio > MAX_STEPS:
+        raise ScenarioError(f"{where}: [experiment] output_interval = {interval!r} s holds {ratio:.3g} steps of "
+                            f"{step!r} s; at most 2**53 can be counted")
+    every = round(ratio)
+    if every < 1 or abs(ratio - every) > 1e-9 * max(ratio, 1.0):
+        raise ScenarioError(f"{where}: [experiment] output_interval = {interval!r} s is not a whole multiple of the "
+                            f"step {step!r} s (it is {ratio:.6g} steps): each recorded row is a communication point")
+    return every
 
 
 #: Relative tolerance of "a row at this communication time" (fmpy's, math.isclose's default): a CSV time
@@ -469,8 +492,9 @@ class Scenario:
                                 "its source instead)")
 
     def with_experiment(self, origin: str = "experiment setting", **changes: Any) -> "Scenario":
-        """A copy with experiment settings (start, stop, step, algorithm) changed, checked as in a file."""
-        unknown = set(changes) - {"start", "stop", "step", "algorithm"}
+        """A copy with experiment settings (start, stop, step, algorithm, output_interval) changed, checked as
+        in a file."""
+        unknown = set(changes) - {"start", "stop", "step", "algorithm", "output_interval"}
         if unknown:
             raise ScenarioError(f"{origin}: unknown experiment setting {sorted(unknown)[0]!r}")
         exp = self.experiment
@@ -479,11 +503,12 @@ class Scenario:
             value = table[key]
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ScenarioError(f"{origin}: {key} must be a number, got {value!r}")
-        where = (", ".join(f"--{k} {shown(v)}" for k, v in changes.items()) if origin == OPTIONS else
+        where = (", ".join(f"--{k.replace('_', '-')} {shown(v)}" for k, v in changes.items()) if origin == OPTIONS else
                  f"{origin} " + ", ".join(f"{k}={shown(v)}" for k, v in changes.items()))
         extrapolation = exp.extrapolation if table["algorithm"] == "jacobi" else "none"
+        interval = changes.get("output_interval", exp.output_interval)
         return replace(self, experiment=Experiment.make(table["start"], table["stop"], table["step"],
-                                                        table["algorithm"], where, extrapolation))
+                                                        table["algorithm"], where, extrapolation, interval))
 
     def with_record(self, record: list[tuple[str, str]]) -> "Scenario":
         """A copy recording ``record`` instead: (component, variable) pairs of numeric variables, each once."""

@@ -158,7 +158,7 @@ def _number(table: dict, key: str, locate: Locator, section: str) -> float:
 
 
 def _experiment(builder: ScenarioBuilder, table: dict, locate: Locator) -> None:
-    unknown = set(table) - {"start", "stop", "step", "algorithm", "extrapolation"}
+    unknown = set(table) - {"start", "stop", "step", "algorithm", "extrapolation", "output_interval"}
     if unknown:
         key = sorted(unknown)[0]
         raise ScenarioError(f"{locate.at(key)}: unknown key {key!r} in [experiment]")
@@ -170,7 +170,10 @@ def _experiment(builder: ScenarioBuilder, table: dict, locate: Locator) -> None:
     where = (locate.at("algorithm") if algorithm not in ALGORITHMS else
              locate.at("extrapolation") if extrapolation not in EXTRAPOLATIONS or
              (extrapolation != "none" and algorithm != "jacobi") else locate.at("step =", "stop ="))
-    builder.set_experiment(start, stop, step, algorithm, where, extrapolation)
+    interval = table.get("output_interval")
+    if interval is not None:
+        where = locate.at("output_interval")
+    builder.set_experiment(start, stop, step, algorithm, where, extrapolation, interval)
 
 
 def _component(builder: ScenarioBuilder, name: str, table: Any, base: Path, resolver: FmuResolver,

@@ -117,7 +117,8 @@ def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = No
     problem = folder_problem(path.parent)
     if problem:
         raise ScenarioError(f"-o {path}: cannot write there: {problem}")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if not path.parent.is_dir():  # a typo in a folder name is not a reason to create folders
+        raise ScenarioError(f"-o {path}: the folder {path.parent} does not exist (create it first)")
     with replacing(path) as partial:  # a package is complete under its name, or absent (no partial file left)
         with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("SystemStructure.ssd", b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, "utf-8"))

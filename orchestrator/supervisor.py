@@ -318,8 +318,10 @@ def _report(state: dict, pid: int, code: int, timed_out: bool, timeout: Optional
     components = state.get("components") or []
     index, call = state.get("component", -1), CALLS.get(state.get("call", 0), "an FMI call")
     who = f"FMU {components[index]!r}" if 0 <= index < len(components) else "the co-simulation"
-    steps, last = state.get("steps", 0), state.get("last_time")
-    where = f"in {call} after {steps} completed steps" + (f" (last t = {last:.9g} s)" if steps else "")
+    steps, last = state.get("steps", 0), state.get("last_time")  # steps: communication points reached, t0 too
+    done = max(steps - 1, 0)  # the doSteps that completed
+    where = f"in {call} after {done} completed step{'' if done == 1 else 's'}" + (f" (last t = {last:.9g} s)"
+                                                                               if steps else "")
     if interrupted_by and not killed:
         status, message = "interrupted", (f"interrupted ({interrupted_by}) {where}" if steps else
                                           f"interrupted ({interrupted_by}) before the first step")
@@ -375,7 +377,7 @@ def _report(state: dict, pid: int, code: int, timed_out: bool, timeout: Optional
                     "outputs": f"{status} after the run completed: {message}", "exit": exit_}
         else:
             meta = {**base, "status": status, "message": message, "completed": False, "rows_recorded": rows,
-                    "last_time": last_on_disk, "steps_completed": steps, "exit": exit_}
+                    "last_time": last_on_disk, "steps_completed": done, "exit": exit_}
         write_json(meta_path, meta)
         print(f"asmc-cosim: {rows_kept(rows)} in {final}", file=sys.stderr)
     return 1

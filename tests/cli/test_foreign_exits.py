@@ -36,7 +36,7 @@ parameters = {{ fail_time = 0.5, fail_status = {fail_status} }}
 def assert_crashed(folder, said):
     meta = json.loads((folder / "metadata.json").read_text())
     assert meta["status"] == "crashed" and meta["completed"] is False, meta
-    assert said in meta["message"] and meta["steps_completed"] == 51  # t = 0 ... 0.5 s
+    assert said in meta["message"] and meta["steps_completed"] == 50  # 0 -> 0.5 s
     # the results hold the whole steps written before the end (a crash loses the block still in memory)
     assert meta["rows_recorded"] == len((folder / "results.csv").read_text().splitlines()) - 1
 
@@ -48,7 +48,7 @@ def test_a_run_whose_fmu_ends_the_process_is_a_crash_whatever_its_exit_status(c_
     done = tiers.cli("run", scenario(c_fmus, tmp_path, fail_status), "--out", out, "--quiet", "--no-plots",
                      supervised=True)
     said = (f"the process ended ({status_said}) before the command finished: FMU 'lag' ended it in fmi2DoStep "
-            f"after 51 completed steps (last t = 0.5 s)")
+            f"after 50 completed steps (last t = 0.5 s)")
     assert done.returncode == 1 and said in done.stderr and "Traceback" not in done.stderr, done.stderr
     assert_crashed(out, said)
 
@@ -169,7 +169,7 @@ def test_a_crash_in_terminate_after_the_last_step_keeps_every_row_and_names_the_
     out = tmp_path / "out"
     done = tiers.cli("run", path, "--out", out, "--quiet", "--no-plots", supervised=True)
     assert done.returncode == 1, done.stderr
-    assert "FMU 'lag' crashed the run (signal SIGSEGV) in termination after 101 completed steps" in done.stderr, \
+    assert "FMU 'lag' crashed the run (signal SIGSEGV) in termination after 100 completed steps" in done.stderr, \
         done.stderr
     meta = json.loads((out / "metadata.json").read_text())
     rows = (out / "results.csv").read_text().splitlines()

@@ -40,11 +40,11 @@ def scratch(tmp_path):
     (4, [], "failed", ["FMU 'fault' output 'y1' is not finite (inf) at t = 0.301 s"], 301),
     (8, ["--strict"], "failed", ["FMU 'fault' logged a Warning at t = 0.3 s: injected warning at t = 0.3"], 301),
     (5, ["--timeout", "6"], "timed out",
-     ["timed out: the run exceeded --timeout 6 s and was killed 3 s later, in fmi2DoStep after 301 completed "
+     ["timed out: the run exceeded --timeout 6 s and was killed 3 s later, in fmi2DoStep after 300 completed "
       "steps (last t = 0.3 s): FMU 'fault' had not returned"], 256),
     (6, [], "crashed", ["the process ended (exit code 3) before the command finished: FMU 'fault' ended it in "
-                        "fmi2DoStep after 301 completed steps"], 256),
-    (7, [], "crashed", ["FMU 'fault' crashed the run (signal SIGSEGV) in fmi2DoStep after 301 completed steps"],
+                        "fmi2DoStep after 300 completed steps"], 256),
+    (7, [], "crashed", ["FMU 'fault' crashed the run (signal SIGSEGV) in fmi2DoStep after 300 completed steps"],
      256),
 ], ids=["discard", "raise", "nan", "inf", "warning-strict", "hang", "hard-exit", "segfault"])
 def test_each_failure_mode_exits_1_names_the_fmu_and_keeps_the_steps_on_disk(

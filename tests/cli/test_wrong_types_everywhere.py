@@ -65,7 +65,8 @@ def mutated(base: dict):
 
 def test_every_key_of_a_scenario_file_with_every_wrong_type_is_refused_or_runs(c_fmus, tmp_path):
     base = {"connections": ["integ.y -> lag.u"], "record": ["lag.y"], "scenario": {"name": "fz", "description": "d"},
-            "experiment": {"start": 0.0, "stop": 0.05, "step": 0.01, "algorithm": "jacobi", "extrapolation": "none"},
+            "experiment": {"start": 0.0, "stop": 0.05, "step": 0.01, "algorithm": "jacobi", "extrapolation": "none",
+                           "output_interval": 0.02},
             "components": {"integ": {"fmu": str(c_fmus["CIntegrator"]), "parameters": {"u": 1.0}},
                            "lag": {"fmu": str(c_fmus["CLag"]), "parameters": {"T": 0.5}}},
             "variants": {"v": {"lag.T": 0.2}}, "analysis": {"tracking": {**TRACKING, "steady_start": 0.02}}}

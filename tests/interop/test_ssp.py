@@ -42,6 +42,7 @@ def test_scenario_to_ssp_and_back_gives_bit_identical_results(short_paper, tmp_p
 
 def test_cli_export_and_run_an_ssp(short_paper, tmp_path, capsys):
     package = tmp_path / "out" / "paper.ssp"
+    package.parent.mkdir()
     assert main(["export-ssp", str(short_paper.path), "-o", str(package), "--variant", "smc"]) == EXIT_OK
     assert main(["run", str(package), "--out", str(tmp_path / "run"), "--quiet", "--no-plots"]) == EXIT_OK
     assert (tmp_path / "run" / "metrics.json").is_file()
@@ -331,3 +332,11 @@ def test_crosscheck_prints_its_table_not_libcosims_debug_log(short_paper):
     assert done.returncode == 0, done.stderr
     assert "[debug]" not in done.stdout + done.stderr and "[info]" not in done.stdout + done.stderr
     assert done.stdout.rstrip().splitlines()[-1].startswith("crosscheck: PASS: 2 of 2 masters agree")
+
+
+def test_export_into_a_folder_that_does_not_exist_is_refused_and_creates_nothing(short_paper, tmp_path, capsys):
+    """Issue 35 item 7: -o a/b/c.ssp with no folder a/b is a typo to report, not folders to create."""
+    package = tmp_path / "no" / "such" / "system.ssp"
+    assert main(["export-ssp", str(short_paper.path), "-o", str(package)]) == EXIT_BAD_INPUT
+    assert f"the folder {package.parent} does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "no").exists()

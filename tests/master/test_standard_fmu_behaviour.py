@@ -208,3 +208,14 @@ def test_a_binary_that_lacks_an_fmi_function_is_refused_naming_it(tmp_path):
     assert "its binary does not export fmi3ActivateModelPartition, a function every FMI 3.0 FMU must provide" \
         in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_an_fmu_that_ends_between_two_recorded_points_keeps_its_last_row(tmp_path, stair):
+    """output_interval 0.03 s: rows at 0, 0.03 and where the FMU ends (0.055), which the interval skips."""
+    out = tmp_path / "out"
+    path = scenario(tmp_path, stair, parameters="stop_at = 0.055")
+    path.write_text(path.read_text().replace(f"step = {STEP}\n", f"step = {STEP}\noutput_interval = 0.03\n"))
+    proc = asmc_cosim("run", path, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    time, _ = read_results(out / "results.csv")
+    assert np.allclose(time, [0.0, 0.03, 0.055], rtol=0, atol=1e-15), time
