@@ -30,6 +30,24 @@ from .surface import SurfaceParams, SurfaceTerms, saturation, sliding_surface
 from .wnn import ADAPTATION_LAWS, PAPER_LAMBDAS, WaveletNetwork, WnnEvaluation, WnnParams
 
 ALGORITHMS = ("smc", "asmc")
+#: Chwa's condition asks the switching gains to exceed the bound of the matched uncertainty; this margin
+#: over the disturbance's bound (20 %) leaves room for the model mismatch the bound does not count.
+ROBUST_MARGIN = 1.2
+
+
+def robust_switching_gains(disturbances, nominal: RobotParams, margin: float = ROBUST_MARGIN) -> tuple[float, float]:
+    """Switching gains (p1 [m/s^2], p2 [rad/s^2]) that exceed, by ``margin``, the bound of the disturbance
+    as the controller's channels see it, over every one of ``disturbances`` (:class:`~.robot.Disturbance`).
+
+    With the nominal model, tau_d enters the (v, w) channels as f = H0^-1 tau_d (control spec section 6):
+    f1 = (tau_d_l + tau_d_r) / (r0 m0), f2 = R0 (tau_d_r - tau_d_l) / (r0 I0).  Each wheel's torque is at
+    most |constant| + |amplitude|, so |f1| <= sum / (r0 m0) and |f2| <= R0 sum / (r0 I0), with sum the two
+    wheels' bounds: the worst case over time and phase.  Chwa's condition P > sup |f| (his sliding-mode
+    design, ref. [5] of the paper) then makes the surface reach the boundary layer; the paper's p = 2.5 is
+    below the constant disturbance's f1 = 6.25, which is SMC's steady lag.
+    """
+    wheel_sum = max(sum(abs(c) + abs(a) for c, a in zip(d.constant, d.amplitude)) for d in disturbances)
+    return (margin * wheel_sum / (nominal.r * nominal.m), margin * nominal.R * wheel_sum / (nominal.r * nominal.I))
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from .control import ControllerParams, TrackingController
+from .control import ControllerParams, TrackingController, robust_switching_gains
 from .polar import from_polar
 from .reference import ArcReference
 from .robot import Disturbance, PlantOptions, RobotParams, RobotPlant
@@ -21,10 +21,17 @@ STEP = 1e-3
 
 DISTURBANCES = {"none": Disturbance, "constant": Disturbance.paper_constant,
                 "sinusoidal": Disturbance.paper_sinusoidal}
-#: Controller variants of the comparison: the SMC baseline, ASMC with the tuned
-#: learning rate (lambda = 1), ASMC with the paper's lambda = 0.003, and, beyond
-#: the paper, ASMC adapting by parameter projection (lambda = 1).
+#: The switching gains of the fair SMC baseline: Chwa's condition on both of the paper's disturbances, for
+#: the nominal model (12.0 m/s^2 and 4.8 rad/s^2; the scenario files carry these values, a test checks them).
+ROBUST_GAINS = tuple(round(p, 12) for p in robust_switching_gains(  # as written: 12.0, not 11.999999999999998
+    (Disturbance.paper_constant(), Disturbance.paper_sinusoidal()), ControllerParams().nominal_model()))
+#: Controller variants of the comparison: the SMC baseline (the paper's gains), SMC with the gains from
+#: Chwa's condition (``smc-robust``, a fair baseline beyond the paper), ASMC with the tuned learning rate
+#: (lambda = 1), ASMC with the paper's lambda = 0.003, and, beyond the paper, ASMC adapting by parameter
+#: projection (lambda = 1).
 VARIANTS = {"smc": lambda **kw: ControllerParams(algorithm="smc", **kw),
+            "smc-robust": lambda **kw: ControllerParams(**{"algorithm": "smc", "p1": ROBUST_GAINS[0],
+                                                           "p2": ROBUST_GAINS[1], **kw}),
             "asmc": lambda **kw: ControllerParams(algorithm="asmc", **kw),
             "asmc-literal": lambda **kw: ControllerParams.paper_literal(algorithm="asmc", **kw),
             "asmc-improved": lambda **kw: ControllerParams(**{"algorithm": "asmc", "adaptation": "projection", **kw})}

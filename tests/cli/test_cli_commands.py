@@ -67,7 +67,7 @@ def test_bad_set_and_unknown_variant_exit_2(write_scenario, capsys):
     code, out, err = cli(capsys, "run", path, "--set", "plant.m=heavy")
     assert code == EXIT_BAD_INPUT and "is Real; got 'heavy'" in err
     code, out, err = cli(capsys, "run", path, "--variant", "pid")
-    assert code == EXIT_BAD_INPUT and "unknown variant 'pid'" in err and "smc, asmc, asmc-literal" in err
+    assert code == EXIT_BAD_INPUT and "unknown variant 'pid'" in err and "smc, smc-robust, asmc, asmc-literal" in err
 
 
 def test_parquet_output_holds_the_same_numbers_as_csv(write_scenario, tmp_path):
@@ -133,7 +133,7 @@ def test_a_parallel_compare_is_bit_identical_to_a_serial_one(tmp_path):
                               timeout=600)
         assert done.returncode == 0, done.stderr
         assert "asmc-literal" in done.stdout and "rms_position_error_steady_m" in done.stdout
-    for variant in ("smc", "asmc", "asmc-literal", "asmc-improved"):
+    for variant in ("smc", "smc-robust", "asmc", "asmc-literal", "asmc-improved"):
         assert (outs["serial"] / variant / "results.csv").read_bytes() == \
             (outs["parallel"] / variant / "results.csv").read_bytes()
         assert (outs["serial"] / variant / "metrics.json").read_bytes() == \

@@ -72,7 +72,7 @@ def test_a_second_run_into_a_folder_being_written_is_refused_naming_the_holder(f
 def test_a_compare_clears_the_variant_folders_of_an_earlier_compare(tmp_path):
     out = tmp_path / "cmp"
     assert _cli("compare", PAPER, "--out", out, "--stop", "0.2", "--no-plots", "--quiet").returncode == 0
-    assert {p.name for p in out.iterdir() if p.is_dir()} == {"smc", "asmc", "asmc-literal", "asmc-improved"}
+    assert {p.name for p in out.iterdir() if p.is_dir()} == {"smc", "smc-robust", "asmc", "asmc-literal", "asmc-improved"}
     again = _cli("compare", PAPER, "--out", out, "--stop", "0.2", "--no-plots", "--quiet", "--variant", "smc")
     assert again.returncode == 0, again.stderr
     assert "cleared an earlier compare's variant folders" in again.stderr

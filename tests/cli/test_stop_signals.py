@@ -119,13 +119,13 @@ def _compare_folder_problems(out) -> list[str]:
     return problems
 
 
-#: Moments of a compare of the paper's variants (smc, asmc, asmc-literal, asmc-improved) and the file that
+#: Moments of a compare of the paper's variants (smc, smc-robust, asmc, asmc-literal, asmc-improved) and the file that
 #: marks each.
 MOMENTS = {
     "1st variant stepping": "smc/results.csv.part",
     "1st variant's metrics and figures": "smc/metadata.json",
-    "2nd variant stepping": "asmc/results.csv.part",
-    "3rd variant's figures or the comparison": "asmc-literal/metadata.json",
+    "2nd variant stepping": "smc-robust/results.csv.part",
+    "3rd variant's figures or the comparison": "asmc/metadata.json",
 }
 
 

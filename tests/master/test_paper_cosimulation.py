@@ -76,12 +76,12 @@ def test_jacobi_difference_is_first_order_in_the_step():
 @pytest.mark.parametrize("disturbance, limit", [("constant", 0.2), ("sinusoidal", 0.5)])
 def test_compare_writes_the_figure_and_a_table_where_asmc_beats_smc(disturbance, limit, tmp_path):
     results = compare_scenario(SCENARIOS[disturbance], out=tmp_path)
-    for name in ("smc", "asmc", "asmc-literal", "asmc-improved"):
+    for name in ("smc", "smc-robust", "asmc", "asmc-literal", "asmc-improved"):
         for file in ("results.csv", "metrics.json", "metadata.json", "figure.png"):
             assert (tmp_path / name / file).is_file(), (name, file)
     assert (tmp_path / "comparison.png").stat().st_size > 10_000 and (tmp_path / "comparison.svg").is_file()
     table = json.loads((tmp_path / "metrics.json").read_text())
-    assert set(table) == {"smc", "asmc", "asmc-literal", "asmc-improved"}
+    assert set(table) == {"smc", "smc-robust", "asmc", "asmc-literal", "asmc-improved"}
     ratio = table["asmc"]["rms_position_error_steady_m"] / table["smc"]["rms_position_error_steady_m"]
     assert ratio < limit
     literal = table["asmc-literal"]["rms_position_error_steady_m"] / table["smc"]["rms_position_error_steady_m"]

@@ -176,3 +176,23 @@ def test_bad_adaptation_parameters_are_named():
         ControllerParams(adaptation=law, translation_range=4.0, dilation_init=12.0)
     with pytest.raises(ValueError, match="'weight_max' must be > 0"):
         ControllerParams(weight_max=0.0)
+
+
+def test_the_fair_baseline_takes_its_gains_from_chwas_condition_and_the_scenarios_carry_them():
+    """Issue 36 item 3: smc-robust's switching gains are 1.2 x the bound of H0^-1 tau_d over the paper's
+    two disturbances (f1 <= (0.5 + 2) or (2 + 2) N m / (r0 m0), f2 <= R0 (...) / (r0 I0)), and every scenario
+    with the variant carries exactly them."""
+    import tomllib
+    from pathlib import Path
+    from asmc_cosim.fmus.model.paper import ROBUST_GAINS
+    assert ROBUST_GAINS == (12.0, 4.8)  # 1.2 x 4 N m / (0.05 m x 8 kg), 1.2 x 0.25 m x 4 N m / (0.05 m x 5 kg m^2)
+    assert ROBUST_GAINS[0] > 6.25 > 2.5  # above the constant disturbance's f1, which the paper's p1 is below
+    scenarios = Path(__file__).resolve().parents[2] / "scenarios"
+    carrying = {}
+    for path in sorted(scenarios.glob("*.toml")):
+        variant = tomllib.loads(path.read_text()).get("variants", {}).get("smc-robust")
+        if variant is not None:
+            carrying[path.name] = (variant["controller.p1"], variant["controller.p2"])
+    assert set(carrying) == {"paper-constant.toml", "paper-sinusoidal.toml", "paper-constant-fmi3.toml",
+                             "mixed-fmi2-fmi3.toml", "figure-eight.toml"}
+    assert set(carrying.values()) == {ROBUST_GAINS}
