@@ -95,9 +95,9 @@ class ScenarioBuilder:
         if out.type != inp.type:
             raise ScenarioError(f"{here}: connection {connection}: type mismatch, {src}.{src_var} is {out.type} and "
                                 f"{dst}.{dst_var} is {inp.type}")
-        if not movable(out):
+        if not movable(out) and not is_text(out):
             raise ScenarioError(f"{here}: connection {connection}: {out.type} connections are not supported "
-                                f"({NUMERIC_NAMES} are, and arrays of them)")
+                                f"({NUMERIC_NAMES} are, arrays of them, String and Binary)")
         if getattr(out, "shape", ()) != getattr(inp, "shape", ()):
             raise ScenarioError(f"{here}: connection {connection}: shape mismatch, {src}.{src_var} is "
                                 f"{_shape_text(out)} and {dst}.{dst_var} is {_shape_text(inp)}")

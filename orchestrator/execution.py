@@ -26,7 +26,7 @@ from .errors import SimulationFailed, WriteFailed
 from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver, TextObserver
 from .heartbeat import AFTER_RUN, FINISHED, TERMINATE, activity, heartbeat
 from .scenario import (Scenario, configure, flat_elements, is_array, result_columns, text_columns,
-                       value_kind)
+                       text_connections, value_kind)
 from .stop_signals import INTERRUPTS, StopAtStepBoundary, StopRequested, deferred
 
 MAX_WARNINGS_KEPT = 1000  # warnings listed in the metadata (all are counted in warning_count)
@@ -101,6 +101,34 @@ class RunResult:
             return self.signals[name]
         except KeyError:
             raise KeyError(f"{name!r} was not recorded; recorded: {', '.join(self.signals)}") from None
+
+
+class TextConnections:
+    """The String and Binary connections: at each communication point, before the numbers are exchanged,
+    each source's value at t is read and, when it changed, set on its target (so a text output that depends
+    directly on an input set at t shows that input's effect at the next point)."""
+
+    def __init__(self, scenario: Scenario, slaves: dict[str, Slave]) -> None:
+        self.links = []
+        for c in text_connections(scenario):
+            kind = scenario.components[c.src].archive.variables[c.src_var].type
+            self.links.append((slaves[c.src], slaves[c.src].vr[c.src_var], slaves[c.dst], slaves[c.dst].vr[c.dst_var],
+                               kind, str(c)))
+        self.last: list = [None] * len(self.links)
+
+    def __bool__(self) -> bool:
+        return bool(self.links)
+
+    def apply(self, t: float) -> None:
+        for i, (src, src_vr, dst, dst_vr, kind, name) in enumerate(self.links):
+            status, value = src.raw.get_text(kind, src_vr)
+            if status > WARNING:
+                raise FmuError(src.name, f"{src.raw.value_function_name('Get', kind)} ({name})", status, t, "")
+            if value != self.last[i]:
+                status = dst.raw.set(kind, [dst_vr], [value])
+                if status > WARNING:
+                    raise FmuError(dst.name, f"{dst.raw.value_function_name('Set', kind)} ({name})", status, t, "")
+                self.last[i] = value
 
 
 class TextReader:
@@ -267,6 +295,7 @@ class CoSimulation:
             plan = exchange_plan(scenario, lambda component, variable: _type_of(slaves[component], variable))
             loop = Executor(plan, slaves, block, beat.where, columns, extrapolate=exp.extrapolation == "linear")
             texts = TextReader(scenario, slaves, text_sinks) if text_sinks else None
+            linked = TextConnections(scenario, slaves) or None
             report_every = max(1, n // 200)
             stop = exp.stop
             ended = None
@@ -278,6 +307,8 @@ class CoSimulation:
                 if feeds:
                     feeds.apply(k)
                 kept = every == 1 or k % every == 0 or k == n
+                if linked is not None:
+                    linked.apply(t)
                 loop.exchange_and_record(t, rows_in_block if kept else scratch)
                 beat_steps[0] = k + 1
                 beat_time[0] = t

@@ -399,6 +399,12 @@ def recordable(variable: Any) -> bool:
     return movable(variable) or is_text(variable)
 
 
+def text_connections(scenario: "Scenario") -> list:
+    """The connections of String and Binary variables (the step loop moves numbers; these are passed one
+    value at a time, execution.TextConnections)."""
+    return [c for c in scenario.connections if is_text(scenario.components[c.src].archive.variables[c.src_var])]
+
+
 def text_columns(scenario: "Scenario") -> list[tuple[str, str, str]]:
     """(component, variable, type) of each recorded String or Binary: the columns of texts.csv."""
     return [(comp, var, v.type) for comp, var in scenario.record

@@ -256,3 +256,36 @@ def test_a_bad_cell_of_a_text_or_number_column_is_refused_naming_row_and_value(t
     done = tiers.cli("run", scenario, "--out", tmp_path / "out")
     assert done.returncode == 2 and f"input signal {column!r} of inputs.csv: {message}" in done.stderr, done.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_string_and_binary_connections_pass_each_value_and_export_as_valid_ssp(tmp_path):
+    """Issue 39 item 2: a String and a Binary connection between two Feedthrough FMUs move the value (b's
+    outputs, in texts.csv, are a's start values, non-ASCII and non-UTF-8 bytes included), in a run and
+    through an SSP package that validates against the SSP 1.0 schemas."""
+    import csv
+    from fmpy.ssp.ssd import read_ssd
+    fmu = reference_fmu("3.0", "Feedthrough")
+    scenario = tmp_path / "texts.toml"
+    scenario.write_text(f'''connections = ["a.String_output -> b.String_input", "a.Binary_output -> b.Binary_input",
+               "a.Int8_output -> b.Int8_input"]
+record = ["b.String_output", "b.Binary_output", "b.Int8_output"]
+[experiment]
+stop = 1.0
+step = 0.5
+[components.a]
+fmu = "{fmu}"
+parameters = {{ String_input = "from a: é", Binary_input = "c0ffee00ff", Int8_input = -7 }}
+[components.b]
+fmu = "{fmu}"
+''')
+    done = tiers.cli("export-ssp", scenario, "-o", tmp_path / "texts.ssp")
+    assert done.returncode == 0, done.stderr
+    read_ssd(str(tmp_path / "texts.ssp"), validate=True)  # raises on a schema violation
+    for source, out in ((scenario, tmp_path / "run"), (tmp_path / "texts.ssp", tmp_path / "ssp-run")):
+        done = tiers.cli("run", source, "--step", "0.5", "--out", out, "--no-plots")
+        assert done.returncode == 0, done.stderr
+        with open(out / "texts.csv", newline="") as f:
+            rows = list(csv.reader(f))
+        assert rows[1:] == [[t, "from a: é", "c0ffee00ff"] for t in ("0", "0.5", "1")], rows
+        _, numbers = read_csv(out / "results.csv")
+        assert list(numbers["b.Int8_output"]) == [-7, -7, -7]
