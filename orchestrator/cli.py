@@ -206,6 +206,9 @@ def _check_inputs(args: argparse.Namespace):
     then the --out folder; returns the scenario (with --stop and --step applied)."""
     from .scenario import configure
     from .scenario_files import override_pairs
+    if getattr(args, "parquet", False):  # before the scenario is loaded (and its FMUs perhaps built)
+        from .observers import require_pyarrow
+        require_pyarrow()
     if args.command == "compare" and args.jobs and not args.out:
         raise InputError("--jobs needs --out: variants run in parallel as runs of their own, each writing its "
                          "folder (without --out they run one after the other)")

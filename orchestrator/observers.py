@@ -211,6 +211,12 @@ def read_texts(path: Path | str) -> tuple[np.ndarray, dict[str, list[str]]]:
             {name: [line[i] for line in rows] for i, name in enumerate(header) if i})
 
 
+def require_pyarrow() -> None:
+    """Exit 2 (MissingDependency) with the install command when the parquet extra is missing."""
+    from .extras import require
+    require("Parquet output (--parquet)", ["pyarrow"], "parquet")
+
+
 class ParquetObserver(Observer):
     """Parquet for long runs (needs pyarrow: ``pip install 'asmc-cosim[parquet]'``); one row group per block.
 
@@ -221,8 +227,7 @@ class ParquetObserver(Observer):
     """
 
     def __init__(self, path: Path | str) -> None:
-        from .extras import require
-        require("Parquet output (--parquet)", ["pyarrow"], "parquet")
+        require_pyarrow()
         self.path = Path(path)
         self.partial_path = self.path.with_name(self.path.name + ".part")
         self._sink = self._writer = None
