@@ -387,8 +387,8 @@ def _bound(text: Any) -> Optional[float]:
 
 
 def unrecordable_outputs(scenario: "Scenario") -> list[str]:
-    """"component.variable (Type)" of every output whose type cannot be recorded (String, Binary, arrays of
-    unknown extents): left out of every results file, so the user is told."""
+    """"component.variable (Type)" of every output whose type cannot be recorded (arrays of String or Binary,
+    arrays of unknown extents, Clocks): left out of every results file, so the user is told."""
     return [f"{name}.{v.name} ({v.type})" for name, c in scenario.components.items()
             for v in c.archive.variables.values() if v.causality == "output" and not movable(v) and not is_text(v)]
 
