@@ -24,9 +24,9 @@ from .algorithms import exchange_order
 from .fmi import KINDS
 from .fmi.types import integer_range
 from .fmu import FmuLoadError, open_fmu
-from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, Component, Connection, Experiment, FrozenMap, InputSignals,
-                       Scenario, ScenarioError, SignalTarget, TEXT_TYPES, check_name, check_recordable, frozen,
-                       is_text, movable, recordable)
+from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, TEXT_TYPES, Component, Connection, Experiment, FrozenMap,
+                       InputSignals, Scenario, ScenarioError, SignalTarget, check_name, check_recordable, frozen,
+                       is_text, movable, recordable, shown, text_value_problem)
 
 
 #: The types an input file feeds, for messages.
@@ -299,15 +299,18 @@ def signal_column(kind: str, values: list) -> np.ndarray:
 
 def read_signals(path: Path) -> tuple[np.ndarray, dict[str, list[str]]]:
     """A CSV with a header row (optionally quoted names), "time" first, a number in every row, strictly
-    increasing.  Each other column is a list of its cells as text (stripped): the input it feeds says how to
-    read them (:func:`_numbers`, or a String's or Binary's text)."""
+    increasing.  Each other column is a list of its cells as written (a String keeps its spaces; a number is
+    read without them): the input it feeds says how to read them (:func:`_numbers`, or a String's or
+    Binary's text).  A quote that does not close, or text after a closing quote, is refused with its line."""
     with open(path, newline="") as f:
-        reader = csv.reader(f)
+        reader = csv.reader(f, strict=True)
         try:
             header = [h.strip() for h in next(reader)]
+            rows = [line for line in reader if line]
         except StopIteration:
             raise ValueError("empty file") from None
-        rows = [[x.strip() for x in line] for line in reader if line]
+        except csv.Error as err:  # e.g. "unexpected end of data": a quote opened and never closed
+            raise ValueError(f"line {reader.line_num}: {err} (a quoted cell must end with a quote)") from None
     if not header or header[0] != "time":
         raise ValueError(f"the first column must be 'time' (got {header[0] if header else 'nothing'!r})")
     repeated = sorted({h for h in header if header.count(h) > 1})
@@ -316,7 +319,7 @@ def read_signals(path: Path) -> tuple[np.ndarray, dict[str, list[str]]]:
     if not rows or any(len(line) != len(header) for line in rows):
         raise ValueError(f"expected {len(header)} values per row")
     try:
-        time_ = np.array([float(line[0]) for line in rows])
+        time_ = np.array([float(line[0].strip()) for line in rows])
     except ValueError as err:
         raise ValueError(f"not a table of numbers: {err}") from None
     if not np.all(np.isfinite(time_)):
@@ -345,15 +348,13 @@ def _numbers(row_times: np.ndarray, cells: list[str], where: str) -> list:
 
 
 def _check_text_values(variable, row_times: np.ndarray, cells: list[str], where: str) -> None:
-    """A Binary column holds hex digits in every row (a String column any text)."""
-    if variable.type != "Binary":
-        return
+    """A Binary column holds pairs of hex digits in every row; a String column any text an FMI string can
+    hold (no NUL)."""
     for row, text in enumerate(cells):
-        try:
-            bytes.fromhex(text)
-        except ValueError:
-            raise ScenarioError(f"{where}: row {row + 2} (t = {row_times[row]:g}) holds {text!r}; the input "
-                                f"{variable.name!r} is Binary, written as pairs of hex digits") from None
+        problem = text_value_problem(variable.type, text)
+        if problem:
+            raise ScenarioError(f"{where}: row {row + 2} (t = {row_times[row]:g}) holds {shown(text)}; the input "
+                                f"{variable.name!r} is {variable.type}: {problem}")
 
 
 def _number(text: str) -> "int | float":

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import fmu as fmu_layer
 from .fmi import ERROR, FATAL, WARNING
-from .algorithms import exchange_plan
+from .algorithms import exchange_order, exchange_plan
 from .executor import Executor, NonFinite
 from .manipulators import InputFeeds
 from .provenance import run_metadata
@@ -104,13 +104,18 @@ class RunResult:
 
 
 class TextConnections:
-    """The String and Binary connections: at each communication point, before the numbers are exchanged,
-    each source's value at t is read and, when it changed, set on its target (so a text output that depends
-    directly on an input set at t shows that input's effect at the next point)."""
+    """The String and Binary connections, before the numbers are exchanged at each communication point, by
+    the scenario's algorithm: in dependency order (Gauss-Seidel, and every algorithm's first point: a
+    String output that depends directly on a String input set at t passes the new value on at t), or
+    Jacobi's every get, then every set (the value a target gets is its source's before any set at t).
+    Each source's value is set on its target when it changed."""
 
     def __init__(self, scenario: Scenario, slaves: dict[str, Slave]) -> None:
         self.links = []
-        for c in text_connections(scenario):
+        self.jacobi = scenario.experiment.algorithm == "jacobi"
+        self.started = False
+        texts = set(map(str, text_connections(scenario)))
+        for c in (c for c in exchange_order(scenario) if str(c) in texts):
             kind = scenario.components[c.src].archive.variables[c.src_var].type
             self.links.append((slaves[c.src], slaves[c.src].vr[c.src_var], slaves[c.dst], slaves[c.dst].vr[c.dst_var],
                                kind, str(c)))
@@ -120,15 +125,30 @@ class TextConnections:
         return bool(self.links)
 
     def apply(self, t: float) -> None:
-        for i, (src, src_vr, dst, dst_vr, kind, name) in enumerate(self.links):
-            status, value = src.raw.get_text(kind, src_vr)
-            if status > WARNING:
-                raise FmuError(src.name, f"{src.raw.value_function_name('Get', kind)} ({name})", status, t, "")
-            if value != self.last[i]:
-                status = dst.raw.set(kind, [dst_vr], [value])
-                if status > WARNING:
-                    raise FmuError(dst.name, f"{dst.raw.value_function_name('Set', kind)} ({name})", status, t, "")
-                self.last[i] = value
+        if self.jacobi and self.started:
+            values = [self._get(i, t) for i in range(len(self.links))]
+            for i, value in enumerate(values):
+                self._set(i, value, t)
+        else:
+            for i in range(len(self.links)):
+                self._set(i, self._get(i, t), t)
+        self.started = True
+
+    def _get(self, i: int, t: float) -> str:
+        src, src_vr, _, _, kind, name = self.links[i]
+        status, value = src.raw.get_text(kind, src_vr)
+        if status > WARNING:
+            raise FmuError(src.name, f"{src.raw.value_function_name('Get', kind)} ({name})", status, t, "")
+        return value
+
+    def _set(self, i: int, value: str, t: float) -> None:
+        if value == self.last[i]:
+            return
+        _, _, dst, dst_vr, kind, name = self.links[i]
+        status = dst.raw.set(kind, [dst_vr], [value])
+        if status > WARNING:
+            raise FmuError(dst.name, f"{dst.raw.value_function_name('Set', kind)} ({name})", status, t, "")
+        self.last[i] = value
 
 
 class TextReader:
@@ -296,6 +316,7 @@ class CoSimulation:
             loop = Executor(plan, slaves, block, beat.where, columns, extrapolate=exp.extrapolation == "linear")
             texts = TextReader(scenario, slaves, text_sinks) if text_sinks else None
             linked = TextConnections(scenario, slaves) or None
+            jacobi = exp.algorithm == "jacobi"
             report_every = max(1, n // 200)
             stop = exp.stop
             ended = None
@@ -307,13 +328,18 @@ class CoSimulation:
                 if feeds:
                     feeds.apply(k)
                 kept = every == 1 or k % every == 0 or k == n
+                # Jacobi records what its gets read, before this point's sets (after the first point, which
+                # is in dependency order): the texts too
+                texts_first = texts is not None and kept and jacobi and k > 0
+                if texts_first:
+                    texts.read(rows_in_block, t)
                 if linked is not None:
                     linked.apply(t)
                 loop.exchange_and_record(t, rows_in_block if kept else scratch)
                 beat_steps[0] = k + 1
                 beat_time[0] = t
                 if kept:
-                    if texts is not None:
+                    if texts is not None and not texts_first:
                         texts.read(rows_in_block, t)
                     rows_in_block += 1
                     rows_recorded += 1

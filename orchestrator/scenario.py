@@ -11,6 +11,7 @@ Every problem raises :class:`ScenarioError` naming the item and where it is.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping, NamedTuple, Optional
@@ -53,6 +54,19 @@ TEXT_TYPES = ("String", "Binary")
 
 def is_text(variable: Any) -> bool:
     return variable.type in TEXT_TYPES
+
+
+_HEX_PAIRS = re.compile(r"(?:[0-9a-fA-F]{2})*")
+
+
+def text_value_problem(type_name: str, text: str) -> str:
+    """Why ``text`` cannot be a value of a String or Binary ("" when it can): an FMI string ends at its first
+    NUL, and a Binary value is written as pairs of hex digits, nothing between them."""
+    if type_name == "Binary" and not _HEX_PAIRS.fullmatch(text):
+        return "written as pairs of hex digits, e.g. \"0a0bff\" (no spaces, no 0x)"
+    if type_name == "String" and "\0" in text:
+        return "an FMI string cannot hold a NUL character (it would end there)"
+    return ""
 
 
 def value_count(variable: Any) -> int:
@@ -352,12 +366,10 @@ def _check_scalar_start(component: Component, var: str, v: Any, type_name: str, 
         listed = ", ".join(f"{item.value} ({item.name})" for item in items)
         raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is an Enumeration of "
                             f"{v.declaredType.name}: one of {listed}; got {shown(value)}")
-    if type_name == "Binary":
-        try:
-            bytes.fromhex(value)
-        except ValueError:
-            raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is Binary, written as pairs of hex "
-                                f"digits; got {shown(value)}") from None
+    problem = text_value_problem(type_name, value) if type_name in TEXT_TYPES else ""
+    if problem:
+        raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is {type_name}, {problem}; got "
+                            f"{shown(value)}")
     if kind.dtype is not None and not kind.integer and type_name != "Boolean":
         limit = float(np.finfo(kind.dtype).max)
         if not is_finite_number(value) or abs(value) > limit:

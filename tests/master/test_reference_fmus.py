@@ -242,7 +242,7 @@ def test_an_array_connected_to_a_scalar_and_an_array_in_an_ssp_are_refused(tmp_p
 
 
 @pytest.mark.parametrize("column, cell, message", [
-    ("Binary_input", "0a0", "row 3 (t = 0.5) holds '0a0'; the input 'Binary_input' is Binary, written as pairs of "
+    ("Binary_input", "0a0", "row 3 (t = 0.5) holds '0a0'; the input 'Binary_input' is Binary: written as pairs of "
                             "hex digits"),
     ("Int8_input", "many", "row 3 (t = 0.5) holds 'many', not a number"),
     ("Float64_continuous_input", "nan", "row 3 holds a value that is not finite"),
@@ -289,3 +289,74 @@ fmu = "{fmu}"
         assert rows[1:] == [[t, "from a: é", "c0ffee00ff"] for t in ("0", "0.5", "1")], rows
         _, numbers = read_csv(out / "results.csv")
         assert list(numbers["b.Int8_output"]) == [-7, -7, -7]
+
+
+CHAIN = """connections = [{links}]
+record = ["f3.String_output", "f3.Float64_discrete_output"]
+[experiment]
+stop = 1.0
+step = 0.25
+algorithm = "{algorithm}"
+[components.f1]
+fmu = "{fmu}"
+[components.f2]
+fmu = "{fmu}"
+[components.f3]
+fmu = "{fmu}"
+[inputs.n]
+file = "n.csv"
+connect = ["s -> f1.String_input", "x -> f1.Float64_discrete_input"]
+"""
+
+
+def _chain(tmp_path, reverse: bool, algorithm: str = "gauss-seidel") -> list[list[str]]:
+    import csv
+    links = [f'"f{i}.{v}_output -> f{i + 1}.{v}_input"' for i in (1, 2) for v in ("String", "Float64_discrete")]
+    (tmp_path / "n.csv").write_text("time,s,x\n0,a,1\n0.5,b,2\n")
+    scenario = tmp_path / f"chain-{reverse}-{algorithm}.toml"
+    scenario.write_text(CHAIN.format(links=", ".join(reversed(links) if reverse else links), algorithm=algorithm,
+                                     fmu=reference_fmu("3.0", "Feedthrough")))
+    out = tmp_path / f"out-{reverse}-{algorithm}"
+    done = tiers.cli("run", scenario, "--out", out, "--no-plots")
+    assert done.returncode == 0, done.stderr
+    _, numbers = read_csv(out / "results.csv")
+    with open(out / "texts.csv", newline="") as f:
+        return [row[1] for row in list(csv.reader(f))[1:]], list(numbers["f3.Float64_discrete_output"])
+
+
+def test_string_connections_follow_the_algorithm_whatever_order_they_are_written_in(tmp_path):
+    """A chain f1 -> f2 -> f3 of String (and Float64) connections: Gauss-Seidel passes the value down the
+    chain at the point it changes, in any order of the connections list; Jacobi lags one point per link, as
+    it does for the numbers."""
+    forward, reverse = _chain(tmp_path, False), _chain(tmp_path, True)
+    assert forward == reverse == (["a", "a", "b", "b", "b"], [1.0, 1.0, 2.0, 2.0, 2.0])
+    texts, numbers = _chain(tmp_path, False, "jacobi")
+    assert texts == ["a", "a", "a", "a", "b"] and numbers == [1.0, 1.0, 1.0, 1.0, 2.0], (texts, numbers)
+
+
+@pytest.mark.parametrize("cells, message", [
+    ('0,"unterminated\n0.5,b\n', "line 3: unexpected end of data (a quoted cell must end with a quote)"),
+    ('0,"a"b\n', "line 2: "),
+    ("0,a\x00b\n", "an FMI string cannot hold a NUL character"),
+])
+def test_a_string_column_that_cannot_be_read_as_written_is_refused(tmp_path, cells, message):
+    (tmp_path / "s.csv").write_text("time,String_input\n" + cells)
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(f'[experiment]\nstop = 1.0\nstep = 0.5\n[components.f]\nfmu = "{reference_fmu("3.0", "Feedthrough")}"\n'
+                        '[inputs.s]\nfile = "s.csv"\n')
+    done = tiers.cli("run", scenario, "--out", tmp_path / "out")
+    assert done.returncode == 2 and message in done.stderr, done.stderr
+
+
+def test_a_string_cell_keeps_its_spaces_and_a_binary_value_is_hex_pairs_only(tmp_path):
+    import csv
+    fmu = reference_fmu("3.0", "Feedthrough")
+    (tmp_path / "s.csv").write_text('time,String_input\n0,"  padded  "\n')
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(f'[experiment]\nstop = 1.0\nstep = 0.5\n[components.f]\nfmu = "{fmu}"\n[inputs.s]\nfile = "s.csv"\n')
+    done = tiers.cli("run", scenario, "--out", tmp_path / "out", "--no-plots")
+    assert done.returncode == 0, done.stderr
+    with open(tmp_path / "out" / "texts.csv", newline="") as f:
+        assert [row[1] for row in list(csv.reader(f))[1:]] == ["  padded  "] * 3
+    done = tiers.cli("run", scenario, "--set", 'f.Binary_input="00 FF"', "--out", tmp_path / "out2")
+    assert done.returncode == 2 and "is Binary, written as pairs of hex digits" in done.stderr, done.stderr
