@@ -223,6 +223,7 @@ class CoSimulation:
         self.slaves: dict[str, Slave] = {}
         self.runs = 0
         self.usable = True
+        self._unused = False  # instances made by instantiate() that no run has used yet: no reset needed
 
     def __enter__(self) -> "CoSimulation":
         return self
@@ -239,17 +240,43 @@ class CoSimulation:
             self.slaves.clear()
             self.usable = False
 
-    def _prepare(self, exp) -> None:
-        """Fresh instances on the first run, fmi2Reset on later ones; then the experiment setup."""
-        if not self.slaves:
+    def instantiate(self) -> None:
+        """Make the instances now, if this object has none yet (else nothing): a sweep worker does it before
+        its first case's clock starts, so the case is not charged the FMUs' start-up.  A failure frees
+        whatever was made (``usable`` becomes False) and raises :class:`~.fmu.FmuError`."""
+        if self.slaves:
+            return
+        try:
             with deferred():  # an instance is either made and known to close(), or not made
                 for name in self.names:
                     self.slaves[name] = Slave(self.archives[name], name, self.folder_root)
                 for name in self.names:
                     self.slaves[name].instantiate()
-        else:
+        except FmuError as err:
+            self._mark_failed(err)
+            self.close()
+            raise
+        except BaseException:
+            self.close()
+            raise
+        self._unused = True
+
+    def _mark_failed(self, err: FmuError) -> None:
+        """What a failed call leaves allowed: nothing after a Fatal, no fmi2Terminate after an Error."""
+        failed = self.slaves.get(err.component)
+        if failed is not None and err.status >= FATAL:
+            failed.mark_dead()
+        if failed is not None and err.status >= ERROR:
+            failed.terminate_allowed = False
+
+    def _prepare(self, exp) -> None:
+        """Fresh instances on the first run, fmi2Reset on later ones; then the experiment setup."""
+        if not self.slaves:
+            self.instantiate()
+        elif not self._unused:
             for name in self.names:
                 self.slaves[name].call("reset")
+        self._unused = False
         for name in self.names:
             self.slaves[name].call("setup_experiment", exp.start, exp.stop)
 
@@ -403,11 +430,7 @@ class CoSimulation:
                 status, message = "completed", f"completed {n} steps"
         except FmuError as err:
             message = str(err)
-            failed = slaves.get(err.component)
-            if failed is not None and err.status >= FATAL:
-                failed.mark_dead()
-            if failed is not None and err.status >= ERROR:
-                failed.terminate_allowed = False
+            self._mark_failed(err)
             if stop_requested.raised and err.status >= FATAL and "StopRequested" in err.detail:
                 # the second stop signal, raised inside that FMU's Python (its Fatal names the exception):
                 # the user's stop, not the FMU's failure

@@ -12,7 +12,9 @@ import json
 import logging
 import math
 import os
+import shutil
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -234,34 +236,37 @@ def _crash_row(job: CaseJob, status: str, message: str) -> dict:
 
 def _run_dask(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None], workers: Optional[int],
               scheduler: Optional[str], scheduler_timeout_s: float = 10.0) -> None:
+    # the local cluster's scratch space (Dask's lock files, the workers' folders) in a folder of our own,
+    # removed however the sweep ends (a signal while the cluster starts too): nothing stays in $TMPDIR
+    scratch = None if scheduler else tempfile.mkdtemp(prefix="asmc-cosim-dask-")
+    try:
+        _run_on_cluster(jobs, scenario, on_result, workers, scheduler, scheduler_timeout_s, scratch)
+    finally:
+        if scratch is not None:
+            with deferred():
+                shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _run_on_cluster(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None], workers: Optional[int],
+                    scheduler: Optional[str], scheduler_timeout_s: float, scratch: Optional[str]) -> None:
     try:
         import dask
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
         raise SweepError("a distributed sweep needs Dask: pip install 'asmc-cosim[sweep]' "
                          "(or --workers 0 to run serially)") from None
-    cluster = None
     # One task per worker thread at a time (no queued task shares a dying worker), and no retry
     # of a task whose worker died: a crashing case must not take other workers down with it.
     # Shorter in-memory logs on the local workers: the defaults keep filling for thousands of
     # tasks and read as memory growth.
     settings = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0,
                 "distributed.admin.low-level-log-length": 100, "distributed.admin.log-length": 1000}
-    with dask.config.set(settings):
-        if scheduler:
-            try:
-                client = Client(scheduler, timeout=f"{scheduler_timeout_s}s")
-            except (OSError, TimeoutError) as err:
-                raise SweepError(f"--scheduler {scheduler}: no Dask scheduler answered within "
-                                 f"{scheduler_timeout_s:g} s ({type(err).__name__}); check the address, or raise "
-                                 "--scheduler-timeout") from None
-        else:
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                   processes=True, dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
-            client = Client(cluster)
+    client = cluster = None
     token = f"{os.getpid()}-{time.time_ns()}"
     plugin = f"asmc-cosim-sweep-{token}"
     try:
+        with dask.config.set(settings):
+            client, cluster = _connect(Client, LocalCluster, workers, scheduler, scheduler_timeout_s, scratch)
         blobs = {c.archive.sha256: Path(c.archive.path).read_bytes() for c in scenario.components.values()}
         client.register_plugin(SweepPayload(token, scenario, blobs), name=plugin)
         futures = {}
@@ -281,15 +286,46 @@ def _run_dask(jobs: list[CaseJob], scenario, on_result: Callable[[dict], None], 
             for name in ("distributed", "tornado", "asyncio"):
                 logging.getLogger(name).setLevel(logging.CRITICAL)
         try:
-            if scheduler:
+            if scheduler and client is not None:
                 client.unregister_worker_plugin(plugin)  # frees the instances on a cluster that lives on
         except Exception:
             pass
         try:
-            client.close()
+            if client is not None:
+                client.close()
         finally:
             if cluster is not None:
                 cluster.close()
+
+
+def _connect(Client, LocalCluster, workers: Optional[int], scheduler: Optional[str], scheduler_timeout_s: float,
+             scratch: Optional[str]) -> tuple:
+    """(client, local cluster or None).  A local cluster whose start is cut (a stop signal) is closed here:
+    left to Dask's exit hook, it would rebuild its lock files after the scratch folder is gone."""
+    if scheduler:
+        try:
+            return Client(scheduler, timeout=f"{scheduler_timeout_s}s"), None
+        except (OSError, TimeoutError) as err:
+            raise SweepError(f"--scheduler {scheduler}: no Dask scheduler answered within "
+                             f"{scheduler_timeout_s:g} s ({type(err).__name__}); check the address, or raise "
+                             "--scheduler-timeout") from None
+    import dask
+    from distributed.deploy.spec import SpecCluster
+    before = set(SpecCluster._instances)  # Dask's own registry of live clusters (its exit hook closes them)
+    cluster = None
+    try:
+        with dask.config.set({"temporary-directory": scratch}):
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                   processes=True, dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR,
+                                   local_directory=scratch)
+        return Client(cluster), cluster
+    except BaseException:
+        for name in ("distributed", "tornado", "asyncio"):  # its workers' start being cut is not an error to print
+            logging.getLogger(name).setLevel(logging.CRITICAL)
+        with deferred():
+            for started in set(SpecCluster._instances) - before:
+                started.close(timeout=10)
+        raise
 
 
 def _classify(client, job: CaseJob, error: BaseException) -> tuple[str, str]:

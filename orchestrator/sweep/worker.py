@@ -97,11 +97,36 @@ def _session(scenario: Scenario) -> CoSimulation:
     return session
 
 
-def close_sessions() -> None:
-    """Free every instance this process holds (worker teardown)."""
+#: Held by the case running in this process, from its first instance to its row: the worker's teardown
+#: (another thread, Dask's event loop) frees instances only while no case uses or is making them.
+_CASE_LOCK = threading.Lock()
+#: How long a teardown waits for the running case [s]; past it the instances are left to the process's
+#: exit (freeing an instance under a running call is the crash this lock exists to prevent), and the case
+#: frees them when it returns, if the process still lives.
+TEARDOWN_WAIT_S = 10.0
+_CLOSE_AFTER_CASE = [False]
+
+
+def close_sessions(wait_s: Optional[float] = None) -> bool:
+    """Free every instance this process holds (worker teardown); True if it did.
+
+    It first waits for the case running in another thread, if any (up to ``wait_s`` seconds, default: as
+    long as it takes); after that it leaves the freeing to that case."""
+    if not _CASE_LOCK.acquire(timeout=-1 if wait_s is None else wait_s):
+        _CLOSE_AFTER_CASE[0] = True
+        return False
+    try:
+        _close_all()
+    finally:
+        _CASE_LOCK.release()
+    return True
+
+
+def _close_all() -> None:
     for session in _SESSIONS.values():
         session.close()
     _SESSIONS.clear()
+    _CLOSE_AFTER_CASE[0] = False
 
 
 #: After its case_timeout a case stops at the next step boundary; a call that has not returned this
@@ -124,15 +149,26 @@ class _Watchdog:
         self._timer = None
         self._lock = threading.Lock()
         self._running = True
+        self._job, self._worker = job, None
         if job.timeout:
             try:
                 from distributed import get_worker
-                worker = get_worker()  # only from the task's own thread
+                self._worker = get_worker()  # only from the task's own thread
             except (ImportError, ValueError):
                 return  # a serial (debugging) sweep in the user's process: never end that process
-            self._timer = threading.Timer(job.timeout + HANG_GRACE_S, self._expire, args=(job, worker))
-            self._timer.daemon = True
-            self._timer.start()
+            self._arm()
+
+    def _arm(self) -> None:
+        self._timer = threading.Timer(self._job.timeout + HANG_GRACE_S, self._expire, args=(self._job, self._worker))
+        self._timer.daemon = True
+        self._timer.start()
+
+    def restart(self) -> None:
+        """The full allowance again from now: the case proper starts (after the worker's start-up)."""
+        with self._lock:
+            if self._timer is not None and self._running:
+                self._timer.cancel()
+                self._arm()
 
     def _expire(self, job: CaseJob, worker) -> None:
         with self._lock:  # held until the process ends: the case's thread blocks in cancel()
@@ -156,13 +192,23 @@ def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]
     """Run one case; never raises for a failing simulation: the row says what happened.
 
     Returns ``{"case", "variant", "status", "message", "converged", <metrics>,
-    "wall_s", "cosim_s", "rss_mib", "pid"}`` (the last four only go to the journal) plus ``"series"`` (time and the selected signals as
+    "wall_s", "startup_s", "cosim_s", "rss_mib", "pid"}`` (the last five only go to the journal; ``startup_s``
+    is the part of ``wall_s`` spent making this worker's instances, not charged to ``case_timeout``) plus ``"series"`` (time and the selected signals as
     arrays) when the job asks for it.  ``status`` is "completed", "failed"
     (an FMU refused or errored), "diverged" (a non-finite value) or "timed out" (longer than the job's
     timeout: the run stops at the next step boundary; a hung call ends the worker, see :class:`_Watchdog`).
     """
+    with _CASE_LOCK:
+        try:
+            return _run_case(job, scenario, blobs)
+        finally:
+            if _CLOSE_AFTER_CASE[0]:  # the worker's teardown came while this case ran
+                _close_all()
+
+
+def _run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]) -> dict[str, Any]:
     started = time.perf_counter()
-    limit = TimeLimit.starting_now(job.timeout, "case_timeout") if job.timeout else None
+    limit, startup = None, 0.0
     row: dict[str, Any] = {"case": job.case, "variant": job.variant}
     watchdog = _Watchdog(job)
     try:
@@ -170,6 +216,13 @@ def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]
         case_scenario = configure(local, job.variant, {tuple(k.split(".", 1)): v for k, v in job.overrides.items()},
                                   origin=f"case {job.case}")
         session = _session(case_scenario)
+        # the worker's start-up (the FMU file written and opened, the instances made) is not the case's:
+        # its case_timeout starts after it (the watchdog, armed above, still ends a hung instantiation)
+        if not session.slaves:
+            session.instantiate()
+            startup = time.perf_counter() - started
+        watchdog.restart()
+        limit = TimeLimit.starting_now(job.timeout, "case_timeout") if job.timeout else None
         try:
             result = session.run(case_scenario, time_limit=limit)
             status, message = result.status, "" if result.status == "completed" else result.message
@@ -200,6 +253,7 @@ def run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]]
         row["series"] = {"time": result.time, **{s: result.signals[s] for s in job.series}}
     _release_memory()
     row["wall_s"] = time.perf_counter() - started
+    row["startup_s"] = startup
     row["cosim_s"] = result.metadata.get("wall_time_s", 0.0) if result is not None else 0.0
     row["rss_mib"] = _rss_mib()
     row["pid"] = os.getpid()

@@ -2,7 +2,8 @@
 
 A plain pythonfmu slave on purpose (not the project's guarded base): it
 behaves like any third-party pythonfmu FMU, so a Python exception becomes
-fmi2Fatal.  From ``fault_time`` [s] on, doStep does what ``mode`` says:
+fmi2Fatal.  From ``fault_time`` [s] on, doStep does what ``mode`` says
+(and with ``ASMC_TEST_SLOW_START_S`` set, the first instantiation in a process sleeps that long):
 
     0 nothing   1 log an Error and return Discard (a refused step)   2 raise an exception
     3 output NaN   4 output +Inf   5 hang (sleep forever)   6 os._exit(3)   7 segfault
@@ -22,6 +23,10 @@ _GLOBALS_PINS = [globals()] * (1 << 17)  # pythonfmu 0.7.0 over-releases this di
 
 #: A file that mode 5 creates as it starts to hang (when this environment variable names one).
 HANG_MARKER_ENV = "ASMC_TEST_HANG_MARKER"
+#: Seconds the first instantiation in a process sleeps (when this environment variable is set): a slow
+#: start-up.  Only the first: pythonfmu's fmi2Reset makes the Python object again.
+SLOW_START_ENV = "ASMC_TEST_SLOW_START_S"
+_STARTED = []
 
 MODES = {"none": 0, "discard": 1, "raise": 2, "nan": 3, "inf": 4, "hang": 5, "exit": 6, "segfault": 7,
          "warning": 8, "slow": 9, "end": 10}
@@ -33,6 +38,9 @@ class FaultInjector(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        if not _STARTED:
+            _STARTED.append(True)
+            time.sleep(float(os.environ.get(SLOW_START_ENV, "0")))
         self.u1 = 0.0
         self.u2 = 0.0
         self.mode = 0

@@ -314,7 +314,7 @@ def test_a_worker_without_the_fmu_files_gets_them_shipped(tmp_path):
         worker._LOCAL.clear()
         worker.close_sessions()
     assert shipped["status"] == "completed"
-    timings = ("wall_s", "cosim_s", "rss_mib", "pid")
+    timings = ("wall_s", "startup_s", "cosim_s", "rss_mib", "pid")
     assert {k: v for k, v in shipped.items() if k not in timings} == {k: v for k, v in local.items() if k not in timings}
     missing = worker.run_case(job, elsewhere, None)
     worker._LOCAL.clear()
@@ -411,3 +411,109 @@ steady_start = 1.0
         if first.poll() is None:
             os.killpg(first.pid, signal.SIGKILL)
         first.wait()
+
+
+def test_a_workers_start_up_is_not_charged_to_its_first_case(tmp_path, faulty_scenario, monkeypatch):
+    """Issue 34 item 6: instantiating takes 3 s here (the FMU sleeps), each case well under a second; with
+    case_timeout 2 s every case completes, and the journal says what the start-up cost."""
+    monkeypatch.setenv("ASMC_TEST_SLOW_START_S", "3")  # inherited by the local cluster's worker processes
+    path = _fault_sweep(tmp_path, faulty_scenario, [0], timeout=2)
+    for label, workers in (("serial", "0"), ("dask", "2")):
+        out = tmp_path / label
+        assert main(["sweep", str(path), "--out", str(out), "--workers", workers, "--quiet", "--no-plots"]) == 0
+        journal = _journal_lines(out)
+        assert [r["status"] for r in journal] == ["completed", "completed"], journal
+        first = {}
+        for row in journal:  # the first case on each process paid the start-up, the others none
+            first.setdefault(row["pid"], row)
+        assert all(r["startup_s"] >= 3.0 for r in first.values())
+        assert all(r["startup_s"] == 0.0 for r in journal if r not in first.values())
+
+
+def test_a_worker_teardown_waits_for_the_running_case_before_freeing_its_instances(tmp_path, faulty_scenario):
+    """Issue 34 item 6: Dask calls the payload's teardown from its event loop while the case's thread may be
+    stepping or still making the instances; freeing them under it crashed the case (or the worker).  Here
+    the teardown comes in the middle of a slow case (50 ms per step): it waits, the case completes, and
+    the instances are freed after it.  In a child process: on a regression the free under a running
+    doStep can end the process."""
+    script = tmp_path / "teardown.py"
+    script.write_text(f"""
+import threading, time, json
+from asmc_cosim.orchestrator.scenario_files import load_scenario
+from asmc_cosim.orchestrator.sweep import worker
+from asmc_cosim.orchestrator.sweep.worker import CaseJob
+scenario = load_scenario({str(faulty_scenario(stop=0.5, fault_time=0.0))!r})
+job = CaseJob(case=0, variant=None, overrides={{"fault.mode": 9}}, metrics=(), converged_metric="none",
+              converged_below=0.0)
+rows = []
+case = threading.Thread(target=lambda: rows.append(worker.run_case(job, scenario)))
+case.start()
+while not any(s.slaves and not s._unused for s in list(worker._SESSIONS.values())):
+    time.sleep(0.01)  # the case is stepping
+time.sleep(0.2)
+began = time.monotonic()
+freed = worker.close_sessions()
+waited = time.monotonic() - began
+case.join()
+print(json.dumps({{"freed": freed, "waited": waited, "status": rows[0]["status"], "message": rows[0]["message"],
+                  "sessions": len(worker._SESSIONS)}}))
+""")
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout.splitlines()[-1])
+    assert report["status"] == "completed", report
+    assert report["freed"] and report["sessions"] == 0 and report["waited"] > 0.5, report
+
+
+def test_a_teardown_that_cannot_wait_leaves_the_freeing_to_the_case(tmp_path, faulty_scenario):
+    """With a bound on the wait (``wait_s``) the teardown returns without freeing anything under the case,
+    and the case frees its instances when it returns."""
+    from asmc_cosim.orchestrator.scenario_files import load_scenario
+    from asmc_cosim.orchestrator.sweep import worker
+    from asmc_cosim.orchestrator.sweep.worker import CaseJob
+    import threading
+    scenario = load_scenario(faulty_scenario(stop=0.4, fault_time=0.0))
+    job = CaseJob(case=0, variant=None, overrides={"fault.mode": 9}, metrics=(), converged_metric="none",
+                  converged_below=0.0)
+    rows = []
+    case = threading.Thread(target=lambda: rows.append(worker.run_case(job, scenario)))
+    case.start()
+    try:
+        while not worker._SESSIONS:
+            time.sleep(0.01)
+        assert worker.close_sessions(wait_s=0.05) is False
+        case.join(timeout=60)
+        assert rows[0]["status"] == "completed" and not worker._SESSIONS
+    finally:
+        case.join(timeout=60)
+        worker.close_sessions()
+
+
+@pytest.mark.slow  # about 40 s: ten sweeps on a two-worker cluster
+def test_sweeps_stopped_at_random_moments_end_cleanly_and_leave_nothing_in_tmpdir(tmp_path):
+    """Issue 34 item 6: SIGTERM at seeded random moments (while the cluster starts, while cases run, while
+    it closes): each sweep ends "interrupted" (or completed), with our one-line message last, no
+    traceback, and nothing left in $TMPDIR (Dask's lock files and worker folders went into a folder of
+    our own, removed however the sweep ended)."""
+    import random
+    path = _sweep_file(tmp_path, SMALL.replace("samples = 3", "samples = 12").replace("stop = 0.6", "stop = 1.5"))
+    moments = random.Random(34).sample([0.3 + 0.25 * i for i in range(16)], 10)
+    for index, moment in enumerate(moments):
+        tmpdir = tmp_path / f"tmp{index}"
+        tmpdir.mkdir()
+        out = tmp_path / f"out{index}"
+        proc = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "sweep", str(path), "--out",
+                                 str(out), "--workers", "2", "--quiet", "--no-plots"], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(tmpdir)})
+        time.sleep(moment)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+        lines = err.strip().splitlines()
+        where = f"SIGTERM {moment:.2f} s after the start: exit {proc.returncode}, stderr {err!r}"
+        assert "Traceback" not in err and "ERROR" not in err, where
+        assert proc.returncode == 0 and not lines or proc.returncode == 1 and \
+            lines[-1].startswith("asmc-cosim:") and "interrupted (SIGTERM)" in lines[-1], where
+        time.sleep(0.5)  # anything the process's children still do
+        assert sorted(p.name for p in tmpdir.rglob("*")) == [], where
+        if (out / "sweep.json").is_file():
+            assert json.loads((out / "sweep.json").read_text())["status"] in ("interrupted", "completed"), where
