@@ -13,8 +13,9 @@ whose model work is negligible.
 
 End to end (what a user waits for, issue 14), each command a fresh process as
 typed: ``asmc-cosim run`` with figures against the bare direct simulator of the
-same variant (in this process; target <= 2.0); ``asmc-cosim compare`` of the three paper variants
-against the slowest variant's ``run`` (target <= 1.5); the CLI's start-up,
+same variant (in this process; target <= 2.0), and against the same ``run --no-plots`` (issue 35: the
+figure within 1.0 s); ``asmc-cosim compare`` of the three paper variants against the slowest variant's
+``run`` (target <= 1.5, and issue 35's: at most 1.5x it plus 1 s); the CLI's start-up,
 a one-step run as typed, which supervises a child process (target < 0.5 s), and the same run
 ``--in-process``.
 """
@@ -157,6 +158,9 @@ def _end_to_end(repeat: int) -> list[tuple]:
             for v in variants:
                 times.setdefault(f"run {v}", []).append(_wall([*cli, "run", paper, "--variant", v, "--quiet", "--out",
                                                                f"{tmp}/run-{v}"]))
+                if v == "asmc":  # the same run without its figure: what drawing it costs (issue 35 item 5)
+                    times.setdefault("run asmc no plots", []).append(_wall(
+                        [*cli, "run", paper, "--variant", v, "--quiet", "--no-plots", "--out", f"{tmp}/bare-{v}"]))
                 start = time.perf_counter()  # the bare direct simulator, in this process
                 simulate(paper_plant("constant"), paper_controller(v), paper_reference(), 20.0, 1e-3)
                 times.setdefault(f"direct {v}", []).append(time.perf_counter() - start)
@@ -170,11 +174,15 @@ def _end_to_end(repeat: int) -> list[tuple]:
             times.setdefault("imports", []).append(_wall([sys.executable, "-c", "import numpy, fmpy"]))
     med = {k: statistics.median(v) for k, v in times.items()}
     slowest = max(variants, key=lambda v: med[f"run {v}"])
+    figure_cost = statistics.median(a - b for a, b in zip(times["run asmc"], times["run asmc no plots"]))
     return [("asmc-cosim run asmc with figures [s]", med["run asmc"], None),
+            ("  the same --no-plots [s]", med["run asmc no plots"], None),
+            ("  the figure's cost, with - without (per interleaved pair) [s]", figure_cost, 1.0),
             ("bare direct simulator of asmc [s]", med["direct asmc"], None),
             ("run with figures / direct simulator (asmc)", med["run asmc"] / med["direct asmc"], 2.0),
             ("asmc-cosim compare, three variants [s]", med["compare"], None),
             (f"compare / slowest single run ({slowest})", med["compare"] / med[f"run {slowest}"], 1.5),
+            ("compare - (1.5 x slowest run) [s]", med["compare"] - 1.5 * med[f"run {slowest}"], 1.0),
             ("  floor: the three runs split over 2 cores / slowest run",
              two_core_makespan([med[f"run {v}"] for v in variants]) / med[f"run {slowest}"], None),
             ("CLI start-up, a one-step run as typed (supervised) [s]", med["start-up"], 0.5),

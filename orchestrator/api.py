@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
 
 from .analysis import comparison_figure, run_figures, tracking_metrics_of
+from .analysis.captions import boundary_layer, setup_caption
+from .analysis.plots import Plots, figure_formats
 from .errors import WRITE_ERRNOS, VariantsFailed, WriteFailed
 from .execution import RunResult, SimulationFailed, TimeLimit, run
 from .heartbeat import FINISHED
@@ -23,13 +25,20 @@ from .scenario_files import load_scenario, override_pairs
 from .stop_signals import INTERRUPTS, deferred, last_received
 
 
+def plots_asked(args) -> Plots:
+    """The figures a command's ``--no-plots`` and ``--svg`` ask for (:data:`~.analysis.plots.Plots`)."""
+    if getattr(args, "no_plots", False):
+        return False
+    return ("png", "svg") if getattr(args, "svg", False) else True
+
+
 def _scenario(scenario: Scenario | str | Path, step: Optional[float] = None) -> Scenario:
     return scenario if isinstance(scenario, Scenario) else load_scenario(scenario, step=step)
 
 
 def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
                  overrides: Mapping[str, Any] | Sequence[str] | None = None, out: Path | str | None = None,
-                 parquet: bool = False, plots: bool = True, strict: bool = False,
+                 parquet: bool = False, plots: Plots = True, strict: bool = False,
                  progress: Optional[Callable[[int, int], None]] = None,
                  observers: Sequence[Observer] = (), stop: Optional[float] = None,
                  step: Optional[float] = None, time_limit: Optional[TimeLimit] = None,
@@ -37,6 +46,8 @@ def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
     """Run one variant; with ``out``, write results.csv (or .parquet), metadata.json, metrics.json and figures.
 
     ``overrides``: {"comp.var": value} or ["comp.var=value", ...] (the CLI's --set).
+    ``plots``: True draws the figures as PNG, a sequence of formats (``("png", "svg")``, the CLI's --svg)
+    in each of them, False none.
     ``realtime``: pace to the wall clock, this many times real time (the CLI's --realtime).
     ``stop``, ``step`` [s]: replace the scenario's (the CLI's --stop and --step); ``output_interval`` [s]: record
     every point this far apart, a whole multiple of the step (the CLI's --output-interval; the metrics are
@@ -45,6 +56,7 @@ def run_scenario(scenario: Scenario | str | Path, variant: Optional[str] = None,
     The metadata is written whatever happens; on failure the partial results
     are on disk and :class:`SimulationFailed` is raised.
     """
+    figure_formats(plots)  # a format we cannot write is refused before anything runs
     sc = _scenario(scenario, step)
     base = configure(sc, variant, override_pairs(overrides), stop=stop, step=step, output_interval=output_interval)
     if out is None:
@@ -63,7 +75,7 @@ def _write_failed_metadata(path: Path, metadata: dict) -> None:
 
 
 def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: Sequence[Observer], parquet: bool,
-              plots: bool, strict: bool, progress, time_limit: Optional[TimeLimit],
+              plots: Plots, strict: bool, progress, time_limit: Optional[TimeLimit],
               realtime: Optional[float] = None) -> RunResult:
     sinks = list(observers)
     variant = base.variant
@@ -79,10 +91,12 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
         if folder is not None and result.metrics is not None:
             with _after_the_run(folder, "metrics.json"):
                 write_json(folder / "metrics.json", result.metrics)
-            if plots:
-                title = f"{sc.name}" + (f" ({variant})" if variant else "")
+            if figure_formats(plots):
+                title = f"{sc.name}" + (f" ({variant})" if variant else "") + (" with --set" if base.overrides else "")
                 with _after_the_run(folder, "figure.png"):
-                    run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title)
+                    run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title,
+                                caption=setup_caption(base), boundary_layer=boundary_layer(base),
+                                formats=figure_formats(plots))
     except SimulationFailed as failure:
         if folder is not None:
             with deferred():  # the final word on the run (a results file that failed to finish, for one)
@@ -136,15 +150,17 @@ def _note_interrupted_after_the_run(path: Path) -> None:
 
 
 def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = None,
-                     variants: Optional[Sequence[str]] = None, overrides=None, plots: bool = True,
+                     variants: Optional[Sequence[str]] = None, overrides=None, plots: Plots = True,
                      progress_factory: Optional[Callable[[str], Callable[[int, int], None]]] = None,
                      stop: Optional[float] = None, step: Optional[float] = None,
                      time_limit: Optional[TimeLimit] = None,
                      output_interval: Optional[float] = None) -> dict[str, RunResult]:
     """Run every variant (or the named ones); with ``out``, one folder per variant plus the overlay figure
-    ``comparison.png/.svg`` and ``metrics.json`` keyed by variant.  Other arguments as :func:`run_scenario`.
+    ``comparison.png`` (and ``.svg`` when ``plots`` asks for it) and ``metrics.json`` keyed by variant.  Other
+    arguments as :func:`run_scenario`.
     A variant that fails does not stop the others: the comparison holds the completed ones, then
     :class:`~.errors.VariantsFailed` says which failed and why, carrying the completed results."""
+    figure_formats(plots)
     sc = _scenario(scenario, step)
     names = compare_names(sc, variants)
     settings = dict(stop=stop, step=step, time_limit=time_limit, output_interval=output_interval)
@@ -154,7 +170,7 @@ def compare_scenario(scenario: Scenario | str | Path, out: Path | str | None = N
         return _compare_into(sc, names, Path(out), overrides, plots, progress_factory, settings)
 
 
-def _compare_into(sc: Scenario, names: list[str], folder: Optional[Path], overrides, plots: bool, progress_factory,
+def _compare_into(sc: Scenario, names: list[str], folder: Optional[Path], overrides, plots: Plots, progress_factory,
                   settings: dict) -> dict[str, RunResult]:
     """Every variant runs whatever another does; the comparison shows the completed ones.  A stop signal
     ends the compare (the user's); past ``time_limit`` no further variant starts.  ``settings``: the
@@ -177,7 +193,7 @@ def _compare_into(sc: Scenario, names: list[str], folder: Optional[Path], overri
             failed[name] = str(failure)
     if folder is not None:
         write_comparison(sc, {name: (r.time, r.signals, r.metrics) for name, r in results.items()}, folder, plots,
-                         failed)
+                         failed, overrides)
     if failed:
         raise VariantsFailed(results, failed)
     return results
@@ -193,8 +209,8 @@ def compare_names(sc: Scenario, variants: Optional[Sequence[str]]) -> list[str]:
     return names
 
 
-def write_comparison(sc: Scenario, runs: Mapping[str, tuple], folder: Path, plots: bool,
-                     failed: Optional[Mapping[str, str]] = None) -> None:
+def write_comparison(sc: Scenario, runs: Mapping[str, tuple], folder: Path, plots: Plots,
+                     failed: Optional[Mapping[str, str]] = None, overrides=None) -> None:
     """A compare's own files: ``metrics.json`` keyed by variant and the overlay figure ``comparison`` of the
     completed variants.  ``runs`` maps each completed variant to (time, signals, metrics); ``failed`` each
     other to why, written as ``{"status": "failed", "message": why}`` in metrics.json."""
@@ -202,7 +218,11 @@ def write_comparison(sc: Scenario, runs: Mapping[str, tuple], folder: Path, plot
                                          **{name: {"status": "failed", "message": why}
                                             for name, why in (failed or {}).items()}})
     tracking = sc.analysis.get("tracking")
-    if plots and tracking and runs:
+    if figure_formats(plots) and tracking and runs:
+        given = override_pairs(overrides)
+        shown = configure(sc, None, given) if given else sc  # the disturbance as --set left it
         comparison_figure({name: (time, signals) for name, (time, signals, _) in runs.items()}, tracking,
-                          folder / "comparison", title=sc.name, failed=failed)
+                          folder / "comparison", title=sc.name + (" with --set" if given else ""), failed=failed,
+                          caption=setup_caption(shown, [*runs, *(failed or {})], given),
+                          formats=figure_formats(plots))
 

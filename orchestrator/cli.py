@@ -113,11 +113,11 @@ def _note_unrecordable(scenario, quiet: bool) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .api import run_scenario
+    from .api import plots_asked, run_scenario
     scenario = _check_inputs(args)  # a supervised run's parent checks nothing: every bad input is found here
     _note_unrecordable(scenario, args.quiet)
     result = run_scenario(scenario, variant=args.variant, overrides=args.set, out=args.out,
-                          parquet=args.parquet, plots=not args.no_plots, strict=args.strict,
+                          parquet=args.parquet, plots=plots_asked(args), strict=args.strict,
                           progress=_Progress(args.variant or "run", args.quiet), time_limit=_time_limit(args),
                           realtime=args.realtime)
     if args.profile:  # asked for, so printed even with --quiet
@@ -162,13 +162,13 @@ def _print_profile(profile: dict) -> None:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from .api import compare_scenario
+    from .api import compare_scenario, plots_asked
     scenario = _check_inputs(args)
     _note_unrecordable(scenario, args.quiet)
     from .errors import VariantsFailed
     try:
         results, failed = compare_scenario(scenario, out=args.out, variants=args.variant, overrides=args.set,
-                                           plots=not args.no_plots,
+                                           plots=plots_asked(args),
                                            progress_factory=lambda name: _Progress(name, args.quiet),
                                            time_limit=_time_limit(args)), {}
     except VariantsFailed as incomplete:
@@ -288,6 +288,7 @@ class _SweepProgress:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .api import plots_asked
     from .sweep import load_sweep, run_sweep
     from .sweep.report import variant_statistics
     sweep = load_sweep(args.sweepfile)
@@ -295,7 +296,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     try:
         outcome = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
                             limit=args.limit, scheduler_timeout_s=args.scheduler_timeout,
-                            progress=_SweepProgress(args.quiet), plots=not args.no_plots)
+                            progress=_SweepProgress(args.quiet), plots=plots_asked(args))
     except INTERRUPTS:
         print(f"asmc-cosim: sweep interrupted ({last_received() or 'Ctrl-C'}); the cases done are in {out}/ "
               "(rerun with --resume)", file=sys.stderr)
@@ -573,6 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="override a parameter or start value (repeatable; the value is read as TOML)")
         p.add_argument("--out", help="folder for the results")
         p.add_argument("--no-plots", action="store_true", help="skip the figures")
+        p.add_argument("--svg", action="store_true", help="write each figure as SVG too (default: PNG only)")
         p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
         p.add_argument("--variant", **variant_help)
 
@@ -636,6 +638,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", help="results folder (default results/sweeps/<name>)")
     sweep.add_argument("--resume", action="store_true", help="continue a sweep in --out: run only missing cases")
     sweep.add_argument("--no-plots", action="store_true", help="skip the report figures")
+    sweep.add_argument("--svg", action="store_true", help="write each report figure as SVG too (default: PNG only)")
     sweep.add_argument("--quiet", action="store_true", help="no progress line, no table")
     sweep.add_argument("--in-process", action="store_true",
                        help="with --workers 0: run the cases in this process instead of a supervised child "

@@ -24,7 +24,7 @@ from .realtime import RealTimePacer
 from .fmu import FmuError, Slave, TerminatedByFmu
 from .errors import SimulationFailed, WriteFailed
 from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver, TextObserver
-from .heartbeat import AFTER_RUN, FINISHED, TERMINATE, activity, heartbeat
+from .heartbeat import AFTER_RUN, FINISHED, FREE, TERMINATE, activity, heartbeat
 from .scenario import (Scenario, configure, flat_elements, is_array, result_columns, text_columns,
                        text_connections, value_kind)
 from .stop_signals import INTERRUPTS, StopAtStepBoundary, StopRequested, deferred
@@ -235,8 +235,12 @@ class CoSimulation:
         """Terminate (where allowed) and free every instance; remove the extraction folders.  Never raises
         (a stop signal received meanwhile takes effect after it)."""
         with deferred():
-            for slave in self.slaves.values():
+            beat = heartbeat()
+            before = beat.where[0]
+            for name, slave in self.slaves.items():
+                beat.where[0] = activity(self.names.index(name), FREE)  # a crash in it names the FMU and the call
                 slave.free(terminate=True)
+            beat.where[0] = before
             self.slaves.clear()
             self.usable = False
 

@@ -22,8 +22,8 @@ SIZE = 1 << 16
 HEADER_AT = 64
 #: FMI call codes in the heartbeat.
 CALLS = {0: "no FMI call", 1: "fmi2GetReal", 2: "fmi2SetReal", 3: "fmi2DoStep", 4: "initialisation", 5: "termination",
-         6: "the work after the run (metrics, figures)"}
-GET, SET, DO_STEP, INIT, TERMINATE, AFTER_RUN = 1, 2, 3, 4, 5, 6
+         6: "the work after the run (metrics, figures)", 7: "the teardown (fmi2Terminate where due, fmi2FreeInstance)"}
+GET, SET, DO_STEP, INIT, TERMINATE, AFTER_RUN, FREE = 1, 2, 3, 4, 5, 6, 7
 
 #: The statuses of a run that ended as it should: at its stop time, or where an FMU ended the simulation.
 FINISHED = ("completed", "terminated")

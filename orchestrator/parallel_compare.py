@@ -6,7 +6,7 @@ as ``--jobs`` allows, each in a supervised child process of its own (a crash
 costs its variant only, and is reported with the FMU and call as for ``run``).
 Each variant's files are exactly those ``run`` writes, so the results are
 bit-identical to a serial compare (a test).  The compare's own files
-(``metrics.json`` keyed by variant and ``comparison.png/.svg``) are then
+(``metrics.json`` keyed by variant and ``comparison.png``) are then
 made from the variants' files.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from .api import compare_names, write_comparison
+from .api import compare_names, plots_asked, write_comparison
 from .heartbeat import read_heartbeat
 from .observers import read_results
 from .results_folder import ResultsFolder
@@ -32,7 +32,7 @@ def jobs_for(args: argparse.Namespace, variants: int) -> int:
 
 
 def variant_command(args: argparse.Namespace, variant: str, folder: Path) -> list[str]:
-    """The ``run`` command of one variant, with the compare's scenario, --set, --stop, --step and --no-plots."""
+    """The ``run`` command of one variant, with the compare's scenario, --set, --stop, --step and --no-plots or --svg."""
     argv = ["run", args.scenario, "--variant", variant, "--out", str(folder), "--quiet"]
     for item in args.set:
         argv += ["--set", item]
@@ -41,6 +41,8 @@ def variant_command(args: argparse.Namespace, variant: str, folder: Path) -> lis
             argv += [f"--{option.replace('_', '-')}", repr(getattr(args, option))]
     if args.no_plots:
         argv.append("--no-plots")
+    elif args.svg:
+        argv.append("--svg")
     return argv
 
 
@@ -65,7 +67,7 @@ def compare_in_parallel(args: argparse.Namespace, scenario) -> tuple[int, dict, 
             metrics_path = out / name / "metrics.json"
             metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else None
             runs[name] = (time, signals, metrics)
-        write_comparison(scenario, runs, out, not args.no_plots, failed)
+        write_comparison(scenario, runs, out, plots_asked(args), failed, args.set)
     code = max(codes) if failed else 0
     return code, {name: metrics for name, (_, _, metrics) in runs.items()}, failed
 

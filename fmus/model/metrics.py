@@ -23,6 +23,8 @@ METRIC_DESCRIPTIONS = {
     "peak_torque_Nm": "largest |tau_l| or |tau_r|",
     "torque_variation_rate_steady_Nm_per_s": "chattering index: total variation of tau_l plus tau_r "
                                             "over the steady window, divided by its length",
+    "torque_reversals_steady_per_s": "chattering count: sign reversals of tau_l plus tau_r per second over "
+                                     "the steady window (a zero between two signs is no reversal)",
     "settling_time_s": "first time after which the position error stays below the tolerance (NaN if never)",
     "steady_window_start_s": "start of the steady window",
     "steady_window_end_s": "end of the steady window",
@@ -32,6 +34,13 @@ METRIC_DESCRIPTIONS = {
 def wrapped(angle: np.ndarray) -> np.ndarray:
     """Angles wrapped to (-pi, pi]."""
     return np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
+
+
+def sign_reversals(values: np.ndarray) -> int:
+    """How often ``values`` changes sign (exact zeros skipped: +, 0, - is one reversal)."""
+    signs = np.sign(values)
+    signs = signs[signs != 0]
+    return int(np.count_nonzero(signs[1:] != signs[:-1]))
 
 
 def _rms(values: np.ndarray) -> float:
@@ -71,6 +80,7 @@ def tracking_metrics(time, x, y, theta, x_r, y_r, theta_r, tau_l, tau_r,
         settling = float(time[outside[-1] + 1])
     window = t_end - float(time[steady][0])
     variation = float(np.abs(np.diff(tau_l[steady])).sum() + np.abs(np.diff(tau_r[steady])).sum())
+    reversals = sign_reversals(tau_l[steady]) + sign_reversals(tau_r[steady])
     return {
         "rms_position_error_m": _rms(pos_err),
         "rms_position_error_steady_m": _rms(pos_err[steady]),
@@ -82,6 +92,7 @@ def tracking_metrics(time, x, y, theta, x_r, y_r, theta_r, tau_l, tau_r,
         "rms_torque_Nm": _rms(np.hypot(tau_l, tau_r)),
         "peak_torque_Nm": float(max(np.abs(tau_l).max(), np.abs(tau_r).max())),
         "torque_variation_rate_steady_Nm_per_s": variation / window if window > 0 else math.nan,
+        "torque_reversals_steady_per_s": reversals / window if window > 0 else math.nan,
         "settling_time_s": settling,
         "steady_window_start_s": float(time[steady][0]),
         "steady_window_end_s": t_end,

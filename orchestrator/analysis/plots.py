@@ -1,4 +1,4 @@
-"""Figures (PNG and SVG) of recorded runs; plotting stays apart from the math.
+"""Figures of recorded runs (PNG, and SVG on request); plotting stays apart from the math.
 
 Lines are drawn at screen resolution: a series longer than :data:`SCREEN_POINTS`
 is reduced to the minimum and maximum of each of that many buckets (every
@@ -8,24 +8,53 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Mapping, Optional
+from typing import Mapping, Optional, Sequence, Union
 
 import numpy as np
 
 from ..observers import replacing
 from .metrics import steady_window_start
 
-#: Controller diagnostics drawn when recorded, with their labels and units.
-DIAGNOSTICS = (("controller.S1", "S1 [m/s]"), ("controller.S2", "S2 [rad/s]"),
-               ("controller.W_norm1", "|W1| [m/s²]"), ("controller.W_norm2", "|W2| [rad/s²]"),
-               ("controller.V", "V (S·S/2 + weight terms; mixed units)"))
+#: Controller diagnostics drawn when recorded, with their labels and units.  A panel whose signal is
+#: zero throughout (SMC has no network: its weight norms) is left out, and the caption says so.
+DIAGNOSTICS = (("controller.S1", "sliding variable S1 [m/s]"), ("controller.S2", "sliding variable S2 [rad/s]"),
+               ("controller.W_norm1", "network weight norm |W1| [m/s²]"),
+               ("controller.W_norm2", "network weight norm |W2| [rad/s²]"),
+               ("controller.V", "V = S·S/2 + weight terms (mixed units)"))
+#: Sliding variables drawn against the boundary layer ±phi_b of sat(S/phi_b), when the caller knows phi_b.
+SLIDING = ("controller.S1", "controller.S2")
+#: Each metric in words, with its unit: axis labels and table headings (fmus/model/metrics.py defines them).
+METRIC_LABELS = {
+    "rms_position_error_m": "RMS position error [m]",
+    "rms_position_error_steady_m": "steady RMS position error [m]",
+    "max_position_error_steady_m": "steady peak position error [m]",
+    "final_position_error_m": "final position error [m]",
+    "rms_heading_error_rad": "RMS heading error [rad]",
+    "rms_heading_error_steady_rad": "steady RMS heading error [rad]",
+    "final_heading_error_rad": "final heading error [rad]",
+    "rms_torque_Nm": "RMS torque [N m]",
+    "peak_torque_Nm": "peak torque [N m]",
+    "torque_variation_rate_steady_Nm_per_s": "steady torque variation rate [N m/s]",
+    "torque_reversals_steady_per_s": "steady torque sign reversals [1/s]",
+    "settling_time_s": "settling time [s]",
+    "steady_window_start_s": "steady window start [s]",
+    "steady_window_end_s": "steady window end [s]",
+}
+
+
+def metric_label(key: str) -> str:
+    """A metric's label in words with its unit (the key itself for one :data:`METRIC_LABELS` lacks)."""
+    return METRIC_LABELS.get(key, key)
+
+
+#: The start-up (its torque spike) gets a panel of its own: this fraction of the run, at most STARTUP_MAX_S.
+STARTUP_FRACTION, STARTUP_MAX_S = 0.1, 2.0
 SCREEN_POINTS = 1500  # buckets per drawn series (two points each)
 #: Line styles of the variants of a comparison, so that curves which coincide stay distinguishable.
 STYLES = ("-", "--", ":", "-.")
-#: Scientific notation (a factor such as 1e5 above the axis) from 1e5 and below 1e-4, and an offset (such
-#: as -1e-3 above the axis) as soon as it saves 2 digits, so that tick labels stay short enough for the
-#: fixed margins of grid_layout (a signal settling at -0.001 with 1e-5 of ripple gave -0.0010125).
-PANEL_STYLE = {"axes.formatter.limits": (-4, 5), "axes.formatter.offset_threshold": 2}
+#: Scientific notation (a factor such as 1e5 above the axis) from 1e5 and below 1e-4, and never an offset
+#: (a reader cannot be asked to add "+1.131e2" to every tick label).
+PANEL_STYLE = {"axes.formatter.limits": (-4, 5), "axes.formatter.useoffset": False}
 
 
 def pyplot():
@@ -35,23 +64,47 @@ def pyplot():
     return plt
 
 
-def save_figure(fig, stem: Path) -> list[Path]:
-    paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
+#: The formats a figure can be written in.  PNG is the default; SVG is on request (``--svg``): drawing it
+#: again as SVG costs about half as much as the PNG (benchmarks/bench_orchestrator.py).
+FIGURE_FORMATS = ("png", "svg")
+FIGURE_DPI = 100  # pixels per inch of a PNG (a 15 in wide figure: 1500 pixels)
+Plots = Union[bool, Sequence[str]]  # True: PNG; False or (): no figures; else the formats to write
+
+
+def figure_formats(plots: Plots) -> tuple[str, ...]:
+    """The formats ``plots`` asks for (True: PNG only, False: none), checked against :data:`FIGURE_FORMATS`."""
+    if plots is True:
+        return ("png",)
+    if not plots:
+        return ()
+    formats = tuple(dict.fromkeys(plots))
+    unknown = [f for f in formats if f not in FIGURE_FORMATS]
+    if unknown:
+        raise ValueError(f"figure format {unknown[0]!r} is not one of {', '.join(FIGURE_FORMATS)}")
+    return formats
+
+
+def save_figure(fig, stem: Path, formats: Sequence[str] = ("png",)) -> list[Path]:
+    """``fig`` as ``stem.png`` (and the other ``formats``), each written whole or not at all."""
+    paths = [stem.with_suffix(f".{f}") for f in formats]
     for path in paths:
         with replacing(path) as partial:  # an interrupted drawing leaves no half-written image
-            fig.savefig(partial, dpi=130, format=path.suffix[1:])  # the margins are set: no bbox_inches
+            # the margins are set: no bbox_inches; PNG at zlib level 1: a fifth of the encoding time of the
+            # default level 6, for a file about a third larger
+            options = {"pil_kwargs": {"compress_level": 1}} if path.suffix == ".png" else {}
+            fig.savefig(partial, dpi=FIGURE_DPI, format=path.suffix[1:], **options)
     return paths
 
 
-def grid_layout(fig, rows: int, cols: int, titled_rows: bool = False) -> None:
+def grid_layout(fig, rows: int, cols: int, titled_rows: bool = False, caption_lines: int = 0) -> None:
     """Fixed margins for a grid of panels with tick labels, axis labels and a title on top: the same
     room every time, so they are set in inches.  (tight_layout measures every text of the figure to
     find them: about a third of the drawing time of a run's figure.)  ``titled_rows``: every panel has
-    a title, so the rows need room for one more line."""
+    a title, so the rows need room for one more line; ``caption_lines``: room at the bottom for a caption."""
     width, height = fig.get_size_inches()
-    # [in]: room for y tick labels of up to 8 characters (-0.00125) and the y label; x labels; a title
-    left, right, bottom, top = 1.1, 0.25, 0.6, 0.5
-    row_gap, col_gap = 0.8 + (0.3 if titled_rows else 0.0), 1.15
+    # [in]: room for y tick labels of up to 9 characters (-0.001005) and the y label; x labels; a title
+    left, right, bottom, top = 1.3, 0.25, 0.6 + (0.15 * caption_lines + 0.2 if caption_lines else 0.0), 0.5
+    row_gap, col_gap = 0.8 + (0.3 if titled_rows else 0.0), 1.4
     panel_height = (height - bottom - top - row_gap * (rows - 1)) / rows
     panel_width = (width - left - right - col_gap * (cols - 1)) / cols
     fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
@@ -115,87 +168,229 @@ def _coinciding(runs: Mapping[str, tuple], tracking: Mapping) -> dict[str, str]:
     return same
 
 
-def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, title: str = "",
-                      failed: Optional[Mapping[str, str]] = None) -> list[Path]:
-    """The paper's Fig. 1 style for several variants: x-y paths, position and heading errors, both wheel
-    torques over the run and, at the scale of the steady behaviour, in the steady window.
+def startup_end(time: np.ndarray, steady_start: float) -> float:
+    """End of the start-up window [s] drawn at full scale: :data:`STARTUP_FRACTION` of the run, at most
+    :data:`STARTUP_MAX_S`, never past the steady window's start."""
+    t0, t1 = float(time[0]), float(time[-1])
+    return min(t0 + min(STARTUP_FRACTION * (t1 - t0), STARTUP_MAX_S), steady_start)
 
-    ``runs`` maps a label to (time, signals).  Each variant has its own colour and line style; a variant
-    whose curves lie on another's line (within COINCIDE of their span) says so in the legend.  ``failed``
-    maps each variant that did not complete to why: not drawn, named with its reason at the top.
-    """
-    plt = pyplot()
-    with plt.rc_context(PANEL_STYLE):
-        fig, axes = plt.subplots(2, 3, figsize=(16, 9))
-    (ax_xy, ax_err, ax_head), (ax_tl, ax_tr, ax_steady) = axes
-    first_time, first = next(iter(runs.values()))
-    same = _coinciding(runs, tracking)
-    ax_xy.plot(*_path(first[tracking["x_r"]], first[tracking["y_r"]]), "k--", lw=2, label="reference")
-    start = steady_window_start(first_time, tracking)
-    for k, (label, (time, signals)) in enumerate(runs.items()):
-        style = dict(color=f"C{k}", ls=STYLES[k % len(STYLES)], lw=max(2.2 - 0.5 * k, 0.8))
-        name = f"{label} (on {same[label]}'s line: within {COINCIDE:.0%})" if label in same else label
-        ax_xy.plot(*_path(signals[tracking["x"]], signals[tracking["y"]]), label=name, **style)
-        ax_err.plot(*screen(time, _position_error(signals, tracking)), label=name, **style)
-        ax_head.plot(*screen(time, _heading_error(signals, tracking)), label=name, **style)
-        ax_tl.plot(*screen(time, signals[tracking["tau_l"]]), label=name, **style)
-        ax_tr.plot(*screen(time, signals[tracking["tau_r"]]), label=name, **style)
-        steady = time >= start
-        ax_steady.plot(*screen(time[steady], signals[tracking["tau_l"]][steady]), label=f"{label} tau_l", **style)
-        ax_steady.plot(*screen(time[steady], signals[tracking["tau_r"]][steady]), alpha=0.6,
-                       label=f"{label} tau_r (faint)", **style)
-    ax_xy.plot(first[tracking["x"]][0], first[tracking["y"]][0], "ko", label="robot start")
-    ax_xy.set(xlabel="x [m]", ylabel="y [m]", title=title or "x-y plot", aspect="equal")
-    ax_err.set(xlabel="t [s]", ylabel="position error [m]", yscale="log", title="position error")
-    ax_head.set(xlabel="t [s]", ylabel="heading error [rad]", title="heading error")
-    ax_tl.set(xlabel="t [s]", ylabel="tau_l [N m]", title="left wheel torque")
-    ax_tr.set(xlabel="t [s]", ylabel="tau_r [N m]", title="right wheel torque")
-    ax_steady.set(xlabel="t [s]", ylabel="torque [N m]",
-                  title=f"both wheels in the steady window [{start:g}, {first_time[-1]:g}] s")
-    for ax in axes.ravel():
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
-    grid_layout(fig, 2, 3, titled_rows=True)
+
+def _window(time: np.ndarray, values: np.ndarray, start: float, end: float = math.inf):
+    keep = (time >= start) & (time <= end)
+    return screen(time[keep], values[keep])
+
+
+def _label_inside(ax, text: str) -> None:
+    ax.text(0.01, 0.96, text, transform=ax.transAxes, ha="left", va="top", fontsize=7,
+            bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.7", alpha=0.85))
+
+
+def _caption(fig, caption: str, failed: Optional[Mapping[str, str]]) -> None:
+    """What the figure shows (scenario, disturbance, overrides) at the bottom; what is not drawn, at the top."""
+    if caption:
+        fig.text(0.005, 0.004, caption, ha="left", va="bottom", fontsize=8, wrap=True,
+                 bbox=dict(boxstyle="round,pad=0.3", fc="0.96", ec="0.75"))
     if failed:
         reasons = "; ".join(f"{name}: {_first_clause(why)}" for name, why in failed.items())
         fig.text(0.005, 0.995, f"did not complete, not drawn: {reasons}", ha="left", va="top", fontsize=9,
                  color="C3")
-    paths = save_figure(fig, Path(stem))
+
+
+def _metrics_table(ax, runs: Mapping[str, tuple], tracking: Mapping) -> None:
+    """Per variant: the steady window's RMS and peak position error, the RMS torque and torque sign
+    reversals per second (the chattering count)."""
+    from .metrics import tracking_metrics_of
+    columns = (("rms_position_error_steady_m", "steady RMS\nerror [cm]", 100.0),
+               ("max_position_error_steady_m", "steady peak\nerror [cm]", 100.0),
+               ("rms_torque_Nm", "RMS torque\n[N m]", 1.0),
+               ("torque_reversals_steady_per_s", "sign reversals,\nboth wheels [1/s]", 1.0))
+    cells = []
+    for label, (time, signals) in runs.items():
+        metrics = tracking_metrics_of(time, signals, tracking) or {}
+        cells.append([label] + [f"{metrics.get(key, math.nan) * scale:.3g}" for key, _, scale in columns])
+    ax.axis("off")
+    table = ax.table(cellText=cells, colLabels=["variant"] + [heading for _, heading, _ in columns],
+                     loc="upper center", cellLoc="center", colWidths=[0.24, 0.17, 0.17, 0.17, 0.23])
+    table.auto_set_font_size(False)
+    table.set_fontsize(8)
+    table.scale(1.0, 2.2)
+    for (row, _), cell in table.get_celld().items():
+        if row == 0:
+            cell.set_height(cell.get_height() * 1.6)  # two-line headings
+    ax.set_title("steady window, per variant")
+
+
+def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, title: str = "",
+                      failed: Optional[Mapping[str, str]] = None, caption: str = "",
+                      formats: Sequence[str] = ("png",)) -> list[Path]:
+    """The paper's Fig. 1 for several variants, drawn for a control reviewer, three rows:
+
+    - x-y paths; position error and heading error (absolute) on log axes, over the whole run;
+    - both wheels' torques in the start-up (its spike at full scale), then each wheel after it, at the
+      scale of what follows;
+    - the steady window per variant (each at its own scale): position error, both torques; and a table
+      of the steady metrics and torque sign reversals per second.
+
+    ``runs`` maps a label to (time, signals).  Each variant has its own colour and line style; a variant
+    whose curves lie on another's line (within COINCIDE of their span) says so in the legend.  ``failed``
+    maps each variant that did not complete to why: not drawn, named with its reason at the top.
+    ``caption``: what the run was (scenario, disturbance, overrides; :func:`setup_caption`), at the bottom.
+    """
+    plt = pyplot()
+    count = len(runs)
+    with plt.rc_context(PANEL_STYLE):
+        fig = plt.figure(figsize=(16, 14 + 0.4 * max(count - 3, 0) + 0.15 * len(caption.splitlines())))
+        grid = fig.add_gridspec(3, 3, height_ratios=(1.0, 1.0, 1.25))
+        ax_xy, ax_err, ax_head = (fig.add_subplot(grid[0, k]) for k in range(3))
+        ax_start, ax_tl, ax_tr = (fig.add_subplot(grid[1, k]) for k in range(3))
+        steady_err = _stack(fig, grid[2, 0], count)
+        steady_tau = _stack(fig, grid[2, 1], count)
+        ax_table = fig.add_subplot(grid[2, 2])
+    first_time, first = next(iter(runs.values()))
+    same = _coinciding(runs, tracking)
+    ax_xy.plot(*_path(first[tracking["x_r"]], first[tracking["y_r"]]), "k--", lw=2, label="reference")
+    steady = steady_window_start(first_time, tracking)
+    start_end = startup_end(first_time, steady)
+    for k, (label, (time, signals)) in enumerate(runs.items()):
+        style = dict(color=f"C{k}", ls=STYLES[k % len(STYLES)], lw=max(2.2 - 0.5 * k, 0.8))
+        name = f"{label} (on {same[label]}'s line: within {COINCIDE:.0%})" if label in same else label
+        error, tau_l, tau_r = _position_error(signals, tracking), signals[tracking["tau_l"]], signals[tracking["tau_r"]]
+        ax_xy.plot(*_path(signals[tracking["x"]], signals[tracking["y"]]), label=name, **style)
+        ax_err.plot(*screen(time, error), label=name, **style)
+        ax_head.plot(*screen(time, np.abs(_heading_error(signals, tracking))), label=name, **style)
+        ax_start.plot(*_window(time, tau_l, time[0], start_end), label=label, **style)
+        ax_start.plot(*_window(time, tau_r, time[0], start_end), alpha=0.45, **style)
+        ax_tl.plot(*_window(time, tau_l, start_end), label=name, **style)
+        ax_tr.plot(*_window(time, tau_r, start_end), label=name, **style)
+        solid = dict(color=f"C{k}", lw=1.0)
+        steady_err[k].plot(*_window(time, error, steady), **solid)
+        # each wheel about its own mean: the ripple (chattering) at the scale it has, the means in the label
+        means = []
+        for values, alpha, wheel in ((tau_l, 1.0, "left"), (tau_r, 0.5, "right (faint)")):
+            t_w, v_w = _window(time, values, steady)
+            mean = float(np.mean(values[time >= steady]))
+            steady_tau[k].plot(t_w, v_w - mean, alpha=alpha, label=wheel, **solid)
+            means.append(mean)
+        _label_inside(steady_err[k], label)
+        _label_inside(steady_tau[k], f"{label}: means {means[0]:.3g}, {means[1]:.3g} N m")
+    ax_xy.plot(first[tracking["x"]][0], first[tracking["y"]][0], "ko", label="robot start")
+    ax_xy.set(xlabel="x [m]", ylabel="y [m]", title=title or "x-y paths", aspect="equal")
+    ax_err.set(xlabel="time [s]", ylabel="position error [m]", yscale="log", title="position error (log scale)")
+    ax_head.set(xlabel="time [s]", ylabel="|heading error| [rad]", yscale="log", title="heading error (log scale)")
+    ax_start.set(xlabel="time [s]", ylabel="wheel torque [N m]",
+                 title=f"start-up [{first_time[0]:g}, {start_end:g}] s at full scale (faint: right wheel)")
+    ax_tl.set(xlabel="time [s]", ylabel="left wheel torque [N m]", title=f"left wheel torque after {start_end:g} s")
+    ax_tr.set(xlabel="time [s]", ylabel="right wheel torque [N m]", title=f"right wheel torque after {start_end:g} s")
+    steady_err[0].set_title(f"position error in the steady window [{steady:g}, {first_time[-1]:g}] s, per variant")
+    steady_tau[0].set_title("wheel torques about their means, steady window")
+    steady_err[-1].set_xlabel("time [s]")
+    steady_tau[-1].set_xlabel("time [s]")
+    _stack_ylabel(steady_err, "position error [m]")
+    _stack_ylabel(steady_tau, "torque - its mean [N m]")
+    steady_tau[0].legend(fontsize=6, loc="upper right")
+    _metrics_table(ax_table, runs, tracking)
+    for ax in (ax_xy, ax_err, ax_head, ax_start, ax_tl, ax_tr):
+        _plain_ticks(ax)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in (*steady_err, *steady_tau):
+        ax.grid(True, alpha=0.3)
+    grid_layout(fig, 3, 3, titled_rows=True, caption_lines=len(caption.splitlines()) if caption else 0)
+    _caption(fig, caption, failed)
+    paths = save_figure(fig, Path(stem), formats)
     plt.close(fig)
     return paths
 
 
-def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: str = "") -> list[Path]:
-    """One run: x-y path, errors, torques and (when recorded) sliding variables, weight norms and V;
-    one panel each, three to a row, no empty row."""
+def _symlog_ticks(values: np.ndarray, linear: float) -> list[float]:
+    """0, the layer's edges ±``linear`` and the powers of ten beyond them up to the data's extent."""
+    top = float(np.nanmax(np.abs(values))) if len(values) else linear
+    powers = [10.0 ** k for k in range(math.ceil(math.log10(linear * 3.0)), math.ceil(math.log10(max(top, linear))) + 1)]
+    return sorted({0.0, linear, -linear, *powers, *(-p for p in powers)})
+
+
+def _plain_ticks(ax) -> None:
+    """Log and symlog axes labelled "0.01", "1e-05" in plain text: matplotlib's "$10^{-2}$" goes through its
+    TeX parser, a fifth of a figure's drawing time."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+    if ax.get_yscale() in ("log", "symlog"):
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+def _stack(fig, cell, count: int) -> list:
+    """``count`` panels stacked in one grid cell, sharing the time axis (only the lowest shows its ticks)."""
+    from matplotlib.ticker import FuncFormatter
+    inner = cell.subgridspec(count, 1, hspace=0.12)
+    axes = [fig.add_subplot(inner[0])]
+    axes += [fig.add_subplot(inner[k], sharex=axes[0]) for k in range(1, count)]
+    for ax in axes[:-1]:
+        ax.tick_params(labelbottom=False)
+    for ax in axes:
+        ax.tick_params(axis="y", labelsize=7)
+        ax.yaxis.get_major_locator().set_params(nbins=3)
+        # each tick its own short number: no "1e-5" multiplier over a thin panel, on the one above it
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:.3g}"))
+    return axes
+
+
+def _stack_ylabel(axes: list, text: str) -> None:
+    """One y label for a stack of panels, beside its middle one."""
+    axes[len(axes) // 2].set_ylabel(text)
+
+
+def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: str = "", caption: str = "",
+                boundary_layer: Optional[float] = None, formats: Sequence[str] = ("png",)) -> list[Path]:
+    """One run: x-y path, position and heading error (log scales), the torques in the start-up and after
+    it, and (when recorded) the sliding variables against the boundary layer ±``boundary_layer`` (phi_b of
+    sat(S/phi_b), when given), the weight norms and V; one panel each, three to a row, no empty row.  A
+    diagnostic that is zero throughout (SMC has no network) is left out and the caption says so."""
     plt = pyplot()
-    extra = [(name, label) for name, label in DIAGNOSTICS if name in signals]
-    panels = 4 + len(extra)
+    recorded = [(name, label) for name, label in DIAGNOSTICS if name in signals]
+    extra = [(name, label) for name, label in recorded if np.any(signals[name] != 0)]
+    zero = [name.split(".", 1)[-1] for name, _ in recorded if (name, _) not in extra]
+    if zero:
+        caption = (caption + "\n" if caption else "") + f"not drawn, zero throughout: {', '.join(zero)}"
+    panels = 5 + len(extra)
     rows = math.ceil(panels / 3)
     with plt.rc_context(PANEL_STYLE):
-        fig, axes = plt.subplots(rows, 3, figsize=(15, 4 * rows))
+        fig, axes = plt.subplots(rows, 3, figsize=(15, 4 * rows + 0.15 * len(caption.splitlines())))
     axes = axes.ravel()
+    steady = steady_window_start(time, tracking)
+    start_end = startup_end(time, steady)
+    tau_l, tau_r = signals[tracking["tau_l"]], signals[tracking["tau_r"]]
     ax = axes[0]
     ax.plot(*_path(signals[tracking["x_r"]], signals[tracking["y_r"]]), "k--", label="reference")
     ax.plot(*_path(signals[tracking["x"]], signals[tracking["y"]]), label="robot")
-    ax.set(xlabel="x [m]", ylabel="y [m]", title=title or "x-y plot", aspect="equal")
+    ax.set(xlabel="x [m]", ylabel="y [m]", title=title or "x-y path", aspect="equal")
     ax.legend(fontsize=8)
     axes[1].plot(*screen(time, _position_error(signals, tracking)))
-    axes[1].set(xlabel="t [s]", ylabel="position error [m]", yscale="log")
-    axes[2].plot(*screen(time, _heading_error(signals, tracking)))
-    axes[2].set(xlabel="t [s]", ylabel="heading error [rad]")
-    axes[3].plot(*screen(time, signals[tracking["tau_l"]]), label="tau_l")
-    axes[3].plot(*screen(time, signals[tracking["tau_r"]]), label="tau_r")
-    axes[3].set(xlabel="t [s]", ylabel="torque [N m]")
-    axes[3].legend(fontsize=8)
-    for ax, (name, label) in zip(axes[4:], extra):
+    axes[1].set(xlabel="time [s]", ylabel="position error [m]", yscale="log", title="position error (log scale)")
+    axes[2].plot(*screen(time, np.abs(_heading_error(signals, tracking))))
+    axes[2].set(xlabel="time [s]", ylabel="|heading error| [rad]", yscale="log", title="heading error (log scale)")
+    for ax, begin, end, what in ((axes[3], time[0], start_end, f"start-up [{time[0]:g}, {start_end:g}] s, full scale"),
+                                 (axes[4], start_end, math.inf, f"after {start_end:g} s")):
+        ax.plot(*_window(time, tau_l, begin, end), label="left")
+        ax.plot(*_window(time, tau_r, begin, end), label="right")
+        ax.set(xlabel="time [s]", ylabel="wheel torque [N m]", title=f"wheel torques, {what}")
+        ax.legend(fontsize=8)
+    for ax, (name, label) in zip(axes[5:], extra):
         ax.plot(*screen(time, signals[name]))
-        ax.set(xlabel="t [s]", ylabel=label)
+        if boundary_layer and name in SLIDING:
+            # linear inside the layer, logarithmic outside: the start-up's excursion and the layer both legible
+            ax.set_yscale("symlog", linthresh=boundary_layer)
+            ax.set_yticks(_symlog_ticks(signals[name], boundary_layer))
+            ax.axhspan(-boundary_layer, boundary_layer, color="C2", alpha=0.2,
+                       label=f"boundary layer ±phi_b = ±{boundary_layer:g} (linear scale inside)")
+            ax.legend(fontsize=8)
+        ax.set(xlabel="time [s]", ylabel=label)
     for ax in axes[panels:]:
         fig.delaxes(ax)  # the last row's unused places (none are left blank in between)
     for ax in axes[:panels]:
+        _plain_ticks(ax)
         ax.grid(True, alpha=0.3)
-    grid_layout(fig, rows, 3)
-    paths = save_figure(fig, Path(stem))
+    grid_layout(fig, rows, 3, titled_rows=True, caption_lines=len(caption.splitlines()) if caption else 0)
+    _caption(fig, caption, None)
+    paths = save_figure(fig, Path(stem), formats)
     plt.close(fig)
     return paths

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
+from ..analysis.plots import Plots, figure_formats
 from ..analysis.tracking import TRACKING_SIGNALS
 from ..heartbeat import heartbeat
 from ..observers import WriteFailed, write_json
@@ -80,7 +81,7 @@ def case_scenario(sweep: Sweep):
 
 
 def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, scheduler: Optional[str] = None,
-              resume: bool = False, progress: Optional[ProgressCallback] = None, plots: bool = True,
+              resume: bool = False, progress: Optional[ProgressCallback] = None, plots: Plots = True,
               limit: Optional[int] = None, scheduler_timeout_s: float = 10.0) -> SweepOutcome:
     """Run every job of ``sweep`` not yet in ``out``'s journal; write the summary (and report) at the end.
 
@@ -103,7 +104,7 @@ def run_sweep(sweep: Sweep, out: Path | str, workers: Optional[int] = None, sche
 
 
 def _run_sweep(sweep: Sweep, folder: Path, workers: Optional[int], scheduler: Optional[str], resume: bool,
-               progress: Optional[ProgressCallback], plots: bool, limit: Optional[int],
+               progress: Optional[ProgressCallback], plots: Plots, limit: Optional[int],
                scheduler_timeout_s: float) -> SweepOutcome:
     journal = Journal(folder)
     fingerprint = sweep.fingerprint()
@@ -180,12 +181,12 @@ def _run_sweep(sweep: Sweep, folder: Path, workers: Optional[int], scheduler: Op
             except OSError as err:
                 print(f"asmc-cosim: {meta_path} could not be written ({err.strerror}): it may still say "
                       f"\"running\"; the sweep ended {status} after {len(all_rows)} runs", file=sys.stderr)
-        if plots and all_rows and status != "failed":
+        if figure_formats(plots) and all_rows and status != "failed":
             partial = (f"the sweep was {status} after {len(all_rows)} of its {len(all_jobs)} runs"
                        if status != "completed" else
                        f"--limit {limit}: {len(all_rows)} of the sweep's {len(all_jobs)} runs"
                        if len(all_rows) < len(all_jobs) else "")
-            write_report(sweep, all_rows, folder, partial)
+            write_report(sweep, all_rows, folder, partial, figure_formats(plots))
     return SweepOutcome(folder, status, len(jobs), finished, len(done), failed, wall, all_rows, files)
 
 

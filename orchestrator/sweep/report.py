@@ -2,10 +2,10 @@
 
 Written to ``<out>/report/``:
 
-- ``metrics.png/.svg``: per variant, box plots of each reported metric;
-- ``histograms.png/.svg``: per metric, one histogram per variant;
-- ``scatter.png/.svg``: the convergence metric against each sampled column;
-- ``tradeoff.png/.svg``: the convergence metric against the steady torque
+- ``metrics.png``: per variant, box plots of each reported metric;
+- ``histograms.png``: per metric, one histogram per variant;
+- ``scatter.png``: the convergence metric against each sampled column;
+- ``tradeoff.png``: the convergence metric against the steady torque
   variation rate and the peak torque, one colour per variant (each point
   labelled with its sampled values when there are at most
   :data:`LABELLED_CASES` cases, as in a small grid);
@@ -18,11 +18,11 @@ from __future__ import annotations
 import math
 import shlex
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
-from ..analysis.plots import pyplot, save_figure
+from ..analysis.plots import PANEL_STYLE, metric_label, pyplot, save_figure
 from ..observers import replacing
 
 #: Metrics shown in the box plots and histograms (when collected).
@@ -93,12 +93,17 @@ def histogram_edges(data: list[np.ndarray]) -> Optional[np.ndarray]:
     return np.histogram_bin_edges(values, bins=min(30, max(5, len(values) // (4 * max(1, len(data))))))
 
 
-def write_report(sweep, rows: list[dict], folder: Path, partial: str = "") -> list[Path]:
-    """report/: box plots, histograms, scatter plots and report.md; ``partial`` (why the sweep ended early,
-    with how many of its runs) is said at the top of report.md."""
-    out = Path(folder) / "report"
-    out.mkdir(parents=True, exist_ok=True)
+def write_report(sweep, rows: list[dict], folder: Path, partial: str = "",
+                 formats: Sequence[str] = ("png",)) -> list[Path]:
+    """report/: box plots, histograms, scatter plots (in each of ``formats``) and report.md; ``partial`` (why
+    the sweep ended early, with how many of its runs) is said at the top of report.md."""
     plt = pyplot()
+    with plt.rc_context(PANEL_STYLE):  # no offset notation on any axis
+        return _write_report(plt, sweep, rows, Path(folder) / "report", partial, formats)
+
+
+def _write_report(plt, sweep, rows: list[dict], out: Path, partial: str, formats: Sequence[str]) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
     labels = [v or "base" for v in sweep.variants]
     metrics = [m for m in REPORT_METRICS if m in sweep.metrics] or sweep.metrics[:6]
     paths: list[Path] = []
@@ -108,12 +113,12 @@ def write_report(sweep, rows: list[dict], folder: Path, partial: str = "") -> li
         data = [_values(rows, v, metric) for v in sweep.variants]
         ax.boxplot([d if len(d) else [math.nan] for d in data], tick_labels=labels)
         ax.tick_params(axis="x", labelrotation=25, labelsize=8)  # variant names side by side would overlap
-        ax.set_title(metric, fontsize=8)
-        ax.set(xlabel="variant", ylabel=metric)
+        ax.set_title(metric_label(metric), fontsize=8)
+        ax.set(xlabel="variant", ylabel=metric_label(metric))
         ax.grid(alpha=0.3)
     fig.suptitle(f"{sweep.name}: metric distributions per variant ({len(rows)} runs)")
     fig.tight_layout()
-    paths += save_figure(fig, out / "metrics")
+    paths += save_figure(fig, out / "metrics", formats)
     plt.close(fig)
 
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 3.2), squeeze=False)
@@ -123,12 +128,12 @@ def write_report(sweep, rows: list[dict], folder: Path, partial: str = "") -> li
         for k, (values, label) in enumerate(zip(data, labels)):
             if len(values) and edges is not None:  # one colour per variant in every panel, one set of bins
                 ax.hist(values, bins=edges, alpha=0.55, color=f"C{k}", label=label, edgecolor=f"C{k}")
-        ax.set_title(metric, fontsize=8)
-        ax.set(xlabel=metric, ylabel="runs")
+        ax.set_title(metric_label(metric), fontsize=8)
+        ax.set(xlabel=metric_label(metric), ylabel="runs")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     fig.tight_layout()
-    paths += save_figure(fig, out / "histograms")
+    paths += save_figure(fig, out / "histograms", formats)
     plt.close(fig)
 
     columns = [c for c in sweep.columns if any(_finite(r.get(c)) for r in rows)]
@@ -141,17 +146,17 @@ def write_report(sweep, rows: list[dict], folder: Path, partial: str = "") -> li
                            s=8, alpha=0.6, color=f"C{k}", label=label)
             ax.set_xlabel(column)
             ax.grid(alpha=0.3)
-        axes[0][0].set_ylabel(sweep.converged_metric)
+        axes[0][0].set_ylabel(metric_label(sweep.converged_metric))
         axes[0][0].axhline(sweep.converged_below, color="k", lw=0.8, ls="--")
         if axes[0][0].get_legend_handles_labels()[0]:
             axes[0][0].legend(fontsize=7)
         fig.tight_layout()
-        paths += save_figure(fig, out / "scatter")
+        paths += save_figure(fig, out / "scatter", formats)
         plt.close(fig)
 
     effort = _effort_metrics(sweep)
     if effort:
-        paths += _tradeoff_figure(sweep, rows, effort, labels, out / "tradeoff")
+        paths += _tradeoff_figure(sweep, rows, effort, labels, out / "tradeoff", formats)
 
     report = out / "report.md"
     with replacing(report) as written:
@@ -183,7 +188,8 @@ def _case_label(sweep, row: dict, names: bool = True) -> str:
     return ", ".join(parts)
 
 
-def _tradeoff_figure(sweep, rows: list[dict], effort: list[str], labels: list[str], stem: Path) -> list[Path]:
+def _tradeoff_figure(sweep, rows: list[dict], effort: list[str], labels: list[str], stem: Path,
+                     formats: Sequence[str] = ("png",)) -> list[Path]:
     """The convergence metric against each effort metric, one colour per variant."""
     plt = pyplot()
     label_points = len({r["case"] for r in rows}) <= LABELLED_CASES
@@ -204,15 +210,15 @@ def _tradeoff_figure(sweep, rows: list[dict], effort: list[str], labels: list[st
                                 xytext=(4, 3), fontsize=7, color=f"C{k}")
         if label_points:
             ax.set_title("points labelled " + ", ".join(_dimension_names(d) for d in sweep.dimensions), fontsize=8)
-        ax.set_xlabel(metric)
+        ax.set_xlabel(metric_label(metric))
         ax.set_yscale("log")
         ax.margins(x=0.12)  # room for the labels of the outermost points
         ax.grid(alpha=0.3, which="both")
-    axes[0][0].set_ylabel(f"{sweep.converged_metric} (log scale)")
+    axes[0][0].set_ylabel(f"{metric_label(sweep.converged_metric)} (log scale)")
     axes[0][0].legend(fontsize=7)
     fig.suptitle(f"{sweep.name}: accuracy against control effort ({len(rows)} runs)", fontsize=9)
     fig.tight_layout()
-    paths = save_figure(fig, stem)
+    paths = save_figure(fig, stem, formats)
     plt.close(fig)
     return paths
 

@@ -2,7 +2,8 @@
  * MODEL_UNICYCLE (compile with -DMODEL_...).  Every model has fault switches:
  *   fail_time (Real, < 0: never), fail_status (Integer: 1 Warning, 2 Discard, 3 Error, 4 Fatal; 10, 11, 12:
  *     the process ends in fmi2DoStep with exit(0), exit(1), exit(2); 20: with _Exit(0), no exit handler;
- *     30: a segfault in fmi2Terminate, whatever fail_time, after every step went well)
+ *     30: a segfault in fmi2Terminate, whatever fail_time, after every step went well; 31: abort() in
+ *     fmi2FreeInstance, likewise)
  *   nan_time (Real, < 0: never): outputs become NaN from that time on
  *   terminate_marker (String): a file written when fmi2Terminate is called
  * Value references: see the modelDescription written by tests/c_fmus/build.py (same order as below). */
@@ -126,7 +127,10 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     defaults(s);
     return s;
 }
-void fmi2FreeInstance(fmi2Component c) { free(c); }
+void fmi2FreeInstance(fmi2Component c) {
+    if (c && ((Instance *)c)->i[FAIL_STATUS - NREAL] == 31) abort();  /* a crash after the run, in the free */
+    free(c);
+}
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real start, fmi2Boolean sd, fmi2Real stop) {
     ((Instance *)c)->time = start; return fmi2OK;
 }
@@ -178,7 +182,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
         int code = s->i[FAIL_STATUS - NREAL];
         if (code >= 10 && code <= 12) exit(code - 10);  /* a foreign FMU ending its host's process */
         if (code == 20) _Exit(0);
-        if (code == 30) goto step;  /* the crash comes in fmi2Terminate */
+        if (code == 30 || code == 31) goto step;  /* the crash comes in fmi2Terminate or fmi2FreeInstance */
         fmi2Status st = (fmi2Status)code;
         char msg[128]; snprintf(msg, sizeof msg, "injected status %d at t = %g", (int)st, t);
         logmsg(s, st, msg);

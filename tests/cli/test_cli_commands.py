@@ -54,8 +54,11 @@ def test_run_with_set_and_variant_writes_results_metrics_metadata_and_figures(wr
     assert meta["parameters"]["plant"]["m"] == 10.0 and meta["parameters"]["controller"]["algorithm"] == "smc"
     metrics = json.loads((out_dir / "metrics.json").read_text())
     assert metrics["steady_window_end_s"] == 2.0 and metrics["rms_position_error_m"] > 0
-    for name in ("figure.png", "figure.svg", "results.csv"):
+    for name in ("figure.png", "results.csv"):
         assert (out_dir / name).stat().st_size > 1000
+    assert not (out_dir / "figure.svg").exists()  # SVG only on request
+    code, _, err = cli(capsys, "run", path, "--variant", "smc", "--out", out_dir, "--quiet", "--svg")
+    assert code == EXIT_OK and (out_dir / "figure.svg").stat().st_size > 1000 and (out_dir / "figure.png").is_file()
     time, columns = read_csv(out_dir / "results.csv")
     assert len(time) == 2001 and "controller.tau_l" in columns
 

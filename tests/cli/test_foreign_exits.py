@@ -175,3 +175,22 @@ def test_a_crash_in_terminate_after_the_last_step_keeps_every_row_and_names_the_
     rows = (out / "results.csv").read_text().splitlines()
     assert meta["status"] == "crashed" and len(rows) == 1 + 101 and meta["rows_recorded"] == 101, meta
     assert rows[-1].startswith("1,")  # the last step's row, t = 1 s
+
+
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_a_crash_in_free_instance_after_a_complete_run_is_a_crash_in_the_metadata_too(c_fmus, tmp_path, command):
+    """Issue 34: an FMU aborting in fmi2FreeInstance, after the results and a "completed" metadata were
+    written: exit 1, and metadata.json's status says "crashed" as the exit code does; every row is kept; the
+    message names the FMU and the call (before, "the co-simulation crashed the run ... in the work after the
+    run (metrics, figures)")."""
+    path = scenario(c_fmus, tmp_path, 31)
+    out = tmp_path / "out"
+    done = tiers.cli(command, path, "--out", out, "--quiet", "--no-plots", supervised=True)
+    assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr
+    assert "FMU 'lag' crashed the run (signal SIGABRT) in the teardown" in done.stderr, done.stderr
+    folder = out if command == "run" else out / "fast"
+    meta = json.loads((folder / "metadata.json").read_text())
+    rows = (folder / "results.csv").read_text().splitlines()
+    # the status says how the command ended, as the exit code does; run_status that every step was done
+    assert meta["status"] == "crashed" and meta["run_status"] == "completed", meta
+    assert "fmi2FreeInstance" in meta["message"] and len(rows) == 1 + 101 and meta["rows_recorded"] == 101, meta

@@ -79,7 +79,7 @@ def test_compare_writes_the_figure_and_a_table_where_asmc_beats_smc(disturbance,
     for name in ("smc", "smc-robust", "asmc", "asmc-literal", "asmc-improved"):
         for file in ("results.csv", "metrics.json", "metadata.json", "figure.png"):
             assert (tmp_path / name / file).is_file(), (name, file)
-    assert (tmp_path / "comparison.png").stat().st_size > 10_000 and (tmp_path / "comparison.svg").is_file()
+    assert (tmp_path / "comparison.png").stat().st_size > 10_000 and not (tmp_path / "comparison.svg").exists()
     table = json.loads((tmp_path / "metrics.json").read_text())
     assert set(table) == {"smc", "smc-robust", "asmc", "asmc-literal", "asmc-improved"}
     ratio = table["asmc"]["rms_position_error_steady_m"] / table["smc"]["rms_position_error_steady_m"]

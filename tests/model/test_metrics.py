@@ -41,6 +41,16 @@ def test_torque_rms_peak_and_variation_rate():
     assert m["torque_variation_rate_steady_Nm_per_s"] == pytest.approx(2 * 12.0, rel=1e-6)
 
 
+def test_torque_reversals_count_sign_changes_per_second_of_the_steady_window():
+    t = np.linspace(0, 2, 20001)
+    tau = 3.0 * np.sin(2 * np.pi * 5 * t + 0.1)  # over [1, 2]: 10 sign changes per wheel
+    m = _metrics(t, tau_l=tau, tau_r=np.where(t > 1.5, -1.0, 1.0))  # one reversal of the right wheel
+    assert m["torque_reversals_steady_per_s"] == pytest.approx(11.0)
+    from asmc_cosim.fmus.model.metrics import sign_reversals
+    assert sign_reversals(np.array([1.0, 0.0, -2.0, 0.0, 0.0, -1.0, 3.0])) == 2  # a zero between is no reversal
+    assert _metrics(t, tau_l=np.full_like(t, 2.0), tau_r=np.zeros_like(t))["torque_reversals_steady_per_s"] == 0.0
+
+
 def test_settling_time_of_an_exponential_decay():
     t = np.linspace(0, 10, 100001)
     m = _metrics(t, ex=np.exp(-t), settle_tolerance=0.2)

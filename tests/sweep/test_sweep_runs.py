@@ -366,7 +366,7 @@ stop = 0.6
 "controller.lambda1" = {{ values = [0.3, 3.0], also = ["controller.lambda2"] }}
 """)
     out = tmp_path / "out"
-    assert main(["sweep", str(path), "--out", str(out), "--workers", "0", "--quiet"]) == 0
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "0", "--quiet", "--svg"]) == 0
     _, rows = read_summary(out / "summary.csv")
     assert [(r["case"], r["variant"], r["controller.lambda1"], r["controller.lambda2"]) for r in rows] == [
         (0, "asmc", 0.3, 0.3), (0, "asmc-improved", 0.3, 0.3), (1, "asmc", 3.0, 3.0), (1, "asmc-improved", 3.0, 3.0)]
