@@ -50,9 +50,9 @@ def exchange_order(scenario: Scenario) -> list[Connection]:
         if state.get(c) == "done":
             return
         if state.get(c) == "active":
-            loop = path[path.index(c):] + [c]
+            loop = path[path.index(c):]
             raise ScenarioError(f"{scenario.path or '<scenario>'}: algebraic loop of direct-feedthrough outputs: "
-                                + " ; ".join(str(x) for x in loop))
+                                + " ; ".join(str(x) for x in loop) + f" (and back to {loop[0]})")
         state[c] = "active"
         for before in after[c]:
             visit(before, path + [c])

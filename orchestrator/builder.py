@@ -114,7 +114,7 @@ class ScenarioBuilder:
         check_recordable(self.components[component].archive.variables[var], f"{component}.{var}", here)
         self.record_list = self.record_list or []
         if (component, var) in self.record_list:
-            raise ScenarioError(f"{here}: a variable is recorded twice")
+            raise ScenarioError(f"{here}: {component}.{var} is recorded twice")
         self.record_list.append((component, var))
 
     def add_variant(self, name: str, overrides: Mapping[tuple[str, str], Any], where: Optional[str] = None) -> None:
@@ -302,11 +302,15 @@ def read_signals(path: Path) -> tuple[np.ndarray, dict[str, list[str]]]:
     increasing.  Each other column is a list of its cells as written (a String keeps its spaces; a number is
     read without them): the input it feeds says how to read them (:func:`_numbers`, or a String's or
     Binary's text).  A quote that does not close, or text after a closing quote, is refused with its line."""
-    with open(path, newline="") as f:
+    with open(path, newline="", encoding="utf-8-sig") as f:  # a spreadsheet's byte-order mark is no column name
         reader = csv.reader(f, strict=True)
         try:
             header = [h.strip() for h in next(reader)]
-            rows = [line for line in reader if line]
+            rows, line_numbers = [], []
+            for line in reader:
+                if line:
+                    rows.append(line)
+                    line_numbers.append(reader.line_num)
         except StopIteration:
             raise ValueError("empty file") from None
         except csv.Error as err:  # e.g. "unexpected end of data": a quote opened and never closed
@@ -316,8 +320,12 @@ def read_signals(path: Path) -> tuple[np.ndarray, dict[str, list[str]]]:
     repeated = sorted({h for h in header if header.count(h) > 1})
     if repeated:  # which one would feed the input? refused rather than guessed
         raise ValueError(f"column {', '.join(map(repr, repeated))} appears more than once in the header")
-    if not rows or any(len(line) != len(header) for line in rows):
-        raise ValueError(f"expected {len(header)} values per row")
+    if not rows:
+        raise ValueError("no rows of values under the header")
+    short = next((k for k, line in enumerate(rows) if len(line) != len(header)), None)
+    if short is not None:
+        raise ValueError(f"line {line_numbers[short]} holds {len(rows[short])} values; the header names "
+                         f"{len(header)} columns")
     try:
         time_ = np.array([float(line[0].strip()) for line in rows])
     except ValueError as err:

@@ -108,8 +108,14 @@ def _note_unrecordable(scenario, quiet: bool) -> None:
               + (f" and {len(left_out) - 10} more" if len(left_out) > 10 else ""), file=sys.stderr)
     exp = scenario.experiment
     if exp.output_every > 1 and not quiet:
-        print(f"asmc-cosim: note: the results hold every {exp.output_every}th communication point (output_interval "
+        print(f"asmc-cosim: note: the results hold every {_ordinal(exp.output_every)} communication point (output_interval "
               f"{exp.output_interval:g} s) and the last; the metrics are computed from those rows", file=sys.stderr)
+
+
+def _ordinal(n: int) -> str:
+    """2nd, 3rd, 10th, 11th, 21st."""
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -174,12 +180,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     except VariantsFailed as incomplete:
         results, failed = incomplete.results, incomplete.failed
     if not args.quiet:
-        print_comparison(scenario, {name: r.metrics for name, r in results.items()}, args.out, failed)
+        print_comparison(scenario, {name: r.metrics for name, r in results.items()}, args.out, failed, not args.no_plots)
     _say_failed_variants(failed)
     return EXIT_SIMULATION_FAILED if failed else EXIT_OK
 
 
-def print_comparison(scenario, metrics: dict, out, failed: Optional[dict] = None) -> None:
+def print_comparison(scenario, metrics: dict, out, failed: Optional[dict] = None, plots: bool = True) -> None:
     """The end of a compare: the metrics table of the completed variants, a row for each failed one, a
     note on the steady window, where the files are."""
     _print_table({**metrics, **{name: _Failed(why) for name, why in (failed or {}).items()}})
@@ -187,8 +193,8 @@ def print_comparison(scenario, metrics: dict, out, failed: Optional[dict] = None
     if scenario is not None and first is not None:
         _steady_window_note(scenario, first)
     if out:
-        shown = "comparison.png of the completed variants" if failed else "comparison.png"
-        print(f"results in {out}/ ({shown}, metrics.json, one folder per variant)")
+        shown = "comparison.png of the completed variants, " if failed else "comparison.png, "
+        print(f"results in {out}/ ({shown if plots else ''}metrics.json, one folder per variant)")
 
 
 class _Failed(str):
@@ -794,7 +800,7 @@ def _main(argv: Sequence[str] | None) -> int:
                 if jobs_for(args, len(args.variant or scenario.variants)) > 1:  # each variant a supervised run
                     code, metrics, failed = compare_in_parallel(args, scenario)
                     if not args.quiet:
-                        print_comparison(scenario, metrics, args.out, failed)
+                        print_comparison(scenario, metrics, args.out, failed, not args.no_plots)
                     _say_failed_variants(failed)
                     return code
             from .supervisor import supervise

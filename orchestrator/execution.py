@@ -321,6 +321,18 @@ class CoSimulation:
         # (output_interval), so that every point makes the same calls whatever is kept
         block = np.empty((BLOCK_ROWS + 1, 1 + len(columns)))
         scratch, every = BLOCK_ROWS, exp.output_every
+        skipped = None  # the time of a point the output interval skipped, its values in the scratch row
+
+        def keep_skipped() -> None:
+            """A run that stops right after a point the output interval skipped keeps that point's row: its
+            last good one.  Not with String or Binary outputs: that point's texts were not read, and after a
+            failed step cannot be."""
+            nonlocal rows_in_block, rows_recorded, last_time
+            if skipped is not None and not text_sinks:
+                block[rows_in_block] = block[scratch]
+                rows_in_block += 1
+                rows_recorded += 1
+                last_time = skipped
         rows_in_block = 0
         stop_requested = StopAtStepBoundary()
         deadline = time_limit.deadline if time_limit is not None else None
@@ -366,7 +378,10 @@ class CoSimulation:
                     texts.read(rows_in_block, t)
                 if linked is not None:
                     linked.apply(t)
+                skipped = None  # set only once the point's values are read whole, before the next point's
                 loop.exchange_and_record(t, rows_in_block if kept else scratch)
+                if not kept:
+                    skipped = t
                 beat_steps[0] = k + 1
                 beat_time[0] = t
                 if kept:
@@ -380,12 +395,17 @@ class CoSimulation:
                     last_time = t  # the row at t is recorded: the metadata says so, whatever comes next
                 if stop_requested.flag:
                     stop_requested.finish()  # a second signal cannot cut the finishing either
+                    keep_skipped()
                     raise StopRequested  # at a step boundary: every sink holds whole steps
                 if deadline is not None and wallclock.monotonic() > deadline:
+                    keep_skipped()
                     raise _PastDeadline  # a time limit: at a step boundary, like a stop signal
                 if k < n:
                     try:
                         loop.step(t, h)
+                    except (FmuError, NonFinite):
+                        keep_skipped()
+                        raise
                     except TerminatedByFmu as request:
                         ended = request
                         if request.time > t:  # the outputs at its last successful time, as fmpy records them

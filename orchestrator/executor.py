@@ -75,7 +75,9 @@ class Executor:
         self._rows = list(block)
         self._real_rows = [row[1:1 + len(real)] for row in self._rows]
         self._floats32 = self.buffers["Float32"] if plan.layout.get("Float32") else None
-        self._ones = np.ones_like(self.buffers["Real"])  # real.dot(ones): the finiteness test, twice as fast as sum()
+        # real.dot(weights): the finiteness test, twice as fast as sum(); weights of 2**-20, not 1, so that
+        # values near the largest double (1e308) do not overflow the sum (and warn) unless a million add up
+        self._ones = np.full_like(self.buffers["Real"], 2.0 ** -20)
         # The other recorded kinds, copied as floats (exact: :attr:`.fmi.Kind.exact_in_float64`) or, 64-bit
         # integers, as their bits (observers.py decodes them by the column types)
         self._int_columns = [(kind, np.array([col + 1 for col, (k, _) in enumerate(plan.record) if k == kind],

@@ -354,9 +354,12 @@ def _check_scalar_start(component: Component, var: str, v: Any, type_name: str, 
     ok = (isinstance(value, bool) if type_name == "Boolean" else isinstance(value, str) if kind.dtype is None
           else whole(value) if kind.integer else isinstance(value, (int, float)) and not isinstance(value, bool))
     if not ok:
+        text_like = kind.dtype is None and isinstance(value, (int, float)) and not isinstance(value, bool)
         raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} is {type_name}; got {shown(value)}"
                             + ("; a Binary value is written as hex digits, e.g. \"666f6f\"" if type_name == "Binary"
-                               else ""))
+                               else "")
+                            + (f"; a value that reads as a number needs quotes to be text: \"{value}\" (with --set, "
+                               f"'\"{value}\"')" if text_like else ""))
     choices = component.archive.string_choices.get(var) if type_name == "String" else None
     if choices and value not in choices:  # the FMU would refuse it only once instantiated
         raise ScenarioError(f"{where}: {what} {var!r} of {component.name!r} must be one of "
@@ -536,8 +539,9 @@ class Scenario:
                 raise ScenarioError(f"{self.where()}: recorded variable {f'{comp}.{var}'!r}: no such component "
                                     "variable")
             check_recordable(component.archive.variables[var], f"{comp}.{var}", self.where())
-        if len(set(map(tuple, record))) != len(record):
-            raise ScenarioError(f"{self.where()}: a variable is recorded twice")
+        twice = next((r for k, r in enumerate(map(tuple, record)) if r in set(map(tuple, record[:k]))), None)
+        if twice is not None:
+            raise ScenarioError(f"{self.where()}: {twice[0]}.{twice[1]} is recorded twice")
         return replace(self, record=tuple(tuple(r) for r in record))
 
     def with_archives(self, archives: Mapping[str, FmuArchive]) -> "Scenario":

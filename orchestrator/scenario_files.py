@@ -278,7 +278,8 @@ def _overrides(flat: dict[str, Any], origin: str, locate: Locator) -> dict[tuple
 
 
 def parse_override(text: str) -> tuple[tuple[str, str], Any]:
-    """``comp.var=value`` from the command line; the value is read as TOML, else taken as a string."""
+    """``comp.var=value`` from the command line; the value is read as TOML, else taken as a string (but a
+    value that starts as TOML does, with a quote or a bracket, must be valid TOML)."""
     if "=" not in text:
         raise ScenarioError(f"--set {text!r}: expected component.variable=value")
     key, raw = text.split("=", 1)
@@ -287,7 +288,10 @@ def parse_override(text: str) -> tuple[tuple[str, str], Any]:
         raise ScenarioError(f"--set {text!r}: expected component.variable=value")
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
+    except tomllib.TOMLDecodeError as err:
+        if raw.strip()[:1] in ("\"", "'", "[", "{"):  # meant as TOML (a quoted string, an array): not plain text
+            raise ScenarioError(f"--set {text!r}: the value {raw.strip()!r} is not valid TOML ({err}); a string "
+                                "needs its closing quote, an array its closing bracket") from None
         value = raw.strip()
     comp, var = key.split(".", 1)
     return (comp, var), value

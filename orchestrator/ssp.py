@@ -6,8 +6,9 @@ An exported package holds:
   per component), the connections and the DefaultExperiment;
 - the FMUs under ``resources/``.
 
-SSP 1.0 has no communication step, so the step, the algorithm, the recorded
-variables and the analysis mapping go into an annotation of type
+SSP 1.0 has no communication step, so the step, the algorithm, the input
+extrapolation, the output interval, the recorded variables and the analysis
+mapping go into an annotation of type
 :data:`ANNOTATION_TYPE`; a package written elsewhere without it needs a step
 from the caller.  Third-party masters apply the bindings when the parameter
 set is named (ecospy: ``init(parameter_set="scenario")``).
@@ -108,7 +109,8 @@ def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = No
     annotations = ET.SubElement(root, _q(SSD, "Annotations"))
     annotation = ET.SubElement(annotations, _q(SSC, "Annotation"), {"type": ANNOTATION_TYPE})
     extra = ET.SubElement(annotation, "{urn:asmc-cosim}Scenario")
-    extra.text = json.dumps({"step": exp.step, "algorithm": exp.algorithm, "description": sc.description,
+    extra.text = json.dumps({"step": exp.step, "algorithm": exp.algorithm, "extrapolation": exp.extrapolation,
+                             "output_interval": exp.output_interval, "description": sc.description,
                              "record": [f"{c}.{v}" for c, v in sc.record], "analysis": sc.analysis,
                              "variant": sc.variant})
     ET.indent(root)
@@ -293,7 +295,12 @@ def _scenario(root: ET.Element, path: Path, folder: Path, step: Optional[float],
     if not is_finite_number(chosen_step):
         raise ScenarioError(f"{path}: the communication step in the package's annotation is not a number: "
                             f"{shown(chosen_step)}")
-    builder.set_experiment(start, stop, float(chosen_step), meta.get("algorithm", "gauss-seidel"), where)
+    interval = meta.get("output_interval")
+    if interval is not None and not is_finite_number(interval):
+        raise ScenarioError(f"{path}: the output interval in the package's annotation is not a number: "
+                            f"{shown(interval)}")
+    builder.set_experiment(start, stop, float(chosen_step), meta.get("algorithm", "gauss-seidel"), where,
+                           meta.get("extrapolation", "none"), float(interval) if interval is not None else None)
     elements = system.find(_q(SSD, "Elements"))
     for component in (elements if elements is not None else []):
         if component.tag != _q(SSD, "Component"):

@@ -44,7 +44,16 @@ def sign_reversals(values: np.ndarray) -> int:
 
 
 def _rms(values: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(values)))) if len(values) else math.nan
+    """Root mean square.  Where the squares overflow (values near 1e308) it is taken again scaled by the
+    largest magnitude, without a warning: the same number wherever the plain formula holds."""
+    if not len(values):
+        return math.nan
+    with np.errstate(over="ignore"):
+        plain = float(np.sqrt(np.mean(np.square(values))))
+    if math.isfinite(plain) or not np.all(np.isfinite(values)):
+        return plain
+    scale = float(np.max(np.abs(values)))
+    return scale * float(np.sqrt(np.mean(np.square(values / scale))))
 
 
 def tracking_metrics(time, x, y, theta, x_r, y_r, theta_r, tau_l, tau_r,

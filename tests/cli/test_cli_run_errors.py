@@ -106,6 +106,7 @@ fmu = "{c_fmus['CGain']}"
 '''
     code, out, err = cli(capsys, "run", write_scenario(text))
     assert code == EXIT_BAD_INPUT and "algebraic loop" in err and "a.y -> b.u" in err and "b.y -> a.u" in err
+    assert err.count("a.y -> b.u") == 1 + ("(and back to a.y -> b.u)" in err), err  # each link once, the way back said
 
 
 # --- case 16: malformed scenarios and experiments ----------------------------------------------------

@@ -28,6 +28,18 @@ def test_an_integer_or_range_violation_is_refused_before_anything_starts(tmp_pat
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("setting, message", [
+    ('controller.algorithm="smc', "the value '\"smc' is not valid TOML"),  # an unclosed quote: not the text '"smc'
+    ("controller.algorithm=[1, 2", "is not valid TOML"),
+    ("controller.algorithm=12", "needs quotes to be text: \"12\" (with --set, '\"12\"')"),
+])
+def test_a_set_value_that_starts_as_toml_must_be_toml_and_a_number_for_a_string_says_to_quote_it(
+        tmp_path, setting, message):
+    proc = _cli("run", PAPER, "--set", setting, "--out", tmp_path / "out", cwd=tmp_path)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
 def test_an_integer_beyond_32_bits_in_a_scenario_file_names_the_file_and_line(tmp_path):
     text = PAPER.read_text().replace("[components.controller]\n", "[components.controller]\n", 1)
     text = text.replace('"controller.algorithm" = "smc"', '"controller.algorithm" = "smc"\n"controller.seed" = 2147483648', 1)
@@ -214,3 +226,57 @@ def test_an_ssp_attribute_error_names_the_file_once(tmp_path):
     assert proc.returncode == 2 and "DefaultExperiment stopTime='abc' is not a finite number" in proc.stderr, \
         proc.stderr
     assert proc.stderr.count(str(package)) == 1
+
+
+@pytest.mark.parametrize("loop", ["compiled", "python"])
+def test_outputs_near_the_largest_double_run_without_an_overflow_warning(c_fmus, tmp_path, loop):
+    """Two outputs of about 1e308 are finite: the master's finiteness test and the metrics do not overflow
+    (the Python loop's numpy warned "overflow encountered in dot" on every step).  Warnings are errors in
+    this child."""
+    import os
+    import subprocess
+    import sys
+    scenario = tmp_path / "huge.toml"
+    scenario.write_text(f'''connections = ["integ.y -> lag.u"]
+record = ["lag.y", "integ.y"]
+[experiment]
+stop = 1.0
+step = 0.01
+[components.integ]
+fmu = "{c_fmus['CIntegrator']}"
+parameters = {{ u = 1.5e308 }}
+[components.lag]
+fmu = "{c_fmus['CLag']}"
+parameters = {{ x0 = 1.5e308 }}
+''')
+    proc = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-m", "asmc_cosim.orchestrator.cli", "run",
+                           str(scenario), "--out", str(tmp_path / "out"), "--in-process", "--quiet"],
+                          capture_output=True, text=True, timeout=120,
+                          env={**os.environ, **({"ASMC_COSIM_STEP_LOOP": "python"} if loop == "python" else {})})
+    assert proc.returncode == 0 and "Warning" not in proc.stderr, proc.stderr
+    rows = (tmp_path / "out" / "results.csv").read_text().splitlines()
+    assert len(rows) == 102 and rows[-1].startswith("1,")
+    from asmc_cosim.fmus.model.metrics import _rms
+    import numpy as np
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _rms(np.array([1.5e308, 1.5e308])) == 1.5e308 and _rms(np.array([3.0, 4.0])) == np.sqrt(12.5)
+
+
+def test_an_ssp_export_keeps_the_output_interval_and_the_extrapolation(tmp_path):
+    """export-ssp dropped [experiment] output_interval (and extrapolation): the package ran at full rate."""
+    scenario = tmp_path / "thin.toml"
+    scenario.write_text(PAPER.read_text().replace('algorithm = "gauss-seidel"', 'algorithm = "jacobi"\n'
+                                                  'output_interval = 0.05\nextrapolation = "linear"'))
+    proc = _cli("export-ssp", scenario, "-o", tmp_path / "thin.ssp", "--variant", "asmc", cwd=ROOT / "scenarios")
+    assert proc.returncode == 0, proc.stderr
+    for source, out in ((scenario, "from-toml"), (tmp_path / "thin.ssp", "from-ssp")):
+        proc = _cli("run", source, "--variant", "asmc", "--stop", "0.5", "--out", tmp_path / out, "--no-plots",
+                    "--quiet", cwd=ROOT / "scenarios") if source == scenario else \
+            _cli("run", source, "--stop", "0.5", "--out", tmp_path / out, "--no-plots", "--quiet", cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        meta = json.loads((tmp_path / out / "metadata.json").read_text())
+        assert (meta["output_interval"], meta["output_every"], meta["rows_recorded"]) == (0.05, 50, 11), meta
+        assert meta["extrapolation"] == "linear", meta
+    assert (tmp_path / "from-ssp" / "results.csv").read_bytes() == (tmp_path / "from-toml" / "results.csv").read_bytes()

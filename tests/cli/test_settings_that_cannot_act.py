@@ -1,6 +1,7 @@
 """Issue 34 items 1, 2 and 8: a setting that cannot take effect, an ambiguous or out-of-range input file and
 a binary that cannot load are refused with exit 2 before anything is instantiated, naming what and where."""
 import zipfile
+from pathlib import Path
 
 import pytest
 import tiers
@@ -70,6 +71,8 @@ def conform_scenario(tmp_path, csv_text: str):
 @pytest.mark.parametrize("csv_text, said", [
     ("time,u,u\n0,1,2\n", "in.csv: column 'u' appears more than once in the header"),
     ("time,u\n0,1\n0.1,20\n", "row 3 (t = 0.1) holds 20, outside the input 'u''s declared range [-10, 10]"),
+    ("time,u\n0,1\n\n0.1,2,3\n", "in.csv: line 4 holds 3 values; the header names 2 columns"),
+    ("time,u\n", "in.csv: no rows of values under the header"),
 ])
 def test_an_ambiguous_or_out_of_range_input_file_is_refused_before_anything_runs(tmp_path, csv_text, said):
     done = tiers.cli("run", conform_scenario(tmp_path, csv_text), "--out", tmp_path / "out")
@@ -99,3 +102,24 @@ def test_a_binary_with_an_elf_magic_and_garbage_behind_it_is_refused_before_it_i
     printed = " ".join((done.stdout + done.stderr).split())
     assert said in printed and "Traceback" not in done.stderr, (done.stdout, done.stderr)
     assert done.returncode in ((1,) if command in ("validate", "conform") else (2,)), done.returncode
+
+
+def test_an_input_file_with_a_byte_order_mark_reads_as_without(tmp_path):
+    """A spreadsheet's UTF-8 export starts with a byte-order mark: it is not part of the first column's name."""
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    done = tiers.cli("run", conform_scenario(plain, "time,u\n0,1\n0.1,2\n"), "--out", plain / "out", "--quiet")
+    assert done.returncode == 0, done.stderr
+    marked = tmp_path / "marked"
+    marked.mkdir()
+    done = tiers.cli("run", conform_scenario(marked, "\ufefftime,u\n0,1\n0.1,2\n"), "--out", marked / "out",
+                     "--quiet")
+    assert done.returncode == 0, done.stderr
+    assert (marked / "out" / "results.csv").read_bytes() == (plain / "out" / "results.csv").read_bytes()
+
+
+def test_a_variable_recorded_twice_is_named(c_fmus, tmp_path):
+    path = chain(c_fmus, tmp_path)
+    path.write_text('record = ["lag.y", "integ.y", "lag.y"]\n' + path.read_text())
+    done = tiers.cli("run", path, "--out", tmp_path / "out")
+    assert done.returncode == 2 and "lag.y is recorded twice" in done.stderr, done.stderr

@@ -51,3 +51,33 @@ def test_a_parallel_compare_passes_the_interval_to_every_variant(tmp_path):
     for name in ("smc", "asmc"):
         time, _ = read_csv(out / name / "results.csv")
         assert len(time) == 11 and json.loads((out / name / "metadata.json").read_text())["output_every"] == 50
+
+
+def test_a_run_that_fails_between_two_kept_points_keeps_its_last_good_point(c_fmus, tmp_path):
+    """Nothing already computed is lost: the lag returns Error in its step from t = 0.53 s; with every
+    5th point kept, the last good point (0.53 s, read before that step) is kept too, equal to the
+    full-rate run's row there.  Before, the thinned file ended at 0.5 s."""
+    scenario = tmp_path / "fails.toml"
+    scenario.write_text(f'''
+connections = ["integ.y -> lag.u"]
+record = ["lag.y", "integ.y"]
+[experiment]
+stop = 1.0
+step = 0.01
+[components.integ]
+fmu = "{c_fmus['CIntegrator']}"
+parameters = {{ u = 1.0 }}
+[components.lag]
+fmu = "{c_fmus['CLag']}"
+parameters = {{ fail_time = 0.53, fail_status = 3 }}
+''')
+    full, thin = tmp_path / "full", tmp_path / "thin"
+    assert tiers.cli("run", scenario, "--out", full, "--quiet").returncode == 1
+    done = tiers.cli("run", scenario, "--out", thin, "--quiet", "--output-interval", "0.05")
+    assert done.returncode == 1 and "Error" in done.stderr, done.stderr
+    t_full, a = read_csv(full / "results.csv")
+    t_thin, b = read_csv(thin / "results.csv")
+    assert t_full[-1] == t_thin[-1] == 0.53 and len(t_thin) == 12  # 0, 0.05, ..., 0.5 and 0.53
+    assert all(b[name][-1] == a[name][-1] for name in a)
+    meta = json.loads((thin / "metadata.json").read_text())
+    assert meta["status"] == "failed" and meta["last_time"] == 0.53 and meta["rows_recorded"] == 12
