@@ -540,6 +540,22 @@ _positive_int = _whole_number_from(1)
 _non_negative_int = _whole_number_from(0, " (0: serially in this process)")
 
 
+class _VersionAction(argparse.Action):
+    """--version: looked up only when asked (each lookup reads package metadata: start-up time)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        from importlib.metadata import PackageNotFoundError, version
+        import platform
+        parts = []
+        for name in ("fmpy", "pythonfmu", "numpy"):
+            try:
+                parts.append(f"{name} {version(name)}")
+            except PackageNotFoundError:
+                parts.append(f"{name} not installed")
+        print(f"asmc-cosim {_version()} ({', '.join(parts)}, Python {platform.python_version()})")
+        parser.exit()
+
+
 def _version() -> str:
     """The installed distribution's version (the source tree's when it is not installed)."""
     from importlib.metadata import PackageNotFoundError, version
@@ -565,7 +581,8 @@ def build_parser() -> argparse.ArgumentParser:
     from .extras import MASTERS
     parser = argparse.ArgumentParser(prog="asmc-cosim", description="FMI co-simulation of wheeled-robot tracking "
                                      "control (ASMC-WNN vs SMC). Exit codes: 0 ok, 1 simulation failure, 2 bad input.")
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    parser.add_argument("--version", action=_VersionAction, nargs=0,
+                        help="print the version, and those of fmpy, pythonfmu, numpy and Python, and exit")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def scenario_args(p, variant_help):

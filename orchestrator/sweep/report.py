@@ -28,7 +28,7 @@ from ..observers import replacing
 #: Metrics shown in the box plots and histograms (when collected).
 REPORT_METRICS = ("rms_position_error_steady_m", "final_position_error_m", "max_position_error_steady_m",
                   "rms_torque_Nm", "torque_variation_rate_steady_Nm_per_s", "settling_time_s")
-WORST = 5
+WORST = 10
 #: The effort metrics the trade-off figure sets the convergence metric against.
 TRADEOFF_METRICS = ("torque_variation_rate_steady_Nm_per_s", "peak_torque_Nm")
 #: Up to this many cases, the trade-off points carry their sampled values and report.md lists every run.
@@ -41,7 +41,7 @@ def _values(rows: list[dict], variant, metric: str) -> np.ndarray:
 
 
 def variant_statistics(rows: list[dict], variants: list, metric: str) -> dict:
-    """Per variant: cases, failed, converged fraction, and the median, p90 and max of ``metric``."""
+    """Per variant: cases, failed, diverged, converged fraction, and the median, p90, p95 and max of ``metric``."""
     out = {}
     for variant in variants:
         mine = [r for r in rows if r["variant"] == variant]
@@ -49,8 +49,10 @@ def variant_statistics(rows: list[dict], variants: list, metric: str) -> dict:
         out[variant] = {"cases": len(mine), "failed": sum(r["status"] != "completed" for r in mine),
                         "converged_fraction": (sum(bool(r["converged"]) for r in mine) / len(mine)) if mine else
                         math.nan,
+                        "diverged": sum(r["status"] == "diverged" for r in mine),
                         "median": float(np.median(values)) if len(values) else math.nan,
                         "p90": float(np.percentile(values, 90)) if len(values) else math.nan,
+                        "p95": float(np.percentile(values, 95)) if len(values) else math.nan,
                         "max": float(values.max()) if len(values) else math.nan}
     return out
 
@@ -223,6 +225,31 @@ def _tradeoff_figure(sweep, rows: list[dict], effort: list[str], labels: list[st
     return paths
 
 
+#: The distribution table of a report: (metric, scale, unit shown) for each column collected.
+DISTRIBUTIONS = (("rms_position_error_steady_m", 100.0, "cm"), ("max_position_error_steady_m", 100.0, "cm"),
+                 ("rms_torque_Nm", 1.0, "N m"), ("torque_reversals_steady_per_s", 1.0, "1/s"))
+
+
+def _distributions(sweep, rows: list[dict]) -> list[str]:
+    """Per variant: median, p95 and worst of each metric of :data:`DISTRIBUTIONS` the sweep collects, over
+    the completed runs, with how many runs diverged (a non-finite value) or failed otherwise."""
+    shown = [(m, scale, unit) for m, scale, unit in DISTRIBUTIONS if m in sweep.metrics]
+    if not shown:
+        return []
+    head = " | ".join(f"{metric_label(m).rsplit(' [', 1)[0]} [{unit}]: median, p95, worst" for m, _, unit in shown)
+    lines = ["", "## Distributions over the completed runs", "",
+             f"| variant | runs | diverged | other failures | {head} |", "|---" * (4 + len(shown)) + "|"]
+    for variant in sweep.variants:
+        cells = []
+        for metric, scale, _ in shown:
+            s = variant_statistics(rows, [variant], metric)[variant]
+            cells.append(", ".join(f"{s[k] * scale:.3g}" for k in ("median", "p95", "max")))
+        s = variant_statistics(rows, [variant], sweep.converged_metric)[variant]
+        lines.append(f"| {variant or 'base'} | {s['cases']} | {s['diverged']} | {s['failed'] - s['diverged']} | "
+                     + " | ".join(cells) + " |")
+    return lines
+
+
 def _every_run(sweep, rows: list[dict]) -> list[str]:
     """A table of every run (small sweeps): what was sampled, the status and the reported metrics."""
     metrics = [m for m in (sweep.converged_metric, *TRADEOFF_METRICS) if m in sweep.metrics]
@@ -248,6 +275,7 @@ def markdown_report(sweep, rows: list[dict], partial: str = "") -> str:
     for variant, s in stats.items():
         lines.append(f"| {variant or 'base'} | {s['cases']} | {s['failed']} | {100 * s['converged_fraction']:.1f} % | "
                      f"{s['median']:.4g} | {s['p90']:.4g} | {s['max']:.4g} |")
+    lines += _distributions(sweep, rows)
     if len({r["case"] for r in rows}) <= LABELLED_CASES:
         lines += _every_run(sweep, rows)
     for variant in sweep.variants:

@@ -29,14 +29,20 @@ class Dimension:
 
     ``kind`` is one of :data:`KINDS`; ``args`` its numbers (or values);
     ``targets`` the scenario variables it sets: for scalar kinds the entry's
-    own and those of its ``also`` list, all to the same value; (x, y) or
-    (x, y, heading) for ``ring``, whose ``args`` are (centre x, centre y,
-    radius low, radius high).  ``name`` is the entry's key in the file.
+    own and those of its ``also`` list, all to the same value (or an ``also``
+    table's, each the value times its factor); (x, y) or (x, y, heading) for
+    ``ring``, whose ``args`` are (centre x, centre y, radius low, radius high)
+    and whose heading is uniform in ``heading``.  ``name`` is the entry's key
+    in the file.
     """
     name: str
     kind: str
     args: tuple
     targets: tuple[str, ...]
+    #: per target, the factor its value is the entry's value times (an ``also`` table); empty: all 1
+    factors: tuple[float, ...] = ()
+    #: a ring's heading range [rad], low and high (default the whole turn, [-pi, pi))
+    heading: tuple[float, float] = (-math.pi, math.pi)
 
     @property
     def width(self) -> int:
@@ -82,8 +88,10 @@ class Dimension:
         return self.setting(value)
 
     def setting(self, value: Any) -> dict[str, Any]:
-        """A scalar kind's value on every one of its targets."""
-        return {target: value for target in self.targets}
+        """A scalar kind's value on every one of its targets (times the target's factor, where it has one)."""
+        if not self.factors:
+            return {target: value for target in self.targets}
+        return {target: value if factor == 1 else value * factor for target, factor in zip(self.targets, self.factors)}
 
     def _ring(self, u: Sequence[float]) -> dict[str, Any]:
         cx, cy, r_low, r_high = self.args
@@ -91,7 +99,8 @@ class Dimension:
         angle = 2.0 * math.pi * u[1]
         out = {self.targets[0]: cx + radius * math.cos(angle), self.targets[1]: cy + radius * math.sin(angle)}
         if len(self.targets) == 3:
-            out[self.targets[2]] = -math.pi + 2.0 * math.pi * u[2]  # heading uniform in [-pi, pi)
+            low, high = self.heading
+            out[self.targets[2]] = low + (high - low) * u[2]  # heading uniform in [low, high) (default [-pi, pi))
         out[f"{self.name}.radius"] = radius
         out[f"{self.name}.angle"] = angle
         return out

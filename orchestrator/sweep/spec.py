@@ -30,6 +30,8 @@
 """
 from __future__ import annotations
 
+import math
+
 import hashlib
 import tomllib
 from dataclasses import dataclass, field
@@ -255,25 +257,42 @@ def _dimensions(table: Any, scenario: Scenario, method: str, locate: Locator, wh
         kind = kinds[0]
         args = spec[kind]
         if kind == "ring":
-            extra = set(spec) - {"ring", "center", "x", "y", "heading"}
+            extra = set(spec) - {"ring", "center", "x", "y", "heading", "heading_range"}
             if extra or "x" not in spec or "y" not in spec or "center" not in spec:
                 raise SweepError(f"{at}: a ring needs ring = [radius low, radius high], center = [x, y], "
-                                 f"x = \"comp.var\", y = \"comp.var\" and optionally heading = \"comp.var\"")
+                                 f"x = \"comp.var\", y = \"comp.var\" and optionally heading = \"comp.var\" "
+                                 "(with heading_range = [low, high] in rad; default [-pi, pi))")
             numbers = _numbers(args, 2, name, kind, at) + _numbers(spec["center"], 2, name, "center", at)
             r_low, r_high, cx, cy = numbers
             if not 0 <= r_low <= r_high:
                 raise SweepError(f"{at}: ring radii must satisfy 0 <= low <= high (got {args})")
+            heading = (-math.pi, math.pi)
+            if "heading_range" in spec:
+                if "heading" not in spec:
+                    raise SweepError(f"{at}: heading_range needs heading = \"comp.var\" (the variable it sets)")
+                heading = tuple(float(h) for h in _numbers(spec["heading_range"], 2, name, "heading_range", at))
+                if not heading[0] <= heading[1]:
+                    raise SweepError(f"{at}: heading_range of {name!r} needs low <= high (got {spec['heading_range']})")
             targets = (spec["x"], spec["y"]) + ((spec["heading"],) if "heading" in spec else ())
-            dim = Dimension(name, kind, (cx, cy, r_low, r_high), tuple(targets))
+            dim = Dimension(name, kind, (cx, cy, r_low, r_high), tuple(targets), heading=heading)
         else:
             extra = set(spec) - {kind, "also"}
             if extra:
                 raise SweepError(f"{at}: unexpected key {sorted(extra)[0]!r} in parameter {name!r}")
             also = spec.get("also", [])
-            if not isinstance(also, list) or not all(isinstance(t, str) for t in also):
+            factors: tuple = ()
+            if isinstance(also, dict):  # { "comp.var" = factor }: each takes the value times its factor
+                if not all(is_finite_number(f) for f in also.values()):
+                    raise SweepError(f"{at}: an also table maps \"component.variable\" to a finite number, the "
+                                     f"factor it takes {name!r}'s value times (got {shown(also)})")
+                if kind not in ("uniform", "loguniform", "normal", "linspace"):
+                    raise SweepError(f"{at}: an also table (factors) needs a real-valued kind, not {kind}")
+                factors = (1.0, *(float(f) for f in also.values()))
+                also = list(also)
+            elif not isinstance(also, list) or not all(isinstance(t, str) for t in also):
                 raise SweepError(f"{at}: also must be a list of \"component.variable\" names that take the "
-                                 f"value of {name!r} (got {shown(also)})")
-            dim = Dimension(name, kind, _arguments(kind, args, name, at), (name, *also))
+                                 f"value of {name!r}, or a table of them with factors (got {shown(also)})")
+            dim = Dimension(name, kind, _arguments(kind, args, name, at), (name, *also), factors)
         if method == "grid" and kind not in ("values", "linspace", "integers"):
             raise SweepError(f"{at}: a grid needs values, linspace or integers for {name!r}, not {kind}")
         for target in dim.targets:

@@ -155,12 +155,15 @@ def test_progress_lines_reach_a_log_when_stderr_is_not_a_terminal(tmp_path):
 
 
 def test_version_prints_the_installed_version(capsys):
-    """Issue 35: `asmc-cosim --version`."""
+    """Issue 35 item 7: `asmc-cosim --version`, with the versions of fmpy, pythonfmu and numpy."""
+    import platform
     from importlib.metadata import version
 
     from asmc_cosim.orchestrator.cli import main
     assert main(["--version"]) == 0
-    assert capsys.readouterr().out.strip() == f"asmc-cosim {version('asmc-cosim')}"
+    assert capsys.readouterr().out.strip() == (
+        f"asmc-cosim {version('asmc-cosim')} (fmpy {version('fmpy')}, pythonfmu {version('pythonfmu')}, "
+        f"numpy {version('numpy')}, Python {platform.python_version()})")
 
 
 @pytest.mark.parametrize("options, said", [

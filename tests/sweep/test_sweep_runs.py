@@ -373,6 +373,9 @@ stop = 0.6
     assert len({r["rms_position_error_steady_m"] for r in rows}) == 4  # the rate and the law both act
     report = (out / "report" / "report.md").read_text()
     assert "![trade-off](tradeoff.png)" in report and "## Every run" in report
+    # issue 36: per variant the distribution of the steady error, peak error, effort and chattering
+    assert "## Distributions over the completed runs" in report and "| variant | runs | diverged |" in report
+    assert "steady RMS position error [cm]: median, p95, worst" in report and "| asmc-improved | 2 | 0 | 0 |" in report
     assert "| 1 | lambda1=lambda2=3 | asmc-improved | completed |" in report
     for suffix in ("png", "svg"):
         assert (out / "report" / f"tradeoff.{suffix}").stat().st_size > 5_000

@@ -61,7 +61,7 @@ def test_normal_and_loguniform_follow_their_distributions():
 def test_every_shipped_sweep_file_loads_with_all_its_cases_valid():
     files = sorted((SCENARIOS / "sweeps").glob("*.toml"))
     assert {f.stem for f in files} >= {"mass-inertia-constant", "mass-inertia-sinusoidal", "disturbance-amplitude",
-                                       "initial-pose-ring"}
+                                       "initial-pose-ring", "envelope-constant", "envelope-sinusoidal"}
     for path in files:
         sweep = load_sweep(path)
         assert sweep.variants[0] in ("smc", "asmc") and "asmc" in sweep.variants
@@ -118,6 +118,39 @@ def test_also_gives_every_listed_variable_the_entrys_value_in_grids_and_samples(
     lhs = load_sweep(_write(tmp_path, BASE + body % "loguniform = [0.1, 10.0]"))
     assert all(c.values["controller.lambda1"] == c.values["controller.lambda2"] for c in lhs.cases())
     assert len({c.values["controller.lambda1"] for c in lhs.cases()}) == 4
+
+
+def test_an_also_table_gives_each_variable_the_entrys_value_times_its_factor(tmp_path):
+    """Issue 36: the reference's speed scaled at a fixed radius, w = -0.02 v, in one dimension."""
+    path = _write(tmp_path, BASE + '\n[parameters]\n"reference.v" = { uniform = [2.5, 10.0], '
+                  'also = { "reference.w" = -0.02 } }\n')
+    sweep = load_sweep(path)
+    assert sweep.targets == ["reference.v", "reference.w"]
+    for case in sweep.cases():
+        v, w = case.values["reference.v"], case.values["reference.w"]
+        assert 2.5 <= v <= 10.0 and w == v * -0.02
+    with pytest.raises(SweepError, match="an also table maps"):
+        load_sweep(_write(tmp_path, BASE + '\n[parameters]\n"reference.v" = { uniform = [2.5, 10.0], '
+                          'also = { "reference.w" = "x" } }\n'))
+    with pytest.raises(SweepError, match="needs a real-valued kind"):
+        load_sweep(_write(tmp_path, BASE + '\n[parameters]\n"controller.nodes" = { integers = [4, 8], '
+                          'also = { "controller.seed" = 2 } }\n'))
+
+
+def test_a_ring_heading_range_bounds_the_heading_and_the_default_is_unchanged():
+    """Issue 36: a start heading within 90 degrees of the reference's 1.46 rad; without heading_range the
+    cases are those of before (the whole turn), bit for bit."""
+    about = Dimension("start", "ring", (0.7, 0.7, 0.0, 2.0), ("p.x0", "p.y0", "p.theta0"),
+                      heading=(1.46 - math.pi / 2, 1.46 + math.pi / 2))
+    heading = np.array([c["p.theta0"] for c in sample_cases([about], "lhs", 400, seed=9)])
+    assert heading.min() >= 1.46 - math.pi / 2 and heading.max() < 1.46 + math.pi / 2
+    assert np.histogram(heading, bins=4, range=(1.46 - math.pi / 2, 1.46 + math.pi / 2))[0].tolist() == [100] * 4
+    plain = Dimension("start", "ring", (0.7, 0.7, 0.0, 2.0), ("p.x0", "p.y0", "p.theta0"))
+    cases = sample_cases([plain], "lhs", 50, seed=9)
+    unit = np.random.Generator(np.random.PCG64(9))
+    from asmc_cosim.orchestrator.sweep.sampling import unit_samples
+    u = unit_samples(3, 50, "lhs", unit)
+    assert [c["p.theta0"] for c in cases] == [-math.pi + 2.0 * math.pi * row[2] for row in u]
 
 
 @pytest.mark.parametrize("also, expected", [
