@@ -445,7 +445,7 @@ import threading, time, json
 from asmc_cosim.orchestrator.scenario_files import load_scenario
 from asmc_cosim.orchestrator.sweep import worker
 from asmc_cosim.orchestrator.sweep.worker import CaseJob
-scenario = load_scenario({str(faulty_scenario(stop=0.5, fault_time=0.0))!r})
+scenario = load_scenario({str(faulty_scenario(stop=0.1, fault_time=0.0))!r})
 job = CaseJob(case=0, variant=None, overrides={{"fault.mode": 9}}, metrics=(), converged_metric="none",
               converged_below=0.0)
 rows = []
@@ -475,7 +475,7 @@ def test_a_teardown_that_cannot_wait_leaves_the_freeing_to_the_case(tmp_path, fa
     from asmc_cosim.orchestrator.sweep import worker
     from asmc_cosim.orchestrator.sweep.worker import CaseJob
     import threading
-    scenario = load_scenario(faulty_scenario(stop=0.4, fault_time=0.0))
+    scenario = load_scenario(faulty_scenario(stop=0.1, fault_time=0.0))
     job = CaseJob(case=0, variant=None, overrides={"fault.mode": 9}, metrics=(), converged_metric="none",
                   converged_below=0.0)
     rows = []
