@@ -837,7 +837,8 @@ def _main(argv: Sequence[str] | None) -> int:
         if folder and args.command == "compare" and err.result.variant:
             folder = os.path.join(folder, err.result.variant)
         from .supervisor import rows_kept
-        print(f"asmc-cosim: {rows_kept(meta.get('rows_recorded', 0))}"
+        # the last line says what metadata.json says, as the exit code does
+        print(f"asmc-cosim: run {err.result.status}, {rows_kept(meta.get('rows_recorded', 0))}"
               + (f" in {folder}/" if folder else ""), file=sys.stderr)
         return EXIT_SIMULATION_FAILED
     except INTERRUPTS:  # outside a run (a run stops at a step boundary and raises SimulationFailed)

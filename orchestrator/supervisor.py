@@ -379,5 +379,5 @@ def _report(state: dict, pid: int, code: int, timed_out: bool, timeout: Optional
             meta = {**base, "status": status, "message": message, "completed": False, "rows_recorded": rows,
                     "last_time": last_on_disk, "steps_completed": done, "exit": exit_}
         write_json(meta_path, meta)
-        print(f"asmc-cosim: {rows_kept(rows)} in {final}", file=sys.stderr)
+        print(f"asmc-cosim: run {status}, {rows_kept(rows)} in {final}", file=sys.stderr)  # as metadata.json says
     return 1
