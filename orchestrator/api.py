@@ -91,12 +91,12 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
         if folder is not None and result.metrics is not None:
             with _after_the_run(folder, "metrics.json"):
                 write_json(folder / "metrics.json", result.metrics)
-            if figure_formats(plots):
+            formats = figure_formats(plots)
+            if formats:
                 title = f"{sc.name}" + (f" ({variant})" if variant else "") + (" with --set" if base.overrides else "")
                 with _after_the_run(folder, "figure.png"):
                     run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title,
-                                caption=setup_caption(base), boundary_layer=boundary_layer(base),
-                                formats=figure_formats(plots))
+                                caption=setup_caption(base), boundary_layer=boundary_layer(base), formats=formats)
     except SimulationFailed as failure:
         if folder is not None:
             with deferred():  # the final word on the run (a results file that failed to finish, for one)
@@ -224,5 +224,5 @@ def write_comparison(sc: Scenario, runs: Mapping[str, tuple], folder: Path, plot
         comparison_figure({name: (time, signals) for name, (time, signals, _) in runs.items()}, tracking,
                           folder / "comparison", title=sc.name + (" with --set" if given else ""), failed=failed,
                           caption=setup_caption(shown, [*runs, *(failed or {})], given),
-                          formats=figure_formats(plots))
+                          formats=figure_formats(plots), metrics={name: m for name, (_, _, m) in runs.items()})
 

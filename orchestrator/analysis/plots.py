@@ -13,7 +13,7 @@ from typing import Mapping, Optional, Sequence, Union
 import numpy as np
 
 from ..observers import replacing
-from .metrics import steady_window_start
+from .metrics import steady_window_start, tracking_metrics_of
 
 #: Controller diagnostics drawn when recorded, with their labels and units.  A panel whose signal is
 #: zero throughout (SMC has no network: its weight norms) is left out, and the caption says so.
@@ -196,21 +196,21 @@ def _caption(fig, caption: str, failed: Optional[Mapping[str, str]]) -> None:
                  color="C3")
 
 
-def _metrics_table(ax, runs: Mapping[str, tuple], tracking: Mapping) -> None:
+def _metrics_table(ax, runs: Mapping[str, tuple], tracking: Mapping,
+                   metrics_of: Optional[Mapping[str, Optional[Mapping]]]) -> None:
     """Per variant: the steady window's RMS and peak position error, the RMS torque and torque sign
-    reversals per second (the chattering count)."""
-    from .metrics import tracking_metrics_of
+    reversals per second of both wheels (the chattering count); the run's own metrics where given."""
     columns = (("rms_position_error_steady_m", "steady RMS\nerror [cm]", 100.0),
                ("max_position_error_steady_m", "steady peak\nerror [cm]", 100.0),
                ("rms_torque_Nm", "RMS torque\n[N m]", 1.0),
-               ("torque_reversals_steady_per_s", "sign reversals,\nboth wheels [1/s]", 1.0))
+               ("torque_reversals_steady_per_s", "reversals\n[1/s]", 1.0))
     cells = []
     for label, (time, signals) in runs.items():
-        metrics = tracking_metrics_of(time, signals, tracking) or {}
+        metrics = (metrics_of or {}).get(label) or tracking_metrics_of(time, signals, tracking) or {}
         cells.append([label] + [f"{metrics.get(key, math.nan) * scale:.3g}" for key, _, scale in columns])
     ax.axis("off")
     table = ax.table(cellText=cells, colLabels=["variant"] + [heading for _, heading, _ in columns],
-                     loc="upper center", cellLoc="center", colWidths=[0.24, 0.17, 0.17, 0.17, 0.23])
+                     loc="upper center", cellLoc="center", colWidths=[0.24, 0.19, 0.19, 0.19, 0.17])
     table.auto_set_font_size(False)
     table.set_fontsize(8)
     table.scale(1.0, 2.2)
@@ -222,7 +222,8 @@ def _metrics_table(ax, runs: Mapping[str, tuple], tracking: Mapping) -> None:
 
 def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, title: str = "",
                       failed: Optional[Mapping[str, str]] = None, caption: str = "",
-                      formats: Sequence[str] = ("png",)) -> list[Path]:
+                      formats: Sequence[str] = ("png",),
+                      metrics: Optional[Mapping[str, Optional[Mapping]]] = None) -> list[Path]:
     """The paper's Fig. 1 for several variants, drawn for a control reviewer, three rows:
 
     - x-y paths; position error and heading error (absolute) on log axes, over the whole run;
@@ -235,6 +236,7 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
     whose curves lie on another's line (within COINCIDE of their span) says so in the legend.  ``failed``
     maps each variant that did not complete to why: not drawn, named with its reason at the top.
     ``caption``: what the run was (scenario, disturbance, overrides; :func:`setup_caption`), at the bottom.
+    ``metrics``: each variant's tracking metrics, as its run computed them (else computed here).
     """
     plt = pyplot()
     count = len(runs)
@@ -288,7 +290,7 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
     _stack_ylabel(steady_err, "position error [m]")
     _stack_ylabel(steady_tau, "torque - its mean [N m]")
     steady_tau[0].legend(fontsize=6, loc="upper right")
-    _metrics_table(ax_table, runs, tracking)
+    _metrics_table(ax_table, runs, tracking, metrics)
     for ax in (ax_xy, ax_err, ax_head, ax_start, ax_tl, ax_tr):
         _plain_ticks(ax)
         ax.grid(True, alpha=0.3)

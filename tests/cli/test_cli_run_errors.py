@@ -9,6 +9,7 @@ import tiers
 
 from asmc_cosim.orchestrator.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_SIMULATION_FAILED, main
 from asmc_cosim.orchestrator.observers import read_csv
+from c_fmus.scenarios import lag_scenario
 
 
 @pytest.fixture
@@ -23,24 +24,6 @@ def private_tmp(tmp_path, monkeypatch):
 def cli(capsys, *args):
     """The command in this process (run with --in-process): what it says, not how it is supervised."""
     return tuple(tiers.cli(*args))
-
-
-def lag_scenario(c_fmus, extra_params="", stop=1.0, step=0.01, record='["lag.y", "integ.y"]'):
-    return f'''
-connections = ["integ.y -> lag.u"]
-record = {record}
-[experiment]
-stop = {stop}
-step = {step}
-[components.integ]
-fmu = "{c_fmus['CIntegrator']}"
-parameters = {{ u = 1.0 }}
-[components.lag]
-fmu = "{c_fmus['CLag']}"
-[components.lag.parameters]
-T = 0.5
-{extra_params}
-'''
 
 
 # --- case 14: unknown names, before anything is instantiated -----------------------------------

@@ -6,6 +6,7 @@ import json
 
 import pytest
 import tiers
+from c_fmus.scenarios import lag_scenario
 
 #: how the lag misbehaves from t = 0.5 s -> the status the run must end with
 ENDINGS = {"a Warning": ("fail_status = 1", "completed"), "Discard": ("fail_status = 2", "failed"),
@@ -20,18 +21,8 @@ PROCESS_ENDINGS = ("exit(0) in doStep", "_Exit(0) in doStep", "a segfault in fmi
 
 def scenario(c_fmus, tmp_path, fault: str):
     path = tmp_path / "ends.toml"
-    path.write_text(f'''connections = ["integ.y -> lag.u"]
-record = ["lag.y", "integ.y"]
-[experiment]
-stop = 1.0
-step = 0.01
-[components.integ]
-fmu = "{c_fmus['CIntegrator']}"
-parameters = {{ u = 1.0 }}
-[components.lag]
-fmu = "{c_fmus['CLag']}"
-parameters = {{ fail_time = {99 if fault.startswith('nan') else 0.5}, {fault} }}
-''')
+    fail_time = 99 if fault.startswith("nan") else 0.5
+    path.write_text(lag_scenario(c_fmus, f"fail_time = {fail_time}\n{fault}"))
     return path
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 import tiers
+from c_fmus.scenarios import lag_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "scenarios" / "paper-constant.toml"
@@ -237,18 +238,7 @@ def test_outputs_near_the_largest_double_run_without_an_overflow_warning(c_fmus,
     import subprocess
     import sys
     scenario = tmp_path / "huge.toml"
-    scenario.write_text(f'''connections = ["integ.y -> lag.u"]
-record = ["lag.y", "integ.y"]
-[experiment]
-stop = 1.0
-step = 0.01
-[components.integ]
-fmu = "{c_fmus['CIntegrator']}"
-parameters = {{ u = 1.5e308 }}
-[components.lag]
-fmu = "{c_fmus['CLag']}"
-parameters = {{ x0 = 1.5e308 }}
-''')
+    scenario.write_text(lag_scenario(c_fmus, "x0 = 1.5e308", integ_u=1.5e308))
     proc = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-m", "asmc_cosim.orchestrator.cli", "run",
                            str(scenario), "--out", str(tmp_path / "out"), "--in-process", "--quiet"],
                           capture_output=True, text=True, timeout=120,

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import tiers
+from c_fmus.scenarios import lag_scenario
 
 from asmc_cosim.orchestrator.observers import read_csv
 
@@ -58,19 +59,7 @@ def test_a_run_that_fails_between_two_kept_points_keeps_its_last_good_point(c_fm
     5th point kept, the last good point (0.53 s, read before that step) is kept too, equal to the
     full-rate run's row there.  Before, the thinned file ended at 0.5 s."""
     scenario = tmp_path / "fails.toml"
-    scenario.write_text(f'''
-connections = ["integ.y -> lag.u"]
-record = ["lag.y", "integ.y"]
-[experiment]
-stop = 1.0
-step = 0.01
-[components.integ]
-fmu = "{c_fmus['CIntegrator']}"
-parameters = {{ u = 1.0 }}
-[components.lag]
-fmu = "{c_fmus['CLag']}"
-parameters = {{ fail_time = 0.53, fail_status = 3 }}
-''')
+    scenario.write_text(lag_scenario(c_fmus, "fail_time = 0.53\nfail_status = 3"))
     full, thin = tmp_path / "full", tmp_path / "thin"
     assert tiers.cli("run", scenario, "--out", full, "--quiet").returncode == 1
     done = tiers.cli("run", scenario, "--out", thin, "--quiet", "--output-interval", "0.05")
