@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -130,21 +131,20 @@ fmu = "{gain}"
 USER_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 
 
+#: CPU time [s] (user and system, of all its processes) of each command _wall timed, by its argv's last word.
+CPU_TIMES: dict[str, list[float]] = {}
+
+
 def _wall(argv: list[str]) -> float:
-    """Wall time [s] of one command in a fresh process, as a user types it."""
+    """Wall time [s] of one command in a fresh process, as a user types it; its CPU time into CPU_TIMES."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=USER_ENV)
-    return time.perf_counter() - start
-
-
-def two_core_makespan(durations: list[float]) -> float:
-    """The shortest wall time of whole jobs on two cores (jobs cannot be split): the best split."""
-    total = sum(durations)
-    best = total
-    for mask in range(1 << len(durations)):
-        one = sum(d for k, d in enumerate(durations) if mask >> k & 1)
-        best = min(best, max(one, total - one))
-    return best
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
+    CPU_TIMES.setdefault(argv[-1], []).append(cpu)
+    return wall
 
 
 def _end_to_end(repeat: int) -> list[tuple]:
@@ -154,6 +154,7 @@ def _end_to_end(repeat: int) -> list[tuple]:
     variants = ("smc", "asmc", "asmc-literal")
     times: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
+        tmp_name = tmp
         for _ in range(repeat):
             for v in variants:
                 times.setdefault(f"run {v}", []).append(_wall([*cli, "run", paper, "--variant", v, "--quiet", "--out",
@@ -183,8 +184,13 @@ def _end_to_end(repeat: int) -> list[tuple]:
             ("asmc-cosim compare, three variants [s]", med["compare"], None),
             (f"compare / slowest single run ({slowest})", med["compare"] / med[f"run {slowest}"], 1.5),
             ("compare - (1.5 x slowest run) [s]", med["compare"] - 1.5 * med[f"run {slowest}"], 1.0),
-            ("  floor: the three runs split over 2 cores / slowest run",
-             two_core_makespan([med[f"run {v}"] for v in variants]) / med[f"run {slowest}"], None),
+            # a run's figure is drawn on the second core while it simulates: its CPU time, not its wall time,
+            # is what three runs sharing two cores cost
+            ("  floor: the three runs' CPU time over 2 cores / slowest run",
+             sum(statistics.median(CPU_TIMES[f"{tmp_name}/run-{v}"]) for v in variants) / 2
+             / med[f"run {slowest}"], None),
+            ("  the compare's own CPU time over 2 cores / slowest run",
+             statistics.median(CPU_TIMES[f"{tmp_name}/cmp"]) / 2 / med[f"run {slowest}"], None),
             ("CLI start-up, a one-step run as typed (supervised) [s]", med["start-up"], 0.5),
             ("  the same --in-process (one process, no supervisor) [s]", med["start-up in-process"], None),
             ("  floor: python -c 'import numpy, fmpy' [s]", med["imports"], None)]

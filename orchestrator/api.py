@@ -12,8 +12,10 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
 
-from .analysis import comparison_figure, run_figures, tracking_metrics_of
+from .analysis import tracking_metrics_of
 from .analysis.captions import boundary_layer, setup_caption
+from .analysis import plots as plots_module
+from .analysis.figure_process import FigureProcess, worth_a_process
 from .analysis.plots import Plots, figure_formats
 from .errors import WRITE_ERRNOS, VariantsFailed, WriteFailed
 from .execution import RunResult, SimulationFailed, TimeLimit, run
@@ -85,18 +87,21 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
         if texts:  # String and Binary outputs: a file of their own, whatever the results format
             sinks.append(TextObserver(folder / "texts.csv", [f"{c}.{v}" for c, v, _ in texts]))
         sinks.append(MetadataObserver(folder / "metadata.json"))  # written as the run finishes, after the results
+    formats = figure_formats(plots) if folder is not None else ()
+    # matplotlib imported on another core while the run simulates
+    drawer = FigureProcess() if formats and worth_a_process() else None
     try:
         result = run(base, observers=sinks, strict=strict, progress=progress, time_limit=time_limit, realtime=realtime)
         result.metrics = tracking_metrics_of(result.time, result.signals, base.analysis.get("tracking"))
         if folder is not None and result.metrics is not None:
             with _after_the_run(folder, "metrics.json"):
                 write_json(folder / "metrics.json", result.metrics)
-            formats = figure_formats(plots)
             if formats:
                 title = f"{sc.name}" + (f" ({variant})" if variant else "") + (" with --set" if base.overrides else "")
+                draw = drawer.call if drawer is not None else _here
                 with _after_the_run(folder, "figure.png"):
-                    run_figures(result.time, result.signals, base.analysis["tracking"], folder / "figure", title,
-                                caption=setup_caption(base), boundary_layer=boundary_layer(base), formats=formats)
+                    draw("run_figures", result.time, result.signals, base.analysis["tracking"], folder / "figure",
+                         title, caption=setup_caption(base), boundary_layer=boundary_layer(base), formats=formats)
     except SimulationFailed as failure:
         if folder is not None:
             with deferred():  # the final word on the run (a results file that failed to finish, for one)
@@ -106,7 +111,15 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
         if folder is not None:
             _note_interrupted_after_the_run(folder / "metadata.json")
         raise
+    finally:
+        if drawer is not None:
+            drawer.close()
     return result
+
+
+def _here(name: str, *args, **kwargs):
+    """A drawing function of :mod:`.analysis.plots` called in this process."""
+    return getattr(plots_module, name)(*args, **kwargs)
 
 
 @contextlib.contextmanager
@@ -210,10 +223,12 @@ def compare_names(sc: Scenario, variants: Optional[Sequence[str]]) -> list[str]:
 
 
 def write_comparison(sc: Scenario, runs: Mapping[str, tuple], folder: Path, plots: Plots,
-                     failed: Optional[Mapping[str, str]] = None, overrides=None) -> None:
+                     failed: Optional[Mapping[str, str]] = None, overrides=None,
+                     drawer: Optional[FigureProcess] = None) -> None:
     """A compare's own files: ``metrics.json`` keyed by variant and the overlay figure ``comparison`` of the
     completed variants.  ``runs`` maps each completed variant to (time, signals, metrics); ``failed`` each
-    other to why, written as ``{"status": "failed", "message": why}`` in metrics.json."""
+    other to why, written as ``{"status": "failed", "message": why}`` in metrics.json.  ``drawer``: the
+    figure is drawn there (else in this process)."""
     write_json(folder / "metrics.json", {**{name: metrics for name, (_, _, metrics) in runs.items()},
                                          **{name: {"status": "failed", "message": why}
                                             for name, why in (failed or {}).items()}})
@@ -221,8 +236,9 @@ def write_comparison(sc: Scenario, runs: Mapping[str, tuple], folder: Path, plot
     if figure_formats(plots) and tracking and runs:
         given = override_pairs(overrides)
         shown = configure(sc, None, given) if given else sc  # the disturbance as --set left it
-        comparison_figure({name: (time, signals) for name, (time, signals, _) in runs.items()}, tracking,
-                          folder / "comparison", title=sc.name + (" with --set" if given else ""), failed=failed,
-                          caption=setup_caption(shown, [*runs, *(failed or {})], given),
-                          formats=figure_formats(plots), metrics={name: m for name, (_, _, m) in runs.items()})
+        draw = drawer.call if drawer is not None else _here
+        draw("comparison_figure", {name: (time, signals) for name, (time, signals, _) in runs.items()}, tracking,
+             folder / "comparison", title=sc.name + (" with --set" if given else ""), failed=failed,
+             caption=setup_caption(shown, [*runs, *(failed or {})], given),
+             formats=figure_formats(plots), metrics={name: m for name, (_, _, m) in runs.items()})
 

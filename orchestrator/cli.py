@@ -625,8 +625,8 @@ def build_parser() -> argparse.ArgumentParser:
     scenario_args(compare, {"action": "append", "help": "variant to include (repeatable; default: all)"})
     supervision_args(compare)
     compare.add_argument("--jobs", type=_positive_int, metavar="N",
-                         help="variants run at once, each a supervised run of its own (default: one per core; "
-                              "needs --out; 1: one after the other in one child process)")
+                         help="variants run at once, each a supervised run of its own (default: all, at most two per "
+                              "core; needs --out; 1: one after the other in one child process)")
     compare.set_defaults(func=_cmd_compare)
 
     ssp = sub.add_parser("export-ssp", help="write a scenario (one variant) as an SSP 1.0 package")

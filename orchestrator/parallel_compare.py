@@ -12,6 +12,7 @@ made from the variants' files.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -19,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+from .analysis.figure_process import IN_PROCESS_ENV, FigureProcess, worth_a_process
+from .analysis.plots import figure_formats
 from .api import compare_names, plots_asked, write_comparison
 from .heartbeat import read_heartbeat
 from .observers import read_results
@@ -26,9 +29,14 @@ from .results_folder import ResultsFolder
 from .supervisor import EXIT_NOT_RUN, supervise_all
 
 
+#: Variants run at once by default, per core.  The compare waits for its slowest variant: three equal
+#: variants on two cores take two runs' time in pairs, one and a half with the cores shared by all three.
+JOBS_PER_CORE = 2
+
+
 def jobs_for(args: argparse.Namespace, variants: int) -> int:
-    """How many variants run at once: --jobs, else one per core (at most one per variant)."""
-    return max(1, min(args.jobs or os.cpu_count() or 1, variants))
+    """How many variants run at once: --jobs, else all of them, at most JOBS_PER_CORE per core (at least 1)."""
+    return max(1, min(args.jobs or JOBS_PER_CORE * (os.cpu_count() or 1), variants))
 
 
 def variant_command(args: argparse.Namespace, variant: str, folder: Path) -> list[str]:
@@ -51,11 +59,18 @@ def compare_in_parallel(args: argparse.Namespace, scenario) -> tuple[int, dict, 
     code, the metrics of each completed variant and why each other did not complete."""
     names = compare_names(scenario, args.variant)
     out = Path(args.out)
-    with ResultsFolder(out, keep=names):
+    plots = plots_asked(args)
+    # the comparison's matplotlib imported while the variants run; theirs in their own processes: every
+    # core is busy with a variant, a figure process of their own would draw no sooner
+    drawer = FigureProcess() if figure_formats(plots) and worth_a_process() else None
+    with ResultsFolder(out, keep=names), contextlib.ExitStack() as stack:
+        if drawer is not None:
+            stack.callback(drawer.close)
         commands = [variant_command(args, name, out / name) for name in names]
         progress = VariantProgress(names, scenario.experiment.steps + 1, args.quiet)
         try:
-            codes = supervise_all(commands, args.timeout, parallel=jobs_for(args, len(names)), watch=progress)
+            codes = supervise_all(commands, args.timeout, parallel=jobs_for(args, len(names)), watch=progress,
+                                  env={IN_PROCESS_ENV: "1"})
         finally:
             progress.end()
         failed = {name: _why(out / name, code) for name, code in zip(names, codes) if code != 0}
@@ -67,7 +82,7 @@ def compare_in_parallel(args: argparse.Namespace, scenario) -> tuple[int, dict, 
             metrics_path = out / name / "metrics.json"
             metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else None
             runs[name] = (time, signals, metrics)
-        write_comparison(scenario, runs, out, plots_asked(args), failed, args.set)
+        write_comparison(scenario, runs, out, plots, failed, args.set, drawer)
     code = max(codes) if failed else 0
     return code, {name: metrics for name, (_, _, metrics) in runs.items()}, failed
 

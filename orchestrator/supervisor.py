@@ -27,7 +27,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import Callable, Mapping, Optional, Sequence
 
 from .heartbeat import CALLS, FINISHED, HEARTBEAT_ENV, SIZE, read_heartbeat
 from .stop_signals import STOP_SIGNALS, block_stop_signals, deferred, signal_name
@@ -121,7 +121,8 @@ class SupervisedChild:
     and output relays.  :meth:`check` ends it when it outlives a stop signal or its timeout; :meth:`finish`
     reports a crash, timeout or kill and returns the exit code."""
 
-    def __init__(self, argv: Sequence[str], timeout: Optional[float] = None, stated: Optional[float] = None) -> None:
+    def __init__(self, argv: Sequence[str], timeout: Optional[float] = None, stated: Optional[float] = None,
+                 env: Optional[Mapping[str, str]] = None) -> None:
         self.timeout = timeout  # seconds this child may take; ``stated``: the --timeout messages name
         self.stated = stated if stated is not None else timeout
         self.folder = tempfile.mkdtemp(prefix=f"{FOLDER_PREFIX}{os.getpid()}_")
@@ -132,7 +133,7 @@ class SupervisedChild:
         os.mkdir(work)
         self.started = time.monotonic()
         env = {**os.environ, HEARTBEAT_ENV: self.beat, TMP_ENV: work,
-               TTY_ENV: "1" if sys.stderr.isatty() else "0", "PYTHONUNBUFFERED": "1"}
+               TTY_ENV: "1" if sys.stderr.isatty() else "0", "PYTHONUNBUFFERED": "1", **(env or {})}
         if timeout is not None:
             env[DEADLINE_ENV] = repr(self.started + timeout)  # CLOCK_MONOTONIC is one clock for the whole machine
         self.process = subprocess.Popen([sys.executable, "-m", "asmc_cosim.orchestrator.cli", *argv, "--in-process"],
@@ -193,8 +194,10 @@ def supervise(argv: Sequence[str], timeout: Optional[float] = None) -> int:
 
 
 def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = None, parallel: int = 1,
-                  watch: Optional[Callable[[dict, list], None]] = None) -> list[int]:
+                  watch: Optional[Callable[[dict, list], None]] = None,
+                  env: Optional[Mapping[str, str]] = None) -> list[int]:
     """Run each command as :func:`supervise` does, ``parallel`` at a time; return their exit codes in order.
+    ``env``: variables set in each child's environment besides this process's.
     A stop signal goes to every running child, and no further one is started.  ``watch(running, codes)``
     is called at every look at the children (every POLL_S at most): the running :class:`SupervisedChild`
     by index, and the exit code of each command so far (None: not ended)."""
@@ -223,7 +226,7 @@ def supervise_all(argvs: Sequence[Sequence[str]], timeout: Optional[float] = Non
                     pending.clear()
                     break
                 index, argv = pending.pop(0)
-                running[index] = SupervisedChild(argv, left, timeout)
+                running[index] = SupervisedChild(argv, left, timeout, env)
             if stopped and not running:
                 break
             _wait_any(running.values(), POLL_S)

@@ -6,6 +6,7 @@ spike stays visible), so a 20 s run at 1 ms draws as fast as a short one.
 """
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 from typing import Mapping, Optional, Sequence, Union
@@ -53,8 +54,10 @@ SCREEN_POINTS = 1500  # buckets per drawn series (two points each)
 #: Line styles of the variants of a comparison, so that curves which coincide stay distinguishable.
 STYLES = ("-", "--", ":", "-.")
 #: Scientific notation (a factor such as 1e5 above the axis) from 1e5 and below 1e-4, and never an offset
-#: (a reader cannot be asked to add "+1.131e2" to every tick label).
-PANEL_STYLE = {"axes.formatter.limits": (-4, 5), "axes.formatter.useoffset": False}
+#: (a reader cannot be asked to add "+1.131e2" to every tick label).  Titles at a fixed height above their
+#: panel: matplotlib otherwise measures every panel's tick labels at each drawing to place them (a fifth of a
+#: run figure's drawing time), for panels that have nothing above them that a title could overlap.
+PANEL_STYLE = {"axes.formatter.limits": (-4, 5), "axes.formatter.useoffset": False, "axes.titley": 1.0}
 
 
 def pyplot():
@@ -62,6 +65,15 @@ def pyplot():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
+
+
+def panel_style(draw):
+    """``draw`` (a function that makes and saves a figure) run under :data:`PANEL_STYLE`."""
+    @functools.wraps(draw)
+    def drawn(*args, **kwargs):
+        with pyplot().rc_context(PANEL_STYLE):
+            return draw(*args, **kwargs)
+    return drawn
 
 
 #: The formats a figure can be written in.  PNG is the default; SVG is on request (``--svg``): drawing it
@@ -220,6 +232,7 @@ def _metrics_table(ax, runs: Mapping[str, tuple], tracking: Mapping,
     ax.set_title("steady window, per variant")
 
 
+@panel_style
 def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, title: str = "",
                       failed: Optional[Mapping[str, str]] = None, caption: str = "",
                       formats: Sequence[str] = ("png",),
@@ -240,14 +253,13 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
     """
     plt = pyplot()
     count = len(runs)
-    with plt.rc_context(PANEL_STYLE):
-        fig = plt.figure(figsize=(16, 14 + 0.4 * max(count - 3, 0) + 0.15 * len(caption.splitlines())))
-        grid = fig.add_gridspec(3, 3, height_ratios=(1.0, 1.0, 1.25))
-        ax_xy, ax_err, ax_head = (fig.add_subplot(grid[0, k]) for k in range(3))
-        ax_start, ax_tl, ax_tr = (fig.add_subplot(grid[1, k]) for k in range(3))
-        steady_err = _stack(fig, grid[2, 0], count)
-        steady_tau = _stack(fig, grid[2, 1], count)
-        ax_table = fig.add_subplot(grid[2, 2])
+    fig = plt.figure(figsize=(16, 14 + 0.4 * max(count - 3, 0) + 0.15 * len(caption.splitlines())))
+    grid = fig.add_gridspec(3, 3, height_ratios=(1.0, 1.0, 1.25))
+    ax_xy, ax_err, ax_head = (fig.add_subplot(grid[0, k]) for k in range(3))
+    ax_start, ax_tl, ax_tr = (fig.add_subplot(grid[1, k]) for k in range(3))
+    steady_err = _stack(fig, grid[2, 0], count)
+    steady_tau = _stack(fig, grid[2, 1], count)
+    ax_table = fig.add_subplot(grid[2, 2])
     first_time, first = next(iter(runs.values()))
     same = _coinciding(runs, tracking)
     ax_xy.plot(*_path(first[tracking["x_r"]], first[tracking["y_r"]]), "k--", lw=2, label="reference")
@@ -313,11 +325,16 @@ def _symlog_ticks(values: np.ndarray, linear: float) -> list[float]:
 
 def _plain_ticks(ax) -> None:
     """Log and symlog axes labelled "0.01", "1e-05" in plain text: matplotlib's "$10^{-2}$" goes through its
-    TeX parser, a fifth of a figure's drawing time."""
-    from matplotlib.ticker import FuncFormatter, NullFormatter
+    TeX parser, a fifth of a figure's drawing time.  No minor ticks on them: eight per decade over five
+    decades, each a tick object of its own, were a third of a run figure's drawing time."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
     if ax.get_yscale() in ("log", "symlog"):
+        if ax.get_yscale() == "log":
+            low, high = ax.get_ylim()
+            if high / low < 1e3:  # a decade or two: labelled 1, 2, 5 steps in place of the minor ticks
+                ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
         ax.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
-        ax.yaxis.set_minor_formatter(NullFormatter())
+        ax.yaxis.set_minor_locator(NullLocator())
 
 
 def _stack(fig, cell, count: int) -> list:
@@ -341,6 +358,7 @@ def _stack_ylabel(axes: list, text: str) -> None:
     axes[len(axes) // 2].set_ylabel(text)
 
 
+@panel_style
 def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: str = "", caption: str = "",
                 boundary_layer: Optional[float] = None, formats: Sequence[str] = ("png",)) -> list[Path]:
     """One run: x-y path, position and heading error (log scales), the torques in the start-up and after
@@ -355,9 +373,8 @@ def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: st
         caption = (caption + "\n" if caption else "") + f"not drawn, zero throughout: {', '.join(zero)}"
     panels = 5 + len(extra)
     rows = math.ceil(panels / 3)
-    with plt.rc_context(PANEL_STYLE):
-        fig, axes = plt.subplots(rows, 3, figsize=(15, 4 * rows + 0.15 * len(caption.splitlines())))
-    axes = axes.ravel()
+    fig = plt.figure(figsize=(15, 4 * rows + 0.15 * len(caption.splitlines())))
+    axes = [fig.add_subplot(rows, 3, k + 1) for k in range(panels)]  # the last row's unused places left out
     steady = steady_window_start(time, tracking)
     start_end = startup_end(time, steady)
     tau_l, tau_r = signals[tracking["tau_l"]], signals[tracking["tau_r"]]
@@ -386,9 +403,7 @@ def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: st
                        label=f"boundary layer ±phi_b = ±{boundary_layer:g} (linear scale inside)")
             ax.legend(fontsize=8)
         ax.set(xlabel="time [s]", ylabel=label)
-    for ax in axes[panels:]:
-        fig.delaxes(ax)  # the last row's unused places (none are left blank in between)
-    for ax in axes[:panels]:
+    for ax in axes:
         _plain_ticks(ax)
         ax.grid(True, alpha=0.3)
     grid_layout(fig, rows, 3, titled_rows=True, caption_lines=len(caption.splitlines()) if caption else 0)

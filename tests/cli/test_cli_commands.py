@@ -125,7 +125,7 @@ def test_api_override_forms(write_scenario):
 
 
 def test_a_parallel_compare_is_bit_identical_to_a_serial_one(tmp_path):
-    """Issue 14: compare runs its variants in parallel processes (one per core) when it writes --out; each
+    """Issue 14: compare runs its variants in parallel processes when it writes --out; each
     variant's files are those of a serial compare, byte for byte, and so are the compare's metrics."""
     scenario = ROOT / "scenarios" / "paper-constant.toml"
     outs = {}
@@ -141,8 +141,12 @@ def test_a_parallel_compare_is_bit_identical_to_a_serial_one(tmp_path):
             (outs["parallel"] / variant / "results.csv").read_bytes()
         assert (outs["serial"] / variant / "metrics.json").read_bytes() == \
             (outs["parallel"] / variant / "metrics.json").read_bytes()
+        # drawn in this compare's one process, and by each variant's run: the same figure
+        assert (outs["serial"] / variant / "figure.png").read_bytes() == \
+            (outs["parallel"] / variant / "figure.png").read_bytes()
     assert (outs["serial"] / "metrics.json").read_bytes() == (outs["parallel"] / "metrics.json").read_bytes()
-    assert (outs["parallel"] / "comparison.png").is_file()
+    # the parallel compare's comparison is drawn in a figure process (issue 35 item 5), the serial one's here
+    assert (outs["serial"] / "comparison.png").read_bytes() == (outs["parallel"] / "comparison.png").read_bytes()
 
 
 def test_progress_lines_reach_a_log_when_stderr_is_not_a_terminal(tmp_path):
