@@ -479,7 +479,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 #: The controller variants of ``direct``: the keys of fmus.model.paper.VARIANTS (named here so that the
 #: parser needs no numpy; a test keeps the two equal).
-DIRECT_VARIANTS = ("smc", "smc-robust", "asmc", "asmc-literal", "asmc-improved")
+DIRECT_VARIANTS = ("smc", "smc-robust", "asmc", "asmc-literal", "asmc-improved", "asmc-projection")
 
 
 def _cmd_direct(args: argparse.Namespace) -> int:

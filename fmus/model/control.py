@@ -61,6 +61,8 @@ class ControllerParams:
         q1, q2: linear reaching gains Q [1/s], default 1.
         p1, p2: switching gains P [m/s^2, rad/s^2], default 2.5.
         phi_b: boundary layer of sat(S/phi_b), default 0.05; 0 gives sgn(S).
+        pole_x, pole_y: origin of the polar coordinates [m], default (0, 0), the paper's; the
+            surface is written for robot and reference relative to it.
         invert_A: use the A^-1 law instead of the paper's (default False).
         a22_min: guard |A22| >= a22_min of the invert_A law, default 0.2.
         m0, I0, r0, R0, d0: nominal model known to the controller [kg, kg m^2,
@@ -89,6 +91,11 @@ class ControllerParams:
     p1: float = declare(2.5, "m/s2", "switching gain, channel 1", min=0.0, tunable=True)
     p2: float = declare(2.5, "rad/s2", "switching gain, channel 2", min=0.0, tunable=True)
     phi_b: float = declare(0.05, None, "boundary layer of sat(S/phi_b) (0: pure sign)", min=0.0)
+    # The polar coordinates are singular at their origin (1/rho terms in J, c and b): a robot that passes
+    # near it gets unbounded torques.  The paper's origin is the world's; a pole far from the workspace keeps
+    # every term bounded (docs/control.md section 8).
+    pole_x: float = declare(0.0, "m", "x of the origin of the polar coordinates (paper: 0)")
+    pole_y: float = declare(0.0, "m", "y of the origin of the polar coordinates (paper: 0)")
     invert_A: bool = declare(False, None, "use the A^-1 law")
     a22_min: float = declare(0.2, "1", "guard |A22| >= a22_min of the invert_A law", min=_POS)
     m0: float = declare(8.0, "kg", "nominal mass", min=_POS)
@@ -202,6 +209,8 @@ class TrackingController:
                 vdot_r: float, wdot_r: float) -> ControlOutput:
         """Torques for the current robot state and reference; changes no state."""
         p = self.params
+        # robot and reference in the frame of the pole: a translation, the same motion (x - 0.0 is x exactly)
+        x, y, x_r, y_r = x - p.pole_x, y - p.pole_y, x_r - p.pole_x, y_r - p.pole_y
         st = self._sliding_surface(x, y, theta, v, w, x_r, y_r, theta_r, v_r, w_r, vdot_r, wdot_r)
         S1, S2 = st.S1, st.S2
         r1 = -p.q1 * S1 - p.p1 * saturation(S1, p.phi_b) - st.Phi0_1

@@ -25,16 +25,26 @@ DISTURBANCES = {"none": Disturbance, "constant": Disturbance.paper_constant,
 #: the nominal model (12.0 m/s^2 and 4.8 rad/s^2; the scenario files carry these values, a test checks them).
 ROBUST_GAINS = tuple(round(p, 12) for p in robust_switching_gains(  # as written: 12.0, not 11.999999999999998
     (Disturbance.paper_constant(), Disturbance.paper_sinusoidal()), ControllerParams().nominal_model()))
+#: ``asmc-improved``, the law shipped for the operating envelope (docs/control.md section 8): the paper's ASMC
+#: with parameter projection (lambda = 1), switching gains by Chwa's condition (as smc-robust), the polar
+#: coordinates' pole 141 m away from the paper's workspace (their singularity never near the robot) and
+#: |s_theta| smoothed over 1 rad/s (its slope, in A22, below 1 in the transients that made A22 negative).
+IMPROVED = {"algorithm": "asmc", "adaptation": "projection", "p1": ROBUST_GAINS[0], "p2": ROBUST_GAINS[1],
+            "pole_x": -100.0, "pole_y": -100.0, "eps_t": 1.0}
 #: Controller variants of the comparison: the SMC baseline (the paper's gains), SMC with the gains from
 #: Chwa's condition (``smc-robust``, a fair baseline beyond the paper), ASMC with the tuned learning rate
-#: (lambda = 1), ASMC with the paper's lambda = 0.003, and, beyond the paper, ASMC adapting by parameter
-#: projection (lambda = 1).
+#: (lambda = 1), ASMC with the paper's lambda = 0.003, and, beyond the paper, ``asmc-improved`` (IMPROVED)
+#: and the projection law alone (``asmc-projection``).
 VARIANTS = {"smc": lambda **kw: ControllerParams(algorithm="smc", **kw),
             "smc-robust": lambda **kw: ControllerParams(**{"algorithm": "smc", "p1": ROBUST_GAINS[0],
                                                            "p2": ROBUST_GAINS[1], **kw}),
             "asmc": lambda **kw: ControllerParams(algorithm="asmc", **kw),
             "asmc-literal": lambda **kw: ControllerParams.paper_literal(algorithm="asmc", **kw),
-            "asmc-improved": lambda **kw: ControllerParams(**{"algorithm": "asmc", "adaptation": "projection", **kw})}
+            "asmc-improved": lambda **kw: ControllerParams(**{**IMPROVED, **kw}),
+            # the projection law alone, everything else the paper's (asmc-improved before the envelope): the
+            # adaptation-law comparison of docs/control.md section 5; in the direct simulator only
+            "asmc-projection": lambda **kw: ControllerParams(**{"algorithm": "asmc", "adaptation": "projection",
+                                                                **kw})}
 
 
 def paper_plant(disturbance: str = "constant", params: RobotParams | None = None,

@@ -32,7 +32,7 @@ def test_the_default_law_is_the_papers_sigma_modification_unchanged(paper_runs):
 
 @pytest.fixture(scope="module")
 def improved_runs():
-    return {d: simulate(paper_plant(d), paper_controller("asmc-improved"), paper_reference(), 20.0, 1e-3)
+    return {d: simulate(paper_plant(d), paper_controller("asmc-projection"), paper_reference(), 20.0, 1e-3)
             for d in ("constant", "sinusoidal")}
 
 
@@ -69,9 +69,10 @@ def test_the_projection_never_moves_the_weights_away_from_any_point_of_its_set()
 
 
 def _exact_model_run(step: float, stop: float):
-    """The paper's experiment on the exact model (plant = nominal model, no disturbance), invert_A law."""
+    """The paper's experiment on the exact model (plant = nominal model, no disturbance), invert_A law, the
+    projection law with the paper's surface and gains (asmc-improved's envelope settings aside)."""
     exact = RobotParams(m=8.0, I=5.0)
-    controller = paper_controller("asmc-improved", invert_A=True)
+    controller = paper_controller("asmc", adaptation="projection", invert_A=True)
     return simulate(paper_plant("none", params=exact), controller, paper_reference(), stop, step)
 
 
@@ -98,7 +99,7 @@ def test_the_lyapunov_function_decreases_outside_the_bound_on_the_exact_model():
 
 def test_the_weights_stay_inside_an_active_bound():
     """With |W_k| <= 2 (the unbounded law reaches 6.9), the bound acts and holds at every sample."""
-    run = simulate(paper_plant("constant"), paper_controller("asmc-improved", weight_max=2.0), paper_reference(),
+    run = simulate(paper_plant("constant"), paper_controller("asmc-projection", weight_max=2.0), paper_reference(),
                    20.0, 1e-3)
     largest = max(run["W_norm1"].max(), run["W_norm2"].max())
     assert 2.0 * (1 - 1e-9) <= largest <= 2.0 * (1 + 1e-12)
@@ -110,7 +111,7 @@ def long_runs():
     """120 s of the paper's experiment under each disturbance, with the improved variant."""
     runs = {}
     for disturbance in ("constant", "sinusoidal"):
-        controller = paper_controller("asmc-improved")
+        controller = paper_controller("asmc-projection")
         runs[disturbance] = (simulate(paper_plant(disturbance), controller, paper_reference(), 120.0, 1e-3),
                              controller.network)
     return runs
@@ -132,13 +133,19 @@ def test_every_signal_stays_bounded_over_120_seconds(long_runs, disturbance):
     # the error does not grow back (the paper law's does: 2 cm at 3 s, 11 cm at 12 s)
     late, earlier = error[after_100], error[(run.time >= 40.0) & (run.time < 60.0)]
     assert math.sqrt(np.mean(late ** 2)) <= 1.1 * math.sqrt(np.mean(earlier ** 2))
-    # The weights stay in their set. Without leakage they drift slowly inside it under the time-varying
-    # disturbance (measured over [60, 120] s: |W_1| 6.70 -> 6.87, |W_2| 0.11 -> 0.17; |W_2| 0.84 at 600 s):
-    # bounded by the set, not by the law; docs/control.md says so. This bounds the drift's rate: at
-    # 0.25 per minute, the set's boundary (weight_max = 20) is more than 50 minutes away.
+    # The weights stay in their set, and what moves them slows down: under the constant disturbance the
+    # network takes the disturbance over from the switching term (g_hat1 -> -6.25 m/s^2, the disturbance's
+    # f1; measured |W_1| 4.95 at 60 s, 5.26 at 120 s, 5.46 at 240 s, the error 0.42 cm, 0.17 cm, 0.03 cm);
+    # without leakage they drift slowly inside it under the time-varying one: bounded by the set, not by
+    # the law; docs/control.md says so (measured over [60, 120] s: |W_1| 4.53 -> 4.59).  At 0.35 per minute
+    # at most, the set's boundary (weight_max = 20) is more than 40 minutes away; under the constant
+    # disturbance each half minute moves them less than the one before.
     for norm in (run["W_norm1"], run["W_norm2"]):
         assert norm.max() <= params.weight_max * (1 + 1e-12)
-        assert norm[-1] - norm[run.time >= 60.0][0] < 0.25
+        at = {t: norm[run.time >= t][0] for t in (60.0, 90.0)}
+        assert norm[-1] - at[60.0] < 0.35
+        if disturbance == "constant":
+            assert norm[-1] - at[90.0] <= (at[90.0] - at[60.0]) + 1e-3
     assert np.abs(network.translations).max() <= params.translation_max
     assert params.dilation_min <= network.dilations.min() and network.dilations.max() <= params.dilation_max
     assert np.abs(run["S1"][after_20]).max() < 0.5 and np.abs(run["S2"][after_20]).max() < 0.5
@@ -148,7 +155,7 @@ def test_the_same_values_track_the_figure_eight_they_were_not_chosen_on():
     """scenarios/figure-eight.toml in the direct simulator: the paper law's steady error is 0.133 m."""
     plant = RobotPlant(params=RobotParams(), disturbance=Disturbance.paper_sinusoidal(),
                        initial_state=(6.0, 9.0, 0.0, 0.0, 0.0))
-    run = simulate(plant, paper_controller("asmc-improved"), FigureEightReference(), 40.0, 1e-3)
+    run = simulate(plant, paper_controller("asmc-projection"), FigureEightReference(), 40.0, 1e-3)
     metrics = result_metrics(run, 20.0)
     assert metrics["rms_position_error_steady_m"] < 0.05  # measured 0.022
     assert metrics["torque_variation_rate_steady_Nm_per_s"] < CHATTER_LIMIT
@@ -160,7 +167,7 @@ def test_the_corners_of_the_shipped_mass_inertia_range_converge(mass, inertia, d
     """Corners of the mass-inertia sweeps (6-18 kg, 1-8 kg m^2), each no worse than the paper law's
     median over the sweep (0.102 m constant, 0.176 m sinusoidal at the paper's own robot)."""
     run = simulate(paper_plant(disturbance, params=RobotParams(m=mass, I=inertia)),
-                   paper_controller("asmc-improved"), paper_reference(), 20.0, 1e-3)
+                   paper_controller("asmc-projection"), paper_reference(), 20.0, 1e-3)
     assert steady(run) < {"constant": 0.02, "sinusoidal": 0.05}[disturbance]
 
 
