@@ -291,224 +291,303 @@ class CoSimulation:
         """One run of ``scenario`` on these instances; arguments and failures as :func:`run`.
 
         ``time_limit``: past it the run stops at the next step boundary with status "timed out" (the CLI's
-        --timeout, a sweep's case_timeout).  A call that does not return is not stopped."""
+        --timeout, a sweep's case_timeout).  A call that does not return is not stopped.  The run's steps
+        are :class:`_Run`'s: initialise, the loop of communication points, the FMUs' terminate; then,
+        however it ended, its last rows, its metadata and its result."""
         if not self.usable:
             raise RuntimeError("this CoSimulation was closed or failed; create a new one")
         if component_key(scenario) != self.key:
             raise ValueError("the scenario's components or FMU files differ from this CoSimulation's")
-        scenario = configure(scenario, variant=variant)
-        exp = scenario.experiment
-        memory = MemoryObserver()
-        files = [s for s in observers if isinstance(s, (CsvObserver, ParquetObserver))
-                 and not isinstance(s, TextObserver)]
-        text_sinks = [s for s in observers if isinstance(s, TextObserver)]
+        one = _Run(self, configure(scenario, variant=variant), observers, strict, progress, metadata, keep_in_memory,
+                   time_limit, realtime)
+        try:
+            # inside the try: the stop-signal handlers are put back whatever fails, and no file is begun
+            # before a stop signal only sets the flag
+            one.initialise()
+            one.terminate(one.loop())
+        except FmuError as err:
+            one.failed_in_fmu(err)
+        except NonFinite as err:
+            one.message = str(err)
+        except WriteFailed as err:
+            one.message = f"{err}; {_stopped(one.last_time)}"
+        except _PastDeadline:
+            one.status, one.message = "timed out", time_limit.message(one.last_time)
+        except INTERRUPTS:
+            one.status, one.message = "interrupted", _interrupted(one.stop_requested, one.last_time)
+        finally:
+            one.wrap_up()
+        return one.result()
+
+
+class _Run:
+    """One run on a :class:`CoSimulation`'s instances, in the steps its ``run`` takes: :meth:`initialise`,
+    :meth:`loop` over the communication points, :meth:`terminate`; then, however the run ended,
+    :meth:`wrap_up` (the last rows, the metadata, the observers' end) and :meth:`result`.  Its attributes
+    are what the steps share: the status so far, the rows recorded, the block of rows not yet handed on."""
+
+    def __init__(self, simulation: CoSimulation, scenario: Scenario, observers: Sequence[Observer], strict: bool,
+                 progress: Optional[Callable[[int, int], None]], metadata: Optional[dict], keep_in_memory: bool,
+                 time_limit: Optional[TimeLimit], realtime: Optional[float]) -> None:
+        self.simulation, self.scenario, self.strict, self.progress = simulation, scenario, strict, progress
+        self.time_limit, self.realtime = time_limit, realtime
+        self.exp = exp = scenario.experiment
+        self.memory = MemoryObserver()
+        self.files = [s for s in observers if isinstance(s, (CsvObserver, ParquetObserver))
+                      and not isinstance(s, TextObserver)]
+        self.text_sinks = [s for s in observers if isinstance(s, TextObserver)]
         # memory last: it holds exactly the blocks the files took, even when a write fails
-        sinks = Observers([*observers, memory] if keep_in_memory else list(observers))
+        self.sinks = Observers([*observers, self.memory] if keep_in_memory else list(observers))
         column_types = dict(result_columns(scenario))
-        columns = list(column_types)
-        meta = run_metadata(scenario, metadata)
-        if text_sinks:  # where the String and Binary outputs are, and which is which
-            meta["texts"] = {"file": text_sinks[0].path.name,
+        self.columns = list(column_types)
+        self.meta = meta = run_metadata(scenario, metadata)
+        if self.text_sinks:  # where the String and Binary outputs are, and which is which
+            meta["texts"] = {"file": self.text_sinks[0].path.name,
                              "column_types": {f"{c}.{v}": kind for c, v, kind in text_columns(scenario)}}
         if any(kind != "Real" for kind in column_types.values()):  # how to read each column (observers.py)
             meta["column_types"] = {name: kind for name, kind in column_types.items() if kind != "Real"}
-        slaves = self.slaves
-        status, message, warnings, warning_count = "failed", "", [], 0
-        rows_recorded, last_time = 0, None
-        started = wallclock.perf_counter()
-        loop = pacer = None
+        self.status, self.message, self.warnings, self.warning_count = "failed", "", [], 0
+        self.rows_recorded, self.last_time = 0, None
+        self.started = wallclock.perf_counter()
+        self.executor: Optional[Executor] = None
+        self.pacer: Optional[RealTimePacer] = None
         # one row more than a block: the scratch row the points between two recorded rows are read into
         # (output_interval), so that every point makes the same calls whatever is kept
-        block = np.empty((BLOCK_ROWS + 1, 1 + len(columns)))
-        scratch, every = BLOCK_ROWS, exp.output_every
-        skipped = None  # the time of a point the output interval skipped, its values in the scratch row
+        self.block = np.empty((BLOCK_ROWS + 1, 1 + len(self.columns)))
+        self.scratch, self.every = BLOCK_ROWS, exp.output_every
+        self.skipped: Optional[float] = None  # a point the output interval skipped, its values in the scratch row
+        self.rows_in_block = 0
+        self.stop_requested = StopAtStepBoundary()
+        self.deadline = time_limit.deadline if time_limit is not None else None
+        self.beat = heartbeat()  # where the run is, for a supervising parent (supervisor.py)
 
-        def keep_skipped() -> None:
-            """A run that stops right after a point the output interval skipped keeps that point's row: its
-            last good one.  Not with String or Binary outputs: that point's texts were not read, and after a
-            failed step cannot be."""
-            nonlocal rows_in_block, rows_recorded, last_time
-            if skipped is not None and not text_sinks:
-                block[rows_in_block] = block[scratch]
-                rows_in_block += 1
-                rows_recorded += 1
-                last_time = skipped
-        rows_in_block = 0
-        stop_requested = StopAtStepBoundary()
-        deadline = time_limit.deadline if time_limit is not None else None
-        beat = heartbeat()  # where the run is, for a supervising parent (supervisor.py)
+    def initialise(self) -> None:
+        """Observers started; instances made or reset; parameters and the inputs at t0 set in initialization
+        mode; the exchange plan and the executor that runs it."""
+        simulation, scenario, exp = self.simulation, self.scenario, self.exp
+        names, slaves = simulation.names, simulation.slaves
+        self.beat.begin(names, self.meta, str(self.files[0].path) if self.files else None)
+        self.beat_steps, self.beat_time = self.beat.steps, self.beat.time
+        self.sinks.start(self.columns, self.meta)
+        simulation._prepare(exp)
+        for name in names:
+            slaves[name].call("enter_initialization_mode")
+            for var, value in scenario.components[name].parameters.items():
+                values = flat_elements(value) if is_array(slaves[name].variables[var]) else [value]
+                slaves[name].call("set", _type_of(slaves[name], var), [slaves[name].vr[var]], values)
+        self.feeds = InputFeeds(scenario, slaves, exp.start, exp.step, exp.steps, exp.stop)
+        self.feeds.apply(0)  # the inputs' values at t0, before the initial unknowns are computed
+        for name in names:
+            slaves[name].call("exit_initialization_mode")
+        plan = exchange_plan(scenario, lambda component, variable: _type_of(slaves[component], variable))
+        self.executor = Executor(plan, slaves, self.block, self.beat.where, self.columns,
+                                 extrapolate=exp.extrapolation == "linear")
+        self.texts = TextReader(scenario, slaves, self.text_sinks) if self.text_sinks else None
+        self.linked = TextConnections(scenario, slaves) or None
+        if self.realtime is not None:
+            self.pacer = RealTimePacer(self.realtime, exp.step, exp.steps)
+            self.pacer.start()
+
+    def loop(self) -> Optional[TerminatedByFmu]:
+        """The communication points t_k = t0 + k h (an integer step counter; the last is the stop time
+        exactly): inputs, exchange and record, stop checks, the step, warnings, progress.  Returns the
+        request of an FMU that ended the run (fmi2Terminated), else None."""
+        exp, executor, feeds, texts, linked = self.exp, self.executor, self.feeds, self.texts, self.linked
+        t0, h, n, stop, every, scratch = exp.start, exp.step, exp.steps, exp.stop, self.every, self.scratch
+        jacobi = exp.algorithm == "jacobi"
+        progress, report_every = self.progress, max(1, n // 200)
+        beat_steps, beat_time, stop_requested, deadline = self.beat_steps, self.beat_time, self.stop_requested, self.deadline
+        for k in range(n + 1):
+            t = t0 + k * h if k < n else stop
+            if feeds:
+                feeds.apply(k)
+            kept = every == 1 or k % every == 0 or k == n
+            # Jacobi records what its gets read, before this point's sets (after the first point, which is in
+            # dependency order): the texts too
+            texts_first = texts is not None and kept and jacobi and k > 0
+            if texts_first:
+                texts.read(self.rows_in_block, t)
+            if linked is not None:
+                linked.apply(t)
+            self.skipped = None  # set only once the point's values are read whole, before the next point's
+            executor.exchange_and_record(t, self.rows_in_block if kept else scratch)
+            if not kept:
+                self.skipped = t
+            beat_steps[0] = k + 1
+            beat_time[0] = t
+            if kept:
+                if texts is not None and not texts_first:
+                    texts.read(self.rows_in_block, t)
+                self._row_kept(t)
+            if stop_requested.flag or (deadline is not None and wallclock.monotonic() > deadline):
+                self._stop_here()
+            if k < n:
+                ended = self._step(k, t, h, kept)
+                if ended is not None:
+                    return ended
+            if fmu_layer.PENDING_WARNINGS or executor.warnings:
+                self._take_warnings(t)
+            if progress is not None and (k % report_every == 0 or k == n):
+                progress(k, n)
+        return None
+
+    def _row_kept(self, t: float) -> None:
+        """The row at ``t`` is recorded (a full block goes to the observers): the metadata says so, whatever
+        comes next."""
+        self.rows_in_block += 1
+        self.rows_recorded += 1
+        if self.rows_in_block == BLOCK_ROWS:
+            self.rows_in_block = 0
+            self.sinks.rows(self.block[:BLOCK_ROWS])
+        self.last_time = t
+
+    def _stop_here(self) -> None:
+        """A stop signal or the time limit, at a step boundary: every sink holds whole steps."""
+        if self.stop_requested.flag:
+            self.stop_requested.finish()  # a second signal cannot cut the finishing either
+            self.keep_skipped()
+            raise StopRequested
+        self.keep_skipped()
+        raise _PastDeadline
+
+    def _step(self, k: int, t: float, h: float, kept: bool) -> Optional[TerminatedByFmu]:
+        """Every FMU's step from ``t``; an FMU's request to end the run is returned, its last row recorded."""
         try:
-            # inside the try: the handlers above are put back whatever fails, and no file is begun before
-            # a stop signal only sets the flag
-            beat.begin(self.names, meta, str(files[0].path) if files else None)
-            beat_steps, beat_time = beat.steps, beat.time
-            sinks.start(columns, meta)
-            self._prepare(exp)
-            for name in self.names:
-                slaves[name].call("enter_initialization_mode")
-                for var, value in scenario.components[name].parameters.items():
-                    values = flat_elements(value) if is_array(slaves[name].variables[var]) else [value]
-                    slaves[name].call("set", _type_of(slaves[name], var), [slaves[name].vr[var]], values)
-            t0, h, n = exp.start, exp.step, exp.steps
-            feeds = InputFeeds(scenario, slaves, t0, h, n, exp.stop)
-            feeds.apply(0)  # the inputs' values at t0, before the initial unknowns are computed
-            for name in self.names:
-                slaves[name].call("exit_initialization_mode")
+            self.executor.step(t, h)
+        except (FmuError, NonFinite):
+            self.keep_skipped()
+            raise
+        except TerminatedByFmu as request:
+            self._record_the_end(request, k, t, kept)
+            return request
+        if self.pacer is not None:
+            self.pacer.wait(k + 1)
+        return None
 
-            plan = exchange_plan(scenario, lambda component, variable: _type_of(slaves[component], variable))
-            loop = Executor(plan, slaves, block, beat.where, columns, extrapolate=exp.extrapolation == "linear")
-            texts = TextReader(scenario, slaves, text_sinks) if text_sinks else None
-            linked = TextConnections(scenario, slaves) or None
-            jacobi = exp.algorithm == "jacobi"
-            report_every = max(1, n // 200)
-            stop = exp.stop
-            ended = None
-            if realtime is not None:
-                pacer = RealTimePacer(realtime, h, n)
-                pacer.start()
-            for k in range(n + 1):
-                t = t0 + k * h if k < n else stop  # integer step counter; the last time is the stop time exactly
-                if feeds:
-                    feeds.apply(k)
-                kept = every == 1 or k % every == 0 or k == n
-                # Jacobi records what its gets read, before this point's sets (after the first point, which
-                # is in dependency order): the texts too
-                texts_first = texts is not None and kept and jacobi and k > 0
-                if texts_first:
-                    texts.read(rows_in_block, t)
-                if linked is not None:
-                    linked.apply(t)
-                skipped = None  # set only once the point's values are read whole, before the next point's
-                loop.exchange_and_record(t, rows_in_block if kept else scratch)
-                if not kept:
-                    skipped = t
-                beat_steps[0] = k + 1
-                beat_time[0] = t
-                if kept:
-                    if texts is not None and not texts_first:
-                        texts.read(rows_in_block, t)
-                    rows_in_block += 1
-                    rows_recorded += 1
-                    if rows_in_block == BLOCK_ROWS:
-                        rows_in_block = 0
-                        sinks.rows(block[:BLOCK_ROWS])
-                    last_time = t  # the row at t is recorded: the metadata says so, whatever comes next
-                if stop_requested.flag:
-                    stop_requested.finish()  # a second signal cannot cut the finishing either
-                    keep_skipped()
-                    raise StopRequested  # at a step boundary: every sink holds whole steps
-                if deadline is not None and wallclock.monotonic() > deadline:
-                    keep_skipped()
-                    raise _PastDeadline  # a time limit: at a step boundary, like a stop signal
-                if k < n:
-                    try:
-                        loop.step(t, h)
-                    except (FmuError, NonFinite):
-                        keep_skipped()
-                        raise
-                    except TerminatedByFmu as request:
-                        ended = request
-                        if request.time > t:  # the outputs at its last successful time, as fmpy records them
-                            loop.read_outputs(request.time)
-                            loop.record(request.time, rows_in_block)
-                            if texts is not None:
-                                texts.read(rows_in_block, request.time)
-                            rows_in_block += 1
-                            rows_recorded += 1
-                            beat_steps[0], beat_time[0], last_time = k + 2, request.time, request.time
-                        elif not kept:  # it ends at t, a point the output interval skipped: its row is kept
-                            loop.record(t, rows_in_block)
-                            if texts is not None:
-                                texts.read(rows_in_block, t)
-                            rows_in_block += 1
-                            rows_recorded += 1
-                            last_time = t
-                        break
-                    if pacer is not None:
-                        pacer.wait(k + 1)
-                if fmu_layer.PENDING_WARNINGS:
-                    for name, logged in fmu_layer.PENDING_WARNINGS:
-                        loop.warnings.append((name, f"FMU {name!r} logged a Warning at t = {t:.9g} s: {logged.text}"))
-                    fmu_layer.PENDING_WARNINGS.clear()
-                if loop.warnings:
-                    for name, text in loop.warnings:
-                        warning_count += 1
-                        if len(warnings) < MAX_WARNINGS_KEPT:
-                            warnings.append(text)
-                        if strict:
-                            raise FmuError(name, "a call (Warning is a failure under --strict)", WARNING,
-                                           t, text)
-                    loop.warnings.clear()
-                if progress is not None and (k % report_every == 0 or k == n):
-                    progress(k, n)
-            if rows_in_block:  # every recorded row on disk before the FMUs terminate: a crash there loses none
-                sinks.rows(block[:rows_in_block])
-                rows_in_block = 0
-            for index, name in enumerate(self.names):
-                beat.where[0] = activity(index, TERMINATE)  # a crash in it names the FMU
-                slaves[name].call("terminate")
-            if ended is not None:
-                status, message = "terminated", str(ended)
-                meta["terminated_by"] = {"component": ended.component, "time": ended.time}
-            else:
-                status, message = "completed", f"completed {n} steps"
-        except FmuError as err:
-            message = str(err)
-            self._mark_failed(err)
-            if stop_requested.raised and err.status >= FATAL and "StopRequested" in err.detail:
-                # the second stop signal, raised inside that FMU's Python (its Fatal names the exception):
-                # the user's stop, not the FMU's failure
-                status, message = "interrupted", _interrupted(stop_requested, last_time)
-        except NonFinite as err:
-            message = str(err)
-        except WriteFailed as err:
-            message = f"{err}; {_stopped(last_time)}"
-        except _PastDeadline:
-            status, message = "timed out", time_limit.message(last_time)
-        except INTERRUPTS:
-            status, message = "interrupted", _interrupted(stop_requested, last_time)
-        finally:
-            try:
-                stop_requested.finish()  # until the files and their metadata are whole, a signal only sets the flag
-            except INTERRUPTS:  # a second signal just as the run stopped, before that: it has set the flag
-                stop_requested.finish()
-            try:
-                self.runs += 1
-                beat.where[0] = activity(-1, AFTER_RUN)
-                if rows_in_block:  # the steps since the last full block (0 after a failed block write)
-                    try:
-                        sinks.rows(block[:rows_in_block])
-                    except WriteFailed as err:
-                        status, message = "failed", f"{err}; {_stopped(last_time)}"
-                if stop_requested.flag and status in FINISHED:
-                    # a stop signal after the last step's check, while the FMUs terminated: every step is on
-                    # disk, and the command stops as asked
-                    status, message = "interrupted", _interrupted(stop_requested, last_time)
-                if status != "completed":
-                    self.close()
-                wall = wallclock.perf_counter() - started
-                meta.update(status=status, message=message or "failed", completed=status == "completed",
-                            warnings=warnings, warning_count=warning_count, rows_recorded=sinks.rows_written,
-                            last_time=sinks.last_time, wall_time_s=wall)
-                stop_requested.status_taken()
-                if loop is not None:
-                    meta["profile"] = _profile(loop, wall, pacer)
-                if pacer is not None:
-                    meta["realtime"] = pacer.summary((last_time or exp.start) - exp.start)
+    def _record_the_end(self, request: TerminatedByFmu, k: int, t: float, kept: bool) -> None:
+        """The row of an FMU's end: at its last successful time, as fmpy records it, when that is past ``t``;
+        at ``t`` when the output interval skipped that point."""
+        executor, texts = self.executor, self.texts
+        if request.time > t:
+            executor.read_outputs(request.time)
+            executor.record(request.time, self.rows_in_block)
+            if texts is not None:
+                texts.read(self.rows_in_block, request.time)
+            self.rows_in_block += 1
+            self.rows_recorded += 1
+            self.beat_steps[0], self.beat_time[0], self.last_time = k + 2, request.time, request.time
+        elif not kept:
+            executor.record(t, self.rows_in_block)
+            if texts is not None:
+                texts.read(self.rows_in_block, t)
+            self.rows_in_block += 1
+            self.rows_recorded += 1
+            self.last_time = t
+
+    def _take_warnings(self, t: float) -> None:
+        """The warnings of this point (statuses and logged Warnings): counted, the first MAX_WARNINGS_KEPT
+        kept, each a failure under ``strict``."""
+        executor = self.executor
+        if fmu_layer.PENDING_WARNINGS:
+            for name, logged in fmu_layer.PENDING_WARNINGS:
+                executor.warnings.append((name, f"FMU {name!r} logged a Warning at t = {t:.9g} s: {logged.text}"))
+            fmu_layer.PENDING_WARNINGS.clear()
+        for name, text in executor.warnings:
+            self.warning_count += 1
+            if len(self.warnings) < MAX_WARNINGS_KEPT:
+                self.warnings.append(text)
+            if self.strict:
+                raise FmuError(name, "a call (Warning is a failure under --strict)", WARNING, t, text)
+        executor.warnings.clear()
+
+    def keep_skipped(self) -> None:
+        """A run that stops right after a point the output interval skipped keeps that point's row: its last
+        good one.  Not with String or Binary outputs: that point's texts were not read, and after a failed
+        step cannot be."""
+        if self.skipped is not None and not self.text_sinks:
+            self.block[self.rows_in_block] = self.block[self.scratch]
+            self.rows_in_block += 1
+            self.rows_recorded += 1
+            self.last_time = self.skipped
+
+    def terminate(self, ended: Optional[TerminatedByFmu]) -> None:
+        """Every recorded row on disk, then fmi2Terminate for each FMU (a crash there loses no row); the
+        status: completed, or terminated by the FMU that asked (``ended``)."""
+        if self.rows_in_block:
+            self.sinks.rows(self.block[:self.rows_in_block])
+            self.rows_in_block = 0
+        for index, name in enumerate(self.simulation.names):
+            self.beat.where[0] = activity(index, TERMINATE)  # a crash in it names the FMU
+            self.simulation.slaves[name].call("terminate")
+        if ended is not None:
+            self.status, self.message = "terminated", str(ended)
+            self.meta["terminated_by"] = {"component": ended.component, "time": ended.time}
+        else:
+            self.status, self.message = "completed", f"completed {self.exp.steps} steps"
+
+    def failed_in_fmu(self, err: FmuError) -> None:
+        self.message = str(err)
+        self.simulation._mark_failed(err)
+        if self.stop_requested.raised and err.status >= FATAL and "StopRequested" in err.detail:
+            # the second stop signal, raised inside that FMU's Python (its Fatal names the exception): the
+            # user's stop, not the FMU's failure
+            self.status, self.message = "interrupted", _interrupted(self.stop_requested, self.last_time)
+
+    def wrap_up(self) -> None:
+        """However the run ended: the rows not yet handed on, the final status, the instances closed unless
+        it completed, the metadata and the observers' end.  A stop signal meanwhile only sets the flag."""
+        stop_requested = self.stop_requested
+        try:
+            stop_requested.finish()  # until the files and their metadata are whole, a signal only sets the flag
+        except INTERRUPTS:  # a second signal just as the run stopped, before that: it has set the flag
+            stop_requested.finish()
+        try:
+            self.simulation.runs += 1
+            self.beat.where[0] = activity(-1, AFTER_RUN)
+            if self.rows_in_block:  # the steps since the last full block (0 after a failed block write)
                 try:
-                    sinks.finish(meta)  # the results file, then (MetadataObserver) the metadata describing it
+                    self.sinks.rows(self.block[:self.rows_in_block])
                 except WriteFailed as err:
-                    kept = next((f.partial_path for f in files if f.partial_path.exists()), None)
-                    finishing = f"{err} (finishing the results file" + (f"; the steps written are in {kept})"
-                                                                          if kept else ")")
-                    status, message = "failed", f"{message}; then {finishing}" if status == "failed" else finishing
-                    meta.update(status=status, message=message, completed=False)
-            finally:
-                stop_requested.restore()
-        if stop_requested.late and status in FINISHED:
+                    self.status, self.message = "failed", f"{err}; {_stopped(self.last_time)}"
+            if stop_requested.flag and self.status in FINISHED:
+                # a stop signal after the last step's check, while the FMUs terminated: every step is on disk,
+                # and the command stops as asked
+                self.status, self.message = "interrupted", _interrupted(stop_requested, self.last_time)
+            if self.status != "completed":
+                self.simulation.close()
+            self._describe()
+        finally:
+            stop_requested.restore()
+
+    def _describe(self) -> None:
+        """The metadata of the run as it ended, then the observers' end (the results file, then the metadata
+        describing it); a write that fails there fails the run, naming the file."""
+        meta, sinks = self.meta, self.sinks
+        wall = wallclock.perf_counter() - self.started
+        meta.update(status=self.status, message=self.message or "failed", completed=self.status == "completed",
+                    warnings=self.warnings, warning_count=self.warning_count, rows_recorded=sinks.rows_written,
+                    last_time=sinks.last_time, wall_time_s=wall)
+        self.stop_requested.status_taken()
+        if self.executor is not None:
+            meta["profile"] = _profile(self.executor, wall, self.pacer)
+        if self.pacer is not None:
+            meta["realtime"] = self.pacer.summary((self.last_time or self.exp.start) - self.exp.start)
+        try:
+            sinks.finish(meta)
+        except WriteFailed as err:
+            kept = next((f.partial_path for f in self.files if f.partial_path.exists()), None)
+            finishing = f"{err} (finishing the results file" + (f"; the steps written are in {kept})" if kept else ")")
+            self.message = f"{self.message}; then {finishing}" if self.status == "failed" else finishing
+            self.status = "failed"
+            meta.update(status=self.status, message=self.message, completed=False)
+
+    def result(self) -> RunResult:
+        """The run's result; SimulationFailed (carrying it) unless it completed or an FMU ended it."""
+        if self.stop_requested.late and self.status in FINISHED:
             raise StopRequested  # after the run was complete and described: the command stops as asked
-        time_, signals = memory.arrays()
-        result = RunResult(scenario, scenario.variant, status, message, time_, signals, meta, warnings)
-        if status not in FINISHED:
-            raise SimulationFailed(message, result)
+        time_, signals = self.memory.arrays()
+        result = RunResult(self.scenario, self.scenario.variant, self.status, self.message, time_, signals,
+                           self.meta, self.warnings)
+        if self.status not in FINISHED:
+            raise SimulationFailed(self.message, result)
         return result
