@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 from .fmi import NUMERIC_KINDS
 from .scenario import Connection, Scenario, ScenarioError, element_names, movable, value_count
@@ -176,30 +176,55 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
     :func:`exchange_order` is one get and one set, and everything recorded is
     read after the exchange.
     """
-    def kind(component: str, variable: str) -> str:
-        k = kind_of(component, variable)
+    maker = _PlanMaker(scenario, kind_of)
+    order = component_order(scenario)
+    gets_sets = maker.ordered(order) if order is not None else maker.batched()
+    first = tuple(t for get, sets in gets_sets for t in (get, *sets))
+    if scenario.experiment.algorithm == "jacobi":
+        later = tuple(get for get, _ in gets_sets) + tuple(s for _, sets in gets_sets for s in sets)
+    else:
+        later = first
+    record_after = maker.record_after(order is not None)
+    # one recorded column per value: an array's elements from its first slot on
+    record = tuple((k, slot + i) for key in maker.recorded for k, slot in [maker.in_exchange[key]]
+                   for i in range(value_count(maker.variable(*key))))
+    return ExchangePlan(first, later, tuple(record_after), {k: tuple(s) for k, s in maker.layout.slots.items()},
+                        record, tuple(scenario.components))
+
+
+class _PlanMaker:
+    """What :func:`exchange_plan` builds its transfers from: the variables' kinds and value counts, the slot
+    layout, the recorded numbers, and where the exchange already reads each (component, variable)."""
+
+    def __init__(self, scenario: Scenario, kind_of: Callable[[str, str], str]) -> None:
+        self.scenario, self.kind_of = scenario, kind_of
+        self.layout = _Layout()
+        # the numbers recorded (a String or Binary is read apart from the plan: execution.TextReader)
+        self.recorded = [(comp, v) for comp, v in scenario.record if movable(self.variable(comp, v))]
+        self.in_exchange: dict[tuple[str, str], tuple[str, int]] = {}
+
+    def kind(self, component: str, variable: str) -> str:
+        k = self.kind_of(component, variable)
         return _AS.get(k, k)
 
-    def variable(component: str, name: str):
-        return scenario.components[component].archive.variables[name]
+    def variable(self, component: str, name: str):
+        return self.scenario.components[component].archive.variables[name]
 
-    def names(component: str, name: str) -> list[str]:
-        return element_names(name, variable(component, name))
+    def names(self, component: str, name: str) -> list[str]:
+        return element_names(name, self.variable(component, name))
 
-    def transfer(op: str, component: str, k: str, variables, slot: int, connections=()) -> Transfer:
-        counts = tuple(value_count(variable(component, v)) for v in variables)
+    def transfer(self, op: str, component: str, k: str, variables, slot: int, connections=()) -> Transfer:
+        counts = tuple(value_count(self.variable(component, v)) for v in variables)
         return Transfer(op, component, k, tuple(variables), slot, tuple(connections),
                         counts if any(c != 1 for c in counts) else ())
 
-    layout = _Layout()
-    order = component_order(scenario)
-    # the numbers recorded (a String or Binary is read apart from the plan: execution.TextReader)
-    recorded = [(comp, v) for comp, v in scenario.record if movable(variable(comp, v))]
-    gets_sets: list[tuple[Transfer, list[Transfer]]] = []  # each get with the sets that read its values
-    in_exchange: dict[tuple[str, str], tuple[str, int]] = {}
-    if order is not None:
+    def ordered(self, order: Sequence[str]) -> list[tuple[Transfer, list[Transfer]]]:
+        """One get per (component, kind) in component order, the recorded Real outputs riding along, each
+        with the sets that read their slice of it."""
+        scenario = self.scenario
         outputs = {name: {v.name for v in c.archive.variables.values() if v.causality == "output"}
                    for name, c in scenario.components.items()}
+        gets_sets = []
         for name in order:
             targets: dict[str, list[Connection]] = {}
             for c in scenario.connections:
@@ -208,53 +233,54 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
             for k in KINDS:
                 segment: list[str] = []
                 sets = []
-                offsets = [0]  # the first slot of each variable of the segment, relative to its start
                 for dst, conns in targets.items():
-                    typed = [c for c in conns if kind(name, c.src_var) == k]
+                    typed = [c for c in conns if self.kind(name, c.src_var) == k]
                     if typed:
                         sets.append((dst, len(segment), typed))
                         segment.extend(c.src_var for c in typed)
                 if k == "Real":  # recorded Real outputs ride along in the same get
-                    segment.extend(v for comp, v in recorded if comp == name and v in outputs[name]
-                                   and kind(name, v) == "Real" and v not in segment)
-                if not segment:
-                    continue
-                for v in segment:
-                    offsets.append(offsets[-1] + value_count(variable(name, v)))
-                start = layout.take(k, name, segment, names)
-                for position, v in enumerate(segment):
-                    in_exchange.setdefault((name, v), (k, start + offsets[position]))
-                get = transfer("get", name, k, segment, start)
-                gets_sets.append((get, [transfer("set", dst, k, [c.dst_var for c in typed], start + offsets[position],
-                                                 [str(c) for c in typed]) for dst, position, typed in sets]))
-    else:
-        for src, dst, group in batches(exchange_order(scenario)):
+                    segment.extend(v for comp, v in self.recorded if comp == name and v in outputs[name]
+                                   and self.kind(name, v) == "Real" and v not in segment)
+                if segment:
+                    gets_sets.append(self._segment(name, k, segment, sets))
+        return gets_sets
+
+    def _segment(self, name: str, k: str, segment: list[str], sets: list) -> tuple[Transfer, list[Transfer]]:
+        offsets = [0]  # the first slot of each variable of the segment, relative to its start
+        for v in segment:
+            offsets.append(offsets[-1] + value_count(self.variable(name, v)))
+        start = self.layout.take(k, name, segment, self.names)
+        for position, v in enumerate(segment):
+            self.in_exchange.setdefault((name, v), (k, start + offsets[position]))
+        get = self.transfer("get", name, k, segment, start)
+        return get, [self.transfer("set", dst, k, [c.dst_var for c in typed], start + offsets[position],
+                                   [str(c) for c in typed]) for dst, position, typed in sets]
+
+    def batched(self) -> list[tuple[Transfer, list[Transfer]]]:
+        """One get and one set per (source, target) batch of :func:`exchange_order` and kind."""
+        gets_sets = []
+        for src, dst, group in batches(exchange_order(self.scenario)):
             for k in KINDS:
-                typed = [c for c in group if kind(src, c.src_var) == k]
+                typed = [c for c in group if self.kind(src, c.src_var) == k]
                 if typed:
-                    start = layout.take(k, src, [c.src_var for c in typed], names)
-                    gets_sets.append((transfer("get", src, k, [c.src_var for c in typed], start),
-                                      [transfer("set", dst, k, [c.dst_var for c in typed], start,
-                                                [str(c) for c in typed])]))
-    first = tuple(t for get, sets in gets_sets for t in (get, *sets))
-    if scenario.experiment.algorithm == "jacobi":
-        later = tuple(get for get, _ in gets_sets) + tuple(s for _, sets in gets_sets for s in sets)
-    else:
-        later = first
-    # Everything recorded that the exchange does not read: one get per (component, kind), after it.
-    pending: dict[tuple[str, str], list[str]] = {}
-    for comp, v in recorded:
-        if (comp, v) not in in_exchange or order is None:
-            pending.setdefault((comp, kind(comp, v)), []).append(v)
-    record_after = []
-    for (comp, k), variables in pending.items():
-        start = layout.take(k, comp, variables, names)
-        record_after.append(transfer("get", comp, k, variables, start))
-        for v in variables:
-            in_exchange[(comp, v)] = (k, start)
-            start += value_count(variable(comp, v))
-    # one recorded column per value: an array's elements from its first slot on
-    record = tuple((k, slot + i) for key in recorded for k, slot in [in_exchange[key]]
-                   for i in range(value_count(variable(*key))))
-    return ExchangePlan(first, later, tuple(record_after), {k: tuple(s) for k, s in layout.slots.items()},
-                        record, tuple(scenario.components))
+                    start = self.layout.take(k, src, [c.src_var for c in typed], self.names)
+                    gets_sets.append((self.transfer("get", src, k, [c.src_var for c in typed], start),
+                                      [self.transfer("set", dst, k, [c.dst_var for c in typed], start,
+                                                     [str(c) for c in typed])]))
+        return gets_sets
+
+    def record_after(self, ordered: bool) -> list[Transfer]:
+        """Everything recorded that the exchange does not read (with no order: everything recorded): one get
+        per (component, kind), after the exchange."""
+        pending: dict[tuple[str, str], list[str]] = {}
+        for comp, v in self.recorded:
+            if (comp, v) not in self.in_exchange or not ordered:
+                pending.setdefault((comp, self.kind(comp, v)), []).append(v)
+        gets = []
+        for (comp, k), variables in pending.items():
+            start = self.layout.take(k, comp, variables, self.names)
+            gets.append(self.transfer("get", comp, k, variables, start))
+            for v in variables:
+                self.in_exchange[(comp, v)] = (k, start)
+                start += value_count(self.variable(comp, v))
+        return gets

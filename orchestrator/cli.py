@@ -578,36 +578,46 @@ def _supervised(args: argparse.Namespace) -> bool:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .extras import MASTERS
     parser = argparse.ArgumentParser(prog="asmc-cosim", description="FMI co-simulation of wheeled-robot tracking "
                                      "control (ASMC-WNN vs SMC). Exit codes: 0 ok, 1 simulation failure, 2 bad input.")
     parser.add_argument("--version", action=_VersionAction, nargs=0,
                         help="print the version, and those of fmpy, pythonfmu, numpy and Python, and exit")
     sub = parser.add_subparsers(dest="command", required=True)
+    for add in (_add_run_and_compare, _add_interop, _add_sweep, _add_crosscheck_folders, _add_fmu_tools,
+                _add_conform, _add_fmu_info_and_build, _add_direct):
+        add(sub)
+    return parser
 
-    def scenario_args(p, variant_help):
-        p.add_argument("scenario", help="scenario file (TOML) or SSP package (.ssp)")
-        p.add_argument("--step", type=_positive_float, help="communication step [s] (overrides the scenario's; "
-                       "needed for an .ssp written without our annotation)")
-        p.add_argument("--stop", type=float, help="stop time [s] (overrides the scenario's)")
-        p.add_argument("--output-interval", type=_positive_float, metavar="SECONDS",
-                       help="record every communication point this far apart (a whole multiple of the step; "
-                            "default: the scenario's output_interval, else every point)")
-        p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE",
-                       help="override a parameter or start value (repeatable; the value is read as TOML)")
-        p.add_argument("--out", help="folder for the results")
-        p.add_argument("--no-plots", action="store_true", help="skip the figures")
-        p.add_argument("--svg", action="store_true", help="write each figure as SVG too (default: PNG only)")
-        p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
-        p.add_argument("--variant", **variant_help)
 
-    def supervision_args(p):
-        p.add_argument("--timeout", type=_positive_float, metavar="SECONDS",
-                       help="stop the whole command after this wall time (a hung FMU is killed)")
-        p.add_argument("--in-process", action="store_true",
-                       help="co-simulate in this process instead of a supervised child (debuggers, profilers); "
-                            "a crashing FMU then takes the command down")
+def scenario_args(p: argparse.ArgumentParser, variant_help: dict) -> None:
+    """The arguments of the commands that run a scenario: the file, experiment overrides, results and figures."""
+    p.add_argument("scenario", help="scenario file (TOML) or SSP package (.ssp)")
+    p.add_argument("--step", type=_positive_float, help="communication step [s] (overrides the scenario's; "
+                   "needed for an .ssp written without our annotation)")
+    p.add_argument("--stop", type=float, help="stop time [s] (overrides the scenario's)")
+    p.add_argument("--output-interval", type=_positive_float, metavar="SECONDS",
+                   help="record every communication point this far apart (a whole multiple of the step; "
+                        "default: the scenario's output_interval, else every point)")
+    p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE",
+                   help="override a parameter or start value (repeatable; the value is read as TOML)")
+    p.add_argument("--out", help="folder for the results")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--svg", action="store_true", help="write each figure as SVG too (default: PNG only)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+    p.add_argument("--variant", **variant_help)
 
+
+def supervision_args(p: argparse.ArgumentParser) -> None:
+    """--timeout and --in-process: the commands run in a supervised child."""
+    p.add_argument("--timeout", type=_positive_float, metavar="SECONDS",
+                   help="stop the whole command after this wall time (a hung FMU is killed)")
+    p.add_argument("--in-process", action="store_true",
+                   help="co-simulate in this process instead of a supervised child (debuggers, profilers); "
+                        "a crashing FMU then takes the command down")
+
+
+def _add_run_and_compare(sub) -> None:
+    """run and compare."""
     run = sub.add_parser("run", help="co-simulate one variant of a scenario")
     scenario_args(run, {"help": "variant to run (default: the base scenario)"})
     supervision_args(run)
@@ -629,6 +639,10 @@ def build_parser() -> argparse.ArgumentParser:
                               "core; needs --out; 1: one after the other in one child process)")
     compare.set_defaults(func=_cmd_compare)
 
+
+def _add_interop(sub) -> None:
+    """export-ssp and crosscheck: our scenarios in other masters."""
+    from .extras import MASTERS
     ssp = sub.add_parser("export-ssp", help="write a scenario (one variant) as an SSP 1.0 package")
     ssp.add_argument("scenario", help="scenario file (TOML)")
     ssp.add_argument("-o", "--output", required=True, help="the .ssp file to write")
@@ -648,6 +662,9 @@ def build_parser() -> argparse.ArgumentParser:
     cross.add_argument("--step", type=_positive_float, help="communication step [s]")
     cross.set_defaults(func=_cmd_crosscheck)
 
+
+def _add_sweep(sub) -> None:
+    """sweep: Monte-Carlo and grid studies on Dask."""
     sweep = sub.add_parser("sweep", help="Monte-Carlo or grid sweep of a scenario on Dask (local cluster by default)")
     sweep.add_argument("sweepfile", help="sweep file (TOML)")
     sweep.add_argument("--workers", type=_non_negative_int, help="local Dask process workers (default: one per CPU; "
@@ -668,6 +685,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "(debuggers); an FMU that ends the process then ends the sweep unreported")
     sweep.set_defaults(func=_cmd_sweep)
 
+
+def _add_crosscheck_folders(sub) -> None:
+    """export-crosscheck and verify-crosscheck: FMI Cross-Check folders."""
     xc = sub.add_parser("export-crosscheck", help="write FMI Cross-Check folders (FMU, _in.csv, _ref.csv, "
                         "_ref.opt) for the three FMUs, then verify them with this master and fmpy")
     xc.add_argument("--out", required=True, help="root folder (fmus/2.0/cs/<platform>/asmc-cosim/<version>/...)")
@@ -682,10 +702,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="master to rerun with (repeatable; default both)")
     xv.set_defaults(func=_cmd_verify_crosscheck)
 
+
+def _add_fmu_tools(sub) -> None:
+    """validate."""
     validate = sub.add_parser("validate", help="check FMUs (fmpy validate plus the master's own checks)")
     validate.add_argument("fmu", nargs="+")
     validate.set_defaults(func=_cmd_validate)
 
+
+def _add_conform(sub) -> None:
+    """conform: the conformance checks of an FMU."""
     conform = sub.add_parser("conform", help="run the FMI co-simulation conformance checks on an FMU (state "
                              "machine, misuse, determinism, FMU state, dependencies), each in a child process")
     conform.add_argument("fmu", nargs="?", help="the FMU to check (FMI 2.0 or 3.0 co-simulation)")
@@ -713,6 +739,9 @@ def build_parser() -> argparse.ArgumentParser:
     conform.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     conform.set_defaults(func=_cmd_conform)
 
+
+def _add_fmu_info_and_build(sub) -> None:
+    """info and build."""
     info = sub.add_parser("info", help="list an FMU's variables, units and causalities")
     info.add_argument("fmu")
     info.set_defaults(func=_cmd_info)
@@ -726,6 +755,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="build plain pythonfmu FMUs, without the C loader (they load only in Python hosts)")
     build.set_defaults(func=_cmd_build)
 
+
+def _add_direct(sub) -> None:
+    """direct: the paper's experiment without FMI."""
     direct = sub.add_parser("direct", help="the paper's experiment through the direct (non-FMI) simulator")
     direct.add_argument("--disturbance", choices=["none", "constant", "sinusoidal", "both"], default="both",
                         help="the wheel torque disturbances (default both: the paper's constant (0.5, 2) N m, then its "
@@ -736,7 +768,6 @@ def build_parser() -> argparse.ArgumentParser:
     direct.add_argument("--step", type=_positive_float, default=1e-3, help="sampling step [s] (default 0.001)")
     direct.add_argument("--out", help="folder for metrics.json")
     direct.set_defaults(func=_cmd_direct)
-    return parser
 
 
 

@@ -266,27 +266,9 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
     steady = steady_window_start(first_time, tracking)
     start_end = startup_end(first_time, steady)
     for k, (label, (time, signals)) in enumerate(runs.items()):
-        style = dict(color=f"C{k}", ls=STYLES[k % len(STYLES)], lw=max(2.2 - 0.5 * k, 0.8))
         name = f"{label} (on {same[label]}'s line: within {COINCIDE:.0%})" if label in same else label
-        error, tau_l, tau_r = _position_error(signals, tracking), signals[tracking["tau_l"]], signals[tracking["tau_r"]]
-        ax_xy.plot(*_path(signals[tracking["x"]], signals[tracking["y"]]), label=name, **style)
-        ax_err.plot(*screen(time, error), label=name, **style)
-        ax_head.plot(*screen(time, np.abs(_heading_error(signals, tracking))), label=name, **style)
-        ax_start.plot(*_window(time, tau_l, time[0], start_end), label=label, **style)
-        ax_start.plot(*_window(time, tau_r, time[0], start_end), alpha=0.45, **style)
-        ax_tl.plot(*_window(time, tau_l, start_end), label=name, **style)
-        ax_tr.plot(*_window(time, tau_r, start_end), label=name, **style)
-        solid = dict(color=f"C{k}", lw=1.0)
-        steady_err[k].plot(*_window(time, error, steady), **solid)
-        # each wheel about its own mean: the ripple (chattering) at the scale it has, the means in the label
-        means = []
-        for values, alpha, wheel in ((tau_l, 1.0, "left"), (tau_r, 0.5, "right (faint)")):
-            t_w, v_w = _window(time, values, steady)
-            mean = float(np.mean(values[time >= steady]))
-            steady_tau[k].plot(t_w, v_w - mean, alpha=alpha, label=wheel, **solid)
-            means.append(mean)
-        _label_inside(steady_err[k], label)
-        _label_inside(steady_tau[k], f"{label}: means {means[0]:.3g}, {means[1]:.3g} N m")
+        _draw_variant(k, label, name, time, signals, tracking, (ax_xy, ax_err, ax_head, ax_start, ax_tl, ax_tr),
+                      (steady_err[k], steady_tau[k]), start_end, steady)
     ax_xy.plot(first[tracking["x"]][0], first[tracking["y"]][0], "ko", label="robot start")
     ax_xy.set(xlabel="x [m]", ylabel="y [m]", title=title or "x-y paths", aspect="equal")
     ax_err.set(xlabel="time [s]", ylabel="position error [m]", yscale="log", title="position error (log scale)")
@@ -314,6 +296,35 @@ def comparison_figure(runs: Mapping[str, tuple], tracking: Mapping, stem: Path, 
     paths = save_figure(fig, Path(stem), formats)
     plt.close(fig)
     return paths
+
+
+def _draw_variant(k: int, label: str, name: str, time, signals: Mapping, tracking: Mapping, panels: tuple,
+                  steady_panels: tuple, start_end: float, steady: float) -> None:
+    """The ``k``-th variant of a comparison in each of its panels: (x-y, position error, heading error,
+    start-up torques, left and right torque after it) in its own colour and line style, and its steady
+    window's error and torques about their means in a panel of its own."""
+    ax_xy, ax_err, ax_head, ax_start, ax_tl, ax_tr = panels
+    steady_err, steady_tau = steady_panels
+    style = dict(color=f"C{k}", ls=STYLES[k % len(STYLES)], lw=max(2.2 - 0.5 * k, 0.8))
+    error, tau_l, tau_r = _position_error(signals, tracking), signals[tracking["tau_l"]], signals[tracking["tau_r"]]
+    ax_xy.plot(*_path(signals[tracking["x"]], signals[tracking["y"]]), label=name, **style)
+    ax_err.plot(*screen(time, error), label=name, **style)
+    ax_head.plot(*screen(time, np.abs(_heading_error(signals, tracking))), label=name, **style)
+    ax_start.plot(*_window(time, tau_l, time[0], start_end), label=label, **style)
+    ax_start.plot(*_window(time, tau_r, time[0], start_end), alpha=0.45, **style)
+    ax_tl.plot(*_window(time, tau_l, start_end), label=name, **style)
+    ax_tr.plot(*_window(time, tau_r, start_end), label=name, **style)
+    solid = dict(color=f"C{k}", lw=1.0)
+    steady_err.plot(*_window(time, error, steady), **solid)
+    # each wheel about its own mean: the ripple (chattering) at the scale it has, the means in the label
+    means = []
+    for values, alpha, wheel in ((tau_l, 1.0, "left"), (tau_r, 0.5, "right (faint)")):
+        t_w, v_w = _window(time, values, steady)
+        mean = float(np.mean(values[time >= steady]))
+        steady_tau.plot(t_w, v_w - mean, alpha=alpha, label=wheel, **solid)
+        means.append(mean)
+    _label_inside(steady_err, label)
+    _label_inside(steady_tau, f"{label}: means {means[0]:.3g}, {means[1]:.3g} N m")
 
 
 def _symlog_ticks(values: np.ndarray, linear: float) -> list[float]:

@@ -109,18 +109,9 @@ def _run_sweep(sweep: Sweep, folder: Path, workers: Optional[int], scheduler: Op
     journal = Journal(folder)
     fingerprint = sweep.fingerprint()
     meta_path = folder / META
-    previous = journal.read()
-    if previous and not resume:
-        raise SweepError(f"{folder} already holds results of a sweep ({len(previous)} cases); "
-                         "pass --resume to continue it, or choose another --out")
-    if resume and meta_path.is_file():
-        old = json.loads(meta_path.read_text())
-        if old.get("fingerprint") != fingerprint:
-            raise SweepError(f"{folder}: --resume with a different sweep (the sweep file, scenario or FMUs "
-                             "changed since it started); choose another --out")
+    previous = _previous_rows(journal, folder, meta_path, fingerprint, resume)
     all_jobs = case_jobs(sweep)
     jobs = [job for job in all_jobs if job.case < limit] if limit is not None else all_jobs
-    values = {case.index: case.values for case in sweep.cases()}
     done = {(r["case"], r["variant"]) for r in previous}
     todo = [j for j in jobs if (j.case, j.variant) not in done]
     meta = {"name": sweep.name, "sweep_file": str(sweep.path or ""), "scenario": sweep.scenario.name,
@@ -129,30 +120,15 @@ def _run_sweep(sweep: Sweep, folder: Path, workers: Optional[int], scheduler: Op
             "engine": "serial" if workers == 0 and not scheduler else ("dask " + (scheduler or "local")),
             "workers": workers, "limit": limit, "jobs_in_sweep": len(all_jobs), "status": "running"}
     _write_meta(meta_path, meta)
-    started = time.perf_counter()
-    failed_now, finished = 0, 0
+    tally = _Tally(sweep, folder, journal, progress, len(done), len(jobs))
     status = "failed"
-
-    def on_result(row: dict) -> None:
-        nonlocal failed_now, finished
-        row = {"case": row["case"], "variant": row["variant"], **values[row["case"]], **row}
-        series = row.pop("series", None)
-        if series is not None:
-            write_series(folder, row["case"], row["variant"], series)
-        journal.append(row)
-        finished += 1
-        failed_now += row["status"] != "completed"
-        if progress is not None:
-            elapsed = time.perf_counter() - started
-            progress(finished + len(done), failed_now, len(jobs), finished / elapsed if elapsed > 0 else 0.0)
-
     try:
         if todo:
             scenario = case_scenario(sweep)
             if workers == 0 and not scheduler:
-                _run_serial(todo, scenario, on_result, folder, values, sweep)
+                _run_serial(todo, scenario, tally.take, folder, tally.values, sweep)
             else:
-                _run_dask(todo, scenario, on_result, workers, scheduler, scheduler_timeout_s)
+                _run_dask(todo, scenario, tally.take, workers, scheduler, scheduler_timeout_s)
         status = "completed"
     except INTERRUPTS:  # Ctrl-C, SIGTERM, SIGHUP
         status = "interrupted"
@@ -165,29 +141,77 @@ def _run_sweep(sweep: Sweep, folder: Path, workers: Optional[int], scheduler: Op
         raise
     finally:
         with deferred():  # however the sweep ended (Ctrl-C, SIGTERM, a full disk): sweep.json never stays "running"
-            journal.close()
-            wall = time.perf_counter() - started
-            all_rows = summary_rows(journal.read(), sweep.variants)
-            try:
-                files = write_summary(folder, all_rows, summary_columns(sweep.columns, sweep.metrics))
-            except OSError as err:
-                files, status = [], "failed"
-                meta["message"] = meta.get("message") or f"cannot write the summary in {folder}: {err.strerror}"
-            failed = sum(r["status"] != "completed" for r in all_rows)
-            meta.update(status=status, jobs_done=len(all_rows), jobs_failed=failed, jobs_run=finished,
-                        wall_s=wall, jobs_per_s=finished / wall if wall > 0 else 0.0)
-            try:
-                _write_meta(meta_path, meta)
-            except OSError as err:
-                print(f"asmc-cosim: {meta_path} could not be written ({err.strerror}): it may still say "
-                      f"\"running\"; the sweep ended {status} after {len(all_rows)} runs", file=sys.stderr)
+            status, wall, all_rows, failed, files = _close(sweep, folder, journal, meta, meta_path, status, tally)
         if figure_formats(plots) and all_rows and status != "failed":
             partial = (f"the sweep was {status} after {len(all_rows)} of its {len(all_jobs)} runs"
                        if status != "completed" else
                        f"--limit {limit}: {len(all_rows)} of the sweep's {len(all_jobs)} runs"
                        if len(all_rows) < len(all_jobs) else "")
             write_report(sweep, all_rows, folder, partial, figure_formats(plots))
-    return SweepOutcome(folder, status, len(jobs), finished, len(done), failed, wall, all_rows, files)
+    return SweepOutcome(folder, status, len(jobs), tally.finished, len(done), failed, wall, all_rows, files)
+
+
+def _previous_rows(journal: Journal, folder: Path, meta_path: Path, fingerprint: str, resume: bool) -> list:
+    """The rows an earlier run of this sweep left in ``folder``: refused without --resume, or when the sweep
+    (file, scenario or FMUs) changed since."""
+    previous = journal.read()
+    if previous and not resume:
+        raise SweepError(f"{folder} already holds results of a sweep ({len(previous)} cases); "
+                         "pass --resume to continue it, or choose another --out")
+    if resume and meta_path.is_file():
+        old = json.loads(meta_path.read_text())
+        if old.get("fingerprint") != fingerprint:
+            raise SweepError(f"{folder}: --resume with a different sweep (the sweep file, scenario or FMUs "
+                             "changed since it started); choose another --out")
+    return previous
+
+
+class _Tally:
+    """Each run's row as it arrives: into the journal (its time series beside it), counted, and progress."""
+
+    def __init__(self, sweep: Sweep, folder: Path, journal: Journal, progress: Optional[ProgressCallback],
+                 already_done: int, jobs: int) -> None:
+        self.folder, self.journal, self.progress = folder, journal, progress
+        self.already_done, self.jobs = already_done, jobs
+        self.values = {case.index: case.values for case in sweep.cases()}
+        self.failed_now, self.finished = 0, 0
+        self.started = time.perf_counter()
+
+    def take(self, row: dict) -> None:
+        row = {"case": row["case"], "variant": row["variant"], **self.values[row["case"]], **row}
+        series = row.pop("series", None)
+        if series is not None:
+            write_series(self.folder, row["case"], row["variant"], series)
+        self.journal.append(row)
+        self.finished += 1
+        self.failed_now += row["status"] != "completed"
+        if self.progress is not None:
+            elapsed = time.perf_counter() - self.started
+            self.progress(self.finished + self.already_done, self.failed_now, self.jobs,
+                          self.finished / elapsed if elapsed > 0 else 0.0)
+
+
+def _close(sweep: Sweep, folder: Path, journal: Journal, meta: dict, meta_path: Path, status: str,
+           tally: _Tally) -> tuple:
+    """The journal closed, the summary written and sweep.json's final word; (status, wall time, every row,
+    the failed count, the summary files)."""
+    journal.close()
+    wall = time.perf_counter() - tally.started
+    all_rows = summary_rows(journal.read(), sweep.variants)
+    try:
+        files = write_summary(folder, all_rows, summary_columns(sweep.columns, sweep.metrics))
+    except OSError as err:
+        files, status = [], "failed"
+        meta["message"] = meta.get("message") or f"cannot write the summary in {folder}: {err.strerror}"
+    failed = sum(r["status"] != "completed" for r in all_rows)
+    meta.update(status=status, jobs_done=len(all_rows), jobs_failed=failed, jobs_run=tally.finished,
+                wall_s=wall, jobs_per_s=tally.finished / wall if wall > 0 else 0.0)
+    try:
+        _write_meta(meta_path, meta)
+    except OSError as err:
+        print(f"asmc-cosim: {meta_path} could not be written ({err.strerror}): it may still say "
+              f"\"running\"; the sweep ended {status} after {len(all_rows)} runs", file=sys.stderr)
+    return status, wall, all_rows, failed, files
 
 
 def _write_meta(path: Path, meta: dict) -> None:

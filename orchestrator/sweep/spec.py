@@ -150,67 +150,12 @@ def load_sweep(path: Path | str) -> Sweep:
 def parse_sweep(text: str, path: Optional[Path] = None) -> Sweep:
     where = str(path or "<sweep>")
     locate = Locator(text, path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise SweepError(f"{where}: malformed TOML: {err}") from None
-    unknown = set(data) - {"sweep", "parameters"}
-    if unknown:
-        key = sorted(unknown)[0]
-        raise SweepError(f"{locate.at(key)}: unknown top-level key {key!r} (allowed: sweep, parameters)")
-    table = data.get("sweep")
-    if not isinstance(table, dict):
-        raise SweepError(f"{where}: missing [sweep] table")
-    bad = set(table) - _SWEEP_KEYS
-    if bad:
-        key = sorted(bad)[0]
-        raise SweepError(f"{locate.at(key)}: unknown key {key!r} in [sweep] (allowed: {', '.join(sorted(_SWEEP_KEYS))})")
-    if "scenario" not in table:
-        raise SweepError(f"{locate.at('[sweep]')}: [sweep] needs scenario = \"path/to/scenario.toml\"")
-    _check_types(table, locate)
-    base = path.parent if path else Path.cwd()
-    scenario_path = Path(table["scenario"])
-    scenario = load_scenario(scenario_path if scenario_path.is_absolute() else base / scenario_path)
-    if "experiment" in table:
-        try:
-            scenario = scenario.with_experiment(**table["experiment"])
-        except ScenarioError as err:
-            raise SweepError(f"{locate.at('[sweep.experiment]')}: {err}") from None
-    variants = table.get("variants", [])
-    if not isinstance(variants, list) or not all(isinstance(v, str) for v in variants):
-        raise SweepError(f"{locate.at('variants')}: variants must be a list of variant names")
-    for v in variants:
-        if v not in scenario.variants:
-            raise SweepError(f"{locate.at('variants')}: unknown variant {v!r} of scenario {scenario.name!r} "
-                             f"(variants: {', '.join(scenario.variants) or 'none'})")
-    method = table.get("method", "lhs")
-    if method not in METHODS:
-        raise SweepError(f"{locate.at('method')}: unknown method {method!r} (use {', '.join(METHODS)})")
-    samples = table.get("samples")
-    if method == "grid":
-        if samples is not None:
-            raise SweepError(f"{locate.at('samples')}: a grid has as many cases as its axes give; remove samples")
-    elif not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
-        raise SweepError(f"{locate.at('samples')}: samples must be a positive integer (got {samples!r})")
-    seed = table.get("seed", 0)
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise SweepError(f"{locate.at('seed')}: seed must be a non-negative integer (got {seed!r})")
-    tracking = scenario.analysis.get("tracking")
-    if not tracking:
+    data, table = _sweep_table(text, locate, where)
+    scenario = _base_scenario(table, path, locate)
+    variants, method, samples, seed = _sampling(table, scenario, locate)
+    if not scenario.analysis.get("tracking"):
         raise SweepError(f"{where}: scenario {scenario.name!r} has no [analysis.tracking]; a sweep needs its metrics")
-    metrics = table.get("metrics", list(METRIC_DESCRIPTIONS))
-    for m in metrics:
-        if m not in METRIC_DESCRIPTIONS:
-            raise SweepError(f"{locate.at(m)}: unknown metric {m!r} (metrics: {', '.join(METRIC_DESCRIPTIONS)})")
-    converged_metric = table.get("converged_metric", DEFAULT_CONVERGED_METRIC)
-    if converged_metric not in METRIC_DESCRIPTIONS:
-        raise SweepError(f"{locate.at('converged_metric')}: unknown metric {converged_metric!r}")
-    if converged_metric not in metrics:
-        metrics = [*metrics, converged_metric]
-    converged_below = _positive(table.get("converged_below", DEFAULT_CONVERGED_BELOW), "converged_below", locate)
-    timeout = table.get("case_timeout")
-    if timeout is not None:
-        timeout = _positive(timeout, "case_timeout", locate)
+    metrics, converged_metric, converged_below, timeout = _judging(table, locate)
     dimensions = _dimensions(data.get("parameters"), scenario, method, locate, where)
     series = table.get("timeseries", {})
     ts_cases = series.get("cases", [])
@@ -233,6 +178,84 @@ def parse_sweep(text: str, path: Optional[Path] = None) -> Sweep:
             raise SweepError(f"{locate.at('cases')}: time series case {i!r} is not a case index (0..{len(cases) - 1})")
     _check_cases(sweep, cases, locate)
     return sweep
+
+
+def _sweep_table(text: str, locate: Locator, where: str) -> tuple[dict, dict]:
+    """The file's TOML and its [sweep] table, every key known and of its type."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise SweepError(f"{where}: malformed TOML: {err}") from None
+    unknown = set(data) - {"sweep", "parameters"}
+    if unknown:
+        key = sorted(unknown)[0]
+        raise SweepError(f"{locate.at(key)}: unknown top-level key {key!r} (allowed: sweep, parameters)")
+    table = data.get("sweep")
+    if not isinstance(table, dict):
+        raise SweepError(f"{where}: missing [sweep] table")
+    bad = set(table) - _SWEEP_KEYS
+    if bad:
+        key = sorted(bad)[0]
+        raise SweepError(f"{locate.at(key)}: unknown key {key!r} in [sweep] (allowed: {', '.join(sorted(_SWEEP_KEYS))})")
+    if "scenario" not in table:
+        raise SweepError(f"{locate.at('[sweep]')}: [sweep] needs scenario = \"path/to/scenario.toml\"")
+    _check_types(table, locate)
+    return data, table
+
+
+def _base_scenario(table: dict, path: Optional[Path], locate: Locator) -> Scenario:
+    """The scenario the cases vary (relative to the sweep file), with [sweep.experiment] applied."""
+    base = path.parent if path else Path.cwd()
+    scenario_path = Path(table["scenario"])
+    scenario = load_scenario(scenario_path if scenario_path.is_absolute() else base / scenario_path)
+    if "experiment" in table:
+        try:
+            scenario = scenario.with_experiment(**table["experiment"])
+        except ScenarioError as err:
+            raise SweepError(f"{locate.at('[sweep.experiment]')}: {err}") from None
+    return scenario
+
+
+def _sampling(table: dict, scenario: Scenario, locate: Locator) -> tuple[list, str, Optional[int], int]:
+    """The variants each case runs, the sampling method, the sample count and the seed, checked."""
+    variants = table.get("variants", [])
+    if not isinstance(variants, list) or not all(isinstance(v, str) for v in variants):
+        raise SweepError(f"{locate.at('variants')}: variants must be a list of variant names")
+    for v in variants:
+        if v not in scenario.variants:
+            raise SweepError(f"{locate.at('variants')}: unknown variant {v!r} of scenario {scenario.name!r} "
+                             f"(variants: {', '.join(scenario.variants) or 'none'})")
+    method = table.get("method", "lhs")
+    if method not in METHODS:
+        raise SweepError(f"{locate.at('method')}: unknown method {method!r} (use {', '.join(METHODS)})")
+    samples = table.get("samples")
+    if method == "grid":
+        if samples is not None:
+            raise SweepError(f"{locate.at('samples')}: a grid has as many cases as its axes give; remove samples")
+    elif not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
+        raise SweepError(f"{locate.at('samples')}: samples must be a positive integer (got {samples!r})")
+    seed = table.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise SweepError(f"{locate.at('seed')}: seed must be a non-negative integer (got {seed!r})")
+    return variants, method, samples, seed
+
+
+def _judging(table: dict, locate: Locator) -> tuple[list, str, float, Optional[float]]:
+    """The metrics kept, the metric and threshold a converged run is judged by, and the case timeout."""
+    metrics = table.get("metrics", list(METRIC_DESCRIPTIONS))
+    for m in metrics:
+        if m not in METRIC_DESCRIPTIONS:
+            raise SweepError(f"{locate.at(m)}: unknown metric {m!r} (metrics: {', '.join(METRIC_DESCRIPTIONS)})")
+    converged_metric = table.get("converged_metric", DEFAULT_CONVERGED_METRIC)
+    if converged_metric not in METRIC_DESCRIPTIONS:
+        raise SweepError(f"{locate.at('converged_metric')}: unknown metric {converged_metric!r}")
+    if converged_metric not in metrics:
+        metrics = [*metrics, converged_metric]
+    converged_below = _positive(table.get("converged_below", DEFAULT_CONVERGED_BELOW), "converged_below", locate)
+    timeout = table.get("case_timeout")
+    if timeout is not None:
+        timeout = _positive(timeout, "case_timeout", locate)
+    return metrics, converged_metric, converged_below, timeout
 
 
 def _positive(value: Any, key: str, locate: Locator) -> float:
