@@ -81,7 +81,8 @@ _FLAVOURS = {"2.0": "flavour.py", "3.0": "flavour3.py"}  # bundled as fmi/flavou
 def _bundled_sources(spec: FmuSpec, fmi_version: str = "2.0") -> list[tuple[Path, str]]:
     """(file, path inside the bundled package): the model, the FMI layer with its flavour, one adapter."""
     files = [(PACKAGE_ROOT / "__init__.py", "__init__.py"),
-             (PACKAGE_ROOT / f"{spec.adapter_module}.py", f"{spec.adapter_module}.py")]
+             (PACKAGE_ROOT / f"{spec.adapter_module}.py", f"{spec.adapter_module}.py"),
+             (PACKAGE_ROOT / "time_grid.py", "time_grid.py")]  # model/closed_loop.py's (one rule with the master)
     files += [(p, f"model/{p.name}") for p in sorted((PACKAGE_ROOT / "model").glob("*.py"))]
     files += [(PACKAGE_ROOT / "model" / f"{kernel}.c", f"model/{kernel}.c") for kernel in spec.kernels]
     files += [(p, f"fmi/{p.name}") for p in sorted((PACKAGE_ROOT / "fmi").glob("*.py"))

@@ -22,11 +22,6 @@ from pathlib import Path
 from .cache import STALE_STAGING_S, cache_root
 from .loader import find_compiler, no_compiler_reason
 
-#: The kernel's source (model/wnn_kernel.py loads what is compiled from it; this module imports nothing
-#: of the model, which imports it).
-SOURCE = Path(__file__).resolve().parent / "model" / "wnn_kernel.c"
-
-
 class KernelNotCompiled(Exception):
     """The kernel cannot be compiled or cached here; the message says why."""
 
@@ -40,10 +35,6 @@ SOURCE_FLAGS = {"robot_kernel.c": ("-fno-builtin-sin", "-fno-builtin-cos")}
 def flags(source: Path) -> tuple[str, ...]:
     """The compiler flags of ``source``."""
     return FLAGS + SOURCE_FLAGS.get(source.name, ())
-
-
-#: What is compiled from each source, as error messages name it.
-WNN_KERNEL = "WNN kernel"
 
 
 def _source(source: Path, label: str) -> bytes:
@@ -80,11 +71,6 @@ def compile_library(source: Path, label: str) -> bytes:
         return library
 
 
-def compile_kernel() -> bytes:
-    """The WNN kernel's shared library for this machine, as bytes (:func:`compile_library`)."""
-    return compile_library(SOURCE, WNN_KERNEL)
-
-
 def kernel_folder() -> Path:
     """Where compiled kernels are cached: ``.kernels`` in the FMU cache (:func:`~.cache.cache_root`)."""
     return cache_root() / ".kernels"
@@ -101,11 +87,6 @@ def _key(source: Path, label: str) -> str:
         identity = compiler
     digest.update(" ".join((*flags(source), identity, sys.platform, os.uname().machine)).encode())
     return digest.hexdigest()[:16]
-
-
-def cached_kernel(again: bool = False) -> Path:
-    """The path of this machine's compiled WNN kernel (:func:`cached_library`)."""
-    return cached_library(SOURCE, "wnn_kernel", WNN_KERNEL, again)
 
 
 def _whole(path: Path) -> bool:

@@ -18,6 +18,7 @@ from typing import Any, Mapping, NamedTuple, Optional
 
 import numpy as np
 
+from asmc_cosim.fmus.time_grid import MAX_STEPS, communication_steps  # one rule with the direct simulator
 from .errors import InputError
 from .fmi import KINDS, NUMERIC_KINDS
 from .fmi.types import integer_range
@@ -27,7 +28,6 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 #: How a Jacobi master feeds an input over a step: "none" holds the value read at t; "linear" feeds the
 #: value extrapolated to the middle of the step from the last two values read.
 EXTRAPOLATIONS = ("none", "linear")
-EPSILON = 2.0 ** -52  # the double's machine epsilon
 #: Variable types a master can record or exchange: every number of FMI 2.0 and 3.0 (:mod:`.fmi.types`).
 NUMERIC_TYPES = NUMERIC_KINDS
 NUMERIC_NAMES = ", ".join(NUMERIC_TYPES[:-1]) + " or " + NUMERIC_TYPES[-1]  # for messages
@@ -87,7 +87,6 @@ class ScenarioError(InputError):
     """A scenario that cannot run; the message names the item and where it is."""
 
 
-MAX_STEPS = 2 ** 53  # t_k = t0 + k h is exact while k is; beyond it a double cannot count the steps
 
 
 def is_finite_number(value: Any) -> bool:
@@ -155,33 +154,6 @@ class Connection:
 
     def __str__(self) -> str:
         return f"{self.src}.{self.src_var} -> {self.dst}.{self.dst_var}"
-
-
-def communication_steps(start: float, stop: float, step: float) -> int:
-    """The number n of communication steps of ``step`` [s] from ``start`` to ``stop`` [s].
-
-    The horizon must hold a whole number of steps: n * step may differ from
-    stop - start only by the rounding of the two (a few units in the last
-    place of the horizon, and 1e-9 of a step).  The master steps with an
-    integer counter, t_k = start + k * step, and the last point is ``stop``
-    exactly.  Raises ValueError otherwise.
-    """
-    for name, value in (("start", start), ("stop", stop), ("step", step)):
-        if not math.isfinite(value):
-            raise ValueError(f"{name} must be finite, got {value!r}")
-    if step <= 0.0:
-        raise ValueError(f"step must be > 0, got {step!r}")
-    horizon = stop - start
-    if horizon <= 0.0:
-        raise ValueError(f"stop ({stop!r}) must be greater than start ({start!r})")
-    ratio = horizon / step
-    if not math.isfinite(ratio) or ratio > MAX_STEPS:
-        raise ValueError(f"the horizon {horizon!r} s holds {ratio:.3g} steps of {step!r} s; at most 2**53 "
-                         "can be counted exactly")
-    steps = round(ratio)
-    if steps < 1 or abs(steps * step - horizon) > 8.0 * EPSILON * horizon + 1e-9 * step:
-        raise ValueError(f"the horizon {horizon!r} s is not a whole number of steps of {step!r} s")
-    return steps
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..time_grid import communication_steps
 from .control import TrackingController
 from .polar import wrap_angle
 from .robot import RobotPlant
@@ -54,19 +55,9 @@ class SimulationDiverged(RuntimeError):
 
 
 def step_count(t_start: float, t_stop: float, step: float) -> int:
-    """Number of steps of length ``step`` [s] from t_start to t_stop; it must be a whole number."""
-    for name, value in (("t_start", t_start), ("t_stop", t_stop), ("step", step)):
-        if not math.isfinite(value):
-            raise ValueError(f"{name} must be finite, got {value!r}")
-    if step <= 0.0:
-        raise ValueError(f"step must be > 0, got {step!r}")
-    span = t_stop - t_start
-    if span <= 0.0:
-        raise ValueError(f"t_stop ({t_stop!r}) must be greater than t_start ({t_start!r})")
-    n = round(span / step)
-    if n < 1 or abs(n * step - span) > 8.0 * 2.0 ** -52 * span + 1e-9 * step:  # rounding only, not a fraction of a step
-        raise ValueError(f"the horizon {span!r} s is not a whole number of steps of {step!r} s")
-    return n
+    """Number of steps of length ``step`` [s] from t_start to t_stop; it must be a whole number (the master's
+    rule: :func:`~asmc_cosim.fmus.time_grid.communication_steps`)."""
+    return communication_steps(t_start, t_stop, step, names=("t_start", "t_stop"))
 
 
 def simulate(plant: RobotPlant, controller: TrackingController, reference,

@@ -87,8 +87,6 @@ class BoundStep:
 
 #: The library this process uses (:mod:`.compiled`).
 CODE = compiled.CompiledCode("wnn_kernel.c", "WNN kernel", ENV, "numpy", Kernel)
-#: The stem of the library's name where a controller FMU carries it.
-CARRIED_STEM = CODE.carried_stem
 
 
 def default() -> Optional[Kernel]:

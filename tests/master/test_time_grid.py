@@ -1,5 +1,6 @@
-"""The master's communication grid and the direct simulator's are the same rule, kept in two layers
-(the master core imports nothing from fmus/): they agree on every horizon, accepted or refused."""
+"""The master's communication grid and the direct simulator's are one rule (fmus/time_grid.py, which the
+master's core may import): they agree on every horizon, accepted or refused (issue 37 item 5: they were two
+copies, and the direct simulator's lacked the 2**53 bound)."""
 import math
 
 import numpy as np
@@ -31,6 +32,12 @@ def test_master_and_direct_simulator_agree_on_every_horizon():
         assert master == direct, (start, stop, step, master, direct)
         refused += master == "refused"
     assert 50 < refused < len(cases) - 50  # both kinds of case are exercised
+
+
+def test_neither_counts_more_steps_than_a_double_can():
+    for rule in (communication_steps, step_count):
+        with pytest.raises(ValueError, match=r"at most 2\*\*53"):
+            rule(0.0, 1e6, 1e-12)
 
 
 def test_an_experiment_that_is_not_a_whole_number_of_steps_names_the_setting():
