@@ -82,7 +82,8 @@ def _bundled_sources(spec: FmuSpec, fmi_version: str = "2.0") -> list[tuple[Path
     """(file, path inside the bundled package): the model, the FMI layer with its flavour, one adapter."""
     files = [(PACKAGE_ROOT / "__init__.py", "__init__.py"),
              (PACKAGE_ROOT / f"{spec.adapter_module}.py", f"{spec.adapter_module}.py"),
-             (PACKAGE_ROOT / "time_grid.py", "time_grid.py")]  # model/closed_loop.py's (one rule with the master)
+             # model/closed_loop.py's, one rule with the master
+             (PACKAGE_ROOT / "time_grid.py", "time_grid.py"), (PACKAGE_ROOT / "signals.py", "signals.py")]
     files += [(p, f"model/{p.name}") for p in sorted((PACKAGE_ROOT / "model").glob("*.py"))]
     files += [(PACKAGE_ROOT / "model" / f"{kernel}.c", f"model/{kernel}.c") for kernel in spec.kernels]
     files += [(p, f"fmi/{p.name}") for p in sorted((PACKAGE_ROOT / "fmi").glob("*.py"))

@@ -16,6 +16,7 @@ import numpy as np
 
 from . import fmu as fmu_layer
 from .fmi import ERROR, FATAL, WARNING
+from asmc_cosim.fmus.signals import Signals  # result["plant.x"], as the direct simulator's results
 from .algorithms import exchange_order, exchange_plan
 from .executor import Executor, NonFinite
 from .manipulators import InputFeeds
@@ -83,7 +84,7 @@ class TimeLimit:
 
 
 @dataclass
-class RunResult:
+class RunResult(Signals):
     scenario: Scenario
     variant: Optional[str]
     status: str                      # "completed", "failed", "interrupted" or "timed out"
@@ -94,13 +95,6 @@ class RunResult:
     warnings: list[str] = field(default_factory=list)
     metrics: Optional[dict] = None   # tracking metrics, when the scenario maps them
 
-    def __getitem__(self, name: str) -> np.ndarray:
-        if name == "time":
-            return self.time
-        try:
-            return self.signals[name]
-        except KeyError:
-            raise KeyError(f"{name!r} was not recorded; recorded: {', '.join(self.signals)}") from None
 
 
 class TextConnections:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..signals import Signals
 from ..time_grid import communication_steps
 from .control import TrackingController
 from .polar import wrap_angle
@@ -29,20 +30,13 @@ SIGNALS = ("x", "y", "theta", "v", "w",
 
 
 @dataclass
-class ClosedLoopResult:
+class ClosedLoopResult(Signals):
     """Time series of a run: ``result["S1"]`` is one signal, ``result.time`` the sample times [s]."""
 
     time: np.ndarray
     signals: dict[str, np.ndarray] = field(default_factory=dict)
     completed: bool = True
 
-    def __getitem__(self, name: str) -> np.ndarray:
-        if name == "time":
-            return self.time
-        try:
-            return self.signals[name]
-        except KeyError:
-            raise KeyError(f"no signal {name!r}; recorded: {', '.join(self.signals)}") from None
 
 
 class SimulationDiverged(RuntimeError):
