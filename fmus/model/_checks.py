@@ -9,12 +9,17 @@ import math
 from typing import Iterable
 
 
+def _number(name: str, value, what: str = "a number") -> float:
+    """``value`` as float (NaN and inf included); ValueError naming the parameter if it is none."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"parameter {name!r} must be {what}, got {value!r}") from None
+
+
 def finite(name: str, value: float) -> float:
     """Return ``value`` as float; raise ValueError if it is not a finite number."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"parameter {name!r} must be a number, got {value!r}") from None
+    number = _number(name, value)
     if not math.isfinite(number):
         raise ValueError(f"parameter {name!r} must be finite, got {value!r}")
     return number
@@ -38,10 +43,7 @@ def nonnegative(name: str, value: float) -> float:
 
 def positive_or_inf(name: str, value: float) -> float:
     """Strictly positive; +inf allowed (used for 'no limit')."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"parameter {name!r} must be a number, got {value!r}") from None
+    number = _number(name, value)
     if math.isnan(number) or number <= 0.0:
         raise ValueError(f"parameter {name!r} must be > 0 (inf for no limit), got {value!r}")
     return number
@@ -49,10 +51,7 @@ def positive_or_inf(name: str, value: float) -> float:
 
 def positive_int(name: str, value: int) -> int:
     """An integer >= 1 (floats with an integral value are accepted)."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"parameter {name!r} must be an integer, got {value!r}") from None
+    number = _number(name, value, "an integer")
     if not math.isfinite(number) or number != int(number) or number < 1:
         raise ValueError(f"parameter {name!r} must be an integer >= 1, got {value!r}")
     return int(number)
