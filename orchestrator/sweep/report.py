@@ -95,6 +95,22 @@ def histogram_edges(data: list[np.ndarray]) -> Optional[np.ndarray]:
     return np.histogram_bin_edges(values, bins=min(30, max(5, len(values) // (4 * max(1, len(data))))))
 
 
+#: A box plot's values spanning more than this ratio get a log axis: a lost run (metres) would otherwise
+#: flatten every box of the runs that track (centimetres) onto zero.
+LOG_SPAN = 100.0
+
+
+def _log_if_wide(ax, data: Sequence[np.ndarray]) -> None:
+    """A log y axis, labelled in plain numbers, where every value is positive and they span > LOG_SPAN."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+    values = np.concatenate([np.asarray(d, dtype=float) for d in data if len(d)] or [np.empty(0)])
+    values = values[np.isfinite(values)]
+    if len(values) and values.min() > 0.0 and values.max() / values.min() > LOG_SPAN:
+        ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
+
+
 def write_report(sweep, rows: list[dict], folder: Path, partial: str = "",
                  formats: Sequence[str] = ("png",)) -> list[Path]:
     """report/: box plots, histograms, scatter plots (in each of ``formats``) and report.md; ``partial`` (why
@@ -117,6 +133,7 @@ def _write_report(plt, sweep, rows: list[dict], out: Path, partial: str, formats
         ax.tick_params(axis="x", labelrotation=25, labelsize=8)  # variant names side by side would overlap
         ax.set_title(metric_label(metric), fontsize=8)
         ax.set(xlabel="variant", ylabel=metric_label(metric))
+        _log_if_wide(ax, data)
         ax.grid(alpha=0.3)
     fig.suptitle(f"{sweep.name}: metric distributions per variant ({len(rows)} runs)")
     fig.tight_layout()
