@@ -389,7 +389,7 @@ class _Run:
         exp, executor, feeds, texts, linked = self.exp, self.executor, self.feeds, self.texts, self.linked
         t0, h, n, stop, every, scratch = exp.start, exp.step, exp.steps, exp.stop, self.every, self.scratch
         jacobi = exp.algorithm == "jacobi"
-        progress, report_every = self.progress, max(1, n // 200)
+        progress, report_every, pacer = self.progress, max(1, n // 200), self.pacer
         beat_steps, beat_time, stop_requested, deadline = self.beat_steps, self.beat_time, self.stop_requested, self.deadline
         for k in range(n + 1):
             t = t0 + k * h if k < n else stop
@@ -409,31 +409,33 @@ class _Run:
                 self.skipped = t
             beat_steps[0] = k + 1
             beat_time[0] = t
-            if kept:
+            if kept:  # the row at t is recorded (a full block goes on): the metadata says so, whatever comes next
                 if texts is not None and not texts_first:
                     texts.read(self.rows_in_block, t)
-                self._row_kept(t)
+                self.rows_in_block += 1
+                self.rows_recorded += 1
+                if self.rows_in_block == BLOCK_ROWS:
+                    self.rows_in_block = 0
+                    self.sinks.rows(self.block[:BLOCK_ROWS])
+                self.last_time = t
             if stop_requested.flag or (deadline is not None and wallclock.monotonic() > deadline):
                 self._stop_here()
-            if k < n:
-                ended = self._step(k, t, h, kept)
-                if ended is not None:
-                    return ended
+            if k < n:  # written out here rather than called: it runs at every step
+                try:
+                    executor.step(t, h)
+                except (FmuError, NonFinite):
+                    self.keep_skipped()
+                    raise
+                except TerminatedByFmu as request:
+                    self._record_the_end(request, k, t, kept)
+                    return request
+                if pacer is not None:
+                    pacer.wait(k + 1)
             if fmu_layer.PENDING_WARNINGS or executor.warnings:
                 self._take_warnings(t)
             if progress is not None and (k % report_every == 0 or k == n):
                 progress(k, n)
         return None
-
-    def _row_kept(self, t: float) -> None:
-        """The row at ``t`` is recorded (a full block goes to the observers): the metadata says so, whatever
-        comes next."""
-        self.rows_in_block += 1
-        self.rows_recorded += 1
-        if self.rows_in_block == BLOCK_ROWS:
-            self.rows_in_block = 0
-            self.sinks.rows(self.block[:BLOCK_ROWS])
-        self.last_time = t
 
     def _stop_here(self) -> None:
         """A stop signal or the time limit, at a step boundary: every sink holds whole steps."""
@@ -443,20 +445,6 @@ class _Run:
             raise StopRequested
         self.keep_skipped()
         raise _PastDeadline
-
-    def _step(self, k: int, t: float, h: float, kept: bool) -> Optional[TerminatedByFmu]:
-        """Every FMU's step from ``t``; an FMU's request to end the run is returned, its last row recorded."""
-        try:
-            self.executor.step(t, h)
-        except (FmuError, NonFinite):
-            self.keep_skipped()
-            raise
-        except TerminatedByFmu as request:
-            self._record_the_end(request, k, t, kept)
-            return request
-        if self.pacer is not None:
-            self.pacer.wait(k + 1)
-        return None
 
     def _record_the_end(self, request: TerminatedByFmu, k: int, t: float, kept: bool) -> None:
         """The row of an FMU's end: at its last successful time, as fmpy records it, when that is past ``t``;

@@ -174,6 +174,7 @@ class TrackingController:
     def __init__(self, params: ControllerParams | None = None) -> None:
         self.params = p = params or ControllerParams()
         self._surface = p.surface_params()
+        self._pole_moved = (p.pole_x, p.pole_y) != (0.0, 0.0)  # the paper's pole: nothing to subtract
         #: The compiled kernel of the sliding surface (:mod:`.robot_kernel`), or None (Python).
         self.kernel = robot_kernel.default()
         self._sliding_surface = robot_kernel.surface_function(self.kernel, self._surface, sliding_surface)
@@ -209,8 +210,8 @@ class TrackingController:
                 vdot_r: float, wdot_r: float) -> ControlOutput:
         """Torques for the current robot state and reference; changes no state."""
         p = self.params
-        # robot and reference in the frame of the pole: a translation, the same motion (x - 0.0 is x exactly)
-        x, y, x_r, y_r = x - p.pole_x, y - p.pole_y, x_r - p.pole_x, y_r - p.pole_y
+        if self._pole_moved:  # robot and reference in the frame of the pole: a translation, the same motion
+            x, y, x_r, y_r = x - p.pole_x, y - p.pole_y, x_r - p.pole_x, y_r - p.pole_y
         st = self._sliding_surface(x, y, theta, v, w, x_r, y_r, theta_r, v_r, w_r, vdot_r, wdot_r)
         S1, S2 = st.S1, st.S2
         r1 = -p.q1 * S1 - p.p1 * saturation(S1, p.phi_b) - st.Phi0_1
