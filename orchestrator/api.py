@@ -14,8 +14,7 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 
 from .analysis import tracking_metrics_of
 from .analysis.captions import boundary_layer, setup_caption
-from .analysis import plots as plots_module
-from .analysis.figure_process import FigureProcess, worth_a_process
+from .analysis.figure_process import FigureProcess, draw_here, worth_a_process
 from .analysis.plots import Plots, figure_formats
 from .errors import WRITE_ERRNOS, VariantsFailed, WriteFailed
 from .execution import RunResult, SimulationFailed, TimeLimit, run
@@ -98,7 +97,7 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
                 write_json(folder / "metrics.json", result.metrics)
             if formats:
                 title = f"{sc.name}" + (f" ({variant})" if variant else "") + (" with --set" if base.overrides else "")
-                draw = drawer.call if drawer is not None else _here
+                draw = drawer.call if drawer is not None else draw_here
                 with _after_the_run(folder, "figure.png"):
                     draw("run_figures", result.time, result.signals, base.analysis["tracking"], folder / "figure",
                          title, caption=setup_caption(base), boundary_layer=boundary_layer(base), formats=formats)
@@ -115,11 +114,6 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
         if drawer is not None:
             drawer.close()
     return result
-
-
-def _here(name: str, *args, **kwargs):
-    """A drawing function of :mod:`.analysis.plots` called in this process."""
-    return getattr(plots_module, name)(*args, **kwargs)
 
 
 @contextlib.contextmanager
@@ -236,7 +230,7 @@ def write_comparison(sc: Scenario, runs: Mapping[str, tuple], folder: Path, plot
     if figure_formats(plots) and tracking and runs:
         given = override_pairs(overrides)
         shown = configure(sc, None, given) if given else sc  # the disturbance as --set left it
-        draw = drawer.call if drawer is not None else _here
+        draw = drawer.call if drawer is not None else draw_here
         draw("comparison_figure", {name: (time, signals) for name, (time, signals, _) in runs.items()}, tracking,
              folder / "comparison", title=sc.name + (" with --set" if given else ""), failed=failed,
              caption=setup_caption(shown, [*runs, *(failed or {})], given),

@@ -34,6 +34,14 @@ def worth_a_process() -> bool:
             and os.environ.get(IN_PROCESS_ENV, "") in ("", "0"))
 
 
+def draw_here(name: str, *args: Any, **kwargs: Any) -> Any:
+    """``plots.<name>(*args, **kwargs)`` in this process: where no figure process is worth it, or it died."""
+    if name not in DRAWING:
+        raise ValueError(f"{name!r} is not one of {', '.join(DRAWING)}")
+    from . import plots
+    return getattr(plots, name)(*args, **kwargs)
+
+
 class FigureProcess:
     """A process that imports matplotlib from the moment it is made, then runs :data:`DRAWING` calls."""
 
@@ -50,8 +58,7 @@ class FigureProcess:
             raise ValueError(f"{name!r} is not one of {', '.join(DRAWING)}")
         outcome = self._send(name, args, kwargs)
         if outcome is None:
-            from . import plots
-            return getattr(plots, name)(*args, **kwargs)
+            return draw_here(name, *args, **kwargs)
         kind, value = outcome
         if kind == "raised":
             raise value
@@ -91,7 +98,7 @@ class FigureProcess:
 
 def _serve() -> None:
     """The process's side: import matplotlib, then answer calls until end of input."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the command decides; its end closes our input
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the command decides what an interrupt ends, and ends us
     requests, answers = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr  # whatever a drawing prints must not corrupt the answers
     from . import plots
