@@ -548,12 +548,13 @@ OPTIONS = "options"
 
 def configure(scenario: Scenario, variant: Optional[str] = None,
               overrides: Optional[Mapping[tuple[str, str], Any]] = None, origin: str = "--set",
-              **experiment: Any) -> Scenario:
+              experiment_origin: str = OPTIONS, **experiment: Any) -> Scenario:
     """The scenario as one run uses it: the variant, then ``overrides``, then the experiment settings.
 
     This is the one place where a variant, the CLI's ``--set``, ``--stop`` and
     ``--step`` (and the same arguments of the Python API) are applied; a
-    setting given as None is left as it is (0 is a value, checked like any other).
+    setting given as None is left as it is (0 is a value, checked like any other).  ``origin`` and
+    ``experiment_origin`` are what an error names as the source of the overrides and of the settings.
     """
     configured = scenario.with_variant(variant)
     if overrides:
@@ -561,5 +562,5 @@ def configure(scenario: Scenario, variant: Optional[str] = None,
         configured = replace(configured, overrides=FrozenMap({**configured.overrides, **overrides}))
     changes = {key: value for key, value in experiment.items() if value is not None}
     if changes:
-        configured = configured.with_experiment(origin=OPTIONS, **changes)
+        configured = configured.with_experiment(origin=experiment_origin, **changes)
     return configured

@@ -74,8 +74,10 @@ def rerun_command(sweep, row: dict) -> str:
     if row["variant"]:
         parts += ["--variant", row["variant"]]
     exp = sweep.scenario.experiment
-    parts += ["--stop", repr(exp.stop), "--step", repr(exp.step)]
+    parts += ["--stop", repr(exp.stop), "--step", repr(row.get("experiment.step", exp.step))]
     for target in sweep.targets:
+        if target == "experiment.step":
+            continue
         value = row[target]
         text = f'"{value}"' if isinstance(value, str) else repr(value)
         parts += ["--set", f"{target}={text}"]

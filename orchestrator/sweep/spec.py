@@ -27,6 +27,7 @@
     "plant.tau_d_omega_l" = { linspace = [0.5, 4.0, 8] }          # grids
     "controller.lambda1" = { values = [0.3, 1.0], also = ["controller.lambda2"] }   # one value, two variables
     start = { ring = [2.0, 7.0], center = [0.7, 0.7], x = "plant.x0", y = "plant.y0", heading = "plant.theta0" }
+    "experiment.step" = { values = [0.001, 0.005] }                 # the communication step [s] of each case
 """
 from __future__ import annotations
 
@@ -61,7 +62,30 @@ class Case:
     values: dict[str, Any]
 
     def overrides(self, targets: list[str]) -> dict[tuple[str, str], Any]:
-        return {tuple(t.split(".", 1)): self.values[t] for t in targets}
+        """The (component, variable) values this case sets (the experiment's settings aside)."""
+        return case_settings({t: self.values[t] for t in targets})[0]
+
+    def experiment(self, targets: list[str]) -> dict[str, Any]:
+        """The experiment settings this case sets, e.g. ``{"step": 0.005}``."""
+        return case_settings({t: self.values[t] for t in targets})[1]
+
+
+#: The experiment settings a sweep may sample ("experiment.step" = { values = [0.001, 0.005] }): the
+#: communication step is the one a run's robustness depends on that is not a start value.
+EXPERIMENT_SETTINGS = ("step",)
+
+
+def case_settings(values: dict[str, Any]) -> tuple[dict[tuple[str, str], Any], dict[str, Any]]:
+    """A case's sampled values split into FMU start values {(component, variable): value} and experiment
+    settings {setting: value} (targets "experiment.<setting>")."""
+    overrides, experiment = {}, {}
+    for target, value in values.items():
+        head, tail = target.split(".", 1)
+        if head == "experiment" and tail in EXPERIMENT_SETTINGS:
+            experiment[tail] = value
+        else:
+            overrides[(head, tail)] = value
+    return overrides, experiment
 
 
 @dataclass
@@ -325,6 +349,11 @@ def _dimensions(table: Any, scenario: Scenario, method: str, locate: Locator, wh
                 raise SweepError(f"{at}: {target!r} is sampled twice")
             seen.add(target)
             comp, var = target.split(".", 1)
+            if comp == "experiment" and comp not in scenario.components:
+                if var not in EXPERIMENT_SETTINGS:
+                    raise SweepError(f"{at}: a sweep may sample the experiment's {', '.join(EXPERIMENT_SETTINGS)} "
+                                     f"only, not {var!r}")
+                continue
             if comp not in scenario.components:
                 raise SweepError(f"{at}: unknown component {comp!r} in {target!r} "
                                  f"(components: {', '.join(scenario.components)})")
@@ -370,7 +399,8 @@ def _check_cases(sweep: Sweep, cases: list[Case], locate: Locator) -> None:
     for case in cases:
         for variant in sweep.variants:
             try:
-                configure(sweep.scenario, variant, case.overrides(targets), origin=f"case {case.index}")
+                configure(sweep.scenario, variant, case.overrides(targets), origin=f"case {case.index}",
+                          experiment_origin=f"case {case.index} experiment", **case.experiment(targets))
             except ScenarioError as err:
                 target = next((t for t in targets if f" {t} " in str(err)), "")
                 quoted = f'"{target}"'

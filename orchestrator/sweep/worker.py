@@ -28,6 +28,7 @@ from ..fmu import FmuArchive, FmuError, FmuLoadError, open_fmu
 from ..observers import replacing
 from ..scenario import Scenario, ScenarioError, configure
 from ..stop_signals import StopRequested
+from .spec import case_settings
 
 TIMEOUT_EVENT = "asmc-cosim-case-timeout"  # Dask event topic a timed-out worker reports on before it exits
 TIMEOUT_EXIT_CODE = 70
@@ -213,8 +214,9 @@ def _run_case(job: CaseJob, scenario: Scenario, blobs: Optional[dict[str, bytes]
     watchdog = _Watchdog(job)
     try:
         local = _local_scenario(scenario, blobs)
-        case_scenario = configure(local, job.variant, {tuple(k.split(".", 1)): v for k, v in job.overrides.items()},
-                                  origin=f"case {job.case}")
+        overrides, experiment = case_settings(job.overrides)
+        case_scenario = configure(local, job.variant, overrides, origin=f"case {job.case}",
+                                  experiment_origin=f"case {job.case} experiment", **experiment)
         session = _session(case_scenario)
         # the worker's start-up (the FMU file written and opened, the instances made) is not the case's:
         # its case_timeout starts after it (the watchdog, armed above, still ends a hung instantiation)

@@ -139,6 +139,37 @@ def test_a_case_matches_a_plain_run_with_its_rerun_command(tmp_path, capsys):
             assert metrics[name] == worst[name], name
 
 
+def test_a_sampled_communication_step_runs_each_case_at_its_step_as_a_plain_run_does(tmp_path):
+    """"experiment.step" is a dimension like a start value: each case is the run `--step` gives, and the
+    rerun command names that step."""
+    path = _sweep_file(tmp_path, f"""
+[sweep]
+name = "steps"
+scenario = "{SCENARIOS / 'paper-constant.toml'}"
+variants = ["asmc-improved"]
+method = "grid"
+
+[sweep.experiment]
+stop = 0.5
+
+[parameters]
+"experiment.step" = {{ values = [0.001, 0.005] }}
+""")
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "0", "--quiet", "--no-plots"]) == 0
+    sweep = load_sweep(path)
+    _, rows = read_summary(out / "summary.csv")
+    assert [row["experiment.step"] for row in rows] == [0.001, 0.005]
+    metric = sweep.converged_metric
+    assert rows[0][metric] != rows[1][metric]
+    for row in rows:
+        command = rerun_command(sweep, row)
+        assert f"--step {row['experiment.step']!r}" in command and "experiment.step" not in command
+        folder = tmp_path / f"rerun-{row['case']}"
+        assert main(shlex.split(command)[1:] + ["--out", str(folder), "--no-plots", "--quiet"]) == 0
+        assert json.loads((folder / "metrics.json").read_text())[metric] == row[metric]
+
+
 def test_serial_sweep_reuses_one_instance_per_fmu_and_does_not_grow_sys_path(tmp_path):
     sweep = load_sweep(_sweep_file(tmp_path, SMALL.replace("samples = 3", "samples = 8")))
     before = len(sys.path)

@@ -84,6 +84,9 @@ samples = 4
     ('"plant.m" = { uniform = [18.0, 6.0] }', "needs low <= high"),
     ('"plant.m" = { uniform = [-4.0, -1.0] }', "case 0 plant.m: parameter 'm' of 'plant' = "),
     ('"plant.m" = { uniform = [6.0] }', "must be a list of 2 finite numbers"),
+    ('"experiment.stop" = { values = [1.0] }', "a sweep may sample the experiment's step only, not 'stop'"),
+    ('"experiment.step" = { values = [0.001, -0.001] }', "experiment step=-0.001: [experiment] step must be > 0"),
+    ('"experiment.step" = { values = [0.3] }', "not a whole number of steps of 0.3 s"),
 ])
 def test_a_bad_parameter_entry_is_named_with_file_and_line(tmp_path, body, expected):
     path = tmp_path / "bad.toml"
