@@ -8,6 +8,8 @@ assumptions and measures:
 
 - ``A22`` (the default law's surface dynamics are stable in channel 2 only where A22 > 0): its minimum and
   the share of samples where it is <= 0 and < 0.2, over the whole run and after the start-up (t >= 2 s);
+  its maximum, and channel 2's input gain over the nominal one, A22 I0 / I, which ``gain_bound2`` bounds
+  (the boundary layer's widening with the step);
 - the weights against their projection bound (``weight_max`` = 20): the largest |W_k|;
 - what the network learns against the true uncertainty in the controller's channels: the acceleration the
   robot had, less the one the nominal model expected of the commanded torque (zdot - H0^-1 tau), against
@@ -75,6 +77,7 @@ def check(case: dict, step: float = STEP) -> dict:
     # torque sign reversals per second in the steady window, the more reversing wheel: chattering
     reversals = max(int(np.sum(np.diff(np.sign(run[name][t >= 10.0])) != 0)) for name in ("tau_l", "tau_r")) / 10.0
     return dict(reversals_per_s=reversals, kind=case["kind"], a22_min=float(a22.min()), a22_min_after=float(a22[after].min()),
+                a22_max=float(a22.max()), input_gain2=float(a22.max()) * controller.params.I0 / case["I"],
                 a22_nonpositive=float(np.mean(a22 <= 0.0)), a22_below_02=float(np.mean(a22 < 0.2)),
                 weights_max=float(max(run["W_norm1"].max(), run["W_norm2"].max())),
                 learned_miss=learned, steady_rms_m=float(np.sqrt(np.mean(error ** 2))))
@@ -104,6 +107,8 @@ def main() -> None:
           f"{sum(r['a22_min_after'] <= 0 for r in results)}")
     print(_row("min A22 over the run", [r["a22_min"] for r in results], low_is_bad=True))
     print(_row("min A22 after 2 s", [r["a22_min_after"] for r in results], low_is_bad=True))
+    print(_row("max A22 over the run", [r["a22_max"] for r in results]))
+    print(_row("channel 2's input gain bound, max A22 x I0 / I", [r["input_gain2"] for r in results]))
     print(_row("share of samples with A22 <= 0", [r["a22_nonpositive"] for r in results]))
     print(_row("share of samples with A22 < 0.2", [r["a22_below_02"] for r in results]))
     print(_row("largest |W_k| (projection bound 20)", [r["weights_max"] for r in results]))

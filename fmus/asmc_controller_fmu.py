@@ -91,7 +91,7 @@ class AsmcControllerSlave(GuardedSlave):
 
     def model_get_state(self):
         ctrl = self.controller
-        return {"guard_count": ctrl.guard_count,
+        return {"guard_count": ctrl.guard_count, "last_step": ctrl.last_step,
                 "theta": ctrl.network.get_state() if ctrl.network is not None else None,
                 "params": {n: getattr(ctrl.params, n) for n in TUNABLE}}
 
@@ -99,6 +99,7 @@ class AsmcControllerSlave(GuardedSlave):
         ctrl = self.controller
         ctrl.params = dataclasses.replace(ctrl.params, **state["params"])
         ctrl.guard_count = state["guard_count"]
+        ctrl.last_step = state["last_step"]
         if state["theta"] is not None:
             ctrl.network.set_state(state["theta"])
         self._last = None

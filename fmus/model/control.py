@@ -61,6 +61,11 @@ class ControllerParams:
         q1, q2: linear reaching gains Q [1/s], default 1.
         p1, p2: switching gains P [m/s^2, rad/s^2], default 2.5.
         phi_b: boundary layer of sat(S/phi_b), default 0.05; 0 gives sgn(S).
+        gain_bound1, gain_bound2: bounds of the plant's true over its nominal input gain in each
+            channel [1], default 0 (off, the paper's). Where given, the layer of channel i is
+            max(phi_b, gain_bound_i h p_i) at the step h of the last sample: inside it one step of the
+            sampled law moves S_i by at most its distance to 0, so the torque does not flip sign at every
+            step (the discrete-time chattering of a coarse step; docs/control.md section 8).
         pole_x, pole_y: origin of the polar coordinates [m], default (0, 0), the paper's; the
             surface is written for robot and reference relative to it.
         invert_A: use the A^-1 law instead of the paper's (default False).
@@ -91,6 +96,10 @@ class ControllerParams:
     p1: float = declare(2.5, "m/s2", "switching gain, channel 1", min=0.0, tunable=True)
     p2: float = declare(2.5, "rad/s2", "switching gain, channel 2", min=0.0, tunable=True)
     phi_b: float = declare(0.05, None, "boundary layer of sat(S/phi_b) (0: pure sign)", min=0.0)
+    gain_bound1: float = declare(0.0, "1", "bound of the true over the nominal input gain, channel 1 (m0/m): "
+                                 "the layer is at least gain_bound1 h p1 at a step h (0: phi_b at any step)", min=0.0)
+    gain_bound2: float = declare(0.0, "1", "bound of the true over the nominal input gain, channel 2 (A22 I0/I): "
+                                 "the layer is at least gain_bound2 h p2 at a step h (0: phi_b at any step)", min=0.0)
     # The polar coordinates are singular at their origin (1/rho terms in J, c and b): a robot that passes
     # near it gets unbounded torques.  The paper's origin is the world's; a pole far from the workspace keeps
     # every term bounded (docs/control.md section 8).
@@ -200,8 +209,10 @@ class TrackingController:
         self._sliding_surface = robot_kernel.surface_function(self.kernel, self._surface, sliding_surface)
 
     def reset(self) -> None:
-        """Weights back to their seeded initial values, guard counter to zero."""
+        """Weights back to their seeded initial values, guard counter and last step to zero."""
         self.guard_count = 0
+        #: The step of the last sample committed [s] (0 before the first): the boundary layer's widening.
+        self.last_step = 0.0
         if self.network is not None:
             self.network.reset()
 
@@ -214,8 +225,8 @@ class TrackingController:
             x, y, x_r, y_r = x - p.pole_x, y - p.pole_y, x_r - p.pole_x, y_r - p.pole_y
         st = self._sliding_surface(x, y, theta, v, w, x_r, y_r, theta_r, v_r, w_r, vdot_r, wdot_r)
         S1, S2 = st.S1, st.S2
-        r1 = -p.q1 * S1 - p.p1 * saturation(S1, p.phi_b) - st.Phi0_1
-        r2 = -p.q2 * S2 - p.p2 * saturation(S2, p.phi_b) - st.Phi0_2
+        r1 = -p.q1 * S1 - p.p1 * saturation(S1, self._layer(p.gain_bound1, p.p1)) - st.Phi0_1
+        r2 = -p.q2 * S2 - p.p2 * saturation(S2, self._layer(p.gain_bound2, p.p2)) - st.Phi0_2
         guard = False
         if p.invert_A:
             a22 = st.A22
@@ -238,6 +249,10 @@ class TrackingController:
         return ControlOutput(h11 * acc1 + h12 * acc2 + f_l, h21 * acc1 + h22 * acc2 + f_r,
                              st, g1, g2, guard, ev)
 
+    def _layer(self, gain_bound: float, switching_gain: float) -> float:
+        """The boundary layer of one channel at the last step: phi_b, widened to gain_bound h p where wider."""
+        return max(self.params.phi_b, gain_bound * self.last_step * switching_gain)
+
     def wnn_error(self, out: ControlOutput) -> tuple[float, float]:
         """Error driving adaptation: e = S (paper's law) or e = A^T S (invert_A law)."""
         st = out.surface
@@ -246,12 +261,13 @@ class TrackingController:
         return (st.S1, st.S2)
 
     def advance(self, out: ControlOutput, h: float) -> bool:
-        """Commit the sample ``out`` over [t_k, t_k + h]: adapt the weights, count the guard.
+        """Commit the sample ``out`` over [t_k, t_k + h]: adapt the weights, count the guard, keep h.
 
         Returns False, and changes nothing, when the weight update is not finite.
         """
         if out.wnn is not None and not self.network.adapt(out.wnn, self.wnn_error(out), h):
             return False
+        self.last_step = h
         if out.guard_active:
             self.guard_count += 1
         return True

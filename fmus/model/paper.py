@@ -27,10 +27,13 @@ ROBUST_GAINS = tuple(round(p, 12) for p in robust_switching_gains(  # as written
     (Disturbance.paper_constant(), Disturbance.paper_sinusoidal()), ControllerParams().nominal_model()))
 #: ``asmc-improved``, the law shipped for the operating envelope (docs/control.md section 8): the paper's ASMC
 #: with parameter projection (lambda = 1), switching gains by Chwa's condition (as smc-robust), the polar
-#: coordinates' pole 141 m away from the paper's workspace (their singularity never near the robot) and
-#: |s_theta| smoothed over 1 rad/s (its slope, in A22, below 1 in the transients that made A22 negative).
+#: coordinates' pole 141 m away from the paper's workspace (their singularity never near the robot),
+#: |s_theta| smoothed over 1 rad/s (its slope, in A22, below 1 in the transients that made A22 negative),
+#: twice the paper's linear reaching gain in channel 2 (a start-up lost at 5 ms, S2 growing while the torques
+#: saturate) and channel 2's boundary layer at least 4 h p2 (its input gain A22 I0 / I reaches 8 in the
+#: envelope: the sampled switching term flips sign at every step of 5 ms without it).
 IMPROVED = {"algorithm": "asmc", "adaptation": "projection", "p1": ROBUST_GAINS[0], "p2": ROBUST_GAINS[1],
-            "pole_x": -100.0, "pole_y": -100.0, "eps_t": 1.0}
+            "pole_x": -100.0, "pole_y": -100.0, "eps_t": 1.0, "q2": 2.0, "gain_bound2": 4.0}
 #: Controller variants of the comparison: the SMC baseline (the paper's gains), SMC with the gains from
 #: Chwa's condition (``smc-robust``, a fair baseline beyond the paper), ASMC with the tuned learning rate
 #: (lambda = 1), ASMC with the paper's lambda = 0.003, and, beyond the paper, ``asmc-improved`` (IMPROVED)

@@ -89,3 +89,27 @@ def test_state_includes_the_time_continuity_check(fmu_paths):
         assert slave.status("doStep", 0.0, 1e-3) == OK  # time went back with the state
     finally:
         slave.close()
+
+
+def test_state_includes_the_step_the_boundary_layer_widens_with(fmu_paths):
+    """With gain_bound2 the layer of channel 2 is gain_bound2 h p2 at the last step h: a state saved after
+    a 5 ms step gives, restored after a 1 ms step, the torques of the 5 ms layer."""
+    slave = LoggedSlave(fmu_paths["AsmcController"])
+    try:
+        slave.initialize(algorithm="smc", phi_b=1e-4, gain_bound2=4.0)
+        ref = paper_reference().evaluate(0.0)
+        robot = (ref.x + 1e-3, ref.y, ref.theta + 1e-3, ref.v, ref.w)  # S inside both layers
+
+        def torques():
+            slave.fmu.setReal([slave.vr[n] for n in CONTROLLER_INPUTS], [*robot, *ref])
+            return slave.get("tau_l", "tau_r")
+
+        assert slave.status("doStep", 0.0, 5e-3) == OK
+        saved, at_5ms = slave.fmu.getFMUstate(), torques()
+        assert slave.status("doStep", 5e-3, 1e-3) == OK
+        at_1ms = torques()
+        slave.fmu.setFMUstate(saved)
+        slave.fmu.freeFMUstate(saved)
+        assert at_1ms != at_5ms and torques() == at_5ms
+    finally:
+        slave.close()
