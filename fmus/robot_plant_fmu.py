@@ -1,7 +1,9 @@
 """RobotPlant FMU: the uncertain differential-drive robot with torque disturbances.
 
-Inputs are the wheel torques; outputs are the pose, the velocities and the
-disturbance applied at the current time.  The outputs depend only on the
+Inputs are the wheel torques; outputs are the pose, the velocities, the
+disturbance applied at the current time and the mean accelerations over the
+last step (what the robot did with the torque held: a controller's estimate of
+its uncertainty is judged against them).  The outputs depend only on the
 state (no direct feedthrough).
 """
 from __future__ import annotations
@@ -33,6 +35,8 @@ class RobotPlantSlave(GuardedSlave):
         output("w", "rad/s", "turn rate"),
         output("tau_d_l", "N.m", "disturbance torque applied on the left wheel at the current time"),
         output("tau_d_r", "N.m", "disturbance torque applied on the right wheel at the current time"),
+        output("vdot_mean", "m/s2", "mean forward acceleration over the last step, (v(t) - v(t - h)) / h; 0 before it"),
+        output("wdot_mean", "rad/s2", "mean angular acceleration over the last step, (w(t) - w(t - h)) / h; 0 before it"),
         *declared_parameters(RobotParams),
         *declared_pairs(Disturbance, DISTURBANCE_NAMES),
         # The FMU encodes "no saturation" as 0 (PlantOptions: inf), a value a parameter dialog can show.
@@ -55,6 +59,7 @@ class RobotPlantSlave(GuardedSlave):
                                  wheel_friction=v("wheel_friction"), max_internal_step=v("max_internal_step")),
             initial_state=(v("x0"), v("y0"), v("theta0"), v("v0"), v("w0")))
         self._vr_tau = (self.vr["tau_l"], self.vr["tau_r"])
+        self._mean_acceleration = (0.0, 0.0)  # over the last step [m/s^2, rad/s^2]
 
     def _disturbance(self) -> Disturbance:
         v = self.value
@@ -64,23 +69,25 @@ class RobotPlantSlave(GuardedSlave):
         self.plant.disturbance = self._disturbance()
 
     def compute_outputs(self):
-        return (*self.plant.state, *self.plant.disturbance.evaluate(self._time))
+        return (*self.plant.state, *self.plant.disturbance.evaluate(self._time), *self._mean_acceleration)
 
     def model_step(self, t: float, h: float):
         vl, vr = self._vr_tau
+        v, w = self.plant.state[3:]
         state = self.plant.step(t, h, self._values[vl], self._values[vr])
         if not math.isfinite(sum(state)):
             return "plant state " + repr(state)
+        self._mean_acceleration = ((state[3] - v) / h, (state[4] - w) / h)
         return None
 
     def model_get_state(self):
-        return list(self.plant.state)
+        return [*self.plant.state, *self._mean_acceleration]
 
     def model_set_state(self, state) -> None:
-        self.plant.state = tuple(state)
+        self.plant.state, self._mean_acceleration = tuple(state[:5]), tuple(state[5:])
 
     def model_snapshot(self):
-        return self.plant.state  # an immutable tuple: no copy needed
+        return self.plant.state, self._mean_acceleration  # immutable tuples: no copy needed
 
     def model_restore(self, snapshot) -> None:
-        self.plant.state = snapshot
+        self.plant.state, self._mean_acceleration = snapshot

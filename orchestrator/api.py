@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence
 
 from .analysis import tracking_metrics_of
-from .analysis.captions import boundary_layer, setup_caption
+from .analysis.captions import boundary_layers, setup_caption
+from .analysis.uncertainty import learned_against_truth
 from .analysis.figure_process import FigureProcess, draw_here, worth_a_process
 from .analysis.plots import Plots, figure_formats
 from .errors import WRITE_ERRNOS, VariantsFailed, WriteFailed
@@ -100,7 +101,8 @@ def _run_into(sc: Scenario, base: Scenario, folder: Optional[Path], observers: S
                 draw = drawer.call if drawer is not None else draw_here
                 with _after_the_run(folder, "figure.png"):
                     draw("run_figures", result.time, result.signals, base.analysis["tracking"], folder / "figure",
-                         title, caption=setup_caption(base), boundary_layer=boundary_layer(base), formats=formats)
+                         title, caption=setup_caption(base), boundary_layers=boundary_layers(base),
+                         learned=learned_against_truth(base, result.signals), formats=formats)
     except SimulationFailed as failure:
         if folder is not None:
             with deferred():  # the final word on the run (a results file that failed to finish, for one)

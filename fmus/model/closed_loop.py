@@ -27,6 +27,9 @@ SIGNALS = ("x", "y", "theta", "v", "w",
            "rho_e", "phi_e", "theta_e", "position_error", "heading_error",
            "S1", "S2", "A22", "tau_l", "tau_r", "tau_d_l", "tau_d_r",
            "g_hat1", "g_hat2", "W_norm1", "W_norm2", "V", "guard_count")
+#: Derived from the rows after the run: the mean accelerations over the step ending at each sample (0 at the
+#: first), the plant FMU's outputs of the same names [m/s^2, rad/s^2].
+DERIVED = ("vdot_mean", "wdot_mean")
 
 
 @dataclass
@@ -92,4 +95,9 @@ def simulate(plant: RobotPlant, controller: TrackingController, reference,
 
 def _result(t_start: float, step: float, rows: np.ndarray, completed: bool) -> ClosedLoopResult:
     time = t_start + np.arange(len(rows)) * step
-    return ClosedLoopResult(time, {name: rows[:, i].copy() for i, name in enumerate(SIGNALS)}, completed)
+    signals = {name: rows[:, i].copy() for i, name in enumerate(SIGNALS)}
+    for name, velocity in zip(DERIVED, ("v", "w")):  # as the plant FMU outputs them
+        mean = np.zeros(len(rows))
+        mean[1:] = (signals[velocity][1:] - signals[velocity][:-1]) / step
+        signals[name] = mean
+    return ClosedLoopResult(time, signals, completed)

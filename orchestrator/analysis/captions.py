@@ -83,9 +83,23 @@ def setup_caption(scenario: Scenario, variants: Sequence[str] = (), overrides: M
     return "\n".join(lines)
 
 
-def boundary_layer(scenario: Scenario) -> Optional[float]:
-    """The controller's phi_b [same unit as S], if it has one (our AsmcController), else None."""
+def number_start_value(scenario: Scenario, component: str, variable: str) -> Optional[float]:
+    """:func:`start_value` as a finite float, else None."""
+    return _number(start_value(scenario, component, variable))
+
+
+def boundary_layers(scenario: Scenario) -> Optional[tuple[float, float]]:
+    """The controller's boundary layer of S1 and of S2 at the scenario's step [same units as S], if it has one
+    (our AsmcController), else None: phi_b, or gain_bound_i h p_i where that is wider (ControllerParams)."""
     tracking = scenario.analysis.get("tracking") or {}
     controller = str(tracking.get("tau_l", "")).split(".", 1)[0]
-    value = _number(start_value(scenario, controller, BOUNDARY_LAYER))
-    return value if value and value > 0 else None
+    phi_b = number_start_value(scenario, controller, BOUNDARY_LAYER)
+    if not phi_b or phi_b <= 0:
+        return None
+    step = scenario.experiment.step
+    layers = []
+    for channel in (1, 2):
+        bound = number_start_value(scenario, controller, f"gain_bound{channel}") or 0.0
+        gain = number_start_value(scenario, controller, f"p{channel}") or 0.0
+        layers.append(max(phi_b, bound * step * gain))
+    return layers[0], layers[1]

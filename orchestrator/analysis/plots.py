@@ -371,18 +371,23 @@ def _stack_ylabel(axes: list, text: str) -> None:
 
 @panel_style
 def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: str = "", caption: str = "",
-                boundary_layer: Optional[float] = None, formats: Sequence[str] = ("png",)) -> list[Path]:
+                boundary_layers: Optional[tuple[float, float]] = None,
+                learned: Optional[Mapping[str, tuple[np.ndarray, np.ndarray]]] = None,
+                formats: Sequence[str] = ("png",)) -> list[Path]:
     """One run: x-y path, position and heading error (log scales), the torques in the start-up and after
-    it, and (when recorded) the sliding variables against the boundary layer ±``boundary_layer`` (phi_b of
-    sat(S/phi_b), when given), the weight norms and V; one panel each, three to a row, no empty row.  A
-    diagnostic that is zero throughout (SMC has no network) is left out and the caption says so."""
+    it, and (when recorded) the sliding variables S1, S2 against their boundary layers ``boundary_layers``
+    (of sat(S/phi), when given), the weight norms and V; and, per channel of ``learned`` ({label: (g_hat,
+    true uncertainty)}, analysis/uncertainty.py), the network's estimate against the truth after the
+    start-up.  One panel each, three to a row, no empty row.  A diagnostic that is zero throughout (SMC
+    has no network) is left out and the caption says so."""
     plt = pyplot()
     recorded = [(name, label) for name, label in DIAGNOSTICS if name in signals]
     extra = [(name, label) for name, label in recorded if np.any(signals[name] != 0)]
     zero = [name.split(".", 1)[-1] for name, _ in recorded if (name, _) not in extra]
     if zero:
         caption = (caption + "\n" if caption else "") + f"not drawn, zero throughout: {', '.join(zero)}"
-    panels = 5 + len(extra)
+    learned = {label: pair for label, pair in (learned or {}).items() if np.any(pair[0] != 0)}
+    panels = 5 + len(extra) + len(learned)
     rows = math.ceil(panels / 3)
     fig = plt.figure(figsize=(15, 4 * rows + 0.15 * len(caption.splitlines())))
     axes = [fig.add_subplot(rows, 3, k + 1) for k in range(panels)]  # the last row's unused places left out
@@ -406,14 +411,20 @@ def run_figures(time, signals: Mapping, tracking: Mapping, stem: Path, title: st
         ax.legend(fontsize=8)
     for ax, (name, label) in zip(axes[5:], extra):
         ax.plot(*screen(time, signals[name]))
-        if boundary_layer and name in SLIDING:
+        if boundary_layers and name in SLIDING:
+            layer = boundary_layers[SLIDING.index(name)]
             # linear inside the layer, logarithmic outside: the start-up's excursion and the layer both legible
-            ax.set_yscale("symlog", linthresh=boundary_layer)
-            ax.set_yticks(_symlog_ticks(signals[name], boundary_layer))
-            ax.axhspan(-boundary_layer, boundary_layer, color="C2", alpha=0.2,
-                       label=f"boundary layer ±phi_b = ±{boundary_layer:g} (linear scale inside)")
+            ax.set_yscale("symlog", linthresh=layer)
+            ax.set_yticks(_symlog_ticks(signals[name], layer))
+            ax.axhspan(-layer, layer, color="C2", alpha=0.2,
+                       label=f"boundary layer ±{layer:g} (linear scale inside)")
             ax.legend(fontsize=8)
         ax.set(xlabel="time [s]", ylabel=label)
+    for ax, (label, (estimate, truth)) in zip(axes[5 + len(extra):], learned.items()):
+        ax.plot(*_window(time, truth, start_end), color="0.6", lw=0.8, label="true uncertainty (plant)")
+        ax.plot(*_window(time, estimate, start_end), color="C3", label="network estimate g_hat")
+        ax.set(xlabel="time [s]", ylabel=label, title=f"learned vs true, {label.split(' [')[0]}, after {start_end:g} s")
+        ax.legend(fontsize=8)
     for ax in axes:
         _plain_ticks(ax)
         ax.grid(True, alpha=0.3)

@@ -29,12 +29,13 @@ MODELS = {
         ("x", "output", None, "m", ""), ("y", "output", None, "m", ""), ("theta", "output", None, "rad", ""),
         ("v", "output", None, "m/s", ""), ("w", "output", None, "rad/s", ""),
         ("tau_d_l", "output", None, "N.m", ""), ("tau_d_r", "output", None, "N.m", ""),
+        ("vdot_mean", "output", None, "m/s2", ""), ("wdot_mean", "output", None, "rad/s2", ""),
         ("m", "parameter", 12.0, "kg", ""), ("I", "parameter", 2.5, "kg.m2", ""), ("r", "parameter", 0.05, "m", ""),
         ("R", "parameter", 0.25, "m", ""), ("tau_d_const_l", "parameter", 0.0, "N.m", ""),
         ("tau_d_const_r", "parameter", 0.0, "N.m", ""), ("max_internal_step", "parameter", 1e-3, "s", ""),
         ("x0", "parameter", 0.0, "m", ""), ("y0", "parameter", 0.0, "m", ""), ("theta0", "parameter", 0.0, "rad", ""),
         ("v0", "parameter", 0.0, "m/s", ""), ("w0", "parameter", 0.0, "rad/s", "")],
-        {n: [] for n in ("x", "y", "theta", "v", "w", "tau_d_l", "tau_d_r")}),
+        {n: [] for n in ("x", "y", "theta", "v", "w", "tau_d_l", "tau_d_r", "vdot_mean", "wdot_mean")}),
 }
 
 

@@ -23,7 +23,7 @@ enum { U, Y, Y0, FAIL_TIME, NAN_TIME, NREAL };
 enum { U, Y, K, FAIL_TIME, NAN_TIME, NREAL };
 #elif defined(MODEL_UNICYCLE)
 /* The RobotPlant interface (d = 0, constant disturbance, no friction or saturation), same RK4. */
-enum { TAU_L, TAU_R, X, YY, THETA, V, W, TAU_D_L, TAU_D_R, M, I_, R_, RR, DC_L, DC_R, MAX_STEP,
+enum { TAU_L, TAU_R, X, YY, THETA, V, W, TAU_D_L, TAU_D_R, VDOT, WDOT, M, I_, R_, RR, DC_L, DC_R, MAX_STEP,
        X0_, Y0_, TH0, V0, W0, FAIL_TIME, NAN_TIME, NREAL };
 #else
 #error choose a model
@@ -66,7 +66,7 @@ static void init_state(Instance *s) {
     s->r[Y] = s->r[Y0];
 #elif defined(MODEL_UNICYCLE)
     s->r[X] = s->r[X0_]; s->r[YY] = s->r[Y0_]; s->r[THETA] = s->r[TH0]; s->r[V] = s->r[V0]; s->r[W] = s->r[W0];
-    s->r[TAU_D_L] = s->r[DC_L]; s->r[TAU_D_R] = s->r[DC_R];
+    s->r[TAU_D_L] = s->r[DC_L]; s->r[TAU_D_R] = s->r[DC_R]; s->r[VDOT] = 0.0; s->r[WDOT] = 0.0;
 #endif
 }
 
@@ -108,6 +108,7 @@ static void advance(Instance *s, double h) {
         deriv(s, tmp, k4);
         for (int i = 0; i < 5; i++) q[i] = q[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
     }
+    s->r[VDOT] = (q[3] - s->r[V]) / h; s->r[WDOT] = (q[4] - s->r[W]) / h;  /* mean accelerations over the step */
     s->r[X] = q[0]; s->r[YY] = q[1]; s->r[THETA] = q[2]; s->r[V] = q[3]; s->r[W] = q[4];
 #else
     (void)h;

@@ -68,7 +68,7 @@ def test_a_run_figure_leaves_out_what_is_zero_throughout_and_says_so(figures, tm
 def test_the_run_figure_draws_the_torques_start_up_apart_and_the_sliding_variables_against_the_layer(
         figures, tmp_path):
     time, signals = _run(1)
-    plots.run_figures(time, signals, TRACKING, tmp_path / "figure", boundary_layer=0.05)
+    plots.run_figures(time, signals, TRACKING, tmp_path / "figure", boundary_layers=(0.05, 0.1))
     fig, = figures
     start, after = fig.axes[3], fig.axes[4]
     assert "start-up [0, 2] s" in start.get_title() and "after 2 s" in after.get_title()

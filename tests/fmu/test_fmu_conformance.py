@@ -102,6 +102,6 @@ def test_an_adapter_returning_the_wrong_number_of_outputs_is_fatal_not_shifted()
     slave.enter_initialization_mode()
     slave.exit_initialization_mode()
     count = len(slave._values)
-    with pytest.raises(RuntimeError, match=r"returned 6 values for 7 outputs \(x, y, theta, v, w, tau_d_l, tau_d_r\)"):
+    with pytest.raises(RuntimeError, match=r"returned 8 values for 9 outputs \(x, y, theta, v, w, tau_d_l, tau_d_r, vdot_mean, wdot_mean\)"):
         slave.get_real([slave.vr["x"]])
     assert len(slave._values) == count and slave._state == "Error"

@@ -18,7 +18,8 @@ SIGNALS = {"plant.x": "x", "plant.y": "y", "plant.theta": "theta", "plant.v": "v
            "controller.tau_l": "tau_l", "controller.tau_r": "tau_r", "controller.S1": "S1", "controller.S2": "S2",
            "controller.rho_e": "rho_e", "controller.phi_e": "phi_e", "controller.theta_e": "theta_e",
            "controller.A22": "A22", "controller.g_hat1": "g_hat1", "controller.g_hat2": "g_hat2",
-           "controller.W_norm1": "W_norm1", "controller.W_norm2": "W_norm2", "controller.V": "V"}
+           "controller.W_norm1": "W_norm1", "controller.W_norm2": "W_norm2", "controller.V": "V",
+           "plant.vdot_mean": "vdot_mean", "plant.wdot_mean": "wdot_mean"}
 STOP = 4.0
 
 
@@ -53,7 +54,7 @@ def test_our_plant_can_be_swapped_for_a_c_unicycle_with_the_same_interface(c_fmu
     assert " + compiled robot kernel + " in tools["plant"] and "WNN" not in tools["plant"]
     assert " + compiled WNN kernel + compiled robot kernel + " in tools["controller"]
     assert "kernel" not in tools["reference"]
-    for name in ("plant.x", "plant.y", "plant.theta", "controller.tau_l", "controller.g_hat1"):
+    for name in ("plant.x", "plant.y", "plant.theta", "plant.vdot_mean", "controller.tau_l", "controller.g_hat1"):
         assert np.abs(ours[name] - theirs[name]).max() <= 1e-9, name
 
 

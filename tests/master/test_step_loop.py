@@ -51,7 +51,7 @@ def assert_same(scenario, **kwargs):
 def test_the_paper_scenario_through_our_fmus_gives_the_same_rows_bit_for_bit():
     scenario = configure(load_scenario(ROOT / "scenarios" / "paper-constant.toml"), stop=0.5)
     status, _, _, time, signals, loop = assert_same(scenario, variant="asmc")
-    assert status == "completed" and len(time) == 501 and len(signals) == 25
+    assert status == "completed" and len(time) == 501 and len(signals) == 27
     assert loop.endswith(", keeping the GIL (every FMU runs Python)")  # our FMUs take it back at every call
 
 
