@@ -181,3 +181,15 @@ def test_compare_refuses_options_that_cannot_mean_what_they_say(tmp_path, option
     done = tiers.cli("compare", scenario, *[str(tmp_path / "out") if o == "OUT" else o for o in options],
                      "--quiet", "--no-plots", supervised=True)
     assert done.returncode == 2 and said in done.stderr, done.stderr
+
+
+@pytest.mark.parametrize("command, group", [("run", "run_compare"), ("sweep", "sweep"), ("conform", "conform"),
+                                            ("info", "fmu_tools"), ("direct", "direct"), ("crosscheck", "interop")])
+def test_a_command_imports_its_own_group_of_the_cli_only(command, group):
+    """Issue 37 item 4: one module per group of commands, imported only when one of its commands runs."""
+    probe = ("import sys; from asmc_cosim.orchestrator.cli import build_parser; "
+             f"build_parser({command!r}); "
+             "print(sorted(m.rsplit('.', 1)[1] for m in sys.modules if m.startswith('asmc_cosim.orchestrator.cli.')))")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == str(sorted({"common", group}))

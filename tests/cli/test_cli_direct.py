@@ -40,7 +40,7 @@ def test_console_script_runs_as_a_module():
 
 def test_direct_offers_every_variant_of_the_model_and_the_improved_one_runs(tmp_path):
     from asmc_cosim.fmus.model.paper import VARIANTS
-    from asmc_cosim.orchestrator.cli import DIRECT_VARIANTS
+    from asmc_cosim.orchestrator.cli.direct import DIRECT_VARIANTS
     assert tuple(VARIANTS) == DIRECT_VARIANTS
     assert main(["direct", "--disturbance", "constant", "--variant", "asmc-improved", "--stop", "1",
                  "--out", str(tmp_path)]) == EXIT_OK

@@ -371,14 +371,14 @@ def test_an_interrupt_before_the_folder_is_locked_claims_no_files_there(c_fmus, 
                                                                          monkeypatch):
     """Ctrl-C while the scenario loads: the --out folder is not named as holding files (it may not exist, or
     hold an earlier run's); once the run has locked it, it is."""
-    import asmc_cosim.orchestrator.cli as cli_module
+    import asmc_cosim.orchestrator.cli.common as cli_module
     import asmc_cosim.orchestrator.results_folder as folders
     monkeypatch.setattr(folders, "LOCKED_BY_THIS_PROCESS", set())
     scenario = write_scenario(lag_scenario(c_fmus))
 
     def interrupted(args):
         raise KeyboardInterrupt
-    monkeypatch.setattr(cli_module, "_load", interrupted)
+    monkeypatch.setattr(cli_module, "load_scenario_of", interrupted)
     code, _, err = cli(capsys, "run", scenario, "--out", tmp_path / "out", "--in-process")
     assert code == EXIT_SIMULATION_FAILED and err.strip() == "asmc-cosim: interrupted (Ctrl-C)", err
     assert not (tmp_path / "out").exists()
@@ -388,7 +388,7 @@ def test_an_interrupt_before_the_folder_is_locked_claims_no_files_there(c_fmus, 
     def interrupted_after_the_lock(args):
         held.acquire()
         raise KeyboardInterrupt
-    monkeypatch.setattr(cli_module, "_load", interrupted_after_the_lock)
+    monkeypatch.setattr(cli_module, "load_scenario_of", interrupted_after_the_lock)
     try:
         code, _, err = cli(capsys, "run", scenario, "--out", tmp_path / "out", "--in-process")
     finally:

@@ -26,7 +26,7 @@ def test_a_built_wheel_installs_only_asmc_cosim(tmp_path):
     wheel = _wheel(tmp_path)
     names = zipfile.ZipFile(wheel).namelist()
     assert {n.split("/", 1)[0] for n in names} == {"asmc_cosim", wheel.name.split("-py")[0] + ".dist-info"}
-    assert "asmc_cosim/orchestrator/cli.py" in names and "asmc_cosim/fmus/loader/loader.c" in names
+    assert "asmc_cosim/orchestrator/cli/__init__.py" in names and "asmc_cosim/fmus/loader/loader.c" in names
     assert "asmc_cosim/fmus/model/wnn_kernel.c" in names  # compiled by the installed package and FMU builds
     assert "asmc_cosim/fmus/model/robot_kernel.c" in names
     assert "asmc_cosim/orchestrator/step_loop.c" in names  # the master's step loop, compiled at first use
