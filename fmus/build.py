@@ -82,8 +82,9 @@ def _bundled_sources(spec: FmuSpec, fmi_version: str = "2.0") -> list[tuple[Path
     """(file, path inside the bundled package): the model, the FMI layer with its flavour, one adapter."""
     files = [(PACKAGE_ROOT / "__init__.py", "__init__.py"),
              (PACKAGE_ROOT / f"{spec.adapter_module}.py", f"{spec.adapter_module}.py"),
-             # model/closed_loop.py's, one rule with the master
-             (PACKAGE_ROOT / "time_grid.py", "time_grid.py"), (PACKAGE_ROOT / "signals.py", "signals.py")]
+             # model/closed_loop.py's, one rule with the master; the kernels' finder and loader
+             (PACKAGE_ROOT / "time_grid.py", "time_grid.py"), (PACKAGE_ROOT / "signals.py", "signals.py"),
+             (PACKAGE_ROOT / "native.py", "native.py")]
     files += [(p, f"model/{p.name}") for p in sorted((PACKAGE_ROOT / "model").glob("*.py"))]
     files += [(PACKAGE_ROOT / "model" / f"{kernel}.c", f"model/{kernel}.c") for kernel in spec.kernels]
     files += [(p, f"fmi/{p.name}") for p in sorted((PACKAGE_ROOT / "fmi").glob("*.py"))
@@ -199,16 +200,15 @@ KERNELS = {"wnn_kernel": ("WNN kernel", "its WNN runs in numpy", "(WNN in numpy:
 def _put_kernel(model_folder: Path, spec: FmuSpec, kernel: str) -> str:
     """Compile the model's C source ``kernel`` beside the bundled Python module that loads it; return the
     generationTool note.  Where it cannot be compiled, the FMU runs the Python code; one line says so."""
-    from . import kernel_cache
-    from .model.compiled import hashed_name  # imports the model package's loader only
+    from . import native
     label, runs, note, slower = KERNELS[kernel]
     try:
-        library = kernel_cache.compile_library(PACKAGE_ROOT / "model" / f"{kernel}.c", label)
-    except kernel_cache.KernelNotCompiled as why:
+        library = native.compile_library(PACKAGE_ROOT / "model" / f"{kernel}.c", label)
+    except native.KernelNotCompiled as why:
         print(f"asmc-cosim build: {spec.model_identifier}: {why}; {runs} ({slower}, the same results)",
               file=sys.stderr)
         return note
-    (model_folder / hashed_name(f"lib{kernel}", library)).write_bytes(library)
+    (model_folder / native.hashed_name(f"lib{kernel}", library)).write_bytes(library)
     return f"+ compiled {label}"
 
 

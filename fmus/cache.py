@@ -1,4 +1,4 @@
-"""Where the project caches what it builds: FMUs (:mod:`.build`), compiled WNN kernels (:mod:`.kernel_cache`)."""
+"""Where the project caches what it builds: FMUs (:mod:`.build`), compiled kernels (:mod:`.native`)."""
 from __future__ import annotations
 
 import os

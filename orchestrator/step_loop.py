@@ -1,10 +1,11 @@
 """The executor's step loop compiled (``step_loop.c``): which library a process uses, and its programs.
 
-:func:`library` finds it once per process: none when ``ASMC_COSIM_STEP_LOOP=python`` is set (the
-executor then makes its calls from Python; any other value than ``python``, ``auto`` or empty is taken as
-``python``, with a warning on stderr, and :func:`describe` names it); else the library compiled from ``step_loop.c`` into the user's
-cache, once per source, compiler and platform (:mod:`asmc_cosim.fmus.kernel_cache`).  Without a compiler
-the Python loop runs, and :func:`describe` says why.  The two make the same calls on the same buffers in
+:func:`library` finds it once per process (:mod:`asmc_cosim.fmus.native`, the one home of the native
+code): none when ``ASMC_COSIM_STEP_LOOP=python`` is set (the executor then makes its calls from Python; any
+other value than ``python``, ``auto`` or empty is taken as ``python``, with a warning on stderr, and
+:func:`describe` names it); else the library compiled from ``step_loop.c`` into the user's cache, once per
+source, compiler and platform, hash-checked before it is loaded.  Without a compiler the Python loop runs,
+and :func:`describe` says why.  The two make the same calls on the same buffers in
 the same order, so their results are bit-identical (``tests/master/test_step_loop.py``).
 
 A :class:`Program` is a list of FMI calls, where the exchange buffer is checked for non-finite values,
@@ -14,11 +15,10 @@ a single call into C.
 from __future__ import annotations
 
 import ctypes
-import os
-import sys
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator, Optional, Sequence
+from typing import Optional, Sequence
+
+from asmc_cosim.fmus import native
 
 #: The version of the C interface this binding speaks (``STEP_LOOP_VERSION`` in step_loop.c).
 VERSION = 1
@@ -64,8 +64,7 @@ _RUN = ctypes.CFUNCTYPE(_i64)
 _RUN_HOLDING_GIL = ctypes.PYFUNCTYPE(_i64)
 
 
-class StepLoopUnavailable(Exception):
-    """The compiled step loop cannot be used here; the message says why."""
+StepLoopUnavailable = native.LibraryUnavailable
 
 
 class StepLoopLibrary:
@@ -73,6 +72,7 @@ class StepLoopLibrary:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        native.check_hash(self.path)  # before dlopen, which a file cut short would crash
         try:
             library = ctypes.CDLL(str(self.path))
             version = library.step_loop_version()
@@ -93,54 +93,23 @@ class StepLoopLibrary:
         return f"StepLoopLibrary({str(self.path)!r})"
 
 
-def _environment() -> tuple[str, str]:
-    value = os.environ.get(ENV, "")
-    if value.strip().lower() in ("", "auto"):
-        return "auto", ""
-    if value.strip().lower() == "python":
-        return "python", f"{ENV}=python"
-    return "python", f"{ENV}={value!r}, taken as 'python' (the values are 'python' and 'auto')"
-
-
-_found: Optional[tuple[Optional[StepLoopLibrary], str]] = None
+#: The library this process uses (:mod:`asmc_cosim.fmus.native`); no FMU carries it.
+CODE = native.NativeCode(SOURCE, "step loop", ENV, "python", StepLoopLibrary)
 
 
 def library() -> Optional[StepLoopLibrary]:
     """The compiled step loop of this process, or None (the Python loop); found once (module docstring)."""
-    global _found
-    if _found is None:
-        _found = _find()
-    return _found[0]
+    return CODE.default()
 
 
 def describe() -> str:
     """Which step loop this process's executors use, and why (the run metadata's ``profile``)."""
-    found = library()
-    return f"compiled {found.path}" if found is not None else f"python ({_found[1]})"
+    return CODE.describe("compiled")
 
 
-def _find() -> tuple[Optional[StepLoopLibrary], str]:
-    choice, why = _environment()
-    if choice == "python" and "taken as" in why:  # a mistyped value must not turn the compiled loop off unseen
-        print(f"asmc-cosim: warning: {why}: the master's step loop runs in Python", file=sys.stderr)
-    if choice == "python":
-        return None, why
-    from asmc_cosim.fmus import kernel_cache
-    try:
-        return StepLoopLibrary(kernel_cache.cached_library(SOURCE, "step_loop", "step loop")), ""
-    except (StepLoopUnavailable, kernel_cache.KernelNotCompiled) as why:
-        return None, str(why)
-
-
-@contextmanager
-def overridden(found: Optional[StepLoopLibrary]) -> Iterator[None]:
+def overridden(found: Optional[StepLoopLibrary]):
     """Within the block, new executors use ``found`` (None: the Python loop); for the tests and benchmarks."""
-    global _found
-    saved, _found = _found, (found, "overridden")
-    try:
-        yield
-    finally:
-        _found = saved
+    return CODE.overridden(found)
 
 
 class Loop:

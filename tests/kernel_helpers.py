@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 from asmc_cosim.fmus.loader import find_compiler
-from asmc_cosim.fmus.model.compiled import hashed_name
+from asmc_cosim.fmus.native import hashed_name
 
 
 def foreign_library(tmp_path: Path, source_text: str, stem: str) -> Path:

@@ -16,12 +16,13 @@ import struct
 from pathlib import Path
 from typing import Callable, Optional
 
-from . import compiled
+from .. import native
 
 #: The version of the C interface this binding speaks (``ROBOT_KERNEL_VERSION`` in robot_kernel.c).
 VERSION = 1
 #: The environment variable that turns the library off (value "python").
 ENV = "ASMC_COSIM_ROBOT_KERNEL"
+HERE = Path(__file__).resolve().parent  # the source, and the library an FMU carries
 
 _double = ctypes.c_double
 
@@ -47,12 +48,12 @@ class RobotKernel:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        library, (surface_size, self.plant_step, self.surface) = compiled.open_library(
+        library, (surface_size, self.plant_step, self.surface) = native.open_library(
             self.path, ("robot_kernel_version", VERSION), ("robot_plant_size", ctypes.sizeof(PlantStruct)),
             "plant struct", ("robot_surface_size", "robot_plant_step", "robot_surface"))
         surface_size = surface_size()
         if surface_size != ctypes.sizeof(SurfaceStruct):
-            raise compiled.LibraryUnavailable(f"{self.path} has a {surface_size}-byte surface struct, this code "
+            raise native.LibraryUnavailable(f"{self.path} has a {surface_size}-byte surface struct, this code "
                                               f"needs {ctypes.sizeof(SurfaceStruct)} bytes")
         self.plant_step.restype, self.surface.restype = ctypes.c_int, ctypes.c_int
         self._library = library  # the functions need it loaded
@@ -71,8 +72,8 @@ class RobotKernel:
         return default, ()
 
 
-#: The library this process uses (:mod:`.compiled`).
-CODE = compiled.CompiledCode("robot_kernel.c", "robot kernel", ENV, "python", RobotKernel)
+#: The library this process uses (:mod:`asmc_cosim.fmus.native`).
+CODE = native.NativeCode(HERE / "robot_kernel.c", "robot kernel", ENV, "python", RobotKernel, carried=HERE)
 
 
 def default() -> Optional[RobotKernel]:

@@ -15,13 +15,13 @@ from typing import Optional
 
 import numpy as np
 
-from . import compiled
+from .. import native
 
 #: The version of the C interface this binding speaks (``WNN_KERNEL_VERSION`` in wnn_kernel.c).
 VERSION = 2
 #: The environment variable that turns the kernel off (value "numpy").
 ENV = "ASMC_COSIM_WNN_KERNEL"
-HERE = compiled.HERE
+HERE = Path(__file__).resolve().parent  # the source, and the library an FMU carries
 #: The adaptation laws as the kernel's ``law`` field codes them.
 LAW_CODES = {"sigma": 0, "e-modification": 0, "projection": 1}
 
@@ -38,9 +38,9 @@ class StepStruct(ctypes.Structure):
                                                 "grad"))]
 
 
-KernelUnavailable = compiled.LibraryUnavailable
-KernelDamaged = compiled.LibraryDamaged
-hashed_name = compiled.hashed_name
+KernelUnavailable = native.LibraryUnavailable
+KernelDamaged = native.LibraryDamaged
+hashed_name = native.hashed_name
 
 
 class Kernel:
@@ -48,7 +48,7 @@ class Kernel:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        library, (self.prepare, self.activate, self.adapt) = compiled.open_library(
+        library, (self.prepare, self.activate, self.adapt) = native.open_library(
             self.path, ("wnn_kernel_version", VERSION), ("wnn_step_size", ctypes.sizeof(StepStruct)), "step",
             ("wnn_prepare", "wnn_activate", "wnn_adapt"))
         self.prepare.restype, self.activate.restype, self.adapt.restype = None, None, ctypes.c_int
@@ -85,12 +85,12 @@ class BoundStep:
         self.prepare, self.activate, self.adapt = kernel.prepare, kernel.activate, kernel.adapt
 
 
-#: The library this process uses (:mod:`.compiled`).
-CODE = compiled.CompiledCode("wnn_kernel.c", "WNN kernel", ENV, "numpy", Kernel)
+#: The library this process uses (:mod:`asmc_cosim.fmus.native`).
+CODE = native.NativeCode(HERE / "wnn_kernel.c", "WNN kernel", ENV, "numpy", Kernel, carried=HERE)
 
 
 def default() -> Optional[Kernel]:
-    """The kernel every new network of this process uses, or None (numpy); found once (:mod:`.compiled`)."""
+    """The kernel every new network of this process uses, or None (numpy); found once (:mod:`asmc_cosim.fmus.native`)."""
     return CODE.default()
 
 

@@ -11,7 +11,7 @@ CORE = {f"asmc_cosim.orchestrator.{name}" for name in (
     "heartbeat", "errors", "stop_signals", "extras", "realtime", "step_loop", "fmi", "fmi.types", "fmi.binding")}
 #: Outside the core, what it may use: compiling and caching a C library (its step loop's), the time grid and
 #: the results' indexing (each one rule with the direct simulator), nothing robot-specific.
-GENERIC = {"asmc_cosim.fmus.kernel_cache", "asmc_cosim.fmus.time_grid", "asmc_cosim.fmus.signals"}
+GENERIC = {"asmc_cosim.fmus.native", "asmc_cosim.fmus.time_grid", "asmc_cosim.fmus.signals"}
 
 
 def _modules() -> dict[str, Path]:

@@ -138,21 +138,27 @@ def test_the_environment_variable_chooses_the_python_loop_and_names_a_value_it_d
     for value, why, warned in (("python", "python (ASMC_COSIM_STEP_LOOP=python)", False),
                                ("off", "python (ASMC_COSIM_STEP_LOOP='off', taken as 'python'", True)):
         monkeypatch.setenv(step_loop.ENV, value)
-        monkeypatch.setattr(step_loop, "_found", None)
+        monkeypatch.setattr(step_loop.CODE, "_found", None)
         assert step_loop.library() is None and step_loop.describe().startswith(why)
         err = capsys.readouterr().err  # a mistyped value is said at once, on stderr
         assert ("warning: ASMC_COSIM_STEP_LOOP='off', taken as 'python'" in err) is warned, err
     monkeypatch.setenv(step_loop.ENV, "auto")
-    monkeypatch.setattr(step_loop, "_found", None)
+    monkeypatch.setattr(step_loop.CODE, "_found", None)
     assert step_loop.library() is not None
 
 
 def test_a_library_of_another_version_is_refused_naming_both(tmp_path):
     source = step_loop.SOURCE.read_text().replace("#define STEP_LOOP_VERSION 1", "#define STEP_LOOP_VERSION 99")
     (tmp_path / "step_loop.c").write_text(source)
-    from asmc_cosim.fmus import kernel_cache
-    (tmp_path / "step_loop.so").write_bytes(kernel_cache.compile_library(tmp_path / "step_loop.c", "step loop"))
+    from asmc_cosim.fmus import native
+    library = native.compile_library(tmp_path / "step_loop.c", "step loop")
+    named = tmp_path / native.hashed_name("step_loop", library)
+    named.write_bytes(library)
     with pytest.raises(step_loop.StepLoopUnavailable, match="is version 99 .* needs version 1"):
+        step_loop.StepLoopLibrary(named)
+    # as every library (fmus/native.py): one whose bytes are not those its name says is not loaded
+    (tmp_path / "step_loop.so").write_bytes(library)
+    with pytest.raises(step_loop.StepLoopUnavailable, match="is not named by the hash of its bytes"):
         step_loop.StepLoopLibrary(tmp_path / "step_loop.so")
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from kernel_helpers import describe_in_a_fresh_process, foreign_library
 
-from asmc_cosim.fmus import kernel_cache
+from asmc_cosim.fmus import native
 from asmc_cosim.fmus.loader import find_compiler
 from asmc_cosim.fmus.model import robot_kernel, simulate
 from asmc_cosim.fmus.model.control import TrackingController
@@ -56,7 +56,7 @@ def _value(rng: random.Random) -> float:
 
 def test_the_installed_package_compiles_the_kernel_once_into_the_cache_and_uses_it():
     kernel = _kernel()
-    assert kernel.path.parent == kernel_cache.kernel_folder() and kernel.path.name.startswith("robot_kernel-")
+    assert kernel.path.parent == native.kernel_folder() and kernel.path.name.startswith("robot_kernel-")
     assert robot_kernel.describe() == f"compiled {kernel.path}"
     assert RobotPlant().kernel is kernel and TrackingController().kernel is kernel
     with robot_kernel.overridden(None):
@@ -212,13 +212,13 @@ def test_a_library_of_another_version_or_layout_is_refused_with_its_reason(tmp_p
     functions = "int robot_plant_step(void *p) { return 0; }\nint robot_surface(void *p) { return 0; }\n"
     older = _library(tmp_path, f"int robot_kernel_version(void) {{ return 0; }}\n"
                                f"int robot_plant_size(void) {{ return {sizes[0]}; }}\n{functions}")
-    with pytest.raises(robot_kernel.compiled.LibraryUnavailable,
+    with pytest.raises(robot_kernel.native.LibraryUnavailable,
                        match=rf"is version 0 \({sizes[0]}-byte plant struct\), this code needs version 1"):
         robot_kernel.RobotKernel(older)
     other_surface = _library(tmp_path, f"int robot_kernel_version(void) {{ return 1; }}\n"
                                        f"int robot_plant_size(void) {{ return {sizes[0]}; }}\n"
                                        f"int robot_surface_size(void) {{ return 8; }}\n{functions}")
-    with pytest.raises(robot_kernel.compiled.LibraryUnavailable,
+    with pytest.raises(robot_kernel.native.LibraryUnavailable,
                        match=rf"has a 8-byte surface struct, this code needs {sizes[1]} bytes"):
         robot_kernel.RobotKernel(other_surface)
 

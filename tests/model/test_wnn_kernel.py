@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from kernel_helpers import describe_in_a_fresh_process, foreign_library
 
-from asmc_cosim.fmus import kernel_cache
-from asmc_cosim.fmus.model import compiled
+from asmc_cosim.fmus import native
+
 from asmc_cosim.fmus.loader import find_compiler
 from asmc_cosim.fmus.model import WaveletNetwork, WnnParams, simulate, wnn_kernel
 from asmc_cosim.fmus.model.paper import STEP, T_STOP, paper_controller, paper_plant, paper_reference
@@ -30,12 +30,12 @@ def _kernel() -> wnn_kernel.Kernel:
 
 def test_the_installed_package_compiles_the_kernel_once_into_the_cache_and_uses_it():
     kernel = _kernel()
-    assert kernel.path.parent == kernel_cache.kernel_folder() and kernel.path.name.startswith("wnn_kernel-")
+    assert kernel.path.parent == native.kernel_folder() and kernel.path.name.startswith("wnn_kernel-")
     assert kernel.path.name == wnn_kernel.hashed_name(kernel.path.name.rsplit("-", 1)[0], kernel.path.read_bytes())
     assert wnn_kernel.describe() == f"compiled kernel {kernel.path}"
     assert WaveletNetwork().kernel is kernel and WaveletNetwork(kernel=None).kernel is None
     code = wnn_kernel.CODE  # found in the cache, not compiled again
-    assert kernel_cache.cached_library(compiled.HERE / code.source, code.stem, code.label) == kernel.path
+    assert native.cached_library(code.source, code.stem, code.label) == kernel.path
 
 
 #: The paper's variants and the one law they do not cover, each over the paper's 20 s experiment.
