@@ -23,7 +23,7 @@ import numpy as np
 from .algorithms import exchange_order
 from .fmi import KINDS
 from .fmi.types import integer_range
-from .fmu import FmuLoadError, open_fmu
+from .fmu import FmuArchive, FmuLoadError, open_fmu
 from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, TEXT_TYPES, Component, Connection, Experiment, FrozenMap,
                        InputSignals, Scenario, ScenarioError, SignalTarget, check_name, check_recordable, frozen,
                        is_text, movable, recordable, shown, text_value_problem)
@@ -56,18 +56,19 @@ class ScenarioBuilder:
         self.experiment = Experiment.make(start, stop, step, algorithm, where or self.where, extrapolation,
                                           output_interval)
 
-    def add_component(self, name: str, fmu: Path, reference: Optional[str] = None,
+    def add_component(self, name: str, fmu: Path | FmuArchive, reference: Optional[str] = None,
                       where: Optional[str] = None) -> None:
-        """Add the FMU at ``fmu`` as ``name`` (``reference``: the FMU as the user wrote it)."""
+        """Add the FMU at ``fmu`` (or an archive already opened) as ``name`` (``reference``: the FMU as the
+        user wrote it)."""
         here = where or self.where
         check_name(name, "component name", here, dots=False)  # "component.variable" must split at its dot
         if name in self.components:
             raise ScenarioError(f"{here}: component {name!r} is defined twice")
         try:
-            archive = open_fmu(fmu)
+            archive = fmu if isinstance(fmu, FmuArchive) else open_fmu(fmu)
         except FmuLoadError as err:
             raise ScenarioError(f"{here}: component {name!r}: {err}") from None
-        self.components[name] = Component(name, reference or str(fmu), archive)
+        self.components[name] = Component(name, reference or str(archive.path), archive)
 
     def set_start(self, component: str, var: str, value: Any, where: Optional[str] = None,
                   what: Optional[str] = None) -> None:

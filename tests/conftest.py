@@ -92,6 +92,14 @@ def c_fmus(tmp_path_factory):
     return {name: build_c_fmu(name, folder) for name in MODELS}
 
 
+@pytest.fixture(scope="session")
+def c_fmu_descriptions(tmp_path_factory):
+    """The C test FMUs of test_fmu.c as modelDescriptions alone (no gcc): for tests of what reads only those."""
+    from c_fmus.build import MODELS, described_c_fmu
+    folder = tmp_path_factory.mktemp("c_fmu_descriptions")
+    return {name: described_c_fmu(name, folder) for name in MODELS}
+
+
 @pytest.fixture
 def write_scenario(tmp_path):
     """Write a scenario text to a file in tmp_path; returns its path."""

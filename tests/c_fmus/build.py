@@ -182,6 +182,19 @@ def build_c_fmu3(name: str, out_dir: Path, complete: bool = True) -> Path:
     return fmu
 
 
+def described_c_fmu(name: str, out_dir: Path):
+    """The C test FMU ``name`` of test_fmu.c as the master sees it before loading it: an
+    :class:`~asmc_cosim.orchestrator.fmu.FmuArchive` of its modelDescription alone (written to
+    ``out_dir``), no binary and no compiler.  For what reads only descriptions: plans, scenario checks."""
+    import hashlib
+
+    from asmc_cosim.orchestrator.fmu import FmuArchive
+    path = Path(out_dir) / f"{name}.modelDescription.xml"
+    path.write_text(_model_description(name))
+    description = fmpy.read_model_description(str(path), validate=False)
+    return FmuArchive(path, description, hashlib.sha256(path.read_bytes()).hexdigest())
+
+
 def build_c_fmu(name: str, out_dir: Path) -> Path:
     """Compile one C test FMU (a model of test_fmu.c, or CStair of typed_fmu.c) into ``out_dir``/<name>.fmu."""
     source, flags = (HERE / "typed_fmu.c", []) if name == "CStair" else (HERE / "test_fmu.c", [f"-D{MODELS[name][0]}"])
