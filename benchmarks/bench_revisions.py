@@ -2,6 +2,9 @@
 
     python benchmarks/bench_revisions.py BEFORE [--after REV] [--repeat 5] [--stop 20]
 
+It also times the command line's start-up per side: ``asmc-cosim run --help`` and a one-step run as typed
+(a supervised child), each in a fresh process.
+
 BEFORE (and ``--after``, default: the working tree) is checked out in a temporary git worktree; each
 measurement is a fresh process that imports that checkout's package instead of the installed one
 (a ``sitecustomize`` strips the editable install's finder).  The two sides alternate, so the
@@ -86,6 +89,10 @@ void dump_counts(void) { CALLGRIND_DUMP_STATS; }
 '''
 
 
+#: A command line in a fresh process, as typed (argv after the program's name).
+_COMMAND = "import sys; from asmc_cosim.orchestrator.cli import main; sys.exit(main(sys.argv[1:]))"
+
+
 class Side:
     """One revision: its package folder (imported instead of the installed one), in a worktree."""
 
@@ -112,6 +119,13 @@ class Side:
         if done.returncode:
             sys.exit(f"bench_revisions: a measurement of {self.name} failed (exit {done.returncode}):\n{done.stderr}")
         return done
+
+    def command_wall(self, *argv: str) -> float:
+        """The wall time [s] of one ``asmc-cosim`` command in a fresh process: the CLI's start-up."""
+        import time
+        start = time.perf_counter()
+        self.python(_COMMAND, *argv)
+        return time.perf_counter() - start
 
     def instructions_per_step(self, scenario: str, first: int = 200, last: int = 1200) -> float:
         """Instructions per co-simulation step between steps ``first`` and ``last`` (callgrind)."""
@@ -163,12 +177,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_revisions_") as tmp:
         sides = [Side("before", args.before, Path(tmp)), Side("after", args.after, Path(tmp))]
         try:
-            times = {side.name: {"cosim": [], "direct": []} for side in sides}
+            times = {side.name: {"cosim": [], "direct": [], "help": [], "one step": []} for side in sides}
             for k in range(args.repeat):
                 for side in (sides if k % 2 == 0 else sides[::-1]):  # alternate who goes first
                     measured = json.loads(side.python(_MEASURE, side.scenario, str(args.stop)).stdout)
                     for key, value in measured.items():
                         times[side.name][key].append(value)
+                    times[side.name]["help"].append(side.command_wall("run", "--help"))
+                    times[side.name]["one step"].append(side.command_wall(
+                        "run", side.scenario, "--stop", "0.001", "--no-plots", "--quiet"))
             print(f"paper scenario, asmc, {args.stop:g} s at 1 ms; {args.repeat} fresh processes per side, "
                   f"alternating; medians")
             print(f"{'figure':<44} {'before':>10} {'after':>10} {'after/before':>13}")
@@ -180,7 +197,9 @@ def main() -> None:
                     ("real-time factor", args.stop / med["before"]["cosim"], args.stop / med["after"]["cosim"]),
                     ("overhead per step, co-sim - direct [us]",
                      (med["before"]["cosim"] - med["before"]["direct"]) / steps * 1e6,
-                     (med["after"]["cosim"] - med["after"]["direct"]) / steps * 1e6)]
+                     (med["after"]["cosim"] - med["after"]["direct"]) / steps * 1e6),
+                    ("CLI start-up, `run --help` [s]", med["before"]["help"], med["after"]["help"]),
+                    ("CLI one-step run as typed (supervised) [s]", med["before"]["one step"], med["after"]["one step"])]
             if args.sweep:
                 rates = {side.name: {1: [], 2: []} for side in sides}
                 for k in range(max(1, args.repeat // 2)):
