@@ -184,6 +184,7 @@ class TrackingController:
         self.params = p = params or ControllerParams()
         self._surface = p.surface_params()
         self._pole_moved = (p.pole_x, p.pole_y) != (0.0, 0.0)  # the paper's pole: nothing to subtract
+        self._widens = p.gain_bound1 > 0.0 or p.gain_bound2 > 0.0  # not tunable: fixed for the instance
         #: The compiled kernel of the sliding surface (:mod:`.robot_kernel`), or None (Python).
         self.kernel = robot_kernel.default()
         self._sliding_surface = robot_kernel.surface_function(self.kernel, self._surface, sliding_surface)
@@ -225,8 +226,12 @@ class TrackingController:
             x, y, x_r, y_r = x - p.pole_x, y - p.pole_y, x_r - p.pole_x, y_r - p.pole_y
         st = self._sliding_surface(x, y, theta, v, w, x_r, y_r, theta_r, v_r, w_r, vdot_r, wdot_r)
         S1, S2 = st.S1, st.S2
-        r1 = -p.q1 * S1 - p.p1 * saturation(S1, self._layer(p.gain_bound1, p.p1)) - st.Phi0_1
-        r2 = -p.q2 * S2 - p.p2 * saturation(S2, self._layer(p.gain_bound2, p.p2)) - st.Phi0_2
+        layer1 = layer2 = p.phi_b
+        if self._widens:  # the boundary layers at the last step (ControllerParams.gain_bound1, gain_bound2)
+            layer1 = max(layer1, p.gain_bound1 * self.last_step * p.p1)
+            layer2 = max(layer2, p.gain_bound2 * self.last_step * p.p2)
+        r1 = -p.q1 * S1 - p.p1 * saturation(S1, layer1) - st.Phi0_1
+        r2 = -p.q2 * S2 - p.p2 * saturation(S2, layer2) - st.Phi0_2
         guard = False
         if p.invert_A:
             a22 = st.A22
@@ -248,10 +253,6 @@ class TrackingController:
         f_l, f_r = self._nominal.velocity_terms(v, w) if self._nominal.d != 0.0 else (0.0, 0.0)
         return ControlOutput(h11 * acc1 + h12 * acc2 + f_l, h21 * acc1 + h22 * acc2 + f_r,
                              st, g1, g2, guard, ev)
-
-    def _layer(self, gain_bound: float, switching_gain: float) -> float:
-        """The boundary layer of one channel at the last step: phi_b, widened to gain_bound h p where wider."""
-        return max(self.params.phi_b, gain_bound * self.last_step * switching_gain)
 
     def wnn_error(self, out: ControlOutput) -> tuple[float, float]:
         """Error driving adaptation: e = S (paper's law) or e = A^T S (invert_A law)."""
