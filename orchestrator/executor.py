@@ -15,7 +15,7 @@ from __future__ import annotations
 import ctypes
 import math
 from time import perf_counter
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -26,9 +26,32 @@ from .fmi import DISCARD, ERROR, KINDS, TERMINATION_REQUESTED, WARNING
 from .fmu import FmuError, Slave, TerminatedByFmu
 from .heartbeat import DO_STEP, GET, SET, activity
 
-
-
 _DO_STEP, _GET, _SET = range(3)  # profile slots of a component
+
+
+class TransferCall(NamedTuple):
+    """One get or set of the plan, ready to make: ``function(component, vrs, n, address)``.  A tuple, so
+    that the Python loop unpacks it as fast as before; a type, so that nothing tells calls apart by length."""
+    function: object             # the instance's raw ctypes function
+    component: ctypes.c_void_p   # the instance
+    vrs: ctypes.Array            # value references
+    n: ctypes.c_size_t           # their count
+    address: ctypes.c_void_p     # the first buffer slot read or written
+    name: str                    # the component's name (for messages)
+    call: str                    # the FMI function's name (for messages)
+    code: int                    # the heartbeat's activity code
+    slot: int                    # the profile slot: 3 i + (1 get, 2 set) for component i
+    c_address: Optional[int]     # the function's C address for the compiled loop (None: Python only)
+
+
+class StepCall(NamedTuple):
+    """One component's doStep, ready to make: ``function(component, t, h, noSetFMUStatePriorToCurrentPoint)``."""
+    function: object
+    component: ctypes.c_void_p
+    name: str
+    code: int
+    slot: int                    # 3 i for component i
+    c_address: Optional[int]
 
 
 class NonFinite(RuntimeError):
@@ -90,8 +113,9 @@ class Executor:
         bits = {col + 1 for col, (k, _) in enumerate(plan.record) if not KINDS[k].exact_in_float64}
         self._number_columns = (np.array([c for c in range(len(columns) + 1) if c not in bits], dtype=np.intp)
                                 if bits else None)
-        self.steppers = [(slaves[n].raw.loop_function("do_step"), ctypes.c_void_p(slaves[n].raw.component), n,
-                          activity(index[n], DO_STEP), 3 * index[n] + _DO_STEP, slaves[n].raw.c_function("do_step"))
+        self.steppers = [StepCall(slaves[n].raw.loop_function("do_step"), ctypes.c_void_p(slaves[n].raw.component),
+                                  n, activity(index[n], DO_STEP), 3 * index[n] + _DO_STEP,
+                                  slaves[n].raw.c_function("do_step"))
                          for n in plan.steps]
         self._step_names = {n: slaves[n].raw.function_name("do_step") for n in plan.steps}
         # doStep's times as C doubles set in place: converting two Python floats per call costs more
@@ -115,7 +139,7 @@ class Executor:
         """The plan's programs for the compiled loop, or None where it cannot make every call."""
         calls = [*self._first, *self._later, *self._later_gets, *getattr(self, "_later_sets", ()),
                  *self._record_after, *self.steppers]
-        if found is None or any(c[-1] is None for c in calls):
+        if found is None or any(c.c_address is None for c in calls):
             return None
         # Every FMU runs Python in its calls (pythonfmu's, behind our loader or not): the GIL is kept
         hold_gil = all(slave.archive.kind != "other" for slave in self.slaves.values())
@@ -126,9 +150,8 @@ class Executor:
         return {name: {f"{kind}_s": self.spent[3 * i + k] for k, kind in enumerate(("doStep", "get", "set"))}
                 for i, name in enumerate(self.slaves)}
 
-    def _call(self, transfer: Transfer, index: dict[str, int], buffer: np.ndarray | None = None) -> tuple:
-        """(raw function, instance, value references, count, address, component, FMI call name, activity code,
-        profile slot, the raw function's C address or None)."""
+    def _call(self, transfer: Transfer, index: dict[str, int], buffer: np.ndarray | None = None) -> TransferCall:
+        """The transfer as a call on ``buffer`` (default: its kind's exchange buffer)."""
         slave = self.slaves[transfer.component]
         raw = slave.raw
         n = len(transfer.variables)
@@ -136,11 +159,12 @@ class Executor:
         vrs = (ctypes.c_uint * n)(*[slave.vr[v] for v in transfer.variables])
         code = activity(index[transfer.component], GET if transfer.op == "get" else SET)
         values = transfer.values if transfer.counts else None  # arrays: more values than references
-        return (raw.loop_function(transfer.op, transfer.kind, values), ctypes.c_void_p(raw.component), vrs,
-                ctypes.c_size_t(n), ctypes.c_void_p(buffer.ctypes.data + buffer.itemsize * transfer.slot),
-                transfer.component, raw.value_function_name(transfer.op.capitalize(), transfer.kind), code,
-                3 * index[transfer.component] + (_GET if transfer.op == "get" else _SET),
-                raw.c_function(transfer.op, transfer.kind))
+        return TransferCall(raw.loop_function(transfer.op, transfer.kind, values), ctypes.c_void_p(raw.component),
+                            vrs, ctypes.c_size_t(n),
+                            ctypes.c_void_p(buffer.ctypes.data + buffer.itemsize * transfer.slot),
+                            transfer.component, raw.value_function_name(transfer.op.capitalize(), transfer.kind), code,
+                            3 * index[transfer.component] + (_GET if transfer.op == "get" else _SET),
+                            raw.c_function(transfer.op, transfer.kind))
 
     def _status(self, status: int, name: str, call: str, t: float) -> None:
         slave = self.slaves[name]
@@ -339,12 +363,14 @@ class Executor:
 class _Program(compiled.Program):
     """A compiled program with, per call, the (component, FMI call name) its status is reported with."""
 
-    def __init__(self, loop: compiled.Loop, calls: list, check_at: Optional[int], columns=None,
-                 check_row: bool = False) -> None:
-        native = [(c[-1], c[1].value, c[2], c[3].value, c[4].value, c[7], c[8], compiled.TRANSFER) if len(c) == 10
-                  else (c[-1], c[1].value, None, 0, None, c[3], c[4], compiled.STEP) for c in calls]
+    def __init__(self, loop: compiled.Loop, calls: "list[TransferCall | StepCall]", check_at: Optional[int],
+                 columns=None, check_row: bool = False) -> None:
+        native = [compiled.NativeCall(c.c_address, c.component.value, c.vrs, c.n.value, c.address.value, c.code,
+                                      c.slot, compiled.TRANSFER) if isinstance(c, TransferCall) else
+                  compiled.NativeCall(c.c_address, c.component.value, None, 0, None, c.code, c.slot, compiled.STEP)
+                  for c in calls]
         super().__init__(loop, native, check_at, columns, check_row)
-        self.described = [(c[5], c[6]) if len(c) == 10 else (c[2], "DoStep") for c in calls]
+        self.described = [(c.name, c.call) if isinstance(c, TransferCall) else (c.name, "DoStep") for c in calls]
 
 
 class _Programs:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import ctypes
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import NamedTuple, Optional, Sequence
 
 from asmc_cosim.fmus import native
 
@@ -33,6 +33,18 @@ DONE, CALL_STATUS, NONFINITE_SLOT, NONFINITE_COLUMN = range(4)
 COLUMN_KINDS = {"Real": 0, "Integer": 1, "Boolean": 2}
 
 _i64, _ptr = ctypes.c_int64, ctypes.c_void_p
+
+
+class NativeCall(NamedTuple):
+    """One call of a :class:`Program`, as C makes it (``CallStruct``)."""
+    function: int                  # the C function's address
+    component: int                 # the instance's address
+    vrs: Optional[ctypes.Array]    # value references (None: a doStep)
+    n: int                         # their count
+    values: Optional[int]          # the first buffer slot's address (None: a doStep)
+    activity: int                  # the heartbeat's activity code
+    slot: int                      # the profile slot
+    kind: int                      # TRANSFER or STEP
 
 
 class CallStruct(ctypes.Structure):
@@ -133,11 +145,10 @@ class Loop:
 
 
 class Program:
-    """FMI calls made by one call into C: ``calls`` are (function address, component, value-reference array,
-    count, value address, activity code, profile slot, kind); before call ``check_at`` (``len(calls)``: after
+    """FMI calls made by one call into C: ``calls`` are :class:`NativeCall`; before call ``check_at`` (``len(calls)``: after
     the last; None: never) the exchange buffer is checked; ``columns`` [(column, kind, slot)] fill the row."""
 
-    def __init__(self, loop: Loop, calls: Sequence[tuple], check_at: Optional[int],
+    def __init__(self, loop: Loop, calls: Sequence[NativeCall], check_at: Optional[int],
                  columns: Optional[Sequence[tuple[int, str, int]]] = None, check_row: bool = False) -> None:
         self.loop = loop
         self._calls = (CallStruct * max(1, len(calls)))()
