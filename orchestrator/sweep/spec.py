@@ -349,7 +349,10 @@ def _dimensions(table: Any, scenario: Scenario, method: str, locate: Locator, wh
                 raise SweepError(f"{at}: {target!r} is sampled twice")
             seen.add(target)
             comp, var = target.split(".", 1)
-            if comp == "experiment" and comp not in scenario.components:
+            if comp == "experiment":  # in a sweep file "experiment." names the experiment (case_settings)
+                if comp in scenario.components:
+                    raise SweepError(f"{at}: {target!r}: in a sweep file \"experiment.\" names the experiment's "
+                                     "settings, so the scenario's component 'experiment' cannot be sampled; rename it")
                 if var not in EXPERIMENT_SETTINGS:
                     raise SweepError(f"{at}: a sweep may sample the experiment's {', '.join(EXPERIMENT_SETTINGS)} "
                                      f"only, not {var!r}")

@@ -194,3 +194,15 @@ def test_an_error_names_the_entrys_own_line_not_an_earlier_also_that_mentions_it
     line = text.splitlines().index('"controller.lambda2" = { values = [] }') + 1
     with pytest.raises(SweepError, match=f"also.toml:{line}: values of 'controller.lambda2' must be a non-empty list"):
         load_sweep(path)
+
+
+def test_a_component_named_experiment_is_refused_where_experiment_names_the_experiment(tmp_path):
+    """"experiment.step" is the experiment's step in a sweep file: a component of that name would be read as the
+    experiment by the workers, so sampling one is refused, naming why."""
+    scenario = tmp_path / "renamed.toml"
+    scenario.write_text((SCENARIOS / "paper-constant.toml").read_text().replace("reference", "experiment"))
+    path = tmp_path / "bad.toml"
+    path.write_text(BASE.replace(str(SCENARIOS / "paper-constant.toml"), str(scenario))
+                    + '\n[parameters]\n"experiment.v" = { uniform = [2.5, 10.0] }\n')
+    with pytest.raises(SweepError, match="the scenario's component 'experiment' cannot be sampled; rename it"):
+        load_sweep(path)
