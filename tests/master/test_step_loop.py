@@ -57,15 +57,13 @@ def test_the_paper_scenario_through_our_fmus_gives_the_same_rows_bit_for_bit():
 
 def test_the_gil_is_released_during_the_calls_when_an_fmu_is_not_a_python_one(c_fmus):
     """A C FMU's call may be long: the process's other threads (a Dask worker's) must run meanwhile."""
-    assert not outcome(parse_scenario(chain(c_fmus, stop=0.02)), compiled_library())[-1].endswith("Python)")
+    assert not outcome(chain(c_fmus, stop=0.02), compiled_library())[-1].endswith("Python)")
 
 
 @pytest.mark.parametrize("algorithm, extrapolation", [("gauss-seidel", "none"), ("jacobi", "none"),
                                                        ("jacobi", "linear")])
 def test_both_algorithms_and_extrapolation_give_the_same_rows(c_fmus, algorithm, extrapolation):
-    text = chain(c_fmus, algorithm=algorithm, stop=0.3).replace(
-        f'algorithm = "{algorithm}"', f'algorithm = "{algorithm}"\nextrapolation = "{extrapolation}"')
-    assert assert_same(parse_scenario(text))[0] == "completed"
+    assert assert_same(chain(c_fmus, algorithm=algorithm, stop=0.3, extrapolation=extrapolation))[0] == "completed"
 
 
 def test_integer_connections_and_recorded_integers_are_the_same(c_fmus):
@@ -123,7 +121,7 @@ def test_the_heartbeat_and_the_profile_are_kept_by_the_compiled_loop(c_fmus):
         beat = heartbeat()
         stores = seen.setdefault(loop, [])
         with step_loop.overridden(loop):  # after a step, the last call stored is the last component's doStep
-            result = run(parse_scenario(chain(c_fmus, stop=0.2)), progress=lambda k, n: stores.append(beat.where[0]))
+            result = run(chain(c_fmus, stop=0.2), progress=lambda k, n: stores.append(beat.where[0]))
         profile = result.metadata["profile"]
         for name in ("integ", "gain", "lag"):
             calls = profile["fmus"][name]
