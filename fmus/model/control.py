@@ -64,8 +64,9 @@ class ControllerParams:
         gain_bound1, gain_bound2: bounds of the plant's true over its nominal input gain in each
             channel [1], default 0 (off, the paper's). Where given, the layer of channel i is
             max(phi_b, gain_bound_i h p_i) at the step h of the last sample: inside it one step of the
-            sampled law moves S_i by at most its distance to 0, so the torque does not flip sign at every
-            step (the discrete-time chattering of a coarse step; docs/control.md section 8).
+            sampled law moves S_i by at most b_i / gain_bound_i times its distance to 0 (b_i the true
+            input gain ratio), below 2 where b_i < 2 gain_bound_i, so the torque does not flip sign at
+            every step (the discrete-time chattering of a coarse step; docs/control.md section 8).
         pole_x, pole_y: origin of the polar coordinates [m], default (0, 0), the paper's; the
             surface is written for robot and reference relative to it.
         invert_A: use the A^-1 law instead of the paper's (default False).
