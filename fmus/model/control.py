@@ -50,6 +50,12 @@ def robust_switching_gains(disturbances, nominal: RobotParams, margin: float = R
     return (margin * wheel_sum / (nominal.r * nominal.m), margin * nominal.R * wheel_sum / (nominal.r * nominal.I))
 
 
+def boundary_layer(phi_b: float, gain_bound: float, switching_gain: float, step: float) -> float:
+    """The boundary layer of one channel's sat(S/phi) at a step ``step`` [s]: phi_b, or gain_bound h p where
+    that is wider (:class:`ControllerParams`, ``gain_bound1``, ``gain_bound2``)."""
+    return max(phi_b, gain_bound * step * switching_gain)
+
+
 @dataclass(frozen=True)
 class ControllerParams:
     """Every controller parameter, flat (one FMU parameter each); paper values as defaults.
@@ -229,8 +235,8 @@ class TrackingController:
         S1, S2 = st.S1, st.S2
         layer1 = layer2 = p.phi_b
         if self._widens:  # the boundary layers at the last step (ControllerParams.gain_bound1, gain_bound2)
-            layer1 = max(layer1, p.gain_bound1 * self.last_step * p.p1)
-            layer2 = max(layer2, p.gain_bound2 * self.last_step * p.p2)
+            layer1 = boundary_layer(layer1, p.gain_bound1, p.p1, self.last_step)
+            layer2 = boundary_layer(layer2, p.gain_bound2, p.p2, self.last_step)
         r1 = -p.q1 * S1 - p.p1 * saturation(S1, layer1) - st.Phi0_1
         r2 = -p.q2 * S2 - p.p2 * saturation(S2, layer2) - st.Phi0_2
         guard = False

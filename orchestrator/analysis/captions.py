@@ -11,6 +11,8 @@ import math
 import textwrap
 from typing import Any, Mapping, Optional, Sequence
 
+from asmc_cosim.fmus.model.control import boundary_layer
+
 from ..scenario import Scenario
 
 DISTURBANCE_PREFIX = "tau_d"
@@ -101,5 +103,5 @@ def boundary_layers(scenario: Scenario) -> Optional[tuple[float, float]]:
     for channel in (1, 2):
         bound = number_start_value(scenario, controller, f"gain_bound{channel}") or 0.0
         gain = number_start_value(scenario, controller, f"p{channel}") or 0.0
-        layers.append(max(phi_b, bound * step * gain))
+        layers.append(boundary_layer(phi_b, bound, gain, step))  # the controller's own rule
     return layers[0], layers[1]
