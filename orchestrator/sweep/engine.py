@@ -54,6 +54,15 @@ class SweepOutcome:
         return self.jobs_run / self.wall_s if self.wall_s > 0 else 0.0
 
 
+# One task per worker thread at a time (no queued task shares a dying worker), and no retry of a task
+# whose worker died: a crashing case must not take other workers down with it.  Shorter in-memory logs on
+# the local workers: the defaults keep filling for thousands of tasks and read as memory growth.  The
+# preload keeps a closing local worker's shutdown races off the sweep's stderr (worker_logs.py).
+CLUSTER_SETTINGS = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0,
+                    "distributed.admin.low-level-log-length": 100, "distributed.admin.log-length": 1000,
+                    "distributed.worker.preload": [f"{__package__}.worker_logs"]}
+
+
 def case_jobs(sweep: Sweep) -> list[CaseJob]:
     """Every (case, variant) job of the sweep, in case order."""
     targets = sweep.targets
@@ -280,17 +289,11 @@ def _run_on_cluster(jobs: list[CaseJob], scenario, on_result: Callable[[dict], N
     except ImportError:
         raise SweepError("a distributed sweep needs Dask: pip install 'asmc-cosim[sweep]' "
                          "(or --workers 0 to run serially)") from None
-    # One task per worker thread at a time (no queued task shares a dying worker), and no retry
-    # of a task whose worker died: a crashing case must not take other workers down with it.
-    # Shorter in-memory logs on the local workers: the defaults keep filling for thousands of
-    # tasks and read as memory growth.
-    settings = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0,
-                "distributed.admin.low-level-log-length": 100, "distributed.admin.log-length": 1000}
     client = cluster = None
     token = f"{os.getpid()}-{time.time_ns()}"
     plugin = f"asmc-cosim-sweep-{token}"
     try:
-        with dask.config.set(settings):
+        with dask.config.set(CLUSTER_SETTINGS):
             client, cluster = _connect(Client, LocalCluster, workers, scheduler, scheduler_timeout_s, scratch)
         blobs = {c.archive.sha256: Path(c.archive.path).read_bytes() for c in scenario.components.values()}
         client.register_plugin(SweepPayload(token, scenario, blobs), name=plugin)
