@@ -24,7 +24,6 @@ import hashlib
 import importlib
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import uuid
@@ -36,6 +35,7 @@ from xml.etree import ElementTree as ET
 
 from . import loader as c_loader
 from .cache import STALE_STAGING_S, cache_root
+from .native import run_build_tool
 
 PYTHONFMU_VERSION = "0.7.0"
 PACKAGE_ROOT = Path(__file__).resolve().parent
@@ -161,8 +161,7 @@ def build_fmu(name: str, out_dir: Path, fmi_version: str = "2.0", loader: bool =
             code = ("import sys; from pythonfmu3.builder import FmuBuilder; "
                     "FmuBuilder.build_FMU(sys.argv[1], dest=sys.argv[2], project_files=sys.argv[3:], "
                     "canGetAndSetFMUState=True, canSerializeFMUState=True)")
-        proc = subprocess.run([sys.executable, "-c", code, str(script), str(raw), str(pkg), str(requirements)],
-                              capture_output=True, text=True, cwd=tmp)
+        proc = run_build_tool([sys.executable, "-c", code, str(script), str(raw), str(pkg), str(requirements)], tmp)
         if proc.returncode != 0:
             raise RuntimeError(f"pythonfmu failed to build {name}:\n{proc.stderr.strip()}")
         built = raw / f"{spec.model_identifier}.fmu"
@@ -268,7 +267,9 @@ def _bytecode(entries: dict[str, bytes]) -> dict[str, bytes]:
     with tempfile.TemporaryDirectory(prefix="asmc_pyc_") as tmp:
         for k, (name, data) in enumerate(sorted(sources.items())):
             (Path(tmp) / f"{k:05d}.py").write_bytes(data)
-        subprocess.run([sys.executable, "-I", "-c", _COMPILE_ALL, tmp], check=True, capture_output=True)
+        done = run_build_tool([sys.executable, "-I", "-c", _COMPILE_ALL, tmp], tmp)
+        if done.returncode != 0:
+            raise RuntimeError(f"compiling the FMU's Python sources failed:\n{done.stderr.strip()}")
         for k, name in enumerate(sorted(sources)):
             folder, _, file = name.rpartition("/")
             compiled[f"{folder}/__pycache__/{file[:-3]}.{tag}.pyc"] = (Path(tmp) / f"{k:05d}.pyc").read_bytes()

@@ -199,6 +199,28 @@ def _source(source: Path, label: str) -> bytes:
         raise KernelNotCompiled(f"the {label}'s source cannot be read: {why}") from None
 
 
+def run_build_tool(command: list[str], folder: Path | str, grace_s: float = 5.0) -> subprocess.CompletedProcess:
+    """``command`` run in ``folder`` (a temporary folder of ours) with its output captured, as text.
+
+    Its own temporary files go into ``folder`` too (``TMPDIR``), so that nothing it leaves stays in the
+    user's $TMPDIR; and where this process is interrupted (Ctrl-C, a stop signal) it is ended by SIGTERM,
+    on which gcc and Python remove their temporary files, and killed only after ``grace_s`` seconds.
+    (``subprocess.run`` kills at once: a gcc killed so leaves its ``cc*.s`` behind.)"""
+    with subprocess.Popen(command, cwd=folder, env={**os.environ, "TMPDIR": str(folder)}, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True) as proc:
+        try:
+            out, err = proc.communicate()
+        except BaseException:
+            proc.terminate()
+            try:
+                proc.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            raise
+    return subprocess.CompletedProcess(command, proc.returncode, out, err)
+
+
 def compile_library(source: Path, label: str) -> bytes:
     """The shared library compiled from the C file ``source`` for this machine, as bytes; raises
     :class:`KernelNotCompiled` saying why (``label`` names it in the messages: "WNN kernel")."""
@@ -212,8 +234,7 @@ def compile_library(source: Path, label: str) -> bytes:
         (Path(tmp) / source.name).write_bytes(_source(source, label))
         # Relative names and the temporary folder as cwd keep the library free of build paths
         # (two builds of an FMU are byte-identical).
-        proc = subprocess.run([compiler, *flags(source), "-o", "library.so", source.name, "-lm"], cwd=tmp,
-                              capture_output=True, text=True)
+        proc = run_build_tool([compiler, *flags(source), "-o", "library.so", source.name, "-lm"], tmp)
         if proc.returncode != 0:
             lines = [line.strip() for line in proc.stderr.splitlines() if line.strip()]
             first = next((line for line in lines if "error" in line), lines[0] if lines else "no message")

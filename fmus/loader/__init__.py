@@ -11,13 +11,14 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
-import subprocess
 import sys
 import sysconfig
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
+
+from ..native import run_build_tool
 
 HERE = Path(__file__).resolve().parent
 SOURCES = ("loader.c", "fmi2_forwarded.inc", "fmi2_fast_path.inc", "fmi3_forwarded.inc")
@@ -126,7 +127,7 @@ def compile_loader(fmi_version: str, model_identifier: str, token: str, builder:
         command = [compiler, "-std=c99", "-O2", "-Wall", "-Wextra", "-Wno-format-truncation", "-fPIC", "-shared",
                    "-fvisibility=hidden", "-I.", "-I", str(_fmpy_headers()), "-o", "loader.so", "loader.c",
                    "-ldl", "-lpthread"]
-        proc = subprocess.run(command, cwd=folder, capture_output=True, text=True)
+        proc = run_build_tool(command, folder)
         if proc.returncode != 0:
             lines = [line.strip() for line in proc.stderr.splitlines() if line.strip()]
             first = next((line for line in lines if "error" in line), lines[0] if lines else "no message")

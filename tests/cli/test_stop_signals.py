@@ -362,3 +362,24 @@ def test_a_command_run_inside_a_callers_process_gives_back_its_stop_signal_handl
         assert sys.unraisablehook is hook
     finally:
         restore_stop_handlers(before)
+
+
+@pytest.mark.slow
+def test_a_stop_signal_while_the_fmus_are_built_leaves_nothing_in_tmpdir(tmp_path):
+    """The first run on a machine builds the FMUs (pythonfmu, gcc for the loader and the kernels): SIGTERM at
+    moments through that build ends the run as interrupted, and neither the build's folders nor its tools'
+    own temporary files (gcc's ``cc*.s``, left by a gcc killed outright) stay in $TMPDIR."""
+    scenario = Path(__file__).resolve().parents[2] / "scenarios" / "paper-constant.toml"
+    for index, moment in enumerate([0.6 + 0.6 * i for i in range(8)]):
+        tmpdir, cache = tmp_path / f"tmp{index}", tmp_path / f"cache{index}"
+        tmpdir.mkdir()
+        env = {**os.environ, "TMPDIR": str(tmpdir), "ASMC_COSIM_CACHE": str(cache)}
+        proc = _start(scenario, tmp_path / f"out{index}", "--stop", "0.01", env=env)
+        time.sleep(moment)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        where = f"SIGTERM {moment:.1f} s after the start: exit {proc.returncode}, stderr {err!r}"
+        assert "Traceback" not in err, where
+        assert proc.returncode == 0 or proc.returncode == 1 and "interrupted (SIGTERM)" in err, where
+        time.sleep(0.5)  # anything the process's children still do
+        assert sorted(p.name for p in tmpdir.rglob("*")) == [], where
