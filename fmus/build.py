@@ -35,7 +35,7 @@ from xml.etree import ElementTree as ET
 
 from . import loader as c_loader
 from .cache import STALE_STAGING_S, cache_root
-from .native import run_build_tool
+from .native import find_compiler, run_build_tool
 
 PYTHONFMU_VERSION = "0.7.0"
 PACKAGE_ROOT = Path(__file__).resolve().parent
@@ -460,7 +460,7 @@ def cached_fmu(name: str, fmi_version: str = "2.0") -> Path:
     spec = FMUS[name]
     # The kind of FMU is part of the key: installing a compiler later gives the loader FMU.
     kind = f"loader-{c_loader.sources_hash()[:8]}" \
-        if c_loader.supported_platform() and c_loader.find_compiler() else "plain"
+        if c_loader.supported_platform() and find_compiler() else "plain"
     folder = cache_root() / f"{source_hash(spec, fmi_version)[:16]}-{kind}-{interpreter_key()}"
     path = folder / f"{spec.model_identifier}.fmu"
     if path.is_file():

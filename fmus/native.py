@@ -20,17 +20,19 @@ Where none applies or the library does not load, the Python code runs, with the 
 source says how it keeps them bit-identical).  Every library's name carries the hash of its bytes, checked
 before it is loaded (:func:`check_hash`): a file cut short would kill the process that loads it (SIGBUS).
 
-Building: the compiler is the FMU loader's (``$CC`` where it is set, else ``cc`` or ``gcc``); the flags keep
-IEEE arithmetic as numpy does it (no fused multiply-add, no fast-math).  Nothing here is specific to the
-robot: the master's core uses it for its step loop, and it is bundled into every FMU with the model (its
-building half imports the FMU cache and the loader's compiler lookup only when it runs, which it never does
-inside an FMU).
+Building: the compiler (:func:`find_compiler`: ``$CC`` where it is set, else ``cc`` or ``gcc``; the FMU
+loader's too) runs through :func:`run_build_tool`, as every build tool of the project does, so that an
+interrupted build leaves nothing in $TMPDIR; the flags keep IEEE arithmetic as numpy does it (no fused
+multiply-add, no fast-math).  Nothing here is specific to the robot: the master's core uses it for its
+step loop, and it is bundled into every FMU with the model (its building half imports the FMU cache only
+when it runs, which it never does inside an FMU).
 """
 from __future__ import annotations
 
 import ctypes
 import hashlib
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -199,6 +201,23 @@ def _source(source: Path, label: str) -> bytes:
         raise KernelNotCompiled(f"the {label}'s source cannot be read: {why}") from None
 
 
+def find_compiler() -> Optional[str]:
+    """The C compiler: ``$CC`` where it is set (None if it names no program: it overrides the others),
+    else ``cc`` or ``gcc`` on PATH."""
+    chosen = os.environ.get("CC")
+    if chosen:
+        return shutil.which(chosen)
+    return shutil.which("cc") or shutil.which("gcc")
+
+
+def no_compiler_reason() -> str:
+    """Why :func:`find_compiler` found none, for the messages that say what was built without one."""
+    chosen = os.environ.get("CC")
+    if chosen:
+        return f"$CC ({chosen}) names no program, and $CC overrides cc and gcc"
+    return "no C compiler found ($CC, cc or gcc)"
+
+
 def run_build_tool(command: list[str], folder: Path | str, grace_s: float = 5.0) -> subprocess.CompletedProcess:
     """``command`` run in ``folder`` (a temporary folder of ours) with its output captured, as text.
 
@@ -226,7 +245,6 @@ def compile_library(source: Path, label: str) -> bytes:
     :class:`KernelNotCompiled` saying why (``label`` names it in the messages: "WNN kernel")."""
     if not sys.platform.startswith("linux"):
         raise KernelNotCompiled(f"the {label} is compiled on Linux only (where it is tested), not {sys.platform}")
-    from .loader import find_compiler, no_compiler_reason
     compiler = find_compiler()
     if compiler is None:
         raise KernelNotCompiled(no_compiler_reason())
@@ -256,7 +274,6 @@ def kernel_folder() -> Path:
 
 def _key(source: Path, label: str) -> str:
     """What the library depends on: the source, the flags, the compiler (path, size, time), the platform."""
-    from .loader import find_compiler
     digest = hashlib.sha256(_source(source, label))
     compiler = find_compiler() or ""
     try:

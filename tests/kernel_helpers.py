@@ -4,7 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from asmc_cosim.fmus.loader import find_compiler
+from asmc_cosim.fmus.native import find_compiler
 from asmc_cosim.fmus.native import hashed_name
 
 

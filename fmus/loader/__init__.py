@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
-from ..native import run_build_tool
+from ..native import find_compiler, no_compiler_reason, run_build_tool
 
 HERE = Path(__file__).resolve().parent
 SOURCES = ("loader.c", "fmi2_forwarded.inc", "fmi2_fast_path.inc", "fmi3_forwarded.inc")
@@ -41,23 +41,6 @@ class Builder:
 def supported_platform() -> bool:
     """The loader is written for (and tested on) Linux x86-64."""
     return sys.platform.startswith("linux") and os.uname().machine == "x86_64"
-
-
-def find_compiler() -> Optional[str]:
-    """The C compiler: ``$CC`` where it is set (None if it names no program: it overrides the others),
-    else ``cc`` or ``gcc`` on PATH."""
-    chosen = os.environ.get("CC")
-    if chosen:
-        return shutil.which(chosen)
-    return shutil.which("cc") or shutil.which("gcc")
-
-
-def no_compiler_reason() -> str:
-    """Why :func:`find_compiler` found none, for the messages that say what was built without one."""
-    chosen = os.environ.get("CC")
-    if chosen:
-        return f"$CC ({chosen}) names no program, and $CC overrides cc and gcc"
-    return "no C compiler found ($CC, cc or gcc)"
 
 
 def sources_hash() -> str:

@@ -16,7 +16,7 @@ from kernel_helpers import describe_in_a_fresh_process, foreign_library
 
 from asmc_cosim.fmus import native
 
-from asmc_cosim.fmus.loader import find_compiler
+from asmc_cosim.fmus.native import find_compiler
 from asmc_cosim.fmus.model import WaveletNetwork, WnnParams, simulate, wnn_kernel
 from asmc_cosim.fmus.model.paper import STEP, T_STOP, paper_controller, paper_plant, paper_reference
 
