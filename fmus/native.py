@@ -222,22 +222,56 @@ def run_build_tool(command: list[str], folder: Path | str, grace_s: float = 5.0)
     """``command`` run in ``folder`` (a temporary folder of ours) with its output captured, as text.
 
     Its own temporary files go into ``folder`` too (``TMPDIR``), so that nothing it leaves stays in the
-    user's $TMPDIR; and where this process is interrupted (Ctrl-C, a stop signal) it is ended by SIGTERM,
-    on which gcc and Python remove their temporary files, and killed only after ``grace_s`` seconds.
-    (``subprocess.run`` kills at once: a gcc killed so leaves its ``cc*.s`` behind.)"""
+    user's $TMPDIR.  It runs in a process group of its own: where this process is interrupted (Ctrl-C, a
+    stop signal), the whole group (gcc's driver and its ``cc1``, ``as``, ``ld``) is ended by SIGTERM, on
+    which gcc and Python remove their temporary files, and killed after ``grace_s`` seconds; the call
+    returns (raising) only once no process of the group runs, so that none writes into ``folder`` as it is
+    removed.  (``subprocess.run`` kills the driver alone, at once: its ``cc*.s`` stayed, and its ``as``
+    went on writing ``cc*.o`` into a folder being removed.)"""
     with subprocess.Popen(command, cwd=folder, env={**os.environ, "TMPDIR": str(folder)}, stdout=subprocess.PIPE,
-                          stderr=subprocess.PIPE, text=True) as proc:
+                          stderr=subprocess.PIPE, text=True, process_group=0) as proc:
         try:
             out, err = proc.communicate()
         except BaseException:
-            proc.terminate()
-            try:
-                proc.wait(timeout=grace_s)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            _end_group(proc, grace_s)
             raise
     return subprocess.CompletedProcess(command, proc.returncode, out, err)
+
+
+def _end_group(proc: subprocess.Popen, grace_s: float) -> None:
+    """SIGTERM to ``proc``'s process group, then SIGKILL after ``grace_s``, until none of it runs."""
+    import signal
+    for signum in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, signum)
+        except ProcessLookupError:
+            return
+        deadline = time.monotonic() + grace_s
+        while time.monotonic() < deadline:
+            proc.poll()  # reaps the leader
+            if not _group_running(proc.pid):
+                return
+            time.sleep(0.01)
+
+
+def _group_running(pgid: int) -> bool:
+    """Whether a process of group ``pgid`` runs (zombies aside: an orphan is reaped by PID 1, and a
+    container's PID 1 may never reap it).  Without /proc: whether its leader runs."""
+    proc_root = Path("/proc")
+    if not proc_root.is_dir():
+        try:
+            os.killpg(pgid, 0)
+            return True
+        except ProcessLookupError:
+            return False
+    for stat in proc_root.glob("[0-9]*/stat"):
+        try:
+            state, _ppid, group = stat.read_text().rsplit(")", 1)[1].split()[:3]
+        except (OSError, ValueError, IndexError):
+            continue  # ended as we read
+        if int(group) == pgid and state != "Z":
+            return True
+    return False
 
 
 def compile_library(source: Path, label: str) -> bytes:
