@@ -8,7 +8,8 @@ PACKAGES = ("orchestrator", "fmus")
 #: The generic master: knows FMUs, variables and scenarios, nothing about robots.
 CORE = {f"asmc_cosim.orchestrator.{name}" for name in (
     "scenario", "builder", "fmu", "algorithms", "executor", "observers", "execution", "manipulators", "provenance",
-    "heartbeat", "errors", "stop_signals", "extras", "realtime", "step_loop", "fmi", "fmi.types", "fmi.binding")}
+    "heartbeat", "errors", "stop_signals", "extras", "realtime", "step_loop", "programs", "fmi", "fmi.types",
+    "fmi.binding")}
 #: Outside the core, what it may use: compiling and caching a C library (its step loop's), the time grid and
 #: the results' indexing (each one rule with the direct simulator), nothing robot-specific.
 GENERIC = {"asmc_cosim.fmus.native", "asmc_cosim.fmus.time_grid", "asmc_cosim.fmus.signals"}
