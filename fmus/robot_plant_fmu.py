@@ -53,7 +53,7 @@ class RobotPlantSlave(GuardedSlave):
         v = self.value
         limit = v("torque_limit")
         self.plant = RobotPlant(
-            params=RobotParams(m=v("m"), I=v("I"), r=v("r"), R=v("R"), d=v("d")),
+            params=self._params(),
             disturbance=self._disturbance(),
             options=PlantOptions(torque_limit=limit if limit > 0.0 else math.inf,
                                  wheel_friction=v("wheel_friction"), max_internal_step=v("max_internal_step")),
@@ -65,8 +65,15 @@ class RobotPlantSlave(GuardedSlave):
         v = self.value
         return Disturbance(**{name: (v(f"{stem}_l"), v(f"{stem}_r")) for name, stem in DISTURBANCE_NAMES.items()})
 
+    def _params(self) -> RobotParams:
+        v = self.value
+        return RobotParams(m=v("m"), I=v("I"), r=v("r"), R=v("R"), d=v("d"))
+
     def tunable_changed(self, name: str) -> None:
-        self.plant.disturbance = self._disturbance()
+        if name in ("m", "I"):  # a payload: the plant's parameters from now on, its state kept
+            self.plant.change_params(self._params())
+        else:
+            self.plant.disturbance = self._disturbance()
 
     def compute_outputs(self):
         return (*self.plant.state, *self.plant.disturbance.evaluate(self._time), *self._mean_acceleration)

@@ -36,3 +36,11 @@ def communication_steps(start: float, stop: float, step: float, names: tuple[str
     if steps < 1 or abs(steps * step - horizon) > 8.0 * EPSILON * horizon + 1e-9 * step:
         raise ValueError(f"the horizon {horizon!r} s is not a whole number of steps of {step!r} s")
     return steps
+
+
+def point_at_or_after(start: float, step: float, steps: int, time: float) -> int:
+    """The index k of the first communication point t_k = start + k * step at or after ``time`` [s] (a time
+    within 1e-9 of a step before a point is taken as on it: 10.0 is point 10000 of a 1 ms grid, though
+    0.001 * 10000 rounds otherwise), clamped to the grid's 0 .. ``steps``."""
+    k = math.ceil((time - start) / step - 1e-9)
+    return min(max(k, 0), steps)

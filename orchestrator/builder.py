@@ -24,9 +24,10 @@ from .algorithms import exchange_order
 from .fmi import KINDS
 from .fmi.types import integer_range
 from .fmu import FmuArchive, FmuLoadError, open_fmu
-from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, TEXT_TYPES, Component, Connection, Experiment, FrozenMap,
-                       InputSignals, Scenario, ScenarioError, SignalTarget, check_name, check_recordable, frozen,
-                       is_text, movable, recordable, shown, text_value_problem)
+from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, TEXT_TYPES, Component, Connection, Event, Experiment,
+                       FrozenMap, InputSignals, Scenario, ScenarioError, SignalTarget, check_event_target,
+                       check_event_times, check_name, check_recordable, frozen, is_finite_number, is_text, movable,
+                       recordable, shown, text_value_problem)
 
 
 #: The types an input file feeds, for messages.
@@ -48,6 +49,7 @@ class ScenarioBuilder:
         self.start_where: dict[tuple[str, str], str] = {}  # where each start value was set, for messages
         self.inputs: list[InputSignals] = []
         self.analysis: dict[str, Any] = {}
+        self.events: list[Event] = []
         self._fed: dict[tuple[str, str], str] = {}
 
     def set_experiment(self, start: float, stop: float, step: float, algorithm: str = "gauss-seidel",
@@ -192,6 +194,25 @@ class ScenarioBuilder:
                                 "say where it goes with connect = [\"column -> component.input\"]")
         return owners[0], column
 
+    def add_event(self, time: float, values: Mapping[str, Any], where: Optional[str] = None) -> None:
+        """At ``time`` [s], set ``values`` {"component.variable": value}: tunable parameters or inputs no
+        connection or input file feeds (checked by :meth:`build`, when every feed is known)."""
+        here = where or self.where
+        if not is_finite_number(time):
+            raise ScenarioError(f"{here}: event time must be a finite number [s], got {shown(time)}")
+        if not isinstance(values, Mapping) or not values:
+            raise ScenarioError(f"{here}: an event needs set = {{ \"component.variable\" = value, ... }}, got "
+                                f"{shown(values)}")
+        pairs = {}
+        for text, value in values.items():
+            if not isinstance(text, str) or text.count(".") < 1:
+                raise ScenarioError(f"{here}: event variable {text!r} must be \"component.variable\"")
+            component, var = text.split(".", 1)
+            self.reference(component, var, here, "event variable")
+            check_event_target(self.components[component], var, value, here)
+            pairs[(component, var)] = value
+        self.events.append(Event(float(time), FrozenMap(pairs), here))
+
     def set_analysis(self, analysis: Mapping[str, Any]) -> None:
         """Tables the master carries without reading them (e.g. the robot's [analysis.tracking])."""
         self.analysis = dict(analysis)
@@ -209,7 +230,16 @@ class ScenarioBuilder:
         scenario = Scenario(name=self.name, path=self.path, description=self.description, experiment=self.experiment,
                             components=FrozenMap(self.components), connections=tuple(self.connections),
                             record=tuple(record), variants=frozen(self.variants), analysis=frozen(self.analysis),
-                            source=self.source, inputs=tuple(self.inputs))
+                            source=self.source, inputs=tuple(self.inputs),
+                            events=tuple(sorted(self.events, key=lambda e: e.time)))
+        check_event_times(scenario.events, scenario.experiment)
+        for event in scenario.events:  # an input a feed sets at every point would take the event's value for none
+            for component, var in event.values:
+                feed = scenario.fed_by(component, var)
+                if feed is not None:
+                    raise ScenarioError(f"{event.where}: event variable {component}.{var} is an input fed by {feed}, "
+                                        "which sets it at every communication point: the event's value would last "
+                                        "no step (set it at its source instead)")
         for name, component in self.components.items():  # the file's own start values of fed inputs
             for var in component.parameters:
                 scenario.check_settable(name, var, self.start_where.get((name, var), self.where))

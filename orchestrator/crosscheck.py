@@ -214,6 +214,9 @@ def crosscheck(scenario: Scenario, variant: Optional[str] = None, masters: Seque
     """Run ``scenario`` here (Jacobi) and in each master; return per-master differences and the signal lists.
     ``progress`` is called with each master's name as it starts."""
     sc = configure(scenario, variant, algorithm="jacobi")
+    if sc.events:
+        raise InputError(f"{sc.events[0].where}: crosscheck gives the other masters the system as SSP 1.0, which "
+                         "holds start values only: a scenario with [[events]] cannot be cross-checked")
     compared, skipped = compared_signals(sc)
     exp = sc.experiment
     with tempfile.TemporaryDirectory(prefix="asmc_crosscheck_") as tmp:

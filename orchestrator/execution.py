@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time as wallclock
 from dataclasses import dataclass, field
-from typing import Callable, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
@@ -168,6 +168,37 @@ class TextReader:
 def _type_of(slave: Slave, var: str) -> str:
     """The kind of each value of ``var`` (an array: of its elements)."""
     return value_kind(slave.variables[var])
+
+
+def _set_value(slave: Slave, var: str, value: Any) -> None:
+    """``var`` set to ``value`` (an array: its elements, row-major), a start value's or an event's."""
+    values = flat_elements(value) if is_array(slave.variables[var]) else [value]
+    slave.call("set", _type_of(slave, var), [slave.vr[var]], values)
+
+
+class TimedEvents:
+    """A run's timed events (:class:`~orchestrator.scenario.Event`): each applied at its communication point,
+    before that point's exchange; the metadata's ``events`` entry marks it applied."""
+
+    def __init__(self, scenario: Scenario, slaves: dict[str, Slave], described: list[dict]) -> None:
+        exp = scenario.experiment
+        self._due = [(event.step(exp), event, entry) for event, entry in zip(scenario.events, described)]
+        self._slaves = slaves
+        self._next = 0
+        #: The step index of the next event (-1: none left): the loop compares it with k.
+        self.next_step = self._due[0][0] if self._due else -1
+
+    def apply(self, k: int) -> int:
+        """Every event due at step ``k``; returns the next one's step (-1: none left)."""
+        due = self._due
+        while self._next < len(due) and due[self._next][0] == k:
+            _, event, entry = due[self._next]
+            for (component, var), value in event.values.items():
+                _set_value(self._slaves[component], var, value)
+            entry["applied"] = True
+            self._next += 1
+        self.next_step = due[self._next][0] if self._next < len(due) else -1
+        return self.next_step
 
 
 def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[Observer] = (),
@@ -367,9 +398,9 @@ class _Run:
         for name in names:
             slaves[name].call("enter_initialization_mode")
             for var, value in scenario.components[name].parameters.items():
-                values = flat_elements(value) if is_array(slaves[name].variables[var]) else [value]
-                slaves[name].call("set", _type_of(slaves[name], var), [slaves[name].vr[var]], values)
+                _set_value(slaves[name], var, value)
         self.feeds = InputFeeds(scenario, slaves, exp.start, exp.step, exp.steps, exp.stop)
+        self.events = TimedEvents(scenario, slaves, self.meta["events"])
         self.feeds.apply(0)  # the inputs' values at t0, before the initial unknowns are computed
         for name in names:
             slaves[name].call("exit_initialization_mode")
@@ -391,10 +422,14 @@ class _Run:
         jacobi = exp.algorithm == "jacobi"
         progress, report_every, pacer = self.progress, max(1, n // 200), self.pacer
         beat_steps, beat_time, stop_requested, deadline = self.beat_steps, self.beat_time, self.stop_requested, self.deadline
+        events = self.events
+        next_event = events.next_step
         for k in range(n + 1):
             t = t0 + k * h if k < n else stop
             if feeds:
                 feeds.apply(k)
+            if k == next_event:
+                next_event = events.apply(k)
             kept = every == 1 or k % every == 0 or k == n
             # Jacobi records what its gets read, before this point's sets (after the first point, which is in
             # dependency order): the texts too

@@ -39,5 +39,6 @@ def run_metadata(scenario: Scenario, extra: Optional[dict] = None) -> dict:
             "inputs": [{"file": str(i.path), "sha256": i.sha256,
                         "connect": [f"{t.column} -> {t.component}.{t.variable}" for t in i.targets],
                         "held": [f"{t.component}.{t.variable}" for t in i.targets if t.held]} for i in scenario.inputs],
+            "events": [event.described(exp) for event in scenario.events],
             "enumerations": enumeration_items(scenario), "not_recordable": unrecordable_outputs(scenario),
             "versions": versions()}

@@ -18,7 +18,7 @@ from typing import Any, Mapping, NamedTuple, Optional
 
 import numpy as np
 
-from asmc_cosim.fmus.time_grid import MAX_STEPS, communication_steps  # one rule with the direct simulator
+from asmc_cosim.fmus.time_grid import MAX_STEPS, communication_steps, point_at_or_after  # one rule with the direct simulator
 from .errors import InputError
 from .fmi import KINDS, NUMERIC_KINDS
 from .fmi.types import integer_range
@@ -366,6 +366,47 @@ def _check_scalar_start(component: Component, var: str, v: Any, type_name: str, 
                                 f"range {span}")
 
 
+@dataclass(frozen=True)
+class Event:
+    """A timed event: ``values`` {(component, variable): value} set at the first communication point at or
+    after ``time`` [s] (:meth:`step`), before that point's exchange, so that the step from it sees them.
+    ``where`` names the event in messages (file and line)."""
+
+    time: float
+    values: Mapping[tuple[str, str], Any]
+    where: str = "<scenario>"
+
+    def step(self, experiment: Experiment) -> int:
+        """The index k of the communication point the event is applied at."""
+        return point_at_or_after(experiment.start, experiment.step, experiment.steps, self.time)
+
+    def described(self, experiment: Experiment) -> dict[str, Any]:
+        """The event as the run's metadata gives it (``applied`` turns true when it is)."""
+        k = self.step(experiment)
+        at = experiment.stop if k == experiment.steps else experiment.start + k * experiment.step
+        return {"time": self.time, "applied_at": at, "step": k, "applied": False,
+                "set": {f"{c}.{v}": value for (c, v), value in self.values.items()}}
+
+
+def check_event_target(component: Component, var: str, value: Any, where: str) -> None:
+    """What an event may set: a tunable parameter, or an input (not one a feed sets: :meth:`Scenario.fed_by`),
+    with a value checked as a start value is."""
+    check_start_value(component, var, value, where, "event variable")
+    v = component.archive.variables[var]
+    if v.causality == "parameter" and v.variability != "tunable":
+        raise ScenarioError(f"{where}: event variable {var!r} of {component.name!r} is a {v.variability} parameter: "
+                            "FMI lets a master change only tunable parameters (and inputs) once the simulation "
+                            "runs; set it as a start value instead")
+
+
+def check_event_times(events: tuple[Event, ...], experiment: Experiment) -> None:
+    """Every event's time within the experiment's [start, stop]: one outside would never be applied."""
+    for event in events:
+        if not experiment.start <= event.time <= experiment.stop:
+            raise ScenarioError(f"{event.where}: event time {event.time!r} s is outside the experiment "
+                                f"[{experiment.start!r}, {experiment.stop!r}] s: it would never be applied")
+
+
 def _bound(text: Any) -> Optional[float]:
     try:
         return None if text in (None, "") else float(text)
@@ -449,6 +490,7 @@ class Scenario:
     analysis: Mapping[str, Any]
     source: str = ""
     inputs: tuple[InputSignals, ...] = ()
+    events: tuple[Event, ...] = ()  # in time order
     variant: Optional[str] = None
     overrides: Mapping[tuple[str, str], Any] = field(default_factory=FrozenMap)
 
@@ -500,8 +542,10 @@ class Scenario:
                  f"{origin} " + ", ".join(f"{k}={shown(v)}" for k, v in changes.items()))
         extrapolation = exp.extrapolation if table["algorithm"] == "jacobi" else "none"
         interval = changes.get("output_interval", exp.output_interval)
-        return replace(self, experiment=Experiment.make(table["start"], table["stop"], table["step"],
-                                                        table["algorithm"], where, extrapolation, interval))
+        experiment = Experiment.make(table["start"], table["stop"], table["step"], table["algorithm"], where,
+                                     extrapolation, interval)
+        check_event_times(self.events, experiment)
+        return replace(self, experiment=experiment)
 
     def with_record(self, record: list[tuple[str, str]]) -> "Scenario":
         """A copy recording ``record`` instead: (component, variable) pairs of numeric variables, each once."""

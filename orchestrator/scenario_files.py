@@ -28,6 +28,10 @@ Format (see README, "Scenario format")::
     [variants.smc]
     "controller.algorithm" = "smc"
 
+    [[events]]                                         # optional, repeatable: a change at a time
+    time = 10.0                                        # [s]: at the first communication point at or after it
+    set = { "plant.m" = 18.0, "plant.I" = 3.0 }        # tunable parameters, or inputs nothing feeds
+
     [analysis.tracking]                                # optional: robot metrics from recorded signals
     x = "plant.x"                                      # ... y, theta, x_r, y_r, theta_r, tau_l, tau_r
 """
@@ -44,7 +48,8 @@ from .analysis.tracking import check_analysis
 from .builder import ScenarioBuilder
 from .scenario import ALGORITHMS, EXTRAPOLATIONS, Scenario, ScenarioError, is_finite_number, shown
 
-_TOP_LEVEL = {"scenario", "experiment", "components", "connections", "record", "variants", "analysis", "inputs"}
+_TOP_LEVEL = {"scenario", "experiment", "components", "connections", "record", "variants", "analysis", "inputs",
+              "events"}
 _INPUT_CONNECTION = re.compile(r"^\s*(\S+)\s*->\s*([A-Za-z_][\w]*)\.(\S+)\s*$")
 _CONNECTION = re.compile(r"^\s*([A-Za-z_][\w]*)\.(\S+)\s*->\s*([A-Za-z_][\w]*)\.(\S+)\s*$")
 FmuResolver = Callable[[str, Path], Path]
@@ -56,6 +61,11 @@ class Locator:
     def __init__(self, text: str, path: Optional[Path]) -> None:
         self.lines = text.splitlines()
         self.path = path
+
+    def nth(self, needle: str, index: int) -> str:
+        """The line of the ``index``-th (from 0) line holding ``needle``; the file alone if there are fewer."""
+        numbers = [number for number, line in enumerate(self.lines, start=1) if needle in line]
+        return f"{self.path or '<scenario>'}:{numbers[index]}" if index < len(numbers) else str(self.path or "<scenario>")
 
     def at(self, *needles: str) -> str:
         for needle in needles:
@@ -129,6 +139,7 @@ def parse_scenario(text: str, path: Optional[Path] = None, fmu_resolver: Optiona
         builder.add_variant(name, _overrides(_flatten(table), f"variant {name!r}:", locate),
                             locate.at(f"[variants.{name}]", f"[variants.{name}"))
     _inputs(builder, _table(data, "inputs", where), base, locate)
+    _events(builder, data.get("events", []), locate)
     analysis = _table(data, "analysis", where)
     builder.set_analysis(analysis)
     scenario = builder.build()
@@ -254,6 +265,21 @@ def _record(builder: ScenarioBuilder, items: Any, locate: Locator) -> None:
         builder.record(comp, var, where)
     if not items:
         builder.record_list = []
+
+
+def _events(builder: ScenarioBuilder, events: Any, locate: Locator) -> None:
+    """``[[events]]`` tables: ``time = 10.0`` and ``set = { "plant.m" = 18.0 }``."""
+    if not isinstance(events, list) or not all(isinstance(e, dict) for e in events):
+        raise ScenarioError(f"{locate.at('events')}: events must be [[events]] tables (time = ..., set = {{ ... }})")
+    for index, table in enumerate(events):
+        here = locate.nth("[[events]]", index)
+        unknown = set(table) - {"time", "set"}
+        if unknown:
+            raise ScenarioError(f"{here}: unknown key {sorted(unknown)[0]!r} in [[events]] (allowed: time, set)")
+        if "time" not in table or "set" not in table:
+            raise ScenarioError(f"{here}: [[events]] needs time = <s> and set = {{ \"component.variable\" = value }}")
+        values = table["set"]
+        builder.add_event(table["time"], _flatten(values) if isinstance(values, dict) else values, here)
 
 
 def _flatten(table: dict, prefix: str = "") -> dict[str, Any]:

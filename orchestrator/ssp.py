@@ -70,6 +70,9 @@ def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = No
     if sc.inputs:
         raise ScenarioError(f"{sc.path or sc.name}: a scenario with [inputs] signal files cannot be exported as SSP "
                             "(SSP 1.0 describes FMU systems only)")
+    if sc.events:
+        raise ScenarioError(f"{sc.events[0].where}: a scenario with [[events]] cannot be exported as SSP (SSP 1.0 "
+                            "has parameter values for the start only, no changes at a time)")
     arrays = [f"{c.src}.{c.src_var} -> {c.dst}.{c.dst_var}" for c in sc.connections
               if is_array(sc.components[c.src].archive.variables[c.src_var])] + \
         [f"{name}.{var}" for name, comp in sc.components.items() for var in comp.parameters

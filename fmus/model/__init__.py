@@ -1,5 +1,5 @@
 """Pure plant, reference and controller math (no FMI); see docs/control.md."""
-from .closed_loop import SIGNALS, ClosedLoopResult, SimulationDiverged, simulate, step_count
+from .closed_loop import SIGNALS, ClosedLoopResult, ParameterChange, SimulationDiverged, simulate, step_count
 from .control import ControllerParams, ControlOutput, TrackingController
 from .metrics import METRIC_DESCRIPTIONS, result_metrics, tracking_metrics
 from .reference import ArcReference, FigureEightReference, ReferenceSample
@@ -8,7 +8,7 @@ from .surface import SurfaceParams, sliding_surface
 from .wnn import PAPER_LAMBDAS, WaveletNetwork, WnnParams
 
 __all__ = [
-    "SIGNALS", "ClosedLoopResult", "SimulationDiverged", "simulate", "step_count",
+    "SIGNALS", "ClosedLoopResult", "ParameterChange", "SimulationDiverged", "simulate", "step_count",
     "ControllerParams", "ControlOutput", "TrackingController",
     "METRIC_DESCRIPTIONS", "result_metrics", "tracking_metrics",
     "ArcReference", "FigureEightReference", "ReferenceSample",

@@ -10,12 +10,13 @@ the same interval.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from ..signals import Signals
-from ..time_grid import communication_steps
+from ..time_grid import communication_steps, point_at_or_after
 from .control import TrackingController
 from .polar import wrap_angle
 from .robot import RobotPlant
@@ -57,21 +58,59 @@ def step_count(t_start: float, t_stop: float, step: float) -> int:
     return communication_steps(t_start, t_stop, step, names=("t_start", "t_stop"))
 
 
+@dataclass(frozen=True)
+class ParameterChange:
+    """A timed event of the direct simulator, as the master's ``[[events]]``: at the first sample at or after
+    ``time`` [s] (one rule for both: :func:`~asmc_cosim.fmus.time_grid.point_at_or_after`), before that
+    sample's control, the plant's physical parameters (:class:`.RobotParams` fields, e.g. ``{"m": 18.0}``) and
+    the controller's (:class:`.ControllerParams` fields) named take new values."""
+    time: float
+    plant: Mapping[str, float] = field(default_factory=dict)
+    controller: Mapping[str, float] = field(default_factory=dict)
+
+
 def simulate(plant: RobotPlant, controller: TrackingController, reference,
-             t_stop: float, step: float, t_start: float = 0.0) -> ClosedLoopResult:
+             t_stop: float, step: float, t_start: float = 0.0,
+             changes: Sequence[ParameterChange] = ()) -> ClosedLoopResult:
     """Run the sampled closed loop from t_start to t_stop [s] with communication step ``step`` [s].
 
-    Plant and controller are reset first.  Returns every signal of
-    :data:`SIGNALS` at the n + 1 sample times.  Raises :class:`SimulationDiverged`
-    at the first non-finite sample, carrying the finite part of the run.
+    Plant and controller are reset first; ``changes`` are applied at their samples, and the parameters
+    they changed are given back at the end.  Returns every signal of :data:`SIGNALS` at the n + 1 sample
+    times.  Raises :class:`SimulationDiverged` at the first non-finite sample, carrying the finite part of
+    the run.
     """
     n = step_count(t_start, t_stop, step)
     plant.reset()
     controller.reset()
+    if not changes:
+        return _run(plant, controller, reference, t_start, step, n, {})
+    due: dict[int, list[ParameterChange]] = {}
+    for change in sorted(changes, key=lambda c: c.time):
+        due.setdefault(point_at_or_after(t_start, step, n, change.time), []).append(change)
+    params = (plant.params, controller.params)
+    try:
+        return _run(plant, controller, reference, t_start, step, n, due)
+    finally:
+        plant.change_params(params[0])
+        controller.params = params[1]
+
+
+def _apply(changes: list[ParameterChange], plant: RobotPlant, controller: TrackingController) -> None:
+    for change in changes:
+        if change.plant:
+            plant.change_params(replace(plant.params, **change.plant))
+        if change.controller:
+            controller.params = replace(controller.params, **change.controller)
+
+
+def _run(plant: RobotPlant, controller: TrackingController, reference, t_start: float, step: float, n: int,
+         due: dict[int, list[ParameterChange]]) -> ClosedLoopResult:
     rows = np.empty((n + 1, len(SIGNALS)))
     disturbance = plant.disturbance.evaluate
     for k in range(n + 1):
         t = t_start + k * step
+        if due and k in due:
+            _apply(due[k], plant, controller)
         ref = reference.evaluate(t)
         x, y, theta, v, w = plant.state
         out = controller.compute(x, y, theta, v, w, *ref)

@@ -38,8 +38,10 @@ class RobotParams:
         d: centre of mass ahead of the axle midpoint [m], default 0.
     """
 
-    m: float = declare(12.0, "kg", "actual mass", min=GREATER_THAN_ZERO)
-    I: float = declare(2.5, "kg.m2", "actual yaw inertia about the axle midpoint", min=GREATER_THAN_ZERO)
+    m: float = declare(12.0, "kg", "actual mass (tunable: a payload picked up or put down)", min=GREATER_THAN_ZERO,
+                       tunable=True)
+    I: float = declare(2.5, "kg.m2", "actual yaw inertia about the axle midpoint (tunable, as the mass)",
+                       min=GREATER_THAN_ZERO, tunable=True)
     r: float = declare(0.05, "m", "wheel radius", min=GREATER_THAN_ZERO)
     R: float = declare(0.25, "m", "half the track (axle midpoint to each wheel)", min=GREATER_THAN_ZERO)
     d: float = declare(0.0, "m", "centre of mass ahead of the axle midpoint")
@@ -177,6 +179,16 @@ class RobotPlant:
     def reset(self) -> None:
         """Back to the initial state."""
         self.state = self.initial_state
+
+    def change_params(self, params: RobotParams) -> None:
+        """New physical parameters from now on (a payload picked up: mass and inertia), the state kept; the
+        constants of the hot path and the kernel's copy of them are made again, as at construction."""
+        state, compiled = self.state, self.kernel is not None
+        self.params = params
+        self.__post_init__()
+        if not compiled:
+            self.kernel = self._compiled = None
+        self.state = state
 
     def applied_torque(self, tau_l: float, tau_r: float) -> tuple[float, float]:
         """Actuator torques after saturation (identity when there is no limit)."""

@@ -54,7 +54,8 @@ def test_controller_torques_are_declared_direct_feedthrough(fmu_paths):
 
 def test_fixed_and_tunable_parameters_are_marked(fmu_paths):
     plant = {v.name: v for v in read_model_description(str(fmu_paths["RobotPlant"])).modelVariables}
-    assert plant["m"].variability == "fixed" and plant["tau_d_amp_l"].variability == "tunable"
+    assert plant["r"].variability == "fixed" and plant["tau_d_amp_l"].variability == "tunable"
+    assert plant["m"].variability == plant["I"].variability == "tunable"  # a payload (timed events)
     ctrl = {v.name: v for v in read_model_description(str(fmu_paths["AsmcController"])).modelVariables}
     assert ctrl["q1"].variability == "tunable" and ctrl["lambda1"].variability == "fixed"
     assert ctrl["algorithm"].type == "String" and ctrl["invert_A"].type == "Boolean" and ctrl["nodes"].type == "Integer"

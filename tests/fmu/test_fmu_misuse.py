@@ -115,12 +115,23 @@ def test_step_past_stop_time_is_refused(plant):
 
 # --- case 5: fixed and tunable parameters -----------------------------------------------------------
 def test_fixed_parameter_after_initialisation_is_refused_and_unchanged(plant):
-    plant.initialize(m=10.0)
-    assert plant.set_status(m=5.0) == ERROR
+    plant.initialize(r=0.06)
+    assert plant.set_status(r=0.07) == ERROR
     message = last_error(plant)
-    assert "'m'" in message and "fixed parameter" in message and "state StepComplete" in message
-    assert plant.get("m") == [10.0]
+    assert "'r'" in message and "fixed parameter" in message and "state StepComplete" in message
+    assert plant.get("r") == [0.06]
     assert plant.status("doStep", 0.0, 1e-3) == DISCARD  # the Error state is latched
+
+
+def test_a_payload_changes_the_running_plant_and_keeps_its_state(plant):
+    """m and I are tunable (a payload picked up): the state is kept, the next step uses the new mass."""
+    plant.initialize(tau_d_const_l=1.0, tau_d_const_r=1.0)
+    assert plant.status("doStep", 0.0, 1e-3) == OK
+    v_before = plant.get("v")[0]
+    plant.set(m=24.0)
+    assert not plant.errors() and plant.get("v") == [v_before]
+    assert plant.status("doStep", 1e-3, 1e-3) == OK
+    assert plant.get("vdot_mean")[0] == pytest.approx(v_before / 1e-3 / 2, rel=1e-6)  # twice the mass: half the deceleration
 
 
 def test_tunable_parameter_changes_the_running_model(plant):

@@ -201,5 +201,5 @@ def test_the_fair_baseline_takes_its_gains_from_chwas_condition_and_the_scenario
         if variant is not None:
             carrying[path.name] = (variant["controller.p1"], variant["controller.p2"])
     assert set(carrying) == {"paper-constant.toml", "paper-sinusoidal.toml", "paper-constant-fmi3.toml",
-                             "mixed-fmi2-fmi3.toml", "figure-eight.toml"}
+                             "mixed-fmi2-fmi3.toml", "figure-eight.toml", "payload.toml"}
     assert set(carrying.values()) == {ROBUST_GAINS}

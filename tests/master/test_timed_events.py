@@ -1,0 +1,154 @@
+"""Issue 38 item 4: timed events (``[[events]]``), applied at the communication point at or after their time,
+before its exchange; in the metadata; refused, naming file and line, where they could not act."""
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from asmc_cosim.fmus.model import ParameterChange, simulate
+from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
+from asmc_cosim.orchestrator.builder import ScenarioBuilder
+from asmc_cosim.orchestrator.errors import SimulationFailed
+from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.scenario import ScenarioError
+from asmc_cosim.orchestrator.scenario_files import load_scenario, parse_scenario
+from asmc_cosim.orchestrator.ssp import export_ssp
+
+ROOT = Path(__file__).resolve().parents[2]
+PAYLOAD = ROOT / "scenarios" / "payload.toml"
+
+
+def integrator(c_fmus, events, step=0.1, stop=1.0):
+    """An integrator (y' = u, exact for a held input) whose input nothing feeds: the events set it."""
+    builder = ScenarioBuilder("events")
+    builder.set_experiment(0.0, stop, step)
+    builder.add_component("integ", c_fmus["CIntegrator"])
+    builder.set_start("integ", "u", 1.0)
+    for time, u in events:
+        builder.add_event(time, {"integ.u": u})
+    return builder.build()
+
+
+def test_an_input_set_by_events_gives_the_analytic_integral(c_fmus):
+    """u = 1, then 2 from 0.25 s (applied at 0.3 s, the first point at or after), then -1 from 0.7 s (on a point
+    whose time 7 * 0.1 rounds above 0.7): y is the integral of u held as applied."""
+    res = run(integrator(c_fmus, [(0.7, -1.0), (0.25, 2.0)]))  # given out of order: applied in time order
+    t = res.time
+    u = np.where(t < 0.3 - 1e-12, 1.0, np.where(t < 0.7 - 1e-12, 2.0, -1.0))
+    expected = np.concatenate([[0.0], np.cumsum(u[:-1] * 0.1)])
+    assert np.abs(res["integ.y"] - expected).max() < 1e-12
+    events = res.metadata["events"]
+    assert [(e["time"], e["step"], e["applied"], e["set"]) for e in events] == [
+        (0.25, 3, True, {"integ.u": 2.0}), (0.7, 7, True, {"integ.u": -1.0})]
+    assert events[0]["applied_at"] == pytest.approx(0.3) and events[1]["applied_at"] == pytest.approx(0.7)
+
+
+def test_events_at_the_start_and_at_the_stop_are_applied_there(c_fmus):
+    res = run(integrator(c_fmus, [(0.0, 3.0), (1.0, 5.0)]))
+    assert np.abs(res["integ.y"] - 3.0 * res.time).max() < 1e-12  # u = 3 from t0 on; the last point's u acts on no step
+    assert [(e["step"], e["applied"]) for e in res.metadata["events"]] == [(0, True), (10, True)]
+
+
+def test_a_payload_picked_up_equals_the_direct_simulator_doing_the_same():
+    """The shipped payload scenario (m 12 -> 18 kg, I 2.5 -> 3.5 kg m^2 at 10 s), cut to 12 s: the co-simulation
+    equals the direct simulator given the same change, within the bound that holds without events; before 10 s it
+    is the run without the event, bit for bit; after it, the payload moves the robot measurably."""
+    scenario = load_scenario(PAYLOAD).with_experiment(stop=12.0)
+    cosim = run(scenario, variant="asmc")
+    payload = [ParameterChange(10.0, plant={"m": 18.0, "I": 3.5})]
+    direct = simulate(paper_plant("constant"), paper_controller("asmc"), paper_reference(), 12.0, 1e-3, changes=payload)
+    for signal in ("x", "y", "theta", "v", "w", "tau_l", "tau_r", "vdot_mean", "wdot_mean"):
+        component = "controller" if signal.startswith("tau") else "plant"
+        assert np.abs(cosim[f"{component}.{signal}"] - direct[signal]).max() <= 1e-9, signal
+    without = run(replace(scenario, events=()), variant="asmc")
+    before = cosim.time <= 10.0
+    assert np.array_equal(cosim["plant.x"][before], without["plant.x"][before])
+    assert np.abs(cosim["plant.x"] - without["plant.x"]).max() > 1e-4  # the payload acts (not a no-op event)
+    # the direct simulator gives the parameters back: a second run without changes is the plain one
+    plant = paper_plant("constant")
+    simulate(plant, paper_controller("asmc"), paper_reference(), 10.5, 1e-3, changes=payload)
+    assert (plant.params.m, plant.params.I) == (12.0, 2.5)
+
+
+def test_the_payload_run_through_the_command_line_says_in_its_metadata_when_the_event_was_applied(tmp_path):
+    out = tmp_path / "run"
+    subprocess.run([sys.executable, "-m", "asmc_cosim.orchestrator.cli", "run", str(PAYLOAD), "--variant",
+                    "asmc-improved", "--stop", "10.5", "--out", str(out), "--quiet", "--no-plots"], check=True)
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["status"] == "completed"
+    assert meta["events"] == [{"time": 10.0, "applied_at": 10.0, "step": 10000, "applied": True,
+                               "set": {"plant.m": 18.0, "plant.I": 3.5}}]
+
+
+def test_an_event_after_the_run_stopped_early_is_not_marked_applied(c_fmus):
+    scenario = integrator(c_fmus, [(0.5, 2.0)]).with_overrides({("integ", "fail_time"): 0.25})
+    with pytest.raises(SimulationFailed) as failed:
+        run(scenario)
+    assert failed.value.result.metadata["events"][0]["applied"] is False
+
+
+PAYLOAD_EVENT = '[[events]]\ntime = 10.0\nset = { "plant.m" = 18.0, "plant.I" = 3.5 }\n'
+
+
+@pytest.mark.parametrize("event, message", [
+    ('[[events]]\ntime = 10.0\nset = { "plant.r" = 0.06 }\n', "'r' of 'plant' is a fixed parameter"),
+    ('[[events]]\ntime = 10.0\nset = { "plant.tau_l" = 1.0 }\n',
+     "plant.tau_l is an input fed by connection 'controller.tau_l -> plant.tau_l'"),
+    ('[[events]]\ntime = 25.0\nset = { "plant.m" = 18.0 }\n', "event time 25.0 s is outside the experiment"),
+    ('[[events]]\ntime = 10.0\nset = { "plant.m" = -1.0 }\n', "= -1.0 is outside its declared range (0, inf)"),
+    ('[[events]]\ntime = 10.0\nset = { "plant.mass" = 18.0 }\n', "has no variable 'mass'"),
+    ('[[events]]\ntime = 10.0\nset = { "plant.x" = 1.0 }\n', "only parameters and inputs take start values"),
+    ('[[events]]\ntime = "ten"\nset = { "plant.m" = 18.0 }\n', "event time must be a finite number"),
+    ('[[events]]\ntime = 10.0\n', "[[events]] needs time"),
+    ('[[events]]\ntime = 10.0\nset = { "plant.m" = 18.0 }\nwhen = 3\n', "unknown key 'when' in [[events]]"),
+], ids=["fixed-parameter", "fed-input", "after-stop", "below-min", "unknown-variable", "output", "time-text",
+        "no-set", "unknown-key"])
+def test_an_event_that_cannot_act_is_refused_naming_its_file_and_line(tmp_path, event, message):
+    text = PAYLOAD.read_text().replace(PAYLOAD_EVENT, PAYLOAD_EVENT + "\n" + event)
+    path = tmp_path / "events.toml"
+    path.write_text(text)
+    line = text.splitlines().index("[[events]]", text.splitlines().index("[[events]]") + 1) + 1
+    with pytest.raises(ScenarioError) as refused:
+        load_scenario(path)
+    assert message in str(refused.value) and f"{path}:{line}:" in str(refused.value), str(refused.value)
+
+
+def test_a_shorter_horizon_that_leaves_an_event_out_is_refused():
+    with pytest.raises(ScenarioError, match="event time 10.0 s is outside the experiment"):
+        load_scenario(PAYLOAD).with_experiment(stop=5.0)
+
+
+def test_a_scenario_with_events_is_not_exported_as_ssp_which_cannot_hold_them(tmp_path):
+    with pytest.raises(ScenarioError, match=r"\[\[events\]\] cannot be exported as SSP"):
+        export_ssp(load_scenario(PAYLOAD), tmp_path / "payload.ssp")
+
+
+def test_the_scenario_text_keeps_its_events_in_time_order():
+    text = PAYLOAD.read_text().replace(PAYLOAD_EVENT, PAYLOAD_EVENT + '\n[[events]]\ntime = 4.0\n'
+                                       'set = { "controller.p1" = 3.0 }\n')
+    scenario = parse_scenario(text, PAYLOAD)
+    assert [(e.time, dict(e.values)) for e in scenario.events] == [
+        (4.0, {("controller", "p1"): 3.0}), (10.0, {("plant", "m"): 18.0, ("plant", "I"): 3.5})]
+
+
+def test_a_payload_event_on_the_fmi3_build_equals_the_direct_simulator():
+    """The same event through FMI 3.0 (fmi3Set on a tunable parameter, the Python step loop)."""
+    path = ROOT / "scenarios" / "paper-constant-fmi3.toml"
+    scenario = parse_scenario(path.read_text() + "\n" + PAYLOAD_EVENT.replace("10.0", "1.0"), path)
+    cosim = run(scenario.with_experiment(stop=1.5), variant="asmc")
+    direct = simulate(paper_plant("constant"), paper_controller("asmc"), paper_reference(), 1.5, 1e-3,
+                      changes=[ParameterChange(1.0, plant={"m": 18.0, "I": 3.5})])
+    assert cosim.metadata["events"][0]["applied"]
+    for signal in ("x", "y", "theta", "v", "w"):
+        assert np.abs(cosim[f"plant.{signal}"] - direct[signal]).max() <= 1e-9, signal
+
+
+def test_a_scenario_with_events_is_not_cross_checked_against_masters_that_would_not_apply_them():
+    from asmc_cosim.orchestrator.crosscheck import crosscheck
+    from asmc_cosim.orchestrator.errors import InputError
+    with pytest.raises(InputError, match=r"payload.toml:\d+: crosscheck .* cannot be cross-checked"):
+        crosscheck(load_scenario(PAYLOAD), "asmc", masters=["ecospy"])
