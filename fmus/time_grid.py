@@ -41,6 +41,7 @@ def communication_steps(start: float, stop: float, step: float, names: tuple[str
 def point_at_or_after(start: float, step: float, steps: int, time: float) -> int:
     """The index k of the first communication point t_k = start + k * step at or after ``time`` [s] (a time
     within 1e-9 of a step before a point is taken as on it: 10.0 is point 10000 of a 1 ms grid, though
-    0.001 * 10000 rounds otherwise), clamped to the grid's 0 .. ``steps``."""
+    0.001 * 10000 rounds otherwise); 0 for a time before the start, and ``steps`` + 1 for one after the stop
+    (no point of the grid is)."""
     k = math.ceil((time - start) / step - 1e-9)
-    return min(max(k, 0), steps)
+    return min(max(k, 0), steps + 1)

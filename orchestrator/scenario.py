@@ -376,14 +376,17 @@ class Event:
     values: Mapping[tuple[str, str], Any]
     where: str = "<scenario>"
 
-    def step(self, experiment: Experiment) -> int:
-        """The index k of the communication point the event is applied at."""
-        return point_at_or_after(experiment.start, experiment.step, experiment.steps, self.time)
+    def step(self, experiment: Experiment) -> Optional[int]:
+        """The index k of the communication point the event is applied at; None past the stop (a run asked to
+        stop earlier than its scenario: the event is not reached)."""
+        k = point_at_or_after(experiment.start, experiment.step, experiment.steps, self.time)
+        return k if k <= experiment.steps else None
 
     def described(self, experiment: Experiment) -> dict[str, Any]:
         """The event as the run's metadata gives it (``applied`` turns true when it is)."""
         k = self.step(experiment)
-        at = experiment.stop if k == experiment.steps else experiment.start + k * experiment.step
+        at = (None if k is None else experiment.stop if k == experiment.steps else
+              experiment.start + k * experiment.step)
         return {"time": self.time, "applied_at": at, "step": k, "applied": False,
                 "set": {f"{c}.{v}": value for (c, v), value in self.values.items()}}
 
@@ -400,7 +403,8 @@ def check_event_target(component: Component, var: str, value: Any, where: str) -
 
 
 def check_event_times(events: tuple[Event, ...], experiment: Experiment) -> None:
-    """Every event's time within the experiment's [start, stop]: one outside would never be applied."""
+    """Every event's time within the scenario's own [start, stop]: one outside would never be applied (a
+    shorter run asked for later, ``--stop``, may leave events out: :meth:`Scenario.with_experiment`)."""
     for event in events:
         if not experiment.start <= event.time <= experiment.stop:
             raise ScenarioError(f"{event.where}: event time {event.time!r} s is outside the experiment "
@@ -542,10 +546,10 @@ class Scenario:
                  f"{origin} " + ", ".join(f"{k}={shown(v)}" for k, v in changes.items()))
         extrapolation = exp.extrapolation if table["algorithm"] == "jacobi" else "none"
         interval = changes.get("output_interval", exp.output_interval)
-        experiment = Experiment.make(table["start"], table["stop"], table["step"], table["algorithm"], where,
-                                     extrapolation, interval)
-        check_event_times(self.events, experiment)
-        return replace(self, experiment=experiment)
+        # an event past a shorter stop is not an error here (the file's own times were checked): it is not
+        # reached, and the metadata says so
+        return replace(self, experiment=Experiment.make(table["start"], table["stop"], table["step"],
+                                                        table["algorithm"], where, extrapolation, interval))
 
     def with_record(self, record: list[tuple[str, str]]) -> "Scenario":
         """A copy recording ``record`` instead: (component, variable) pairs of numeric variables, each once."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Mapping, Sequence
+from typing import Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from ..signals import Signals
 from ..time_grid import communication_steps, point_at_or_after
 from .control import TrackingController
 from .polar import wrap_angle
-from .robot import RobotPlant
+from .robot import Disturbance, RobotPlant
 
 #: Recorded signals, in column order.  Units: m, rad, m/s, rad/s, N m; S in
 #: (m/s, rad/s); g_hat in (m/s^2, rad/s^2); V dimensionless mix (see docs).
@@ -63,10 +63,12 @@ class ParameterChange:
     """A timed event of the direct simulator, as the master's ``[[events]]``: at the first sample at or after
     ``time`` [s] (one rule for both: :func:`~asmc_cosim.fmus.time_grid.point_at_or_after`), before that
     sample's control, the plant's physical parameters (:class:`.RobotParams` fields, e.g. ``{"m": 18.0}``) and
-    the controller's (:class:`.ControllerParams` fields) named take new values."""
+    the controller's (:class:`.ControllerParams` fields) named take new values, and the plant's disturbance
+    the one given (None: it is kept)."""
     time: float
     plant: Mapping[str, float] = field(default_factory=dict)
     controller: Mapping[str, float] = field(default_factory=dict)
+    disturbance: Optional[Disturbance] = None
 
 
 def simulate(plant: RobotPlant, controller: TrackingController, reference,
@@ -87,12 +89,12 @@ def simulate(plant: RobotPlant, controller: TrackingController, reference,
     due: dict[int, list[ParameterChange]] = {}
     for change in sorted(changes, key=lambda c: c.time):
         due.setdefault(point_at_or_after(t_start, step, n, change.time), []).append(change)
-    params = (plant.params, controller.params)
+    params = (plant.params, controller.params, plant.disturbance)
     try:
         return _run(plant, controller, reference, t_start, step, n, due)
     finally:
         plant.change_params(params[0])
-        controller.params = params[1]
+        controller.params, plant.disturbance = params[1:]
 
 
 def _apply(changes: list[ParameterChange], plant: RobotPlant, controller: TrackingController) -> None:
@@ -101,6 +103,8 @@ def _apply(changes: list[ParameterChange], plant: RobotPlant, controller: Tracki
             plant.change_params(replace(plant.params, **change.plant))
         if change.controller:
             controller.params = replace(controller.params, **change.controller)
+        if change.disturbance is not None:
+            plant.disturbance = change.disturbance
 
 
 def _run(plant: RobotPlant, controller: TrackingController, reference, t_start: float, step: float, n: int,
@@ -111,6 +115,7 @@ def _run(plant: RobotPlant, controller: TrackingController, reference, t_start: 
         t = t_start + k * step
         if due and k in due:
             _apply(due[k], plant, controller)
+            disturbance = plant.disturbance.evaluate
         ref = reference.evaluate(t)
         x, y, theta, v, w = plant.state
         out = controller.compute(x, y, theta, v, w, *ref)

@@ -72,6 +72,9 @@ def setup_caption(scenario: Scenario, variants: Sequence[str] = (), overrides: M
              f"  ({exp.stop - exp.start:g} s at a {exp.step * 1e3:g} ms step, {exp.algorithm})"]
     acting = disturbance(scenario)
     lines.append(f"disturbance: {acting} [N m]" if acting else "disturbance: none")
+    if scenario.events:  # what changes during the run: the figure's curves bend there
+        lines += textwrap.wrap("events: " + "; ".join(f"at {e.time:g} s {_settings(e.values)}" for e in scenario.events),
+                               CAPTION_WIDTH)
     settings = []
     if scenario.variant and not variants:
         settings.append(f"variant {scenario.variant}: {_settings(scenario.variants.get(scenario.variant, {}))}")

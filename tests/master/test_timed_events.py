@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asmc_cosim.fmus.model import ParameterChange, simulate
+from asmc_cosim.fmus.model import Disturbance, ParameterChange, simulate
 from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
 from asmc_cosim.orchestrator.builder import ScenarioBuilder
 from asmc_cosim.orchestrator.errors import SimulationFailed
@@ -54,24 +54,28 @@ def test_events_at_the_start_and_at_the_stop_are_applied_there(c_fmus):
 
 
 def test_a_payload_picked_up_equals_the_direct_simulator_doing_the_same():
-    """The shipped payload scenario (m 12 -> 18 kg, I 2.5 -> 3.5 kg m^2 at 10 s), cut to 12 s: the co-simulation
-    equals the direct simulator given the same change, within the bound that holds without events; before 10 s it
-    is the run without the event, bit for bit; after it, the payload moves the robot measurably."""
-    scenario = load_scenario(PAYLOAD).with_experiment(stop=12.0)
+    """The shipped payload scenario (m 12 -> 18 kg, I 2.5 -> 3.5 kg m^2 at 10 s; the left wheel's disturbance
+    0.5 -> 1.5 N m at 15 s): the co-simulation equals the direct simulator given the same changes, within the
+    bound that holds without events; before 10 s it is the run without the events, bit for bit; after each, the
+    robot moves measurably otherwise."""
+    scenario = load_scenario(PAYLOAD)
     cosim = run(scenario, variant="asmc")
-    payload = [ParameterChange(10.0, plant={"m": 18.0, "I": 3.5})]
-    direct = simulate(paper_plant("constant"), paper_controller("asmc"), paper_reference(), 12.0, 1e-3, changes=payload)
-    for signal in ("x", "y", "theta", "v", "w", "tau_l", "tau_r", "vdot_mean", "wdot_mean"):
-        component = "controller" if signal.startswith("tau") else "plant"
+    changes = [ParameterChange(10.0, plant={"m": 18.0, "I": 3.5}),
+               ParameterChange(15.0, disturbance=Disturbance(constant=(1.5, 2.0)))]
+    direct = simulate(paper_plant("constant"), paper_controller("asmc"), paper_reference(), 20.0, 1e-3, changes=changes)
+    for signal in ("x", "y", "theta", "v", "w", "tau_l", "tau_r", "tau_d_l", "tau_d_r", "vdot_mean", "wdot_mean"):
+        component = "controller" if signal in ("tau_l", "tau_r") else "plant"
         assert np.abs(cosim[f"{component}.{signal}"] - direct[signal]).max() <= 1e-9, signal
     without = run(replace(scenario, events=()), variant="asmc")
-    before = cosim.time <= 10.0
-    assert np.array_equal(cosim["plant.x"][before], without["plant.x"][before])
-    assert np.abs(cosim["plant.x"] - without["plant.x"]).max() > 1e-4  # the payload acts (not a no-op event)
-    # the direct simulator gives the parameters back: a second run without changes is the plain one
+    t = cosim.time
+    assert np.array_equal(cosim["plant.x"][t <= 10.0], without["plant.x"][t <= 10.0])
+    moved = np.abs(cosim["plant.x"] - without["plant.x"])
+    assert moved[t <= 15.0].max() > 1e-4 and moved.max() > 1e-2  # each event acts (neither is a no-op)
+    assert cosim["plant.tau_d_l"][t < 15.0 - 1e-9].max() == 0.5 and cosim["plant.tau_d_l"][-1] == 1.5
+    # the direct simulator gives the parameters back: the plant is as it was
     plant = paper_plant("constant")
-    simulate(plant, paper_controller("asmc"), paper_reference(), 10.5, 1e-3, changes=payload)
-    assert (plant.params.m, plant.params.I) == (12.0, 2.5)
+    simulate(plant, paper_controller("asmc"), paper_reference(), 15.5, 1e-3, changes=changes)
+    assert (plant.params.m, plant.params.I, plant.disturbance) == (12.0, 2.5, Disturbance(constant=(0.5, 2.0)))
 
 
 def test_the_payload_run_through_the_command_line_says_in_its_metadata_when_the_event_was_applied(tmp_path):
@@ -81,7 +85,9 @@ def test_the_payload_run_through_the_command_line_says_in_its_metadata_when_the_
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["status"] == "completed"
     assert meta["events"] == [{"time": 10.0, "applied_at": 10.0, "step": 10000, "applied": True,
-                               "set": {"plant.m": 18.0, "plant.I": 3.5}}]
+                               "set": {"plant.m": 18.0, "plant.I": 3.5}},
+                              {"time": 15.0, "applied_at": None, "step": None, "applied": False,
+                               "set": {"plant.tau_d_const_l": 1.5}}]  # the run asked stops at 10.5 s
 
 
 def test_an_event_after_the_run_stopped_early_is_not_marked_applied(c_fmus):
@@ -117,9 +123,10 @@ def test_an_event_that_cannot_act_is_refused_naming_its_file_and_line(tmp_path, 
     assert message in str(refused.value) and f"{path}:{line}:" in str(refused.value), str(refused.value)
 
 
-def test_a_shorter_horizon_that_leaves_an_event_out_is_refused():
-    with pytest.raises(ScenarioError, match="event time 10.0 s is outside the experiment"):
-        load_scenario(PAYLOAD).with_experiment(stop=5.0)
+def test_a_shorter_run_asked_for_leaves_the_later_events_out_and_says_so():
+    """--stop (with_experiment) before an event is no error: the event is not reached."""
+    scenario = load_scenario(PAYLOAD).with_experiment(stop=0.01)
+    assert [e["applied"] for e in run(scenario, variant="asmc").metadata["events"]] == [False, False]
 
 
 def test_a_scenario_with_events_is_not_exported_as_ssp_which_cannot_hold_them(tmp_path):
@@ -132,7 +139,8 @@ def test_the_scenario_text_keeps_its_events_in_time_order():
                                        'set = { "controller.p1" = 3.0 }\n')
     scenario = parse_scenario(text, PAYLOAD)
     assert [(e.time, dict(e.values)) for e in scenario.events] == [
-        (4.0, {("controller", "p1"): 3.0}), (10.0, {("plant", "m"): 18.0, ("plant", "I"): 3.5})]
+        (4.0, {("controller", "p1"): 3.0}), (10.0, {("plant", "m"): 18.0, ("plant", "I"): 3.5}),
+        (15.0, {("plant", "tau_d_const_l"): 1.5})]
 
 
 def test_a_payload_event_on_the_fmi3_build_equals_the_direct_simulator():
@@ -152,3 +160,9 @@ def test_a_scenario_with_events_is_not_cross_checked_against_masters_that_would_
     from asmc_cosim.orchestrator.errors import InputError
     with pytest.raises(InputError, match=r"payload.toml:\d+: crosscheck .* cannot be cross-checked"):
         crosscheck(load_scenario(PAYLOAD), "asmc", masters=["ecospy"])
+
+
+def test_a_figure_caption_names_the_events():
+    from asmc_cosim.orchestrator.analysis.captions import setup_caption
+    caption = setup_caption(load_scenario(PAYLOAD), ["asmc"])
+    assert "events: at 10 s plant.m = 18, plant.I = 3.5; at 15 s plant.tau_d_const_l = 1.5" in caption, caption
