@@ -7,7 +7,9 @@ step loop to stop at the next step boundary, so every file holds whole steps
 (:class:`StopAtStepBoundary`); a second one interrupts at once.  Both name the
 signal that was received.  Work that must not stop half-way (instantiating
 and freeing FMU instances, finishing the files of a crashed run) runs in
-:func:`deferred`: a stop signal takes effect when it ends.
+:func:`deferred`: a stop signal takes effect when it ends.  So does an import
+(up to :data:`MAX_IMPORT_WAIT_S`): one cut half-way breaks its module, or, a C
+extension's, the process.
 
 The handlers are installed whatever disposition the process inherited: a
 background job of a shell starts with SIGINT ignored, and a run that ignored
@@ -58,9 +60,50 @@ def _note(signum: int) -> str:
     return _last_received
 
 
+#: The longest a stop waits for an import to finish [s]: an import that hangs is interrupted all the same.
+MAX_IMPORT_WAIT_S = 5.0
+_waiting_since = None  # when a stop began to wait for an import (None: none waits)
+
+
 def _interrupt(signum, frame) -> None:
+    global _waiting_since
     _note(signum)
+    now = time.monotonic()
+    if _importing(frame) and (_waiting_since is None or now - _waiting_since < MAX_IMPORT_WAIT_S):
+        _waiting_since = _waiting_since or now
+        # An import cut half-way breaks the module for the rest of the process, and a C extension's
+        # initialisation cut so fails ("ImportError: initialization failed": matplotlib's ft2font, seen
+        # when a compare was stopped as a variant began its figures) or ends the process ("Fatal Python
+        # error: PyThreadState_Get"): the stop is taken once the import is done.
+        if _resend_later(signum):
+            return
+    _waiting_since = None
     raise StopRequested
+
+
+def _importing(frame) -> bool:
+    """Whether ``frame`` or a caller of it runs the import system."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _resend_later(signum: int) -> bool:
+    """Send ``signum`` to this process again, from a thread, :data:`RESEND_DELAY_S` from now: by then the
+    code that could not be stopped has, most likely, returned, and the handler in force raises in the
+    command's own code (or defers again).  False where no thread can be started (interpreter shutdown)."""
+    pid = os.getpid()
+
+    def resend() -> None:
+        time.sleep(RESEND_DELAY_S)
+        os.kill(pid, signum)
+    try:
+        threading.Thread(target=resend, name="stop-signal-resend", daemon=True).start()
+        return True
+    except RuntimeError:
+        return False
 
 
 class _RaiseAgainOutside:
@@ -79,14 +122,7 @@ class _RaiseAgainOutside:
         if not isinstance(unraisable.exc_value, StopRequested) or not _last_signum:
             self.previous_hook(unraisable)
             return
-        signum, pid = _last_signum, os.getpid()
-
-        def resend() -> None:
-            time.sleep(RESEND_DELAY_S)
-            os.kill(pid, signum)
-        try:
-            threading.Thread(target=resend, name="stop-signal-resend", daemon=True).start()
-        except RuntimeError:  # no new thread at interpreter shutdown: say so at least
+        if not _resend_later(_last_signum):  # no new thread at interpreter shutdown: say so at least
             self.previous_hook(unraisable)
 
 

@@ -383,3 +383,34 @@ def test_a_stop_signal_while_the_fmus_are_built_leaves_nothing_in_tmpdir(tmp_pat
         assert proc.returncode == 0 or proc.returncode == 1 and "interrupted (SIGTERM)" in err, where
         time.sleep(0.5)  # anything the process's children still do
         assert sorted(p.name for p in tmpdir.rglob("*")) == [], where
+
+
+_STOP_IN_AN_IMPORT = """
+import os, signal, sys, threading, time
+sys.path.insert(0, sys.argv[1])
+from asmc_cosim.orchestrator import stop_signals
+from asmc_cosim.orchestrator.stop_signals import StopRequested, interrupt_on_stop_signals
+stop_signals.MAX_IMPORT_WAIT_S = float(sys.argv[2])
+interrupt_on_stop_signals()
+threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM)).start()
+start = time.monotonic()
+try:
+    import slow_module
+    time.sleep(0.5)  # the command's own code after the import: where the stop is taken
+    print("not interrupted")
+except StopRequested:
+    print("interrupted", "slow_module" in sys.modules, round(time.monotonic() - start, 1))
+"""
+
+
+@pytest.mark.parametrize("wait_s, expected", [(5.0, "interrupted True 1.0"), (0.3, "interrupted False 0.5")],
+                         ids=["after-the-import", "an-import-that-hangs-is-cut"])
+def test_a_stop_signal_during_an_import_takes_effect_once_the_import_is_done(tmp_path, wait_s, expected):
+    """A stop raised inside an import breaks the module (matplotlib's ft2font: "ImportError: initialization
+    failed", or a fatal GIL error, seen when a compare was stopped as a variant began its figures): the stop
+    waits for the import to finish, and raises in the importing code; an import that takes longer than
+    MAX_IMPORT_WAIT_S is cut all the same."""
+    (tmp_path / "slow_module.py").write_text("import time\nfor _ in range(20):\n    time.sleep(0.05)\n")
+    done = subprocess.run([sys.executable, "-c", _STOP_IN_AN_IMPORT, str(tmp_path), str(wait_s)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.stdout.strip() == expected, (done.stdout, done.stderr)
