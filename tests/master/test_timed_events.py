@@ -1,6 +1,7 @@
 """Issue 38 item 4: timed events (``[[events]]``), applied at the communication point at or after their time,
 before its exchange; in the metadata; refused, naming file and line, where they could not act."""
 import json
+import shutil
 import subprocess
 import sys
 from dataclasses import replace
@@ -8,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tiers
 
 from asmc_cosim.fmus.model import Disturbance, ParameterChange, simulate
 from asmc_cosim.fmus.model.paper import paper_controller, paper_plant, paper_reference
@@ -166,3 +168,57 @@ def test_a_figure_caption_names_the_events():
     from asmc_cosim.orchestrator.analysis.captions import setup_caption
     caption = setup_caption(load_scenario(PAYLOAD), ["asmc"])
     assert "events: at 10 s plant.m = 18, plant.I = 3.5; at 15 s plant.tau_d_const_l = 1.5" in caption, caption
+
+
+@pytest.mark.parametrize("version", ["2.0", "3.0"])
+def test_an_event_on_a_reference_fmu_equals_fmpy_making_the_same_calls(version):
+    """The Modelica Association's BouncingBall (a third-party FMU; its restitution e is tunable): e from 0.7 to
+    1.0 at 0.5 s, run by this master and by fmpy's own FMU classes stepping the same grid and setting e at the
+    same point, before its step: the same heights and velocities, bit for bit; and different from the run
+    without the event (the ball bounces back higher after the first bounce at 0.45 s)."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
+    fmu = tiers.reference_fmu(f"fmi{version[0]}/BouncingBall")
+    builder = ScenarioBuilder("ball")
+    builder.set_experiment(0.0, 1.5, 0.01)
+    builder.add_component("ball", fmu)
+    builder.add_event(0.5, {"ball.e": 1.0})
+    builder.record("ball", "h")
+    builder.record("ball", "v")
+    scenario = builder.build()
+    ours = run(scenario)
+    plain = run(replace(scenario, events=()))
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    folder = extract(str(fmu))
+    slave = (FMU2Slave if version == "2.0" else FMU3Slave)(guid=md.guid if version == "2.0" else md.instantiationToken,
+                                                          unzipDirectory=folder,
+                                                          modelIdentifier=md.coSimulation.modelIdentifier,
+                                                          instanceName="ball")
+    get = slave.getReal if version == "2.0" else slave.getFloat64
+    put = slave.setReal if version == "2.0" else slave.setFloat64
+    slave.instantiate()
+    if version == "2.0":
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+    else:
+        slave.enterInitializationMode(startTime=0.0)
+        slave.exitInitializationMode()
+    rows = []
+    for k in range(151):
+        t = k * 0.01 if k < 150 else 1.5
+        if k == 50:
+            put([vr["e"]], [1.0])
+        rows.append(get([vr["h"], vr["v"]]))
+        if k < 150:
+            slave.doStep(currentCommunicationPoint=t, communicationStepSize=0.01)
+    slave.terminate()
+    slave.freeInstance()
+    shutil.rmtree(folder, ignore_errors=True)
+    theirs = np.array(rows)
+    assert np.array_equal(ours["ball.h"], theirs[:, 0]) and np.array_equal(ours["ball.v"], theirs[:, 1])
+    assert ours.metadata["events"][0]["applied"] and ours.metadata["events"][0]["step"] == 50
+    assert np.array_equal(ours["ball.h"][:51], plain["ball.h"][:51])
+    assert ours["ball.h"][100:].max() > plain["ball.h"][100:].max() + 0.05  # e = 1 keeps more of the bounce
