@@ -182,8 +182,8 @@ class TimedEvents:
 
     def __init__(self, scenario: Scenario, slaves: dict[str, Slave], described: list[dict]) -> None:
         exp = scenario.experiment
-        self._due = [(event.step(exp), event, entry) for event, entry in zip(scenario.events, described)
-                     if event.step(exp) is not None]  # past a --stop: not reached
+        steps = [(event.step(exp), event, entry) for event, entry in zip(scenario.events, described)]
+        self._due = [due for due in steps if due[0] is not None]  # past a --stop: not reached
         self._slaves = slaves
         self._next = 0
         #: The step index of the next event (-1: none left): the loop compares it with k.

@@ -246,7 +246,7 @@ class _Programs:
 
     def __init__(self, executor: Executor, loop: "CompiledLoop | PythonLoop") -> None:
         e = executor
-        self.loop, self.state, self.no_row = loop, loop.struct, loop.no_row
+        self.state, self.no_row = loop.struct, loop.no_row
         columns = [(col + 1, kind, slot) for col, (kind, slot) in enumerate(e.plan.record)]
         record = dict(columns=columns, check_row=e._check_row)
         self.first = loop.program([*e._first, *e._record_after], len(e._first), **record)
