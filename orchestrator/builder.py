@@ -23,7 +23,8 @@ import numpy as np
 from .algorithms import exchange_order
 from .fmi import KINDS
 from .fmi.types import integer_range
-from .fmu import FmuArchive, FmuLoadError, open_fmu
+from .fmi.model_exchange import IntegratorSettings
+from .fmu import CO_SIMULATION, INTERFACES, MODEL_EXCHANGE, FmuArchive, FmuLoadError, open_fmu
 from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, TEXT_TYPES, Component, Connection, Event, Experiment,
                        FrozenMap, InputSignals, Scenario, ScenarioError, SignalTarget, check_event_target,
                        check_event_times, check_name, check_recordable, frozen, is_finite_number, is_text, movable,
@@ -59,18 +60,34 @@ class ScenarioBuilder:
                                           output_interval)
 
     def add_component(self, name: str, fmu: Path | FmuArchive, reference: Optional[str] = None,
-                      where: Optional[str] = None) -> None:
+                      where: Optional[str] = None, interface: str = CO_SIMULATION,
+                      integrator: Optional[IntegratorSettings] = None) -> None:
         """Add the FMU at ``fmu`` (or an archive already opened) as ``name`` (``reference``: the FMU as the
-        user wrote it)."""
+        user wrote it).  ``interface``: "co-simulation" (default), or "model-exchange", where the master
+        integrates the FMU as ``integrator`` says (default: cvode, :class:`~.fmi.model_exchange.IntegratorSettings`)."""
         here = where or self.where
         check_name(name, "component name", here, dots=False)  # "component.variable" must split at its dot
         if name in self.components:
             raise ScenarioError(f"{here}: component {name!r} is defined twice")
+        if interface not in INTERFACES:
+            raise ScenarioError(f"{here}: component {name!r}: interface {interface!r} is not one of "
+                                f"{', '.join(INTERFACES)}")
+        if integrator is not None and interface != MODEL_EXCHANGE:
+            raise ScenarioError(f"{here}: component {name!r}: a solver is for a Model Exchange FMU (interface = "
+                                f"\"model-exchange\"); a co-simulation FMU integrates itself")
+        if interface == MODEL_EXCHANGE:
+            integrator = integrator or IntegratorSettings()
+            problem = integrator.problem()
+            if problem:
+                raise ScenarioError(f"{here}: component {name!r}: {problem}")
         try:
-            archive = fmu if isinstance(fmu, FmuArchive) else open_fmu(fmu)
+            archive = fmu if isinstance(fmu, FmuArchive) else open_fmu(fmu, interface)
         except FmuLoadError as err:
             raise ScenarioError(f"{here}: component {name!r}: {err}") from None
-        self.components[name] = Component(name, reference or str(archive.path), archive)
+        if archive.interface != interface:
+            raise ScenarioError(f"{here}: component {name!r}: the archive was opened for {archive.interface}, "
+                                f"not {interface}")
+        self.components[name] = Component(name, reference or str(archive.path), archive, integrator=integrator)
 
     def set_start(self, component: str, var: str, value: Any, where: Optional[str] = None,
                   what: Optional[str] = None) -> None:

@@ -217,6 +217,10 @@ def crosscheck(scenario: Scenario, variant: Optional[str] = None, masters: Seque
     if sc.events:
         raise InputError(f"{sc.events[0].where}: crosscheck gives the other masters the system as SSP 1.0, which "
                          "holds start values only: a scenario with [[events]] cannot be cross-checked")
+    integrated = [name for name, comp in sc.components.items() if comp.archive.model_exchange]
+    if integrated:
+        raise InputError(f"{sc.path or sc.name}: component {integrated[0]!r} is a Model Exchange FMU, which the "
+                         "other masters (Ecos, libcosim) do not run: only co-simulation FMUs can be cross-checked")
     compared, skipped = compared_signals(sc)
     exp = sc.experiment
     with tempfile.TemporaryDirectory(prefix="asmc_crosscheck_") as tmp:

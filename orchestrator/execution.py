@@ -226,8 +226,9 @@ def run(scenario: Scenario, variant: Optional[str] = None, observers: Sequence[O
 
 
 def component_key(scenario: Scenario) -> tuple:
-    """What a :class:`CoSimulation` can be reused for: the component names and the FMU files (by hash)."""
-    return tuple((name, c.archive.sha256) for name, c in scenario.components.items())
+    """What a :class:`CoSimulation` can be reused for: the component names, the FMU files (by hash), the
+    interface each runs through and a Model Exchange FMU's solver settings."""
+    return tuple((name, c.archive.sha256, c.archive.interface, c.integrator) for name, c in scenario.components.items())
 
 
 class CoSimulation:
@@ -246,6 +247,7 @@ class CoSimulation:
         self.key = component_key(scenario)
         self.names = list(scenario.components)
         self.archives = {name: c.archive for name, c in scenario.components.items()}
+        self.integrators = {name: c.integrator for name, c in scenario.components.items()}
         self.slaves: dict[str, Slave] = {}
         self.runs = 0
         self.usable = True
@@ -279,7 +281,7 @@ class CoSimulation:
         try:
             with deferred():  # an instance is either made and known to close(), or not made
                 for name in self.names:
-                    self.slaves[name] = Slave(self.archives[name], name, self.folder_root)
+                    self.slaves[name] = Slave(self.archives[name], name, self.folder_root, self.integrators[name])
                 for name in self.names:
                     self.slaves[name].instantiate()
         except FmuError as err:

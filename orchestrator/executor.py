@@ -87,6 +87,8 @@ class Executor:
                                                     if loop.holds_gil else "")
         else:
             self.step_loop = (compiled.describe() if compiled.library() is None
+                              else "python (the master integrates a Model Exchange FMU)"
+                              if any(s.archive.model_exchange for s in slaves.values())
                               else "python (an instance's calls are Python adapters: FMI 3.0)")
 
     def _compiled_loop(self, found: "compiled.StepLoopLibrary | None", where: memoryview) -> "CompiledLoop | None":

@@ -16,6 +16,7 @@ from __future__ import annotations
 import atexit
 import ctypes
 import hashlib
+import importlib
 import itertools
 import platform
 import re
@@ -30,12 +31,13 @@ from typing import Callable, Optional
 from xml.parsers import expat
 
 from fmpy import calloc, free, read_model_description
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.logging import addLoggerProxy
 
 from .errors import InputError
 from .fmi import ERROR, FATAL, WARNING, Binding, binding_for, kind_name, status_name
+from .fmi.model_exchange import IntegratorSettings, model_exchange_binding
 from .stop_signals import deferred
 
 #: Limits for every archive the master opens, FMU or SSP: total uncompressed size (a decompression-bomb
@@ -154,10 +156,17 @@ class FmuArchive:
     model_description: object
     sha256: str
     kind: str = "other"
+    #: the interface the master runs: "co-simulation" (the FMU steps itself) or "model-exchange" (the master
+    #: integrates it: :mod:`.fmi.model_exchange`)
+    interface: str = "co-simulation"
 
     @property
     def model_identifier(self) -> str:
-        return self.model_description.coSimulation.modelIdentifier
+        return _interface_of(self.model_description, self.interface).modelIdentifier
+
+    @property
+    def model_exchange(self) -> bool:
+        return self.interface == MODEL_EXCHANGE
 
     @property
     def fmi_version(self) -> str:
@@ -339,8 +348,19 @@ def elf_problem(header: bytes, size: int) -> str:
     return ""
 
 
-def open_fmu(path: Path | str) -> FmuArchive:
-    """Check an FMU archive and read its modelDescription; raise FmuLoadError naming path and reason.
+#: The interfaces an FMU can be run through (``[components.NAME] interface``).
+CO_SIMULATION, MODEL_EXCHANGE = "co-simulation", "model-exchange"
+INTERFACES = (CO_SIMULATION, MODEL_EXCHANGE)
+
+
+def _interface_of(md, interface: str):
+    """The modelDescription's element of ``interface`` (None when the FMU lacks it)."""
+    return md.modelExchange if interface == MODEL_EXCHANGE else md.coSimulation
+
+
+def open_fmu(path: Path | str, interface: str = CO_SIMULATION) -> FmuArchive:
+    """Check an FMU archive and read its modelDescription for ``interface`` (:data:`INTERFACES`); raise
+    FmuLoadError naming path and reason.
     Variables of a type the master does not exchange are no reason to refuse the FMU: they are left out of
     the results (:func:`~.scenario.unrecordable_outputs`), and naming one in a connection, ``--set``,
     ``record`` or an input file is refused there."""
@@ -373,23 +393,35 @@ def open_fmu(path: Path | str) -> FmuArchive:
         raise FmuLoadError(f"cannot read the modelDescription of {path}: {err}") from None
     if md.fmiVersion not in ("2.0", "3.0"):
         raise FmuLoadError(f"{path}: FMI {md.fmiVersion} is not supported by this master (FMI 2.0 and 3.0)")
-    if md.coSimulation is None:
-        others = [kind for kind, interface in (("Model Exchange", md.modelExchange),
-                                               ("ScheduledExecution", getattr(md, "scheduledExecution", None)))
-                  if interface is not None]
-        raise FmuLoadError(f"{path}: the FMU has no co-simulation interface"
-                           + (f" (only {' and '.join(others)}, which asmc-cosim does not run)" if others else ""))
+    if interface not in INTERFACES:
+        raise FmuLoadError(f"{path}: unknown interface {interface!r} (one of {', '.join(INTERFACES)})")
+    if _interface_of(md, interface) is None:
+        raise FmuLoadError(f"{path}: {_missing_interface(md, interface)}")
     token = md.guid if md.fmiVersion == "2.0" else getattr(md, "instantiationToken", None)
     if not token:
         raise FmuUnusableError(f"{path}: the modelDescription has no "
                                f"{'guid' if md.fmiVersion == '2.0' else 'instantiationToken'}")
-    _check_binary(path, names, md.fmiVersion, md.coSimulation.modelIdentifier)
+    identifier = _interface_of(md, interface).modelIdentifier
+    _check_binary(path, names, md.fmiVersion, identifier)
     if (md.generationTool or "").startswith("PythonFMU") and not has_resources:
         # pythonfmu's binary dereferences NULL without it (docs/fmi.md): refuse before instantiating.
         raise FmuLoadError(f"{path}: a pythonfmu FMU needs its resources folder, which is missing")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    kind = binary_kind(names, md.coSimulation.modelIdentifier, md.generationTool or "")
-    return FmuArchive(path, md, digest, kind)
+    kind = binary_kind(names, identifier, md.generationTool or "")
+    return FmuArchive(path, md, digest, kind, interface)
+
+
+def _missing_interface(md, interface: str) -> str:
+    """Why an FMU cannot run through ``interface``, and what it has instead."""
+    if interface == MODEL_EXCHANGE:
+        return ("the FMU has no Model Exchange interface"
+                + (" (it has co-simulation: leave out interface = \"model-exchange\")" if md.coSimulation else ""))
+    if md.modelExchange is not None:
+        return ("the FMU has no co-simulation interface, only Model Exchange: give its component "
+                "interface = \"model-exchange\", and the master integrates it")
+    if getattr(md, "scheduledExecution", None) is not None:
+        return "the FMU has no co-simulation interface (only ScheduledExecution, which asmc-cosim does not run)"
+    return "the FMU has no co-simulation interface"
 
 
 _EXIT_GUARDED: set[str] = set()  # binaries whose exit-time double release is already defused
@@ -414,6 +446,15 @@ def guard_pythonfmu_exit(library: ctypes.CDLL) -> None:
     atexit.register(pinned.finalizePythonInterpreter)
 
 
+#: fmpy's classes of an instance, (FMI 2.0, FMI 3.0), for co-simulation (False) and Model Exchange (True).
+_INSTANCE_CLASSES = {False: ("fmi2.FMU2Slave", "fmi3.FMU3Slave"), True: ("fmi2.FMU2Model", "fmi3.FMU3Model")}
+
+
+def _fmpy_class(name: str):
+    module, _, cls = name.partition(".")
+    return getattr(importlib.import_module(f"fmpy.{module}"), cls)
+
+
 @dataclass
 class Message:
     status: int
@@ -424,8 +465,11 @@ class Message:
 class Slave:
     """One FMU instance, extracted into its own temporary folder."""
 
-    def __init__(self, archive: FmuArchive, instance_name: str, folder_root: Optional[str] = None) -> None:
+    def __init__(self, archive: FmuArchive, instance_name: str, folder_root: Optional[str] = None,
+                 integrator: Optional[IntegratorSettings] = None) -> None:
+        """``integrator``: how the master integrates a Model Exchange FMU (default :class:`IntegratorSettings`)."""
         self.archive = archive
+        self.integrator = integrator or IntegratorSettings()
         self.name = instance_name
         self.messages: list[Message] = []
         self.error_logged: Optional[Message] = None
@@ -440,20 +484,21 @@ class Slave:
                 z.extractall(self._folder)
             md = archive.model_description
             self.fmi3 = md.fmiVersion == "3.0"
+            kinds = _INSTANCE_CLASSES[archive.model_exchange]
             if self.fmi3:
-                from fmpy.fmi3 import FMU3Slave, fmi3LogMessageCallback
+                from fmpy.fmi3 import fmi3LogMessageCallback
                 self._environment = next(_environments)
                 # FMI 3.0 logging is not variadic: a per-instance callback is safe (no shared proxy).
                 self._log_callback = fmi3LogMessageCallback(
                     lambda env, status, category, message: self._on_message(
                         status, (category or b"").decode("utf-8", "replace"),
                         message.decode("utf-8", "replace") if message else ""))
-                self.fmu = FMU3Slave(guid=md.guid, unzipDirectory=self._folder,
-                                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+                self.fmu = _fmpy_class(kinds[1])(guid=md.guid, unzipDirectory=self._folder,
+                                                 modelIdentifier=archive.model_identifier, instanceName=instance_name)
             else:
                 self._callbacks, self._environment = logging_callbacks(self._on_message)
-                self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._folder,
-                                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+                self.fmu = _fmpy_class(kinds[0])(guid=md.guid, unzipDirectory=self._folder,
+                                                 modelIdentifier=archive.model_identifier, instanceName=instance_name)
         except AttributeError as missing:  # fmpy binds every FMI function of the version when it loads the binary
             self._remove_folder()
             symbol = str(missing).rpartition("undefined symbol: ")[2] or str(missing)
@@ -526,11 +571,16 @@ class Slave:
                 self.fmu.instantiate(loggingOn=logging_on, callbacks=self._callbacks)
         except Exception:
             detail = "; ".join(m.text for m in self.messages if m.status >= ERROR)
-            raise FmuError(self.name, "fmi3InstantiateCoSimulation" if self.fmi3 else "fmi2Instantiate", ERROR,
-                           None, detail or "the FMU returned NULL") from None
+            call = ("fmi3InstantiateModelExchange" if self.archive.model_exchange else
+                    "fmi3InstantiateCoSimulation") if self.fmi3 else "fmi2Instantiate"
+            raise FmuError(self.name, call, ERROR, None, detail or "the FMU returned NULL") from None
         self._instantiated = True
         guard_pythonfmu_exit(self.fmu.dll)
-        self.raw: Binding = binding_for(self.archive.fmi_version, self.fmu.dll, self.fmu.component)
+        if self.archive.model_exchange:
+            self.raw: Binding = model_exchange_binding(self.fmu, self.archive.model_description, self.integrator)
+            self.raw.report = lambda text: self._on_message(ERROR, "asmc-cosim", text)
+        else:
+            self.raw = binding_for(self.archive.fmi_version, self.fmu.dll, self.fmu.component)
 
     def free(self, terminate: bool) -> None:
         """Terminate (if asked and allowed) and free the instance; never raises; removes the folder.

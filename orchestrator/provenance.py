@@ -34,7 +34,10 @@ def run_metadata(scenario: Scenario, extra: Optional[dict] = None) -> dict:
                          "model_identifier": c.archive.model_identifier,
                          "guid": c.archive.model_description.guid,
                          # which tool built it, and with what (ours: the loader, the compiled kernels)
-                         "generation_tool": c.archive.model_description.generationTool or ""}
+                         "generation_tool": c.archive.model_description.generationTool or "",
+                         # co-simulation, or Model Exchange with the solver the master integrates it with
+                         "interface": c.archive.interface,
+                         **({"solver": c.integrator.described()} if c.integrator is not None else {})}
                      for n, c in scenario.components.items()},
             "inputs": [{"file": str(i.path), "sha256": i.sha256,
                         "connect": [f"{t.column} -> {t.component}.{t.variable}" for t in i.targets],

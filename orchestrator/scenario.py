@@ -21,6 +21,7 @@ import numpy as np
 from asmc_cosim.fmus.time_grid import MAX_STEPS, communication_steps, point_at_or_after  # one rule with the direct simulator
 from .errors import InputError
 from .fmi import KINDS, NUMERIC_KINDS
+from .fmi.model_exchange import IntegratorSettings
 from .fmi.types import integer_range
 from .fmu import FmuArchive
 
@@ -263,12 +264,14 @@ class InputSignals:
 
 @dataclass(frozen=True, eq=False)
 class Component:
-    """An FMU in the scenario: its name, the FMU as written (name or path), the archive, the start values."""
+    """An FMU in the scenario: its name, the FMU as written (name or path), the archive (opened for the
+    interface the master runs), the start values and, for a Model Exchange FMU, how the master integrates it."""
 
     name: str
     fmu: str
     archive: FmuArchive
     parameters: Mapping[str, Any] = field(default_factory=FrozenMap)
+    integrator: Optional[IntegratorSettings] = None  # a Model Exchange FMU's (None: co-simulation)
 
     def with_start(self, var: str, value: Any, where: str, what: str = "parameter") -> "Component":
         """A copy with the start value of ``var`` set, checked against the modelDescription."""

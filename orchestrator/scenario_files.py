@@ -45,6 +45,7 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 from asmc_cosim.fmus.build import FMUS, cached_fmu
 
 from .analysis.tracking import check_analysis
+from .fmi.model_exchange import IntegratorSettings
 from .builder import ScenarioBuilder
 from .scenario import ALGORITHMS, EXTRAPOLATIONS, Scenario, ScenarioError, is_finite_number, shown
 
@@ -192,18 +193,48 @@ def _component(builder: ScenarioBuilder, name: str, table: Any, base: Path, reso
     here = locate.at(f"[components.{name}]", f"components.{name}")
     if not isinstance(table, dict):
         raise ScenarioError(f"{here}: component {name!r} must be a table")
-    unknown = set(table) - {"fmu", "parameters"}
+    unknown = set(table) - {"fmu", "parameters", "interface", "solver"}
     if unknown:
-        raise ScenarioError(f"{here}: unknown key {sorted(unknown)[0]!r} in component {name!r} (allowed: fmu, parameters)")
+        raise ScenarioError(f"{here}: unknown key {sorted(unknown)[0]!r} in component {name!r} (allowed: fmu, "
+                            "parameters, interface, solver)")
     reference = table.get("fmu")
     if not isinstance(reference, str) or not reference:
         raise ScenarioError(f"{here}: component {name!r} needs fmu = \"<FMU name or path>\"")
-    builder.add_component(name, resolver(reference, base), reference, here)
+    interface = table.get("interface", "co-simulation")
+    if not isinstance(interface, str):
+        raise ScenarioError(f"{locate.at('interface')}: component {name!r}: interface must be \"co-simulation\" or "
+                            f"\"model-exchange\", got {shown(interface)}")
+    solver = _solver(table["solver"], name, locate) if "solver" in table else None
+    builder.add_component(name, resolver(reference, base), reference,
+                          locate.at("solver") if solver is not None and "interface" not in table else here,
+                          interface, solver)
     parameters = table.get("parameters", {})
     if not isinstance(parameters, dict):
         raise ScenarioError(f"{here}: parameters of {name!r} must be a table")
     for var, value in parameters.items():
         builder.set_start(name, var, value, locate.at(f"{name}.{var}", f"{var} ="))
+
+
+_SOLVER_KEYS = ("method", "relative_tolerance", "max_step", "step")
+
+
+def _solver(value: Any, component: str, locate: Locator) -> IntegratorSettings:
+    """``solver = "cvode"`` or ``solver = { method = "euler", step = 1e-3 }`` (:class:`IntegratorSettings`)."""
+    here = locate.at("solver")
+    if isinstance(value, str):
+        value = {"method": value}
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{here}: component {component!r}: solver must be \"cvode\", \"euler\" or a table "
+                            f"{{ method = ..., {', '.join(_SOLVER_KEYS[1:])} }}, got {shown(value)}")
+    unknown = set(value) - set(_SOLVER_KEYS)
+    if unknown:
+        raise ScenarioError(f"{here}: component {component!r}: unknown solver key {sorted(unknown)[0]!r} "
+                            f"(allowed: {', '.join(_SOLVER_KEYS)})")
+    settings = IntegratorSettings(**value)
+    problem = settings.problem()
+    if problem:
+        raise ScenarioError(f"{here}: component {component!r}: {problem}")
+    return settings
 
 
 def _split_reference(text: Any, builder: ScenarioBuilder, locate: Locator, what: str) -> tuple[str, str]:

@@ -73,6 +73,11 @@ def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = No
     if sc.events:
         raise ScenarioError(f"{sc.events[0].where}: a scenario with [[events]] cannot be exported as SSP (SSP 1.0 "
                             "has parameter values for the start only, no changes at a time)")
+    integrated = [name for name, comp in sc.components.items() if comp.archive.model_exchange]
+    if integrated:
+        raise ScenarioError(f"{sc.path or sc.name}: component {integrated[0]!r} is a Model Exchange FMU that this "
+                            "master integrates with its own solver settings, which SSP 1.0 cannot hold; "
+                            "export a scenario of co-simulation FMUs")
     arrays = [f"{c.src}.{c.src_var} -> {c.dst}.{c.dst_var}" for c in sc.connections
               if is_array(sc.components[c.src].archive.variables[c.src_var])] + \
         [f"{name}.{var}" for name, comp in sc.components.items() for var in comp.parameters

@@ -73,10 +73,10 @@ def _local_scenario(scenario: Scenario, blobs: Optional[dict[str, bytes]]) -> Sc
     components = {}
     for name, component in scenario.components.items():
         archive = component.archive
-        local = _LOCAL.get(archive.sha256)
+        local = _LOCAL.get((archive.sha256, archive.interface))
         if local is None:
             path = Path(archive.path)
-            local = open_fmu(path) if path.is_file() else None
+            local = open_fmu(path, archive.interface) if path.is_file() else None
             if local is None or local.sha256 != archive.sha256:
                 if not blobs or archive.sha256 not in blobs:
                     raise FmuLoadError(f"FMU of component {name!r} not found on this worker: {path}")
@@ -84,8 +84,8 @@ def _local_scenario(scenario: Scenario, blobs: Optional[dict[str, bytes]]) -> Sc
                 if not path.is_file():
                     with replacing(path) as partial:  # a worker killed mid-write leaves no truncated FMU
                         partial.write_bytes(blobs[archive.sha256])
-                local = open_fmu(path)
-            _LOCAL[archive.sha256] = local
+                local = open_fmu(path, archive.interface)
+            _LOCAL[(archive.sha256, archive.interface)] = local
         components[name] = local
     return scenario.with_archives(components)
 
