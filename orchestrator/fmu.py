@@ -169,6 +169,11 @@ class FmuArchive:
         return self.interface == MODEL_EXCHANGE
 
     @property
+    def interfaces(self) -> list[str]:
+        """The interfaces the FMU has, of :data:`INTERFACES`."""
+        return [i for i in INTERFACES if _interface_of(self.model_description, i) is not None]
+
+    @property
     def fmi_version(self) -> str:
         return self.model_description.fmiVersion
 
@@ -358,9 +363,10 @@ def _interface_of(md, interface: str):
     return md.modelExchange if interface == MODEL_EXCHANGE else md.coSimulation
 
 
-def open_fmu(path: Path | str, interface: str = CO_SIMULATION) -> FmuArchive:
-    """Check an FMU archive and read its modelDescription for ``interface`` (:data:`INTERFACES`); raise
-    FmuLoadError naming path and reason.
+def open_fmu(path: Path | str, interface: Optional[str] = CO_SIMULATION) -> FmuArchive:
+    """Check an FMU archive and read its modelDescription for ``interface`` (:data:`INTERFACES`; None: the
+    co-simulation interface where the FMU has one, else Model Exchange); raise FmuLoadError naming path and
+    reason.
     Variables of a type the master does not exchange are no reason to refuse the FMU: they are left out of
     the results (:func:`~.scenario.unrecordable_outputs`), and naming one in a connection, ``--set``,
     ``record`` or an input file is refused there."""
@@ -393,6 +399,8 @@ def open_fmu(path: Path | str, interface: str = CO_SIMULATION) -> FmuArchive:
         raise FmuLoadError(f"cannot read the modelDescription of {path}: {err}") from None
     if md.fmiVersion not in ("2.0", "3.0"):
         raise FmuLoadError(f"{path}: FMI {md.fmiVersion} is not supported by this master (FMI 2.0 and 3.0)")
+    if interface is None:
+        interface = MODEL_EXCHANGE if md.coSimulation is None and md.modelExchange is not None else CO_SIMULATION
     if interface not in INTERFACES:
         raise FmuLoadError(f"{path}: unknown interface {interface!r} (one of {', '.join(INTERFACES)})")
     if _interface_of(md, interface) is None:

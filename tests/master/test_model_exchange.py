@@ -188,6 +188,24 @@ def test_a_model_exchange_only_fmu_is_refused_with_how_to_run_it(tmp_path):
         parse_scenario(f'[experiment]\nstop = 1.0\nstep = 0.1\n[components.m]\nfmu = "{only_me}"\n')
     result = run(parse_scenario(me_scenario(only_me, 1.0, 0.01, ["h"])))
     assert result.status == "completed" and result["m.h"][-1] < 1.0
+    done = tiers.cli("info", only_me)  # info describes it too
+    assert done.returncode == 0 and "(FMI 2.0, model-exchange, model identifier BouncingBall)" in done.stdout, \
+        done.stdout + done.stderr
+
+
+def test_the_python_api_builds_a_model_exchange_component_with_its_integrator():
+    from asmc_cosim.orchestrator.builder import ScenarioBuilder
+    from asmc_cosim.orchestrator.fmi.model_exchange import IntegratorSettings
+    builder = ScenarioBuilder("dahlquist")
+    builder.set_experiment(0.0, 1.0, 0.1)
+    builder.add_component("m", reference_fmu("2.0", "Dahlquist"), interface="model-exchange",
+                          integrator=IntegratorSettings("euler", step=0.1))
+    builder.record("m", "x")
+    result = run(builder.build())
+    assert result["m.x"] == pytest.approx([0.9 ** k for k in range(11)], rel=1e-12)  # Euler: x_k = (1 - h)^k
+    with pytest.raises(ScenarioError, match="solver step must be a finite number > 0"):
+        ScenarioBuilder("bad").add_component("m", reference_fmu("2.0", "Dahlquist"), interface="model-exchange",
+                                             integrator=IntegratorSettings("euler", step=-1.0))
 
 
 def test_model_exchange_and_co_simulation_components_together_and_runs_again_after_a_reset():
