@@ -14,8 +14,10 @@ connections, then every FMU steps over [t_k, t_k + h].
   so that the run starts from consistent values, as after initialisation
   mode; this is what Ecos does.
 
-A cycle of feedthrough dependencies is an algebraic loop, which this master
-rejects (it does not iterate).
+A cycle of feedthrough dependencies is an algebraic loop.  It is refused unless
+``[experiment] loop_solver`` is set; then each loop (a strongly connected
+component of the dependencies) is solved at every communication point, in
+the exchange's dependency order, by :mod:`.loops`.
 """
 from __future__ import annotations
 
@@ -37,13 +39,70 @@ def feedthrough_inputs(model_description) -> dict[str, set[str]]:
     return result
 
 
-def exchange_order(scenario: Scenario) -> list[Connection]:
-    """Connections in an order where every feedthrough output is read after the inputs it depends on."""
+def _dependencies(scenario: Scenario) -> dict[Connection, list[Connection]]:
+    """For each connection, the connections it depends on: c depends on c' when c reads an output whose value
+    depends directly on the input c' sets."""
     deps = {name: feedthrough_inputs(c.archive.model_description) for name, c in scenario.components.items()}
     feeding = {(c.dst, c.dst_var): c for c in scenario.connections}
-    # c depends on c' when c reads an output whose value depends on the input c' sets.
-    after = {c: [feeding[(c.src, i)] for i in sorted(deps[c.src].get(c.src_var, ())) if (c.src, i) in feeding]
-             for c in scenario.connections}
+    return {c: [feeding[(c.src, i)] for i in sorted(deps[c.src].get(c.src_var, ())) if (c.src, i) in feeding]
+            for c in scenario.connections}
+
+
+def dependency_blocks(scenario: Scenario) -> list[list[Connection]]:
+    """The strongly connected components of the connections' dependencies (Tarjan's algorithm), each after
+    every block it depends on; a block of more than one connection, or of one that depends on itself, is an
+    algebraic loop (:func:`is_loop`)."""
+    after = _dependencies(scenario)
+    index: dict[Connection, int] = {}
+    low: dict[Connection, int] = {}
+    stack: list[Connection] = []
+    on_stack: set[Connection] = set()
+    blocks: list[list[Connection]] = []
+
+    def visit(c: Connection) -> None:
+        index[c] = low[c] = len(index)
+        stack.append(c)
+        on_stack.add(c)
+        for before in after[c]:
+            if before not in index:
+                visit(before)
+                low[c] = min(low[c], low[before])
+            elif before in on_stack:
+                low[c] = min(low[c], index[before])
+        if low[c] == index[c]:  # c is the root of a block: what it depends on was emitted before
+            block = []
+            while True:
+                member = stack.pop()
+                on_stack.discard(member)
+                block.append(member)
+                if member == c:
+                    break
+            blocks.append(sorted(block, key=position.get))
+
+    position = {c: i for i, c in enumerate(scenario.connections)}
+    for c in scenario.connections:
+        if c not in index:
+            visit(c)
+    return blocks
+
+
+def is_loop(block: Sequence[Connection], scenario: Scenario) -> bool:
+    """Whether a block of :func:`dependency_blocks` is an algebraic loop."""
+    return len(block) > 1 or block[0] in _dependencies(scenario)[block[0]]
+
+
+def algebraic_loops(scenario: Scenario) -> list[list[Connection]]:
+    """The scenario's algebraic loops, each as its connections (in the scenario's order)."""
+    return [block for block in dependency_blocks(scenario) if is_loop(block, scenario)]
+
+
+def exchange_order(scenario: Scenario) -> list[Connection]:
+    """Connections in an order where every feedthrough output is read after the inputs it depends on; with a
+    loop solver, each algebraic loop's connections together, after what the loop depends on.  Without one,
+    an algebraic loop is refused, naming it."""
+    if scenario.experiment.loop is not None:
+        return [c for block in dependency_blocks(scenario) for c in block]
+    after = _dependencies(scenario)
     order, state = [], {}
 
     def visit(c: Connection, path: list[Connection]) -> None:
@@ -52,7 +111,9 @@ def exchange_order(scenario: Scenario) -> list[Connection]:
         if state.get(c) == "active":
             loop = path[path.index(c):]
             raise ScenarioError(f"{scenario.path or '<scenario>'}: algebraic loop of direct-feedthrough outputs: "
-                                + " ; ".join(str(x) for x in loop) + f" (and back to {loop[0]})")
+                                + " ; ".join(str(x) for x in loop) + f" (and back to {loop[0]}); to solve it at "
+                                "every communication point, set [experiment] loop_solver = \"fixed-point\" or "
+                                "\"newton\"")
         state[c] = "active"
         for before in after[c]:
             visit(before, path + [c])
@@ -132,6 +193,21 @@ class ExchangePlan:
     layout: dict[str, tuple[tuple[str, str], ...]]
     record: tuple[tuple[str, int], ...]
     steps: tuple[str, ...]
+    loops: tuple["LoopPlan", ...] = ()  # algebraic loops, solved between the transfers of first (= later)
+
+
+@dataclass(frozen=True)
+class LoopPlan:
+    """An algebraic loop in the exchange: solved (:mod:`.loops`) once ``at`` transfers of the exchange are
+    made.  ``gets`` read every output the loop's connections carry into the Real buffer's ``slots`` (one per
+    value), ``sets`` set every input they feed from there; ``names``: each slot's connection."""
+
+    connections: tuple[str, ...]
+    gets: tuple[Transfer, ...]
+    sets: tuple[Transfer, ...]
+    slots: tuple[int, ...]
+    names: tuple[str, ...]
+    at: int
 
 
 def component_order(scenario: Scenario) -> Optional[list[str]]:
@@ -177,6 +253,10 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
     read after the exchange.
     """
     maker = _PlanMaker(scenario, kind_of)
+    if scenario.experiment.loop is not None:
+        blocks = dependency_blocks(scenario)
+        if any(is_loop(block, scenario) for block in blocks):
+            return maker.looped(blocks)
     order = component_order(scenario)
     gets_sets = maker.ordered(order) if order is not None else maker.batched()
     first = tuple(t for get, sets in gets_sets for t in (get, *sets))
@@ -256,10 +336,10 @@ class _PlanMaker:
         return get, [self.transfer("set", dst, k, [c.dst_var for c in typed], start + offsets[position],
                                    [str(c) for c in typed]) for dst, position, typed in sets]
 
-    def batched(self) -> list[tuple[Transfer, list[Transfer]]]:
-        """One get and one set per (source, target) batch of :func:`exchange_order` and kind."""
+    def batched(self, order: Optional[Sequence[Connection]] = None) -> list[tuple[Transfer, list[Transfer]]]:
+        """One get and one set per (source, target) batch of ``order`` (default :func:`exchange_order`) and kind."""
         gets_sets = []
-        for src, dst, group in batches(exchange_order(self.scenario)):
+        for src, dst, group in batches(list(exchange_order(self.scenario) if order is None else order)):
             for k in KINDS:
                 typed = [c for c in group if self.kind(src, c.src_var) == k]
                 if typed:
@@ -268,6 +348,44 @@ class _PlanMaker:
                                       [self.transfer("set", dst, k, [c.dst_var for c in typed], start,
                                                      [str(c) for c in typed])]))
         return gets_sets
+
+    def looped(self, blocks: Sequence[Sequence[Connection]]) -> ExchangePlan:
+        """The plan of a scenario with algebraic loops: the blocks in dependency order, each run of blocks
+        that are no loop batched, each loop a :class:`LoopPlan` (Real values only); everything recorded is
+        read after the exchange."""
+        transfers: list[Transfer] = []
+        loops: list[LoopPlan] = []
+        pending: list[Connection] = []
+        for block in [*blocks, None]:
+            if block is not None and not is_loop(block, self.scenario):
+                pending.extend(block)
+                continue
+            transfers.extend(t for get, sets in self.batched(pending) for t in (get, *sets))
+            pending = []
+            if block is not None:
+                loops.append(self._loop(block, len(transfers)))
+        record_after = self.record_after(False)
+        record = tuple((k, slot + i) for key in self.recorded for k, slot in [self.in_exchange[key]]
+                       for i in range(value_count(self.variable(*key))))
+        return ExchangePlan(tuple(transfers), tuple(transfers), tuple(record_after),
+                            {k: tuple(s) for k, s in self.layout.slots.items()}, record,
+                            tuple(self.scenario.components), tuple(loops))
+
+    def _loop(self, block: Sequence[Connection], at: int) -> LoopPlan:
+        for c in block:
+            if self.kind(c.src, c.src_var) != "Real":
+                raise ScenarioError(f"{self.scenario.path or '<scenario>'}: algebraic loop through {c}, a "
+                                    f"{self.kind(c.src, c.src_var)} connection: the loop solver iterates Real "
+                                    "(Float64) values only")
+        gets, sets, slots, names = [], [], [], []
+        for get, (set_,) in self.batched(block):
+            gets.append(get)
+            sets.append(set_)
+            slots.extend(range(get.slot, get.slot + get.values))
+            names.extend(connection for connection, count in zip(set_.connections, set_.counts or
+                                                                  (1,) * len(set_.connections))
+                         for _ in range(count))
+        return LoopPlan(tuple(str(c) for c in block), tuple(gets), tuple(sets), tuple(slots), tuple(names), at)
 
     def record_after(self, ordered: bool) -> list[Transfer]:
         """Everything recorded that the exchange does not read (with no order: everything recorded): one get

@@ -24,6 +24,7 @@ from .algorithms import exchange_order
 from .fmi import KINDS
 from .fmi.types import integer_range
 from .fmi.model_exchange import IntegratorSettings
+from .loops import LoopSettings
 from .fmu import CO_SIMULATION, INTERFACES, MODEL_EXCHANGE, FmuArchive, FmuLoadError, open_fmu
 from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, TEXT_TYPES, Component, Connection, Event, Experiment,
                        FrozenMap, InputSignals, Scenario, ScenarioError, SignalTarget, check_event_target,
@@ -55,9 +56,10 @@ class ScenarioBuilder:
 
     def set_experiment(self, start: float, stop: float, step: float, algorithm: str = "gauss-seidel",
                        where: Optional[str] = None, extrapolation: str = "none",
-                       output_interval: Optional[float] = None) -> None:
+                       output_interval: Optional[float] = None, loop: Optional[LoopSettings] = None) -> None:
+        """``loop``: how algebraic loops are solved (:class:`~.loops.LoopSettings`; None: a loop is refused)."""
         self.experiment = Experiment.make(start, stop, step, algorithm, where or self.where, extrapolation,
-                                          output_interval)
+                                          output_interval, loop)
 
     def add_component(self, name: str, fmu: Path | FmuArchive, reference: Optional[str] = None,
                       where: Optional[str] = None, interface: str = CO_SIMULATION,
@@ -235,7 +237,8 @@ class ScenarioBuilder:
         self.analysis = dict(analysis)
 
     def build(self) -> Scenario:
-        """The frozen scenario; every variant must apply, and an algebraic loop is refused now."""
+        """The frozen scenario; every variant must apply, and an algebraic loop is refused now unless the
+        experiment has a loop solver."""
         if self.experiment is None:
             raise ScenarioError(f"{self.where}: missing [experiment] table")
         if not self.components:

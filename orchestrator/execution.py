@@ -19,6 +19,7 @@ from .fmi import ERROR, FATAL, WARNING
 from asmc_cosim.fmus.signals import Signals  # result["plant.x"], as the direct simulator's results
 from .algorithms import exchange_order, exchange_plan
 from .executor import Executor, NonFinite
+from .loops import LoopNotConverged
 from .manipulators import InputFeeds
 from .provenance import run_metadata
 from .realtime import RealTimePacer
@@ -335,7 +336,7 @@ class CoSimulation:
             one.terminate(one.loop())
         except FmuError as err:
             one.failed_in_fmu(err)
-        except NonFinite as err:
+        except (NonFinite, LoopNotConverged) as err:
             one.message = str(err)
         except WriteFailed as err:
             one.message = f"{err}; {_stopped(one.last_time)}"
@@ -409,7 +410,7 @@ class _Run:
             slaves[name].call("exit_initialization_mode")
         plan = exchange_plan(scenario, lambda component, variable: _type_of(slaves[component], variable))
         self.executor = Executor(plan, slaves, self.block, self.beat.where, self.columns,
-                                 extrapolate=exp.extrapolation == "linear")
+                                 extrapolate=exp.extrapolation == "linear", loop_settings=exp.loop)
         self.texts = TextReader(scenario, slaves, self.text_sinks) if self.text_sinks else None
         self.linked = TextConnections(scenario, slaves) or None
         if self.realtime is not None:
@@ -590,6 +591,8 @@ class _Run:
         self.stop_requested.status_taken()
         if self.executor is not None:
             meta["profile"] = _profile(self.executor, wall, self.pacer)
+            if self.executor.loop_solvers:
+                meta["algebraic_loops"] = self.executor.loop_counts()
         if self.pacer is not None:
             meta["realtime"] = self.pacer.summary((self.last_time or self.exp.start) - self.exp.start)
         try:

@@ -14,6 +14,7 @@ make the same calls in the same order on the same buffers: the results, errors a
 from __future__ import annotations
 
 import ctypes
+from functools import partial
 from typing import Optional
 
 import numpy as np
@@ -24,6 +25,7 @@ from .algorithms import ExchangePlan, Transfer
 from .fmi import DISCARD, ERROR, KINDS, TERMINATION_REQUESTED, WARNING
 from .fmu import FmuError, Slave, TerminatedByFmu
 from .heartbeat import DO_STEP, GET, SET, activity
+from .loops import LoopSettings, LoopSolver
 from .programs import CompiledLoop, PythonLoop, StepCall, TransferCall
 
 _DO_STEP, _GET, _SET = range(3)  # profile slots of a component
@@ -41,8 +43,9 @@ class Executor:
     """
 
     def __init__(self, plan: ExchangePlan, slaves: dict[str, Slave], block: np.ndarray, where: memoryview,
-                 columns: list[str], extrapolate: bool = False) -> None:
-        """``where``: a one-item memoryview of int64 (the heartbeat); the compiled loop stores into it too."""
+                 columns: list[str], extrapolate: bool = False, loop_settings: Optional[LoopSettings] = None) -> None:
+        """``where``: a one-item memoryview of int64 (the heartbeat); the compiled loop stores into it too.
+        ``loop_settings``: how the plan's algebraic loops are solved (:mod:`.loops`)."""
         self.plan = plan
         self.slaves = slaves
         self.where = where
@@ -63,6 +66,9 @@ class Executor:
             self._later_sets = [self._call(t, index, self._fed if t.kind == "Real" else None)
                                 for t in plan.later if t.op == "set"]
         self._record_after = [self._call(t, index) for t in plan.record_after]
+        # each algebraic loop's gets and sets, made as programs of their own by its solver
+        self._loop_calls = [([self._call(t, index) for t in lp.gets], [self._call(t, index) for t in lp.sets])
+                            for lp in plan.loops]
         self._started = False
         self._rows = list(block)
         self._checked_kinds = ("Real", "Float32") if plan.layout.get("Float32") else ("Real",)
@@ -81,6 +87,9 @@ class Executor:
             loop = PythonLoop(where, self.spent, self.buffers, block, float32="Float32" in self._checked_kinds)
         self._programs = _Programs(self, loop)
         self._row_handles = loop.row_handles(block)
+        self.loop_solvers = [LoopSolver(loop_settings, self.buffers["Real"], lp.slots, lp.names,
+                                        partial(self._execute, gets), partial(self._execute, sets))
+                             for lp, (gets, sets) in zip(plan.loops, self._programs.loops)]
         #: Which loop makes the calls: "compiled <library>" or "python (<why>)".
         if isinstance(loop, CompiledLoop):
             self.step_loop = compiled.describe() + (", keeping the GIL (every FMU runs Python)"
@@ -94,7 +103,7 @@ class Executor:
     def _compiled_loop(self, found: "compiled.StepLoopLibrary | None", where: memoryview) -> "CompiledLoop | None":
         """The compiled loop for this plan's calls, or None where it cannot make every call."""
         calls = [*self._first, *self._later, *self._later_gets, *getattr(self, "_later_sets", ()),
-                 *self._record_after, *self.steppers]
+                 *self._record_after, *self.steppers, *(c for pair in self._loop_calls for half in pair for c in half)]
         if found is None or any(c.c_address is None for c in calls):
             return None
         # Every FMU runs Python in its calls (pythonfmu's, behind our loader or not): the GIL is kept
@@ -138,6 +147,9 @@ class Executor:
         """The plan's exchange at communication point ``t`` (the first one in dependency order), then the
         recorded values at ``t`` into row ``row`` of the block."""
         programs = self._programs
+        if self.loop_solvers:
+            self._exchange_with_loops(t, row)
+            return
         if self._started and not self._extrapolate:  # the hot path: one call (into C, on the compiled loop)
             programs.state.t = t
             why = programs.later_start(self._row_handles[row])
@@ -153,6 +165,22 @@ class Executor:
             if self._extrapolate:
                 self._previous[:] = self.buffers["Real"]  # the values at t0: the first extrapolation's previous point
         self._started = True
+
+    def _exchange_with_loops(self, t: float, row: int) -> None:
+        """The exchange of a plan with algebraic loops: the transfers before each loop, the loop solved, ...,
+        the transfers after the last loop, then the recorded row."""
+        programs = self._programs
+        for segment, solver in zip(programs.segments, self.loop_solvers):
+            self._execute(segment, t)
+            solver.solve(t)
+        self._execute(programs.segments[-1], t, row)
+        self._started = True
+
+    def loop_counts(self) -> list[dict]:
+        """Per algebraic loop: its connections, the iterations and evaluations over the run, the most at a point."""
+        return [{"connections": list(lp.connections), "iterations": solver.iterations,
+                 "evaluations": solver.evaluations, "most_iterations_at_a_point": solver.worst_iterations}
+                for lp, solver in zip(self.plan.loops, self.loop_solvers)]
 
     def _extrapolated(self) -> None:
         """``_fed`` = value + (value - previous value) / 2, from the values just read."""
@@ -257,6 +285,13 @@ class _Programs:
             self.extrapolated_gets = loop.program(e._later_gets, None)
             self.extrapolated_sets = loop.program([*e._later_sets, *e._record_after], len(e._later_sets), **record)
         self.record = loop.program(e._record_after, None, **record)
+        # a plan with algebraic loops: its exchange in segments, one before each loop and the last with the row
+        # (all of first's transfers checked for finite values there), and each loop's gets and sets
+        cuts = [0, *(lp.at for lp in e.plan.loops), len(e._first)]
+        self.segments = [loop.program(e._first[a:b], None) for a, b in zip(cuts, cuts[1:-1])]
+        self.segments.append(loop.program([*e._first[cuts[-2]:], *e._record_after], len(e._first) - cuts[-2],
+                                          **record))
+        self.loops = [(loop.program(gets, None), loop.program(sets, None)) for gets, sets in e._loop_calls]
         self.read_outputs = loop.program(e._later_gets, None)
         self.steps = loop.program(e.steppers, None)
         # The two calls of every step, ready to make

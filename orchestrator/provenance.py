@@ -25,7 +25,8 @@ def run_metadata(scenario: Scenario, extra: Optional[dict] = None) -> dict:
     scenario, variant, experiment, parameters, FMUs, inputs, versions (and the caller's ``extra`` keys)."""
     exp = scenario.experiment
     return {"run_id": uuid.uuid4().hex, "overrides": {f"{c}.{v}": value for (c, v), value in scenario.overrides.items()}, **(extra or {}),
-            "scenario": scenario.name, "scenario_file": str(scenario.path or ""), "variant": scenario.variant, "algorithm": exp.algorithm, "extrapolation": exp.extrapolation, "start": exp.start, "stop": exp.stop,
+            "scenario": scenario.name, "scenario_file": str(scenario.path or ""), "variant": scenario.variant, "algorithm": exp.algorithm, "extrapolation": exp.extrapolation,
+            "loop_solver": None if exp.loop is None else exp.loop.described(), "start": exp.start, "stop": exp.stop,
             "step": exp.step, "steps": exp.steps,
             # the results hold every output_every-th point (and the last); the metrics are computed from them
             "output_interval": exp.output_interval, "output_every": exp.output_every,

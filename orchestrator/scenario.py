@@ -22,6 +22,7 @@ from asmc_cosim.fmus.time_grid import MAX_STEPS, communication_steps, point_at_o
 from .errors import InputError
 from .fmi import KINDS, NUMERIC_KINDS
 from .fmi.model_exchange import IntegratorSettings
+from .loops import LoopSettings
 from .fmi.types import integer_range
 from .fmu import FmuArchive
 
@@ -171,11 +172,19 @@ class Experiment:
     extrapolation: str = "none"  # see EXTRAPOLATIONS
     output_interval: Optional[float] = None
     output_every: int = 1
+    loop: Optional[LoopSettings] = None  # how algebraic loops are solved (None: refused)
 
     @classmethod
     def make(cls, start: float, stop: float, step: float, algorithm: str = "gauss-seidel",
              where: str = "<scenario>", extrapolation: str = "none",
-             output_interval: Optional[float] = None) -> "Experiment":
+             output_interval: Optional[float] = None, loop: Optional[LoopSettings] = None) -> "Experiment":
+        if loop is not None:
+            problem = loop.problem()
+            if problem:
+                raise ScenarioError(f"{where}: [experiment] {problem}")
+            if algorithm != "gauss-seidel":
+                raise ScenarioError(f"{where}: [experiment] loop_solver = {loop.method!r} needs algorithm = "
+                                    "\"gauss-seidel\" (a loop is solved in the dependency order of the exchange)")
         if algorithm not in ALGORITHMS:
             raise ScenarioError(f"{where}: [experiment] algorithm must be one of {', '.join(ALGORITHMS)}, "
                                 f"got {shown(algorithm)}")
@@ -191,7 +200,7 @@ class Experiment:
             raise ScenarioError(f"{where}: [experiment] {err}") from None
         every = 1 if output_interval is None else output_every(output_interval, float(step), where)
         return cls(float(start), float(stop), float(step), algorithm, steps, extrapolation,
-                   None if output_interval is None else float(output_interval), every)
+                   None if output_interval is None else float(output_interval), every, loop)
 
 
 def output_every(interval: Any, step: float, where: str) -> int:
@@ -552,7 +561,8 @@ class Scenario:
         # an event past a shorter stop is not an error here (the file's own times were checked): it is not
         # reached, and the metadata says so
         return replace(self, experiment=Experiment.make(table["start"], table["stop"], table["step"],
-                                                        table["algorithm"], where, extrapolation, interval))
+                                                        table["algorithm"], where, extrapolation, interval,
+                                                        exp.loop))
 
     def with_record(self, record: list[tuple[str, str]]) -> "Scenario":
         """A copy recording ``record`` instead: (component, variable) pairs of numeric variables, each once."""

@@ -46,6 +46,7 @@ from asmc_cosim.fmus.build import FMUS, cached_fmu
 
 from .analysis.tracking import check_analysis
 from .fmi.model_exchange import IntegratorSettings
+from .loops import LoopSettings
 from .builder import ScenarioBuilder
 from .scenario import ALGORITHMS, EXTRAPOLATIONS, Scenario, ScenarioError, is_finite_number, shown
 
@@ -170,7 +171,7 @@ def _number(table: dict, key: str, locate: Locator, section: str) -> float:
 
 
 def _experiment(builder: ScenarioBuilder, table: dict, locate: Locator) -> None:
-    unknown = set(table) - {"start", "stop", "step", "algorithm", "extrapolation", "output_interval"}
+    unknown = set(table) - {"start", "stop", "step", "algorithm", "extrapolation", "output_interval", *_LOOP_KEYS}
     if unknown:
         key = sorted(unknown)[0]
         raise ScenarioError(f"{locate.at(key)}: unknown key {key!r} in [experiment]")
@@ -185,7 +186,20 @@ def _experiment(builder: ScenarioBuilder, table: dict, locate: Locator) -> None:
     interval = table.get("output_interval")
     if interval is not None:
         where = locate.at("output_interval")
-    builder.set_experiment(start, stop, step, algorithm, where, extrapolation, interval)
+    loop = None
+    if "loop_solver" in table:
+        where = locate.at("loop_solver")
+        loop = LoopSettings(table["loop_solver"], **{name: table[key] for key, name in _LOOP_KEYS.items()
+                                                     if key in table and key != "loop_solver"})
+    elif set(table) & set(_LOOP_KEYS):
+        key = sorted(set(table) & set(_LOOP_KEYS))[0]
+        raise ScenarioError(f"{locate.at(key)}: [experiment] {key} needs loop_solver = \"fixed-point\" or \"newton\"")
+    builder.set_experiment(start, stop, step, algorithm, where, extrapolation, interval, loop)
+
+
+#: [experiment] keys of the loop solver, and the LoopSettings field each sets.
+_LOOP_KEYS = {"loop_solver": "method", "loop_tolerance": "tolerance", "loop_max_iterations": "max_iterations",
+              "loop_relaxation": "relaxation"}
 
 
 def _component(builder: ScenarioBuilder, name: str, table: Any, base: Path, resolver: FmuResolver,

@@ -24,6 +24,11 @@ MODELS = {
                                          ("y0", "parameter", 0.0, None, "initial value")], {"y": []}),
     "CGain": ("MODEL_GAIN", [("u", "input", 0.0, None, "input"), ("y", "output", None, None, "k u"),
                              ("k", "parameter", 2.0, None, "gain")], {"y": ["u"]}),
+    "CSum": ("MODEL_SUM", [("u1", "input", 0.0, None, "first input"), ("u2", "input", 0.0, None, "second input"),
+                           ("y", "output", None, None, "k1 u1 + k2 u2 + c + k3 u1^3"),
+                           ("k1", "parameter", 1.0, None, "gain of u1"), ("k2", "parameter", 0.0, None, "gain of u2"),
+                           ("c", "parameter", 0.0, None, "offset"), ("k3", "parameter", 0.0, None, "cubic gain of u1")],
+             {"y": ["u1", "u2"]}),
     "CUnicycle": ("MODEL_UNICYCLE", [
         ("tau_l", "input", 0.0, "N.m", "left torque"), ("tau_r", "input", 0.0, "N.m", "right torque"),
         ("x", "output", None, "m", ""), ("y", "output", None, "m", ""), ("theta", "output", None, "rad", ""),

@@ -1,5 +1,5 @@
 /* Small FMI 2.0 co-simulation FMUs for testing the master: MODEL_LAG, MODEL_INTEGRATOR, MODEL_GAIN,
- * MODEL_UNICYCLE (compile with -DMODEL_...).  Every model has fault switches:
+ * MODEL_SUM, MODEL_UNICYCLE (compile with -DMODEL_...).  Every model has fault switches:
  *   fail_time (Real, < 0: never), fail_status (Integer: 1 Warning, 2 Discard, 3 Error, 4 Fatal; 10, 11, 12:
  *     the process ends in fmi2DoStep with exit(0), exit(1), exit(2); 20: with _Exit(0), no exit handler;
  *     30: a segfault in fmi2Terminate, whatever fail_time, after every step went well; 31: abort() in
@@ -21,6 +21,9 @@ enum { U, Y, Y0, FAIL_TIME, NAN_TIME, NREAL };
 #elif defined(MODEL_GAIN)
 /* y = k u (direct feedthrough); n_out = 2 n_in (Integer feedthrough). */
 enum { U, Y, K, FAIL_TIME, NAN_TIME, NREAL };
+#elif defined(MODEL_SUM)
+/* y = k1 u1 + k2 u2 + c + k3 u1^3 (direct feedthrough of both inputs: algebraic loops). */
+enum { U1, U2, Y, K1, K2, C_, K3, FAIL_TIME, NAN_TIME, NREAL };
 #elif defined(MODEL_UNICYCLE)
 /* The RobotPlant interface (d = 0, constant disturbance, no friction or saturation), same RK4. */
 enum { TAU_L, TAU_R, X, YY, THETA, V, W, TAU_D_L, TAU_D_R, VDOT, WDOT, M, I_, R_, RR, DC_L, DC_R, MAX_STEP,
@@ -52,6 +55,8 @@ static void defaults(Instance *s) {
     s->r[T_] = 0.5; s->r[X0] = 1.0;
 #elif defined(MODEL_GAIN)
     s->r[K] = 2.0;
+#elif defined(MODEL_SUM)
+    s->r[K1] = 1.0;
 #elif defined(MODEL_UNICYCLE)
     s->r[M] = 12.0; s->r[I_] = 2.5; s->r[R_] = 0.05; s->r[RR] = 0.25; s->r[MAX_STEP] = 1e-3;
 #endif
@@ -74,6 +79,8 @@ static void outputs(Instance *s) {
 #if defined(MODEL_GAIN)
     s->r[Y] = s->r[K] * s->r[U];
     s->i[N_OUT - NREAL] = 2 * s->i[N_IN - NREAL];
+#elif defined(MODEL_SUM)
+    s->r[Y] = s->r[K1] * s->r[U1] + s->r[K2] * s->r[U2] + s->r[C_] + s->r[K3] * s->r[U1] * s->r[U1] * s->r[U1];
 #endif
     if (s->r[NAN_TIME] >= 0.0 && s->time >= s->r[NAN_TIME] - 1e-12) {
 #if defined(MODEL_UNICYCLE)
