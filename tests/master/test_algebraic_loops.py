@@ -3,6 +3,7 @@ point (orchestrator/loops.py), against the analytic fixed points of C test FMUs 
 k3 u1^3, direct feedthrough of both inputs)."""
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,8 @@ from asmc_cosim.orchestrator.algorithms import algebraic_loops
 from asmc_cosim.orchestrator.execution import SimulationFailed, run
 from asmc_cosim.orchestrator.scenario import ScenarioError
 from asmc_cosim.orchestrator.scenario_files import parse_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def two_sums(c_fmus, a: str, b: str, experiment: str = 'loop_solver = "fixed-point"', extra: str = "",
@@ -139,3 +142,41 @@ def test_the_cli_runs_a_loop_and_one_that_stops_converging_exits_1_keeping_the_r
     rows = (tmp_path / "out2" / "results.csv").read_text().splitlines()[1:]
     assert [float(r.split(",")[0]) for r in rows] == [0.0, 0.1]
     assert all(math.isclose(float(r.split(",")[1]), 1.0, abs_tol=1e-9) for r in rows)
+
+
+def robot_with_speed_sensor(c_fmus, k2: float, method: str) -> str:
+    """The paper's constant case with the controller's speed read through a sensor (CSum) that the left
+    torque leaks into, v_measured = v + k2 tau_l: a feedthrough plant-side output, so the controller's torque
+    (feedthrough of its inputs) and the sensor close an algebraic loop."""
+    text = (ROOT / "scenarios" / "paper-constant.toml").read_text()
+    replaced = [('"plant.v -> controller.v",',
+                 '"plant.v -> sensor.u1",\n    "controller.tau_l -> sensor.u2",\n    "sensor.y -> controller.v",'),
+                ('algorithm = "gauss-seidel"', f'algorithm = "gauss-seidel"\nloop_solver = "{method}"'),
+                ("[components.controller]",
+                 f'[components.sensor]\nfmu = "{c_fmus["CSum"]}"\nparameters = {{ k2 = {k2!r} }}\n\n'
+                 "[components.controller]"),
+                ('    "controller.V",', '    "controller.V",\n    "sensor.y",')]
+    for old, new in replaced:
+        assert old in text, old
+        text = text.replace(old, new)
+    return text
+
+
+def test_the_robot_with_a_feedthrough_speed_sensor_closes_a_loop_that_is_solved_at_every_point(c_fmus):
+    """With k2 = 0 the loop's values are the paper run's, bit for bit (the sensor passes v exactly); with
+    k2 = 0.01 m/s per N m, fixed point and Newton agree, and at every point the recorded values satisfy the
+    loop's equation, v_measured = v + k2 tau_l, to the tolerance."""
+    from asmc_cosim.orchestrator.scenario_files import load_scenario
+    paper = run(load_scenario(ROOT / "scenarios" / "paper-constant.toml").with_experiment(stop=1.0))
+    path = ROOT / "scenarios" / "sensor.toml"  # where the scenario's FMU names resolve (not written)
+    plain = run(parse_scenario(robot_with_speed_sensor(c_fmus, 0.0, "fixed-point"), path).with_experiment(stop=1.0))
+    for name in paper.signals:
+        assert np.array_equal(plain[name], paper[name]), name
+    solved = {method: run(parse_scenario(robot_with_speed_sensor(c_fmus, 0.01, method), path)
+                          .with_experiment(stop=1.0)) for method in ("fixed-point", "newton")}
+    for result in solved.values():
+        assert result.status == "completed", result.message
+        measured = result["plant.v"] + 0.01 * result["controller.tau_l"]
+        assert np.max(np.abs(result["sensor.y"] - measured)) < 1e-9
+    assert np.max(np.abs(solved["newton"]["plant.x"] - solved["fixed-point"]["plant.x"])) < 1e-8
+    assert np.max(np.abs(solved["newton"]["plant.x"] - paper["plant.x"])) > 1e-4  # the leak changes the run
