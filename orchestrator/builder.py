@@ -25,6 +25,7 @@ from .fmi import KINDS
 from .fmi.types import integer_range
 from .fmi.model_exchange import IntegratorSettings
 from .loops import LoopSettings
+from .step_control import StepControlSettings
 from .fmu import CO_SIMULATION, INTERFACES, MODEL_EXCHANGE, FmuArchive, FmuLoadError, open_fmu
 from .scenario import (NUMERIC_NAMES, NUMERIC_TYPES, TEXT_TYPES, Component, Connection, Event, Experiment,
                        FrozenMap, InputSignals, Scenario, ScenarioError, SignalTarget, check_event_target,
@@ -42,6 +43,7 @@ class ScenarioBuilder:
     def __init__(self, name: str, path: Optional[Path] = None, description: str = "", source: str = "") -> None:
         self.name, self.path, self.description, self.source = name, path, description, source
         self.where = str(path or "<scenario>")
+        self.experiment_where = self.where  # where the experiment was set (step control's refusals name it)
         self.experiment: Optional[Experiment] = None
         self.components: dict[str, Component] = {}
         self.connections: list[Connection] = []
@@ -56,10 +58,13 @@ class ScenarioBuilder:
 
     def set_experiment(self, start: float, stop: float, step: float, algorithm: str = "gauss-seidel",
                        where: Optional[str] = None, extrapolation: str = "none",
-                       output_interval: Optional[float] = None, loop: Optional[LoopSettings] = None) -> None:
-        """``loop``: how algebraic loops are solved (:class:`~.loops.LoopSettings`; None: a loop is refused)."""
+                       output_interval: Optional[float] = None, loop: Optional[LoopSettings] = None,
+                       step_control: Optional[StepControlSettings] = None) -> None:
+        """``loop``: how algebraic loops are solved (:class:`~.loops.LoopSettings`; None: a loop is refused);
+        ``step_control``: a variable step (:class:`~.step_control.StepControlSettings`; ``step`` the first)."""
         self.experiment = Experiment.make(start, stop, step, algorithm, where or self.where, extrapolation,
-                                          output_interval, loop)
+                                          output_interval, loop, step_control)
+        self.experiment_where = where or self.where
 
     def add_component(self, name: str, fmu: Path | FmuArchive, reference: Optional[str] = None,
                       where: Optional[str] = None, interface: str = CO_SIMULATION,
@@ -269,6 +274,7 @@ class ScenarioBuilder:
             except ScenarioError as err:
                 raise ScenarioError(f"{self.variant_where[name]}: {err}") from None
         exchange_order(scenario)
+        scenario.check_step_control(self.experiment_where)
         return scenario
 
     def reference(self, component: str, var: str, where: str, what: str) -> None:

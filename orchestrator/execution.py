@@ -17,14 +17,15 @@ import numpy as np
 from . import fmu as fmu_layer
 from .fmi import ERROR, FATAL, WARNING
 from asmc_cosim.fmus.signals import Signals  # result["plant.x"], as the direct simulator's results
-from .algorithms import exchange_order, exchange_plan
+from .algorithms import exchange_order, exchange_plan, feedthrough_inputs
 from .executor import Executor, NonFinite
 from .loops import LoopNotConverged
+from .step_control import StepRefused, StepSizer
 from .manipulators import InputFeeds
 from .provenance import run_metadata
 from .realtime import RealTimePacer
 from .fmu import FmuError, Slave, TerminatedByFmu
-from .errors import SimulationFailed, WriteFailed
+from .errors import InputError, SimulationFailed, WriteFailed
 from .observers import CsvObserver, MemoryObserver, Observer, Observers, ParquetObserver, TextObserver
 from .heartbeat import AFTER_RUN, FINISHED, FREE, TERMINATE, activity, heartbeat
 from .scenario import (Scenario, configure, flat_elements, is_array, result_columns, text_columns,
@@ -336,7 +337,7 @@ class CoSimulation:
             one.terminate(one.loop())
         except FmuError as err:
             one.failed_in_fmu(err)
-        except (NonFinite, LoopNotConverged) as err:
+        except (NonFinite, LoopNotConverged, StepRefused) as err:
             one.message = str(err)
         except WriteFailed as err:
             one.message = f"{err}; {_stopped(one.last_time)}"
@@ -361,6 +362,8 @@ class _Run:
         self.simulation, self.scenario, self.strict, self.progress = simulation, scenario, strict, progress
         self.time_limit, self.realtime = time_limit, realtime
         self.exp = exp = scenario.experiment
+        if realtime is not None and exp.step_control is not None:
+            raise InputError("--realtime paces a fixed communication step; the scenario's step_control varies it")
         self.memory = MemoryObserver()
         self.files = [s for s in observers if isinstance(s, (CsvObserver, ParquetObserver))
                       and not isinstance(s, TextObserver)]
@@ -379,6 +382,7 @@ class _Run:
         self.rows_recorded, self.last_time = 0, None
         self.started = wallclock.perf_counter()
         self.executor: Optional[Executor] = None
+        self.sizer: Optional[StepSizer] = None  # the step size under step control
         self.pacer: Optional[RealTimePacer] = None
         # one row more than a block: the scratch row the points between two recorded rows are read into
         # (output_interval), so that every point makes the same calls whatever is kept
@@ -420,7 +424,10 @@ class _Run:
     def loop(self) -> Optional[TerminatedByFmu]:
         """The communication points t_k = t0 + k h (an integer step counter; the last is the stop time
         exactly): inputs, exchange and record, stop checks, the step, warnings, progress.  Returns the
-        request of an FMU that ended the run (fmi2Terminated), else None."""
+        request of an FMU that ended the run (fmi2Terminated), else None.  With step control:
+        :meth:`loop_variable`."""
+        if self.exp.step_control is not None:
+            return self.loop_variable()
         exp, executor, feeds, texts, linked = self.exp, self.executor, self.feeds, self.texts, self.linked
         t0, h, n, stop, every, scratch = exp.start, exp.step, exp.steps, exp.stop, self.every, self.scratch
         jacobi = exp.algorithm == "jacobi"
@@ -475,6 +482,89 @@ class _Run:
             if progress is not None and (k % report_every == 0 or k == n):
                 progress(k, n)
         return None
+
+    # --- a variable step (step_control.py) -------------------------------------------------------------
+    def loop_variable(self) -> Optional[TerminatedByFmu]:
+        """The points a controlled step reaches from the start to the stop: at each the exchange and its row,
+        the stop checks, then attempts of a step until one is accepted (:meth:`_step_controlled`)."""
+        exp, executor = self.exp, self.executor
+        slots, names = self._compared_outputs()
+        self.sizer = sizer = StepSizer(exp.step_control, exp.step, names)
+        slaves = list(self.simulation.slaves.values())
+        t, k, span = exp.start, 0, exp.stop - exp.start
+        while True:
+            self._controlled_point(t, k)
+            if t >= exp.stop:
+                return None
+            if self.stop_requested.flag or (self.deadline is not None and wallclock.monotonic() > self.deadline):
+                self._stop_here()
+            try:
+                t = self._step_controlled(t, sizer, slaves, slots)
+            except TerminatedByFmu as request:
+                self._record_the_end(request, k, t, True)
+                return request
+            k += 1
+            if fmu_layer.PENDING_WARNINGS or executor.warnings:
+                self._take_warnings(t)
+            if self.progress is not None:
+                self.progress(round((t - exp.start) / span * exp.steps), exp.steps)
+
+    def _compared_outputs(self) -> tuple[np.ndarray, list[str]]:
+        """The Real outputs step control compares, and their names: those the exchange reads that have no
+        direct feedthrough (a feedthrough output read after a step without new inputs shows how stale its
+        inputs are, a first-order difference of no use as an error estimate; the next exchange recomputes it)."""
+        slots, names = self.executor.outputs_read()
+        chosen = self.exp.step_control.outputs
+        if chosen:
+            kept = [names.index(name) for name in chosen]
+        else:
+            feedthrough = {name: feedthrough_inputs(c.archive.model_description)
+                           for name, c in self.scenario.components.items()}
+            kept = [i for i, name in enumerate(names) if not feedthrough[name.split(".", 1)[0]].get(name.split(".", 1)[1])]
+        return slots[kept], [names[i] for i in kept]
+
+    def _controlled_point(self, t: float, k: int) -> None:
+        """The exchange at an accepted point ``t`` and its row."""
+        if self.linked is not None:
+            self.linked.apply(t)
+        self.executor.exchange_and_record(t, self.rows_in_block)
+        if self.texts is not None:
+            self.texts.read(self.rows_in_block, t)
+        self.beat_steps[0], self.beat_time[0] = k + 1, t
+        self.rows_in_block += 1
+        self.rows_recorded += 1
+        if self.rows_in_block == BLOCK_ROWS:
+            self.rows_in_block = 0
+            self.sinks.rows(self.block[:BLOCK_ROWS])
+        self.last_time = t
+
+    def _step_controlled(self, t: float, sizer: StepSizer, slaves: list[Slave], slots: np.ndarray) -> float:
+        """Steps from ``t`` until one is accepted; the time it reaches.  Each attempt: the states saved, two
+        steps of H / 2 (the exchange between them), the states restored, one step of H; kept when the two
+        ways' outputs at t + H agree within the tolerance, else the states restored and H smaller."""
+        executor, stop = self.executor, self.exp.stop
+        real = executor.buffers["Real"]
+        while True:
+            h = sizer.next_step(t, stop)
+            end = stop if h == stop - t else t + h
+            for slave in slaves:
+                slave.save_state()
+            executor.step(t, h / 2)
+            if self.linked is not None:
+                self.linked.apply(t + h / 2)
+            executor.exchange_and_record(t + h / 2, self.scratch)
+            executor.step(t + h / 2, end - (t + h / 2))
+            executor.read_outputs(end)
+            halves = real[slots]
+            for slave in slaves:
+                slave.restore_state()
+            executor.step(t, end - t)
+            executor.read_outputs(end)
+            error, worst = sizer.error(real[slots], halves)
+            if sizer.judge(t, end - t, error, worst):
+                return end
+            for slave in slaves:
+                slave.restore_state()
 
     def _stop_here(self) -> None:
         """A stop signal or the time limit, at a step boundary: every sink holds whole steps."""
@@ -544,7 +634,9 @@ class _Run:
             self.status, self.message = "terminated", str(ended)
             self.meta["terminated_by"] = {"component": ended.component, "time": ended.time}
         else:
-            self.status, self.message = "completed", f"completed {self.exp.steps} steps"
+            steps = self.exp.steps if self.sizer is None else self.sizer.accepted
+            self.status, self.message = "completed", f"completed {steps} steps" + (
+                "" if self.sizer is None else f" of a controlled size ({self.sizer.refused} refused)")
 
     def failed_in_fmu(self, err: FmuError) -> None:
         self.message = str(err)
@@ -593,6 +685,8 @@ class _Run:
             meta["profile"] = _profile(self.executor, wall, self.pacer)
             if self.executor.loop_solvers:
                 meta["algebraic_loops"] = self.executor.loop_counts()
+        if self.sizer is not None:
+            meta["step_control"] = self.sizer.described()
         if self.pacer is not None:
             meta["realtime"] = self.pacer.summary((self.last_time or self.exp.start) - self.exp.start)
         try:

@@ -176,6 +176,12 @@ class Executor:
         self._execute(programs.segments[-1], t, row)
         self._started = True
 
+    def outputs_read(self) -> tuple[np.ndarray, list[str]]:
+        """The Real buffer slots :meth:`read_outputs` fills, and each one's "component.variable" (what step
+        control compares)."""
+        slots = [t.slot + i for t in self.plan.later if t.op == "get" and t.kind == "Real" for i in range(t.values)]
+        return np.array(slots, dtype=np.intp), [".".join(self.plan.layout["Real"][s]) for s in slots]
+
     def loop_counts(self) -> list[dict]:
         """Per algebraic loop: its connections, the iterations and evaluations over the run, the most at a point."""
         return [{"connections": list(lp.connections), "iterations": solver.iterations,

@@ -517,6 +517,19 @@ class Slave:
             raise
         self.variables = archive.variables
         self.vr = {name: v.valueReference for name, v in self.variables.items()}
+        self._state = ctypes.c_void_p()  # the FMUstate step control saves and restores (made at the first save)
+
+    @property
+    def can_roll_back(self) -> bool:
+        """Whether the FMU declares canGetAndSetFMUstate (FMI 3.0: canGetAndSetFMUState)."""
+        return bool(self.archive.model_description.coSimulation.canGetAndSetFMUstate)
+
+    def save_state(self) -> None:
+        """The FMU's state now, kept for :meth:`restore_state` (one state per instance, overwritten)."""
+        self.call("get_state", self._state)
+
+    def restore_state(self) -> None:
+        self.call("set_state", self._state)
 
     # --- messages ----------------------------------------------------------------------
     def _on_message(self, status: int, category: str, text: str) -> None:
@@ -604,6 +617,8 @@ class Slave:
                         self.raw.terminate()
                     except Exception:
                         pass
+                if self._state.value:
+                    self.raw.free_state(self._state)
                 self.raw.free_instance()  # the library stays loaded (pythonfmu)
         finally:
             self._instantiated = False

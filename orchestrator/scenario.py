@@ -23,6 +23,7 @@ from .errors import InputError
 from .fmi import KINDS, NUMERIC_KINDS
 from .fmi.model_exchange import IntegratorSettings
 from .loops import LoopSettings
+from .step_control import StepControlSettings
 from .fmi.types import integer_range
 from .fmu import FmuArchive
 
@@ -173,11 +174,21 @@ class Experiment:
     output_interval: Optional[float] = None
     output_every: int = 1
     loop: Optional[LoopSettings] = None  # how algebraic loops are solved (None: refused)
+    step_control: Optional[StepControlSettings] = None  # a variable step (None: the fixed step)
 
     @classmethod
     def make(cls, start: float, stop: float, step: float, algorithm: str = "gauss-seidel",
              where: str = "<scenario>", extrapolation: str = "none",
-             output_interval: Optional[float] = None, loop: Optional[LoopSettings] = None) -> "Experiment":
+             output_interval: Optional[float] = None, loop: Optional[LoopSettings] = None,
+             step_control: Optional[StepControlSettings] = None) -> "Experiment":
+        if step_control is not None:
+            problem = step_control.problem(step) if is_finite_number(step) else None
+            if problem:
+                raise ScenarioError(f"{where}: [experiment] {problem}")
+            if output_interval is not None or extrapolation != "none":
+                raise ScenarioError(f"{where}: [experiment] step_control takes the points its steps reach: "
+                                    f"{'output_interval' if output_interval is not None else 'extrapolation'} "
+                                    "needs the fixed step")
         if loop is not None:
             problem = loop.problem()
             if problem:
@@ -200,7 +211,7 @@ class Experiment:
             raise ScenarioError(f"{where}: [experiment] {err}") from None
         every = 1 if output_interval is None else output_every(output_interval, float(step), where)
         return cls(float(start), float(stop), float(step), algorithm, steps, extrapolation,
-                   None if output_interval is None else float(output_interval), every, loop)
+                   None if output_interval is None else float(output_interval), every, loop, step_control)
 
 
 def output_every(interval: Any, step: float, where: str) -> int:
@@ -560,9 +571,11 @@ class Scenario:
         interval = changes.get("output_interval", exp.output_interval)
         # an event past a shorter stop is not an error here (the file's own times were checked): it is not
         # reached, and the metadata says so
+        if exp.step_control is not None:
+            self.check_step_control(where)
         return replace(self, experiment=Experiment.make(table["start"], table["stop"], table["step"],
                                                         table["algorithm"], where, extrapolation, interval,
-                                                        exp.loop))
+                                                        exp.loop, exp.step_control))
 
     def with_record(self, record: list[tuple[str, str]]) -> "Scenario":
         """A copy recording ``record`` instead: (component, variable) pairs of numeric variables, each once."""
@@ -585,6 +598,31 @@ class Scenario:
                 raise ScenarioError(f"{self.where()}: component {name!r}: {archive.path} is another FMU")
             components[name] = replace(components[name], archive=archive)
         return replace(self, components=FrozenMap(components))
+
+    def check_step_control(self, where: str) -> None:
+        """With ``step_control``: every FMU a co-simulation one that can save and restore its state, and no
+        input file or timed event (both are given on the fixed grid)."""
+        if self.experiment.step_control is None:
+            return
+        for name, component in self.components.items():
+            if component.archive.model_exchange:
+                raise ScenarioError(f"{where}: step_control rolls steps back with the FMUs' saved states; "
+                                    f"component {name!r} is a Model Exchange FMU, whose solver's history the "
+                                    "master does not roll back")
+            if not component.archive.model_description.coSimulation.canGetAndSetFMUstate:
+                raise ScenarioError(f"{where}: step_control rolls steps back with the FMUs' saved states, and "
+                                    f"component {name!r} ({component.archive.path.name}) cannot save its state "
+                                    "(canGetAndSetFMUstate is not true)")
+        if self.inputs or self.events:
+            raise ScenarioError(f"{where}: step_control takes steps of its own size; "
+                                f"{'[inputs] signal files' if self.inputs else '[[events]]'} need the fixed step")
+        sources = {f"{c.src}.{c.src_var}": c for c in self.connections}
+        for name in self.experiment.step_control.outputs:
+            connection = sources.get(name)
+            if connection is None or self.components[connection.src].archive.variables[connection.src_var].type \
+                    not in ("Real", "Float64"):
+                raise ScenarioError(f"{where}: step_control output {name!r} is not a Real output that feeds a "
+                                    "connection (the outputs compared are those the exchange reads)")
 
     def with_variant(self, name: Optional[str]) -> "Scenario":
         """The scenario with a variant's overrides applied (None: the base scenario)."""

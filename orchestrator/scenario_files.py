@@ -47,6 +47,7 @@ from asmc_cosim.fmus.build import FMUS, cached_fmu
 from .analysis.tracking import check_analysis
 from .fmi.model_exchange import IntegratorSettings
 from .loops import LoopSettings
+from .step_control import StepControlSettings
 from .builder import ScenarioBuilder
 from .scenario import ALGORITHMS, EXTRAPOLATIONS, Scenario, ScenarioError, is_finite_number, shown
 
@@ -171,7 +172,8 @@ def _number(table: dict, key: str, locate: Locator, section: str) -> float:
 
 
 def _experiment(builder: ScenarioBuilder, table: dict, locate: Locator) -> None:
-    unknown = set(table) - {"start", "stop", "step", "algorithm", "extrapolation", "output_interval", *_LOOP_KEYS}
+    unknown = set(table) - {"start", "stop", "step", "algorithm", "extrapolation", "output_interval", "step_control",
+                            *_LOOP_KEYS}
     if unknown:
         key = sorted(unknown)[0]
         raise ScenarioError(f"{locate.at(key)}: unknown key {key!r} in [experiment]")
@@ -194,7 +196,25 @@ def _experiment(builder: ScenarioBuilder, table: dict, locate: Locator) -> None:
     elif set(table) & set(_LOOP_KEYS):
         key = sorted(set(table) & set(_LOOP_KEYS))[0]
         raise ScenarioError(f"{locate.at(key)}: [experiment] {key} needs loop_solver = \"fixed-point\" or \"newton\"")
-    builder.set_experiment(start, stop, step, algorithm, where, extrapolation, interval, loop)
+    control = None
+    if "step_control" in table:
+        where = locate.at("step_control")
+        control = _step_control(table["step_control"], where)
+    builder.set_experiment(start, stop, step, algorithm, where, extrapolation, interval, loop, control)
+
+
+def _step_control(value: Any, where: str) -> StepControlSettings:
+    """``step_control = { tolerance = 1e-4, min = 1e-5, max = 0.1 }``."""
+    keys = {"tolerance", "min", "max"}
+    if not isinstance(value, dict) or not keys <= set(value) <= keys | {"outputs"}:
+        raise ScenarioError(f"{where}: [experiment] step_control must be a table {{ tolerance = ..., min = ..., "
+                            f"max = ... }} (all three; outputs = [\"component.variable\", ...] optional), got "
+                            f"{shown(value)}")
+    outputs = value.get("outputs", [])
+    if not isinstance(outputs, list) or not all(isinstance(o, str) for o in outputs):
+        raise ScenarioError(f"{where}: [experiment] step_control outputs must be a list of \"component.variable\" "
+                            f"strings, got {shown(outputs)}")
+    return StepControlSettings(value["tolerance"], value["min"], value["max"], tuple(outputs))
 
 
 #: [experiment] keys of the loop solver, and the LoopSettings field each sets.

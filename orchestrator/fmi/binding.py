@@ -150,6 +150,17 @@ class Binding:
         """The FMI function an operation calls ("do_step": fmi2DoStep; the keys of :data:`FMI2_NAMES`)."""
         return self.names[operation]
 
+    # --- the FMU state (step control's rollback) ------------------------------------------------
+    def get_state(self, handle: ctypes.c_void_p) -> int:
+        """The FMU's state into ``handle``: a new state where it holds NULL, else the one it holds overwritten."""
+        return self.call(self.names["get_state"], _C.byref(handle))
+
+    def set_state(self, handle: ctypes.c_void_p) -> int:
+        return self.call(self.names["set_state"], handle)
+
+    def free_state(self, handle: ctypes.c_void_p) -> int:
+        return self.call(self.names["free_state"], _C.byref(handle))
+
     # --- start values, one call per kind ------------------------------------------------------
     def set(self, kind: str, vrs: Sequence[int], values: Sequence[Any]) -> int:
         """Set ``vrs`` to ``values`` (numbers, bool, str, bytes or, Binary, hex digits; an array's elements

@@ -58,7 +58,8 @@ def _model_description(name: str) -> str:
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
              f'<fmiModelDescription fmiVersion="2.0" modelName="{name}" guid="{{{uuid.uuid5(uuid.NAMESPACE_URL, name)}}}" '
              'generationTool="asmc-cosim tests" variableNamingConvention="flat">',
-             f'  <CoSimulation modelIdentifier="{name}" canHandleVariableCommunicationStepSize="true"/>']
+             f'  <CoSimulation modelIdentifier="{name}" canHandleVariableCommunicationStepSize="true" '
+             'canGetAndSetFMUstate="true"/>']
     if units:
         lines.append("  <UnitDefinitions>" + "".join(f'<Unit name="{u}"/>' for u in units) + "</UnitDefinitions>")
     lines.append('  <DefaultExperiment startTime="0" stopTime="1" stepSize="0.01"/>')

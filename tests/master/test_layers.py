@@ -9,7 +9,7 @@ PACKAGES = ("orchestrator", "fmus")
 CORE = {f"asmc_cosim.orchestrator.{name}" for name in (
     "scenario", "builder", "fmu", "algorithms", "executor", "observers", "execution", "manipulators", "provenance",
     "heartbeat", "errors", "stop_signals", "extras", "realtime", "step_loop", "programs", "fmi", "fmi.types",
-    "fmi.binding", "fmi.model_exchange", "loops")}
+    "fmi.binding", "fmi.model_exchange", "loops", "step_control")}
 #: Outside the core, what it may use: compiling and caching a C library (its step loop's), the time grid and
 #: the results' indexing (each one rule with the direct simulator), nothing robot-specific.
 GENERIC = {"asmc_cosim.fmus.native", "asmc_cosim.fmus.time_grid", "asmc_cosim.fmus.signals"}
