@@ -293,11 +293,13 @@ class _Programs:
         self.record = loop.program(e._record_after, None, **record)
         # a plan with algebraic loops: its exchange in segments, one before each loop and the last with the row
         # (all of first's transfers checked for finite values there), and each loop's gets and sets
-        cuts = [0, *(lp.at for lp in e.plan.loops), len(e._first)]
-        self.segments = [loop.program(e._first[a:b], None) for a, b in zip(cuts, cuts[1:-1])]
-        self.segments.append(loop.program([*e._first[cuts[-2]:], *e._record_after], len(e._first) - cuts[-2],
-                                          **record))
-        self.loops = [(loop.program(gets, None), loop.program(sets, None)) for gets, sets in e._loop_calls]
+        self.segments, self.loops = [], []
+        if e.plan.loops:
+            cuts = [0, *(lp.at for lp in e.plan.loops), len(e._first)]
+            self.segments = [loop.program(e._first[a:b], None) for a, b in zip(cuts, cuts[1:-1])]
+            self.segments.append(loop.program([*e._first[cuts[-2]:], *e._record_after], len(e._first) - cuts[-2],
+                                              **record))
+            self.loops = [(loop.program(gets, None), loop.program(sets, None)) for gets, sets in e._loop_calls]
         self.read_outputs = loop.program(e._later_gets, None)
         self.steps = loop.program(e.steppers, None)
         # The two calls of every step, ready to make
