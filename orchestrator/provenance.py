@@ -38,7 +38,8 @@ def run_metadata(scenario: Scenario, extra: Optional[dict] = None) -> dict:
                          "generation_tool": c.archive.model_description.generationTool or "",
                          # co-simulation, or Model Exchange with the solver the master integrates it with
                          "interface": c.archive.interface,
-                         **({"solver": c.integrator.described()} if c.integrator is not None else {})}
+                         **({"solver": c.integrator.described(c.archive.model_description, exp.start, exp.stop,
+                                                              exp.step)} if c.integrator is not None else {})}
                      for n, c in scenario.components.items()},
             "inputs": [{"file": str(i.path), "sha256": i.sha256,
                         "connect": [f"{t.column} -> {t.component}.{t.variable}" for t in i.targets],

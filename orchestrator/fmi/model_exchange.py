@@ -14,11 +14,12 @@ like a co-simulation FMU to the executor: its gets and sets are the same FMI cal
 - an FMU that asks to end the simulation ends the run at that time (as a co-simulation FMU's
   terminateSimulation does).
 
-Inputs: the master sets them at communication points, while the FMU is in continuous-time mode.  For an FMU
-with inputs every communication point is therefore an input event: before it integrates, the step goes
-through event mode (discrete states updated) and restarts the solver, whose history assumed the old
-inputs.  An FMU without inputs is integrated across communication points without a restart, exactly as
-fmpy integrates it (``tests/master/test_model_exchange.py`` compares the two).
+Inputs and parameters: a value the master sets at a communication point (an exchanged input, an input
+file's, a timed event's) is an input event: the FMU enters event mode before the first such set (FMI lets
+discrete inputs and tunable parameters change only there), and the next step begins with the event update
+and restarts the solver, whose history assumed the old values.  An FMU nothing sets is integrated across
+communication points without a restart, exactly as fmpy integrates it (``tests/master/test_model_exchange.py``
+compares the two).
 
 The solvers are fmpy's: ``cvode`` (SUNDIALS CVODE, BDF with a dense linear solver, the library fmpy ships;
 relative tolerance, absolute tolerance = relative tolerance x the states' nominal values, a maximum step)
@@ -30,24 +31,29 @@ import math
 from dataclasses import dataclass
 from typing import Callable, Optional
 
+from fmpy.fmi1 import FMICallException
+
 from .binding import FMI2_NAMES, FMI3_NAMES, TERMINATION_REQUESTED, Fmi2Binding, Fmi3Binding
 from .types import ERROR, OK, WARNING, status_name
 
 #: The solvers a Model Exchange component can have.
 METHODS = ("cvode", "euler")
+#: The most Euler sub-steps one communication step may take (a smaller ``step`` is refused as it runs).
+MAX_SUB_STEPS = 1e8
 
 
 @dataclass(frozen=True)
 class IntegratorSettings:
     """How the master integrates one Model Exchange component.
 
-    ``method``: "cvode" (default) or "euler".  ``relative_tolerance`` (cvode, default 1e-5, fmpy's);
+    ``method``: "cvode" (default) or "euler".  ``relative_tolerance`` (cvode; default the modelDescription's
+    DefaultExperiment tolerance, else 1e-5: fmpy's rule);
     ``max_step`` [s] (cvode; default (stop - start) / 50, fmpy's); ``step`` [s] (euler: the largest sub-step;
     default the communication step, one Euler step per communication step).
     """
 
     method: str = "cvode"
-    relative_tolerance: float = 1e-5
+    relative_tolerance: Optional[float] = None
     max_step: Optional[float] = None
     step: Optional[float] = None
 
@@ -60,19 +66,33 @@ class IntegratorSettings:
             if value is not None and not (isinstance(value, (int, float)) and not isinstance(value, bool)
                                           and math.isfinite(value) and value > 0):
                 return f"solver {name} must be a finite number > 0, got {value!r}"
-        if self.method == "euler" and self.max_step is not None:
-            return "solver max_step is a cvode setting; euler takes step (its fixed sub-step)"
+        if self.method == "euler" and (self.max_step is not None or self.relative_tolerance is not None):
+            return (f"solver {'max_step' if self.max_step is not None else 'relative_tolerance'} is a cvode "
+                    "setting; euler takes step (its fixed sub-step)")
         if self.method == "cvode" and self.step is not None:
             return "solver step is an euler setting; cvode takes relative_tolerance and max_step"
-        if not 0 < self.relative_tolerance < 1:
+        if self.relative_tolerance is not None and not 0 < self.relative_tolerance < 1:
             return f"solver relative_tolerance must be in (0, 1), got {self.relative_tolerance!r}"
         return None
 
-    def described(self) -> dict:
-        """The settings as the run's metadata records them (the defaults named)."""
+    def tolerance(self, md) -> float:
+        """The relative tolerance CVode uses: the setting, else the FMU's DefaultExperiment tolerance, else 1e-5."""
+        if self.relative_tolerance is not None:
+            return self.relative_tolerance
+        declared = getattr(md.defaultExperiment, "tolerance", None) if md.defaultExperiment is not None else None
+        return float(declared) if declared else 1e-5
+
+    def maximum_step(self, start: float, stop: Optional[float]) -> float:
+        """CVode's largest internal step [s]: the setting, else (stop - start) / 50 (fmpy's)."""
+        if self.max_step is not None:
+            return self.max_step
+        return (stop - start) / 50 if stop is not None and stop > start else math.inf
+
+    def described(self, md, start: float, stop: Optional[float], step: float) -> dict:
+        """The settings as the run uses them (defaults resolved), for its metadata."""
         if self.method == "euler":
-            return {"method": "euler", "step": self.step}
-        return {"method": "cvode", "relative_tolerance": self.relative_tolerance, "max_step": self.max_step}
+            return {"method": "euler", "step": min(self.step, step) if self.step is not None else step}
+        return {"method": "cvode", "relative_tolerance": self.tolerance(md), "max_step": self.maximum_step(start, stop)}
 
 
 class StepFailed(Exception):
@@ -96,15 +116,26 @@ class Integrator:
     """One Model Exchange instance's solver, time and event handling over the runs (:meth:`start` per run).
 
     ``model``: fmpy's FMU2Model or FMU3Model on the instance (its FMI calls raise fmpy's FMICallException);
-    ``md``: the modelDescription; ``has_inputs``: every communication point is an input event."""
+    ``md``: the modelDescription."""
 
-    def __init__(self, model, md, settings: IntegratorSettings, has_inputs: bool) -> None:
-        self.model, self.md, self.settings, self.has_inputs = model, md, settings, has_inputs
+    def __init__(self, model, md, settings: IntegratorSettings) -> None:
+        self.model, self.md, self.settings = model, md, settings
         self.fmi3 = md.fmiVersion == "3.0"
         self.solver = None
         self.time = math.nan
         self.next_event: Optional[float] = None
         self.ended_at: Optional[float] = None
+        #: the FMU's mode: "initialization" (start values go in as they come), "continuous" (integrating),
+        #: "event" (the master set a value at a communication point: the step begins with its event update)
+        self.mode = "initialization"
+
+    def before_set(self) -> None:
+        """The master sets an input or a parameter: in continuous-time mode the FMU enters event mode first
+        (FMI lets discrete inputs and tunable parameters change only there; every value set at a
+        communication point is an input event, handled at the next step's start)."""
+        if self.mode == "continuous":
+            self.model.enterEventMode()
+            self.mode = "event"
 
     # --- the run's start and events ---------------------------------------------------------------
     def start(self, start: float, stop: Optional[float]) -> None:
@@ -112,9 +143,10 @@ class Integrator:
         mode, a new solver at ``start``."""
         self.time, self.ended_at, self.solver = start, None, None
         if self._update_discrete_states():
-            raise StepFailed(self._update_name(), ERROR, "the FMU asked to end the simulation during its "
-                                                         "initial event update")
+            raise StepFailed("the initial event update", ERROR, f"the FMU asked to end the simulation in "
+                                                                f"{self._update_name()}")
         self.model.enterContinuousTimeMode()
+        self.mode = "continuous"
         self.solver = self._make_solver(start, stop)
 
     def _update_name(self) -> str:
@@ -131,12 +163,15 @@ class Integrator:
         return terminate
 
     def _event(self, time: float) -> bool:
-        """An event at ``time``: event mode, the discrete states, continuous-time mode, the solver restarted.
-        True when the FMU asks to end the simulation."""
-        self.model.enterEventMode()
+        """An event at ``time``: event mode (where the FMU is not in it already), the discrete states,
+        continuous-time mode, the solver restarted.  True when the FMU asks to end the simulation."""
+        if self.mode != "event":
+            self.model.enterEventMode()
+            self.mode = "event"
         if self._update_discrete_states():
             return True
         self.model.enterContinuousTimeMode()
+        self.mode = "continuous"
         self.solver.reset(time)
         return False
 
@@ -149,24 +184,30 @@ class Integrator:
         if settings.method == "euler":
             from fmpy.simulation import ForwardEuler
             return ForwardEuler(**arguments)
-        max_step = settings.max_step
-        if max_step is None:
-            max_step = (stop - start) / 50 if stop is not None and stop > start else math.inf  # fmpy's default
         return _checked_cvode()(get_nominals=model.getNominalsOfContinuousStates, set_time=model.setTime,
-                                startTime=start, maxStep=max_step, relativeTolerance=settings.relative_tolerance,
-                                **arguments)
+                                startTime=start, maxStep=settings.maximum_step(start, stop),
+                                relativeTolerance=settings.tolerance(md), **arguments)
 
     # --- one communication step ---------------------------------------------------------------------
     def step(self, t: float, h: float) -> int:
         """Integrate over [t, t + h] (the master's doStep): OK, or TERMINATION_REQUESTED with ``ended_at``
         set.  A failed call raises :class:`StepFailed`."""
         target = t + h
-        if not math.isclose(self.time, t):
+        # times this near are one: a billionth of the step, and the rounding of times this large (a rule
+        # relative to the time, as math.isclose's, would take whole steps as done at large times)
+        self.close = 1e-9 * h + 4 * math.ulp(abs(target))
+        if abs(self.time - t) > self.close:
             raise StepFailed("the integration step", ERROR, f"asked to start at t = {t!r} s, but the FMU is "
                                                             f"at {self.time!r} s")
-        if self.has_inputs and self._event(self.time):
+        self.time = t  # the master's time (t0 + k h) and the FMU's sum of steps may differ in the last bits
+        if self.mode == "event" and self._event(self.time):  # values set at this point
             return self._ended(self.time)
-        while not (self.time >= target or math.isclose(self.time, target)):
+        if self.settings.method == "euler" and self.settings.step is not None \
+                and h / self.settings.step > MAX_SUB_STEPS:
+            raise StepFailed("the integration step", ERROR, f"euler step {self.settings.step!r} s makes "
+                                                            f"{h / self.settings.step:.3g} sub-steps of a "
+                                                            f"{h!r} s communication step (at most {MAX_SUB_STEPS:g})")
+        while target - self.time > self.close:
             if self._integrate_to(self._next_stop(target)):
                 return self._ended(self.time)
         return OK
@@ -179,14 +220,14 @@ class Integrator:
             pieces = max(1, math.ceil(left / self.settings.step - 1e-9))
             if pieces > 1:
                 stop = self.time + left / pieces
-        if self.next_event is not None and stop > self.next_event and not math.isclose(stop, self.next_event):
+        if self.next_event is not None and stop - self.next_event > self.close:
             stop = self.next_event
         return stop
 
     def _integrate_to(self, stop: float) -> bool:
         """One solver call to ``stop`` (or the state event before it) and the events there; True when the
         FMU asks to end the simulation."""
-        time_event = self.next_event is not None and math.isclose(stop, self.next_event)
+        time_event = self.next_event is not None and abs(stop - self.next_event) <= self.close
         try:
             state_event, _, self.time = self.solver.step(self.time, stop)
         except _SolverFailed as failed:
@@ -228,7 +269,6 @@ def _checked_cvode():
     sundials module loads its libraries on import."""
     global _CHECKED_CVODE
     if _CHECKED_CVODE is None:
-        from fmpy.fmi1 import FMICallException
         from fmpy.sundials import CVodeSolver
 
         class CheckedCVode(CVodeSolver):
@@ -265,8 +305,7 @@ class ModelExchangeBinding:
     the master's integration as its doStep (a Python function: such an instance runs the Python loop)."""
 
     def _integrating(self, model, md, settings: IntegratorSettings) -> None:
-        has_inputs = any(v.causality == "input" for v in md.modelVariables)
-        self.integrator = Integrator(model, md, settings, has_inputs)
+        self.integrator = Integrator(model, md, settings)
         self.failure: Optional[StepFailed] = None
         #: where a failure's description goes (the Slave logs it as the FMU's Error message)
         self.report: Callable[[str], None] = lambda text: None
@@ -285,7 +324,6 @@ class ModelExchangeBinding:
 
     def _guarded(self, call, *arguments) -> int:
         """``call``'s status; a failed FMI call's status, kept in :attr:`failure` with its name."""
-        from fmpy.fmi1 import FMICallException
         self.failure = None
         try:
             return call(*arguments) or OK
@@ -297,7 +335,16 @@ class ModelExchangeBinding:
         # any failure stops the run (a Discard here is no request to end it, as a doStep's would be)
         return max(self.failure.status, ERROR)
 
+    def set(self, kind: str, vrs, values) -> int:
+        return self._guarded(self.integrator.before_set) or super().set(kind, vrs, values)
+
     def loop_function(self, op: str, kind: Optional[str] = None, values: Optional[int] = None):
+        if op == "set":
+            setter, guarded, before = super().loop_function(op, kind, values), self._guarded, self.integrator.before_set
+
+            def set_in_event_mode(*arguments) -> int:
+                return guarded(before) or setter(*arguments)
+            return set_in_event_mode
         if op != "do_step":
             return super().loop_function(op, kind, values)
         step, guarded = self.integrator.step, self._guarded
@@ -311,7 +358,7 @@ class ModelExchangeBinding:
         return self.integrator.ended_at
 
     def reset(self) -> int:
-        self.integrator.solver = None
+        self.integrator.solver, self.integrator.mode = None, "initialization"
         return super().reset()
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import tiers
 
-from asmc_cosim.orchestrator.execution import run
+from asmc_cosim.orchestrator.execution import SimulationFailed, run
 from asmc_cosim.orchestrator.scenario import ScenarioError
 from asmc_cosim.orchestrator.scenario_files import parse_scenario
 
@@ -140,7 +140,8 @@ def test_the_cli_runs_a_model_exchange_component_and_the_metadata_names_its_inte
     assert done.returncode == 0, done.stderr
     meta = json.loads((tmp_path / "out" / "metadata.json").read_text())
     assert meta["fmus"]["m"]["interface"] == "model-exchange"
-    assert meta["fmus"]["m"]["solver"] == {"method": "cvode", "relative_tolerance": 1e-6, "max_step": None}
+    # the settings as used: the maximum step's default resolved, (stop - start) / 50
+    assert meta["fmus"]["m"]["solver"] == {"method": "cvode", "relative_tolerance": 1e-6, "max_step": 0.02}
     assert "Model Exchange" in meta["profile"]["step_loop"]
 
 
@@ -149,6 +150,8 @@ def test_the_cli_runs_a_model_exchange_component_and_the_metadata_names_its_inte
     ('interface = "model-exchange"\nsolver = { method = "cvode", relative_tolerance = 0.0 }',
      "solver relative_tolerance must be a finite number > 0"),
     ('interface = "model-exchange"\nsolver = { method = "euler", max_step = 0.1 }', "max_step is a cvode setting"),
+    ('interface = "model-exchange"\nsolver = { method = "euler", relative_tolerance = 1e-6 }',
+     "relative_tolerance is a cvode setting"),
     ('interface = "model-exchange"\nsolver = { method = "cvode", atol = 1e-3 }', "unknown solver key 'atol'"),
     ('interface = "model-exchange"\nsolver = 3', "solver must be \"cvode\", \"euler\" or a table"),
     ('solver = "cvode"', "a solver is for a Model Exchange FMU"),
@@ -241,3 +244,48 @@ def test_a_solver_that_fails_stops_the_run_exit_1_naming_the_component_the_solve
     assert "mxstep steps taken before reaching tout" in done.stderr, done.stderr
     rows = (tmp_path / "out" / "results.csv").read_text().splitlines()
     assert len(rows) == 2 and rows[1].startswith("0")
+
+
+def test_far_from_time_zero_every_step_is_integrated():
+    """At t = 1e6 s a relative time comparison (math.isclose's 1e-9) would take a 1 ms step as done before it
+    began: the steps' ends are compared within 1e-9 of the step.  Dahlquist does not depend on time, so its
+    Euler recursion from 1e6 s is the one from 0."""
+    fmu = reference_fmu("2.0", "Dahlquist")
+    text = me_scenario(fmu, 1.0, 1e-3, ["x"], '"euler"')
+    far = run(parse_scenario(text.replace("stop = 1.0", "start = 1e6\nstop = 1000001.0")))
+    near = run(parse_scenario(text))
+    assert far.status == "completed", far.message
+    # the steps themselves (t_k+1 - t_k at 1e6 s) vary by the rounding of times that large, 1e-7 of a step
+    assert np.allclose(far["m.x"], near["m.x"], rtol=1e-6), (far["m.x"][-1], near["m.x"][-1])
+    assert far["m.x"][-1] == pytest.approx((1 - 1e-3) ** 1000, rel=1e-6)
+    cvode = run(parse_scenario(me_scenario(fmu, 1.0, 0.01, ["x"]).replace("stop = 1.0", "start = 1e9\nstop = 1000000001.0")))
+    assert cvode["m.x"][-1] == pytest.approx(math.exp(-1.0), rel=1e-3)
+
+
+@pytest.mark.parametrize("version", ["2.0", "3.0"])
+def test_discrete_inputs_and_a_timed_event_on_a_tunable_parameter_are_set_in_event_mode(c_fmus, version):
+    """FMI lets a Model Exchange FMU take discrete inputs and tunable parameters only in event mode: the
+    master enters it before such a set.  Feedthrough (Model Exchange) fed an Integer from a C FMU passes it on;
+    a timed event on BouncingBall's tunable e changes the bounces from then on."""
+    if version == "2.0":
+        text = (f'connections = ["g.n_out -> ft.Int32_input"]\nrecord = ["ft.Int32_output"]\n'
+                f'[experiment]\nstop = 1.0\nstep = 0.25\n[components.g]\nfmu = "{c_fmus["CGain"]}"\n'
+                'parameters = { n_in = 3 }\n'
+                f'[components.ft]\nfmu = "{reference_fmu(version, "Feedthrough")}"\ninterface = "model-exchange"\n')
+        result = run(parse_scenario(text))
+        assert result.status == "completed", result.message
+        assert list(result["ft.Int32_output"]) == [6] * 5
+    ball = me_scenario(reference_fmu(version, "BouncingBall"), 3.0, 0.01, ["h"])
+    plain = run(parse_scenario(ball))
+    changed = run(parse_scenario(ball.replace("[experiment]", '[[events]]\ntime = 1.0\nset = { "m.e" = 0.9 }\n'
+                                                                   '[experiment]')))
+    assert changed.status == "completed", changed.message
+    before = plain["time"] <= 1.0
+    assert np.array_equal(changed["m.h"][before], plain["m.h"][before])
+    assert np.max(np.abs(changed["m.h"] - plain["m.h"])) > 0.05
+
+
+def test_an_euler_step_too_small_for_the_communication_step_stops_the_run_naming_it():
+    with pytest.raises(SimulationFailed, match=r"euler step 1e-300 s makes 1e\+298 sub-steps"):
+        run(parse_scenario(me_scenario(reference_fmu("2.0", "Dahlquist"), 1.0, 0.01, ["x"],
+                                       '{ method = "euler", step = 1e-300 }')))
