@@ -12,12 +12,14 @@ EPSILON = 2.0 ** -52  # the double's machine epsilon
 MAX_STEPS = 2 ** 53  # t_k = t0 + k h is exact while k is; beyond it a double cannot count the steps
 
 
-def communication_steps(start: float, stop: float, step: float, names: tuple[str, str] = ("start", "stop")) -> int:
+def communication_steps(start: float, stop: float, step: float, names: tuple[str, str] = ("start", "stop"),
+                        whole: bool = True) -> int:
     """The number n of communication steps of ``step`` [s] from ``start`` to ``stop`` [s].
 
     n * step may differ from stop - start only by the rounding of the two (a few units in the last place of
     the horizon, and 1e-9 of a step), and n is at most 2**53.  Raises ValueError otherwise, naming the
-    arguments as ``names`` (start's, stop's) say.
+    arguments as ``names`` (start's, stop's) say.  ``whole=False`` (a variable step, whose first step need
+    not divide the horizon): the steps of ``step`` it takes to reach the stop, the last one shorter.
     """
     start_name, stop_name = names
     for name, value in ((start_name, start), (stop_name, stop), ("step", step)):
@@ -32,6 +34,8 @@ def communication_steps(start: float, stop: float, step: float, names: tuple[str
     if not math.isfinite(ratio) or ratio > MAX_STEPS:
         raise ValueError(f"the horizon {horizon!r} s holds {ratio:.3g} steps of {step!r} s; at most 2**53 "
                          "can be counted exactly")
+    if not whole:
+        return max(1, math.ceil(ratio - 1e-9))
     steps = round(ratio)
     if steps < 1 or abs(steps * step - horizon) > 8.0 * EPSILON * horizon + 1e-9 * step:
         raise ValueError(f"the horizon {horizon!r} s is not a whole number of steps of {step!r} s")

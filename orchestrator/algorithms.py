@@ -86,6 +86,25 @@ def dependency_blocks(scenario: Scenario) -> list[list[Connection]]:
     return blocks
 
 
+def _sweep_order(block: Sequence[Connection], after: dict[Connection, list[Connection]]) -> list[Connection]:
+    """A loop's connections in an order where each comes after those it depends on, but for the one
+    dependency that closes each cycle: a fixed-point sweep in this order carries every value on around the
+    loop within the sweep (Gauss-Seidel), not one connection per iteration."""
+    inside, order, seen = set(block), [], set()
+
+    def visit(c: Connection) -> None:
+        if c not in seen:
+            seen.add(c)
+            for before in after[c]:
+                if before in inside:
+                    visit(before)
+            order.append(c)
+
+    for c in block:
+        visit(c)
+    return order
+
+
 def is_loop(block: Sequence[Connection], scenario: Scenario) -> bool:
     """Whether a block of :func:`dependency_blocks` is an algebraic loop."""
     return len(block) > 1 or block[0] in _dependencies(scenario)[block[0]]
@@ -378,7 +397,7 @@ class _PlanMaker:
                                     f"{self.kind(c.src, c.src_var)} connection: the loop solver iterates Real "
                                     "(Float64) values only")
         gets, sets, slots, names = [], [], [], []
-        for get, (set_,) in self.batched(block):
+        for get, (set_,) in self.batched(_sweep_order(block, _dependencies(self.scenario))):
             gets.append(get)
             sets.append(set_)
             slots.extend(range(get.slot, get.slot + get.values))

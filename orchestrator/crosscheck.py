@@ -217,6 +217,9 @@ def crosscheck(scenario: Scenario, variant: Optional[str] = None, masters: Seque
     if sc.events:
         raise InputError(f"{sc.events[0].where}: crosscheck gives the other masters the system as SSP 1.0, which "
                          "holds start values only: a scenario with [[events]] cannot be cross-checked")
+    if sc.experiment.loop is not None or sc.experiment.step_control is not None:
+        raise InputError(f"{sc.path or sc.name}: the other masters run a fixed step without loop iteration: a "
+                         "scenario with [experiment] loop_solver or step_control cannot be cross-checked")
     integrated = [name for name, comp in sc.components.items() if comp.archive.model_exchange]
     if integrated:
         raise InputError(f"{sc.path or sc.name}: component {integrated[0]!r} is a Model Exchange FMU, which the "

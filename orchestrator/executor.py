@@ -87,9 +87,11 @@ class Executor:
             loop = PythonLoop(where, self.spent, self.buffers, block, float32="Float32" in self._checked_kinds)
         self._programs = _Programs(self, loop)
         self._row_handles = loop.row_handles(block)
-        self.loop_solvers = [LoopSolver(loop_settings, self.buffers["Real"], lp.slots, lp.names,
-                                        partial(self._execute, gets), partial(self._execute, sets))
-                             for lp, (gets, sets) in zip(plan.loops, self._programs.loops)]
+        self.loop_solvers = [LoopSolver(loop_settings, self.buffers["Real"], lp.slots, lp.names, lp.connections,
+                                        partial(self._execute, gets), partial(self._execute, sets),
+                                        [(partial(self._execute, get), partial(self._execute, set_), t.values)
+                                         for (get, set_), t in zip(pairs, lp.gets)])
+                             for lp, (gets, sets, pairs) in zip(plan.loops, self._programs.loops)]
         #: Which loop makes the calls: "compiled <library>" or "python (<why>)".
         if isinstance(loop, CompiledLoop):
             self.step_loop = compiled.describe() + (", keeping the GIL (every FMU runs Python)"
@@ -299,7 +301,10 @@ class _Programs:
             self.segments = [loop.program(e._first[a:b], None) for a, b in zip(cuts, cuts[1:-1])]
             self.segments.append(loop.program([*e._first[cuts[-2]:], *e._record_after], len(e._first) - cuts[-2],
                                               **record))
-            self.loops = [(loop.program(gets, None), loop.program(sets, None)) for gets, sets in e._loop_calls]
+            # each loop's gets and sets together (Newton's evaluation), and each (get, set) pair (a fixed-point sweep)
+            self.loops = [(loop.program(gets, None), loop.program(sets, None),
+                           [(loop.program([get], None), loop.program([set_], None)) for get, set_ in zip(gets, sets)])
+                          for gets, sets in e._loop_calls]
         self.read_outputs = loop.program(e._later_gets, None)
         self.steps = loop.program(e.steppers, None)
         # The two calls of every step, ready to make

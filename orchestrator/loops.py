@@ -8,15 +8,18 @@ connections carry and F one evaluation (set every input of the loop from u, get 
 inputs and getting outputs again at one communication point is what FMI allows between doSteps (FMI 2.0
 section 4.2.4, FMI 3.0 Step Mode), so no FMU state is saved or restored.
 
-- ``fixed-point``: u <- u + w (F(u) - u), relaxation w in (0, 1] (default 1, plain substitution); one
-  evaluation per iteration; converges where the loop's gain is below 1 (with w < 1, also for some above);
+- ``fixed-point``: Gauss-Seidel sweeps: each connection in turn, in the loop's dependency order, gets its
+  source's output (with the inputs the sweep set before it) and sets its target, the value relaxed to
+  v_old + w (v_new - v_old), w in (0, 1] (default 1, plain substitution); one evaluation per sweep; a sweep
+  carries each value once around the loop, so the error shrinks by the loop's gain per iteration: it
+  converges where the gain is below 1 (with w < 1, also for some above);
 - ``newton``: u <- u - (J - I)^-1 (F(u) - u), J the finite-difference Jacobian of F (one evaluation per
   torn value and iteration, steps sqrt(eps) max(1, |u_j|)); converges quadratically near a regular root,
   whatever the loop's gain.
 
-Converged when |F(u)_i - u_i| <= tolerance max(1, |F(u)_i|) for every torn value.  The first guess is
-the outputs read with the inputs as they are (at t0 their start values, later the previous point's
-solution).  A loop that does not converge in ``max_iterations``, whose values become non-finite, or whose
+Converged when the change of every torn value over an iteration (fixed point: a sweep; Newton: |F(u) - u|)
+is within tolerance max(1, |value|).  The first guess is the values the loop carried at the previous point
+(Newton: the outputs read with the inputs as they are, at t0 their start values).  A loop that does not converge in ``max_iterations``, whose values become non-finite, or whose
 Jacobian is singular stops the run (exit 1) naming the loop's connections, the residual, the value it is
 largest at and the iterations: :class:`LoopNotConverged`.
 """
@@ -27,6 +30,8 @@ from dataclasses import dataclass
 from typing import Callable, Optional, Sequence
 
 import numpy as np
+
+from .fmu import FmuError
 
 #: The loop solvers (``[experiment] loop_solver``).
 LOOP_SOLVERS = ("fixed-point", "newton")
@@ -79,10 +84,18 @@ class LoopSolver:
     executor's programs, statuses handled there); ``names``: each slot's connection, for messages."""
 
     def __init__(self, settings: LoopSettings, buffer: np.ndarray, slots: Sequence[int], names: Sequence[str],
-                 run_gets: Callable[[float], None], run_sets: Callable[[float], None]) -> None:
+                 connections: Sequence[str], run_gets: Callable[[float], None], run_sets: Callable[[float], None],
+                 pairs: Sequence[tuple[Callable[[float], None], Callable[[float], None], int]] = ()) -> None:
+        """``pairs``: per connection batch in the loop's dependency order, its get, its set and the number of
+        its values (their slots are the next ones of ``slots``): a fixed-point sweep's calls."""
         self.settings, self.buffer, self.names = settings, buffer, list(names)
+        self.label = " ; ".join(connections)  # the loop's connections, as messages name it
         self.slots = np.array(slots, dtype=np.intp)
         self.run_gets, self.run_sets = run_gets, run_sets
+        self.pairs, start = [], 0
+        for get, set_, count in pairs:
+            self.pairs.append((get, set_, self.slots[start:start + count]))
+            start += count
         self.iterations = 0         # in all, over the run (the metadata's count)
         self.evaluations = 0
         self.worst_iterations = 0   # at any one point
@@ -95,8 +108,33 @@ class LoopSolver:
         self.evaluations += 1
         return self.buffer[self.slots].copy()
 
+    def sweep(self, t: float) -> np.ndarray:
+        """One Gauss-Seidel sweep (fixed point): the change of each torn value."""
+        buffer, relaxation = self.buffer, self.settings.relaxation
+        before = buffer[self.slots]
+        for get, set_, slots in self.pairs:
+            old = buffer[slots]
+            get(t)
+            if relaxation != 1.0:
+                buffer[slots] = old + relaxation * (buffer[slots] - old)
+            set_(t)
+        self.evaluations += 1
+        return buffer[self.slots] - before
+
     def solve(self, t: float) -> None:
-        """u = F(u) at ``t``; the buffer then holds F(u) and the inputs u.  Raises LoopNotConverged."""
+        """The loop's values at ``t``: the buffer then holds them, and the inputs they feed are set.  Raises
+        LoopNotConverged."""
+        try:
+            if self.settings.method == "fixed-point":
+                self._solve_by_sweeps(t)
+            else:
+                self._solve_by_newton(t)
+        except FmuError as err:  # an FMU refused an iterate (an input out of its range, say): say where
+            raise FmuError(err.component, err.call, err.status, err.time,
+                           f"{err.detail} (an iterate of the algebraic loop {self.label}, solved by "
+                           f"{self.settings.method})") from None
+
+    def _solve_by_newton(self, t: float) -> None:
         settings = self.settings
         self.run_gets(t)
         u = self.buffer[self.slots].copy()
@@ -105,16 +143,27 @@ class LoopSolver:
             value = self.evaluate(u, t)
             residual = value - u
             if not np.isfinite(residual).all():
-                self._fail(t, iteration, residual, "its values are no longer finite")
+                self._fail(t, iteration, residual, "its values are no longer finite", value)
             if (np.abs(residual) <= settings.tolerance * np.maximum(1.0, np.abs(value))).all():
                 self._count(iteration)
                 return
-            if settings.method == "newton":
-                u = u + self._newton_step(u, value, residual, t, iteration)
-            else:
-                u = u + settings.relaxation * residual
-        self._fail(t, settings.max_iterations, residual, f"{settings.max_iterations} {settings.method} "
-                                                         "iterations did not converge")
+            u = u + self._newton_step(u, value, residual, t, iteration)
+        self._fail(t, settings.max_iterations, residual, f"{settings.max_iterations} newton iterations did "
+                                                         "not converge")
+
+    def _solve_by_sweeps(self, t: float) -> None:
+        settings = self.settings
+        change = np.full(len(self.slots), math.inf)
+        for iteration in range(1, settings.max_iterations + 1):
+            change = self.sweep(t)
+            values = self.buffer[self.slots]
+            if not np.isfinite(values).all():
+                self._fail(t, iteration, change, "its values are no longer finite", values)
+            if (np.abs(change) <= settings.tolerance * np.maximum(1.0, np.abs(values))).all():
+                self._count(iteration)
+                return
+        self._fail(t, settings.max_iterations, change, f"{settings.max_iterations} fixed-point iterations did "
+                                                       "not converge")
 
     def _newton_step(self, u: np.ndarray, value: np.ndarray, residual: np.ndarray, t: float,
                      iteration: int) -> np.ndarray:
@@ -139,10 +188,15 @@ class LoopSolver:
         self.iterations += iterations
         self.worst_iterations = max(self.worst_iterations, iterations)
 
-    def _fail(self, t: float, iterations: int, residual: np.ndarray, why: str) -> None:
+    def _fail(self, t: float, iterations: int, residual: np.ndarray, why: str,
+              values: Optional[np.ndarray] = None) -> None:
+        loop = f"algebraic loop {self.label} not solved at t = {t:.9g} s"
+        if values is not None:  # where a value first stopped being finite: the connection that carried it
+            bad = int(np.flatnonzero(~np.isfinite(values))[0])
+            raise LoopNotConverged(f"{loop}: {why}: {self.names[bad]} carries {float(values[bad])!r} after "
+                                   f"{iterations} iteration(s); the run stops at this step")
         magnitude = np.where(np.isfinite(residual), np.abs(residual), math.inf)
         worst = int(np.argmax(magnitude))
         raise LoopNotConverged(
-            f"algebraic loop {' ; '.join(self.names)} not solved at t = {t:.9g} s: {why} (after {iterations} "
-            f"iteration(s) the largest residual is {float(residual[worst]):.3g} at {self.names[worst]}; "
-            f"tolerance {self.settings.tolerance:g}); the run stops at this step")
+            f"{loop}: {why} (after {iterations} iteration(s) the largest residual is {float(residual[worst]):.3g} "
+            f"at {self.names[worst]}; tolerance {self.settings.tolerance:g}); the run stops at this step")

@@ -206,7 +206,7 @@ class Experiment:
             raise ScenarioError(f"{where}: [experiment] extrapolation = {extrapolation!r} needs algorithm = "
                                 "\"jacobi\" (Gauss-Seidel feeds each input the value of this very point)")
         try:
-            steps = communication_steps(start, stop, step)
+            steps = communication_steps(start, stop, step, whole=step_control is None)
         except ValueError as err:
             raise ScenarioError(f"{where}: [experiment] {err}") from None
         every = 1 if output_interval is None else output_every(output_interval, float(step), where)

@@ -190,9 +190,11 @@ def _experiment(builder: ScenarioBuilder, table: dict, locate: Locator) -> None:
         where = locate.at("output_interval")
     loop = None
     if "loop_solver" in table:
-        where = locate.at("loop_solver")
         loop = LoopSettings(table["loop_solver"], **{name: table[key] for key, name in _LOOP_KEYS.items()
                                                      if key in table and key != "loop_solver"})
+        problem = loop.problem() or ""
+        # the line of the key a problem names, else loop_solver's
+        where = locate.at(next((key for key in _LOOP_KEYS if key in table and problem.startswith(key)), "loop_solver"))
     elif set(table) & set(_LOOP_KEYS):
         key = sorted(set(table) & set(_LOOP_KEYS))[0]
         raise ScenarioError(f"{locate.at(key)}: [experiment] {key} needs loop_solver = \"fixed-point\" or \"newton\"")
@@ -206,6 +208,9 @@ def _experiment(builder: ScenarioBuilder, table: dict, locate: Locator) -> None:
 def _step_control(value: Any, where: str) -> StepControlSettings:
     """``step_control = { tolerance = 1e-4, min = 1e-5, max = 0.1 }``."""
     keys = {"tolerance", "min", "max"}
+    if isinstance(value, dict) and set(value) - keys - {"outputs"}:
+        raise ScenarioError(f"{where}: [experiment] step_control: unknown key "
+                            f"{sorted(set(value) - keys - {'outputs'})[0]!r} (allowed: tolerance, min, max, outputs)")
     if not isinstance(value, dict) or not keys <= set(value) <= keys | {"outputs"}:
         raise ScenarioError(f"{where}: [experiment] step_control must be a table {{ tolerance = ..., min = ..., "
                             f"max = ... }} (all three; outputs = [\"component.variable\", ...] optional), got "

@@ -73,6 +73,11 @@ def export_ssp(scenario: Scenario, path: Path | str, variant: Optional[str] = No
     if sc.events:
         raise ScenarioError(f"{sc.events[0].where}: a scenario with [[events]] cannot be exported as SSP (SSP 1.0 "
                             "has parameter values for the start only, no changes at a time)")
+    exp = sc.experiment
+    if exp.loop is not None or exp.step_control is not None:
+        raise ScenarioError(f"{sc.path or sc.name}: [experiment] {'loop_solver' if exp.loop is not None else 'step_control'} "
+                            "is this master's own setting, which SSP 1.0 cannot hold (an SSP of the system "
+                            "would run without it); export a scenario without it")
     integrated = [name for name, comp in sc.components.items() if comp.archive.model_exchange]
     if integrated:
         raise ScenarioError(f"{sc.path or sc.name}: component {integrated[0]!r} is a Model Exchange FMU that this "

@@ -33,9 +33,9 @@ def test_a_linear_loop_converges_to_its_analytic_fixed_point_at_every_point(c_fm
     assert np.allclose(result["a.y"], 8 / 3, rtol=0, atol=1e-9) and np.allclose(result["b.y"], 10 / 3, atol=1e-9)
     loops = result.metadata["algebraic_loops"]
     assert loops[0]["connections"] == ["a.y -> b.u1", "b.y -> a.u1"]
-    # both torn values updated at once: the error halves per iteration (the spectral radius of [[0, 0.5], [0.5,
-    # 0]]), 2^-33 < 1e-10 from a start at 0; warm starts: each later point converges at its first iteration
-    assert loops[0]["most_iterations_at_a_point"] == 33 and loops[0]["iterations"] == 33 + 5
+    # Gauss-Seidel sweeps: each carries the values once around the loop, the error shrinks by the loop's gain
+    # 0.25 per sweep (18 sweeps from 0 to 1e-10); warm starts: a later point needs one sweep to confirm
+    assert loops[0]["most_iterations_at_a_point"] == 18 and loops[0]["iterations"] == 18 + 5
 
 
 def test_a_loop_whose_gain_exceeds_one_diverges_under_fixed_point_and_stops_naming_it_and_newton_solves_it(c_fmus):
@@ -110,15 +110,21 @@ def test_without_a_loop_solver_a_loop_is_refused_saying_how_to_solve_it(c_fmus):
     ('loop_solver = "newton"\nloop_relaxation = 0.5', "loop_relaxation is a fixed-point setting"),
     ('loop_solver = "fixed-point"\nloop_relaxation = 1.5', "loop_relaxation must be a number in (0, 1]"),
     ('loop_solver = "fixed-point"\nloop_tolerance = 0', "loop_tolerance must be a number in (0, 1)"),
+    ('loop_solver = "fixed-point"\nloop_max_iterations = 0', "loop_max_iterations must be a whole number"),
     ('loop_solver = "fixed-point"\nloop_max_iterations = 2.5', "loop_max_iterations must be a whole number"),
     ('loop_tolerance = 1e-6', "loop_tolerance needs loop_solver"),
     ('algorithm = "jacobi"\nloop_solver = "newton"', 'needs algorithm = "gauss-seidel"'),
 ])
 def test_bad_loop_settings_are_refused_naming_the_file_and_line(c_fmus, tmp_path, experiment, expected):
     path = tmp_path / "loop.toml"
-    path.write_text(two_sums(c_fmus, "k1 = 0.5", "k1 = 0.5", experiment))
+    text = two_sums(c_fmus, "k1 = 0.5", "k1 = 0.5", experiment)
+    path.write_text(text)
     done = tiers.cli("run", path, "--no-plots", "--out", tmp_path / "out")
     assert done.returncode == 2 and expected in done.stderr and f"{path}:" in done.stderr, done.stderr
+    key = expected.split()[0]
+    if key.startswith("loop_") and f"\n{key} =" in text:  # the line of the key at fault
+        line = text[:text.index(f"\n{key} =")].count("\n") + 2
+        assert f"{path}:{line}:" in done.stderr, done.stderr
 
 
 def test_the_cli_runs_a_loop_and_one_that_stops_converging_exits_1_keeping_the_rows_before(c_fmus, tmp_path):
@@ -180,3 +186,39 @@ def test_the_robot_with_a_feedthrough_speed_sensor_closes_a_loop_that_is_solved_
         assert np.max(np.abs(result["sensor.y"] - measured)) < 1e-9
     assert np.max(np.abs(solved["newton"]["plant.x"] - solved["fixed-point"]["plant.x"])) < 1e-8
     assert np.max(np.abs(solved["newton"]["plant.x"] - paper["plant.x"])) > 1e-4  # the leak changes the run
+
+
+def test_fixed_point_sweeps_converge_through_three_fmus_as_fast_as_the_loops_gain_says(c_fmus):
+    """a -> b -> c -> a with gains 0.5, 1, 1 (a.y = 0.5 c.y + 1): the loop's gain is 0.5, the solution a.y = 2,
+    and a Gauss-Seidel sweep halves the error (34 sweeps from 0 to 1e-10; tearing every connection at once
+    would need three times as many)."""
+    text = (f'connections = ["a.y -> b.u", "b.y -> c.u", "c.y -> a.u1"]\nrecord = ["a.y", "c.y"]\n'
+            f'[experiment]\nstop = 0.2\nstep = 0.1\nloop_solver = "fixed-point"\n'
+            f'[components.a]\nfmu = "{c_fmus["CSum"]}"\nparameters = {{ k1 = 0.5, c = 1.0 }}\n'
+            f'[components.b]\nfmu = "{c_fmus["CGain"]}"\nparameters = {{ k = 1.0 }}\n'
+            f'[components.c]\nfmu = "{c_fmus["CGain"]}"\nparameters = {{ k = 1.0 }}\n')
+    result = run(parse_scenario(text))
+    assert result.status == "completed", result.message
+    assert np.allclose(result["a.y"], 2.0, atol=1e-9) and np.allclose(result["c.y"], 2.0, atol=1e-9)
+    assert result.metadata["algebraic_loops"][0]["most_iterations_at_a_point"] <= 40
+
+
+def test_a_newton_iterate_an_fmu_refuses_is_reported_as_that_fmus_error_naming_the_loop(c_fmus):
+    """The robot's speed-sensor loop with a strong leak (k2 = 0.1): a Newton iterate takes the controller's
+    speed input past its declared range, the controller refuses it; the error names the loop."""
+    path = ROOT / "scenarios" / "sensor.toml"
+    with pytest.raises(SimulationFailed, match=r"FMU 'controller': fmi2SetReal .*an iterate of the algebraic "
+                                               r"loop .*sensor.y -> controller.v.*solved by newton"):
+        run(parse_scenario(robot_with_speed_sensor(c_fmus, 0.1, "newton"), path).with_experiment(stop=2.0))
+
+
+def test_a_nan_inside_a_loop_names_the_connection_that_carries_it(c_fmus):
+    """b (CGain) turns NaN at 0.5 s: the loop's failure names b.y's connection, as the exchange would."""
+    text = two_sums(c_fmus, "k1 = 0.5, c = 1.0", "k1 = 0.5, c = 2.0").replace("stop = 0.5", "stop = 1.0")
+    text = text.replace('connections = ["a.y -> b.u1", "b.y -> a.u1"', 'connections = ["a.y -> b.u1", "b.y -> a.u1"')
+    text = text.replace('[components.b]\nfmu = "' + str(c_fmus["CSum"]) + '"\nparameters = { k1 = 0.5, c = 2.0 }',
+                        '[components.b]\nfmu = "' + str(c_fmus["CSum"]) + '"\nparameters = { k1 = 0.5, c = 2.0, '
+                        'nan_time = 0.5 }')
+    with pytest.raises(SimulationFailed, match=r"not solved at t = 0.5 s: its values are no longer finite: "
+                                               r"b.y -> a.u1 carries nan"):
+        run(parse_scenario(text))

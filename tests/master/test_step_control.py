@@ -101,6 +101,7 @@ def no_state(fmu, folder):
     ("step_control = { tolerance = 1e-4, min = 0.01, max = 0.1 }", "", "needs min <= step <= max"),
     ("step_control = { tolerance = 1.5, min = 1e-4, max = 0.1 }", "", "tolerance must be below 1"),
     ("step_control = { tolerance = 1e-4, min = 1e-4 }", "", "must be a table { tolerance = ..., min = ..., max = ... }"),
+    ("step_control = { tolerance = 1e-4, min = 1e-4, max = 0.1, foo = 1 }", "", "step_control: unknown key 'foo'"),
     ('step_control = { tolerance = 1e-4, min = 1e-4, max = 0.1, outputs = ["gain.k"] }', "",
      "step_control output 'gain.k' is not a Real output that feeds a connection"),
     ("step_control = { tolerance = 1e-4, min = 1e-4, max = 0.1 }\noutput_interval = 0.01", "",
@@ -147,3 +148,21 @@ def test_a_third_party_fmu_alone_has_no_coupling_error_so_its_steps_grow_and_equ
     at = np.rint(controlled["time"] / 0.01).astype(int)
     for name in ("ball.h", "ball.v"):
         assert np.allclose(controlled[name], fixed[name][at], rtol=0, atol=1e-9), name
+
+
+def test_the_first_step_need_not_divide_the_horizon_and_the_last_step_ends_on_the_stop(c_fmus):
+    result = run(parse_scenario(decay(c_fmus, 0.1, "step_control = { tolerance = 1e-4, min = 1e-5, max = 0.1 }",
+                                      stop=1.05)))
+    assert result.status == "completed", result.message
+    assert result["time"][-1] == 1.05
+
+
+def test_ssp_export_and_crosscheck_refuse_step_control_and_loop_solver_which_ssp_cannot_hold(c_fmus, tmp_path):
+    path = tmp_path / "decay.toml"
+    path.write_text(decay(c_fmus, 1e-3, "step_control = { tolerance = 1e-4, min = 1e-5, max = 0.1 }"))
+    done = tiers.cli("export-ssp", path, "--out", tmp_path / "decay.ssp")
+    assert done.returncode == 2 and "step_control is this master's own setting" in done.stderr, done.stderr
+    assert not (tmp_path / "decay.ssp").exists()
+    path.write_text(decay(c_fmus, 1e-3, 'loop_solver = "newton"'))
+    done = tiers.cli("export-ssp", path, "--out", tmp_path / "decay.ssp")
+    assert done.returncode == 2 and "loop_solver is this master's own setting" in done.stderr, done.stderr
