@@ -571,8 +571,6 @@ class Scenario:
         interval = changes.get("output_interval", exp.output_interval)
         # an event past a shorter stop is not an error here (the file's own times were checked): it is not
         # reached, and the metadata says so
-        if exp.step_control is not None:
-            self.check_step_control(where)
         return replace(self, experiment=Experiment.make(table["start"], table["stop"], table["step"],
                                                         table["algorithm"], where, extrapolation, interval,
                                                         exp.loop, exp.step_control))
