@@ -105,14 +105,15 @@ def _sweep_order(block: Sequence[Connection], after: dict[Connection, list[Conne
     return order
 
 
-def is_loop(block: Sequence[Connection], scenario: Scenario) -> bool:
-    """Whether a block of :func:`dependency_blocks` is an algebraic loop."""
-    return len(block) > 1 or block[0] in _dependencies(scenario)[block[0]]
+def is_loop(block: Sequence[Connection], after: dict[Connection, list[Connection]]) -> bool:
+    """Whether a block of :func:`dependency_blocks` is an algebraic loop (``after``: :func:`_dependencies`)."""
+    return len(block) > 1 or block[0] in after[block[0]]
 
 
 def algebraic_loops(scenario: Scenario) -> list[list[Connection]]:
     """The scenario's algebraic loops, each as its connections (in the scenario's order)."""
-    return [block for block in dependency_blocks(scenario) if is_loop(block, scenario)]
+    after = _dependencies(scenario)
+    return [block for block in dependency_blocks(scenario) if is_loop(block, after)]
 
 
 def exchange_order(scenario: Scenario) -> list[Connection]:
@@ -274,8 +275,9 @@ def exchange_plan(scenario: Scenario, kind_of: Callable[[str, str], str]) -> Exc
     maker = _PlanMaker(scenario, kind_of)
     if scenario.experiment.loop is not None:
         blocks = dependency_blocks(scenario)
-        if any(is_loop(block, scenario) for block in blocks):
-            return maker.looped(blocks)
+        after = _dependencies(scenario)
+        if any(is_loop(block, after) for block in blocks):
+            return maker.looped(blocks, after)
     order = component_order(scenario)
     gets_sets = maker.ordered(order) if order is not None else maker.batched()
     first = tuple(t for get, sets in gets_sets for t in (get, *sets))
@@ -368,7 +370,7 @@ class _PlanMaker:
                                                      [str(c) for c in typed])]))
         return gets_sets
 
-    def looped(self, blocks: Sequence[Sequence[Connection]]) -> ExchangePlan:
+    def looped(self, blocks: Sequence[Sequence[Connection]], after: dict[Connection, list[Connection]]) -> ExchangePlan:
         """The plan of a scenario with algebraic loops: the blocks in dependency order, each run of blocks
         that are no loop batched, each loop a :class:`LoopPlan` (Real values only); everything recorded is
         read after the exchange."""
@@ -376,13 +378,13 @@ class _PlanMaker:
         loops: list[LoopPlan] = []
         pending: list[Connection] = []
         for block in [*blocks, None]:
-            if block is not None and not is_loop(block, self.scenario):
+            if block is not None and not is_loop(block, after):
                 pending.extend(block)
                 continue
             transfers.extend(t for get, sets in self.batched(pending) for t in (get, *sets))
             pending = []
             if block is not None:
-                loops.append(self._loop(block, len(transfers)))
+                loops.append(self._loop(block, _sweep_order(block, after), len(transfers)))
         record_after = self.record_after(False)
         record = tuple((k, slot + i) for key in self.recorded for k, slot in [self.in_exchange[key]]
                        for i in range(value_count(self.variable(*key))))
@@ -390,14 +392,15 @@ class _PlanMaker:
                             {k: tuple(s) for k, s in self.layout.slots.items()}, record,
                             tuple(self.scenario.components), tuple(loops))
 
-    def _loop(self, block: Sequence[Connection], at: int) -> LoopPlan:
+    def _loop(self, block: Sequence[Connection], sweep: Sequence[Connection], at: int) -> LoopPlan:
+        """``block`` in the scenario's order (how messages name the loop), ``sweep`` in the order of its transfers."""
         for c in block:
             if self.kind(c.src, c.src_var) != "Real":
                 raise ScenarioError(f"{self.scenario.path or '<scenario>'}: algebraic loop through {c}, a "
                                     f"{self.kind(c.src, c.src_var)} connection: the loop solver iterates Real "
                                     "(Float64) values only")
         gets, sets, slots, names = [], [], [], []
-        for get, (set_,) in self.batched(_sweep_order(block, _dependencies(self.scenario))):
+        for get, (set_,) in self.batched(sweep):
             gets.append(get)
             sets.append(set_)
             slots.extend(range(get.slot, get.slot + get.values))

@@ -230,8 +230,6 @@ class Integrator:
         time_event = self.next_event is not None and abs(stop - self.next_event) <= self.close
         try:
             state_event, _, self.time = self.solver.step(self.time, stop)
-        except _SolverFailed as failed:
-            raise StepFailed(failed.call, failed.status, failed.detail) from None
         except RuntimeError:  # CVode's own failure (too much work, a step too small)
             code, _, _, message = getattr(self.solver, "error_info", None) or (None, "", "", "")
             raise StepFailed("CVode", ERROR, f"{message} (CVode code {code}; it takes at most 500 internal steps "
@@ -252,14 +250,6 @@ class Integrator:
         return TERMINATION_REQUESTED
 
 
-class _SolverFailed(Exception):
-    """An FMI call inside a solver callback failed (kept, the callback returns an error to the solver)."""
-
-    def __init__(self, call: str, status: int, detail: str) -> None:
-        super().__init__(call)
-        self.call, self.status, self.detail = call, status, detail
-
-
 _CHECKED_CVODE = None
 
 
@@ -272,13 +262,13 @@ def _checked_cvode():
         from fmpy.sundials import CVodeSolver
 
         class CheckedCVode(CVodeSolver):
-            failure: Optional[_SolverFailed] = None
+            failure: Optional[StepFailed] = None
 
             def _guarded(self, callback, *arguments) -> int:
                 try:
                     return callback(self, *arguments)
                 except FMICallException as err:
-                    self.failure = _SolverFailed(err.function, err.status, "")
+                    self.failure = StepFailed(err.function, err.status)
                     return -1  # unrecoverable: CVode returns at once
 
             def f(self, t, y, ydot, user_data):
